@@ -1,0 +1,16 @@
+"""rslos3d: a robot labels the objects it holds, from depth, its URDF and joint readings.
+
+Architecture (one module per topic, one stage per module):
+
+- ``errors``     the one exception type for bad input, naming file, field and expectation
+- ``transforms`` 4x4 rigid transforms ``T_to_from`` (compose, invert, validate)
+- ``camera``     ``Camera`` (intrinsics, distortion, mount) and ``rslos3d.camera/1`` I/O
+- ``geometry``   back-projection of depth and projection of points, Open3D helpers
+- ``imageio``    validated PNG reading and atomic writing
+- ``sweep``      ``Sweep`` / ``FrameRecord`` and ``rslos3d.sweep/1`` and dataset I/O
+- ``urdf``       URDF text clean-up, visual/material parsing, mesh path resolution
+- ``robot``      ``RobotModel``: pytorch-kinematics FK, camera pose, posed visual meshes
+- ``synth/``     the synthetic RGB-D sweep renderer (the embedded demo)
+"""
+
+__version__ = "0.1.0"

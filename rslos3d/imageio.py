@@ -1,0 +1,90 @@
+"""Validated PNG reading and atomic writing of images, text and JSON (RGB order at every interface)."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+
+def read_rgb(path: str | Path) -> np.ndarray:
+    """Reads an 8-bit RGB or RGBA PNG as (H, W, 3) uint8 RGB (alpha ignored)."""
+    image = _imread(path)
+    if image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] not in (3, 4):
+        raise InputError(path, None, "an 8-bit RGB or RGBA image", _describe(image))
+    return cv2.cvtColor(image[:, :, :3], cv2.COLOR_BGR2RGB)
+
+
+def read_depth_raw(path: str | Path) -> np.ndarray:
+    """Reads a 16-bit single-channel depth PNG as (H, W) uint16 raw units (0 = no reading)."""
+    image = _imread(path)
+    if image.dtype != np.uint16 or image.ndim != 2:
+        raise InputError(path, None, "a 16-bit single-channel depth PNG", _describe(image))
+    return image
+
+
+def read_label(path: str | Path) -> np.ndarray:
+    """Reads an 8-bit single-channel label PNG as (H, W) uint8 (0 bg, 1 robot, 2 object, 255 ignore)."""
+    image = _imread(path)
+    if image.dtype != np.uint8 or image.ndim != 2:
+        raise InputError(path, None, "an 8-bit single-channel label PNG", _describe(image))
+    return image
+
+
+def write_png(path: str | Path, image: np.ndarray, compression: int = 1) -> None:
+    """Writes ``image`` as PNG atomically: (H, W) uint8/uint16 or (H, W, 3) uint8 RGB.
+
+    ``compression`` is zlib's level 0-9; 1 is 3-5x faster than OpenCV's default 3 for ~10 % larger files.
+    """
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    ok, encoded = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, compression])
+    if not ok:
+        raise ValueError(f"{path}: OpenCV could not encode an image of {_describe(image)} as PNG")
+    write_bytes_atomic(path, encoded.tobytes())
+
+
+def write_bytes_atomic(path: str | Path, data: bytes) -> None:
+    """Writes ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Writes UTF-8 ``text`` to ``path`` atomically."""
+    write_bytes_atomic(path, text.encode("utf-8"))
+
+
+def write_json_atomic(path: str | Path, data: object) -> None:
+    """Writes ``data`` as indented JSON to ``path`` atomically."""
+    write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def _imread(path: str | Path) -> np.ndarray:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, None, "an existing image file", "no such file")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise InputError(path, None, "a readable PNG image", "a file OpenCV cannot decode (corrupt or truncated?)")
+    return image
+
+
+def _describe(image: np.ndarray) -> str:
+    channels = 1 if image.ndim == 2 else image.shape[2]
+    bits = image.dtype.itemsize * 8
+    return f"{bits}-bit {channels}-channel {image.shape[1]}x{image.shape[0]} ({image.dtype})"

@@ -1,0 +1,292 @@
+"""``Sweep`` and ``FrameRecord``: the ``rslos3d.sweep/1`` folder and dataset layout, read lazily.
+
+A sweep's metadata (frame ids, stamps, joint readings) is read once; images are read per frame
+on demand, so a 10,000-frame sweep never sits in memory. Depth is converted from raw units to
+metres exactly once, in ``Sweep.load_depth_m``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from .camera import Camera, camera_from_dict, read_camera, read_json
+from .errors import InputError
+from .geometry import depth_to_meters
+from .imageio import read_depth_raw, read_label, read_rgb, write_json_atomic
+
+SWEEP_FORMAT = "rslos3d.sweep/1"
+SWEEP_KINDS = ("arm", "object", "background")
+#: Frame ids become file names: letters, digits, '_', '-', '.' (no path separators).
+FRAME_ID_PATTERN = re.compile(r"^[A-Za-z0-9_.-]+$")
+
+
+@dataclass(frozen=True)
+class RobotRef:
+    """The robot a sweep was recorded with: its URDF file and the link that holds objects."""
+
+    urdf: Path
+    gripper_link: str
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One frame's metadata. ``joints`` maps URDF joint names to radians / metres (read-only)."""
+
+    id: str
+    stamp_s: float
+    joints: Mapping[str, float]
+    extra: Mapping[str, object] = field(default_factory=lambda: MappingProxyType({}))
+
+
+@dataclass(frozen=True, eq=False)
+class FrameData:
+    """One frame's images, loaded.
+
+    Attributes:
+        record: the frame's metadata.
+        rgb: (H, W, 3) uint8 RGB.
+        depth_m: (H, W) float32 z-depth in metres, registered to ``rgb``; NaN = no reading.
+        gt: (H, W) uint8 ground-truth labels (0 bg, 1 robot, 2 object, 255 ignore) or None.
+    """
+
+    record: FrameRecord
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    gt: np.ndarray | None
+
+
+@dataclass(frozen=True, eq=False)
+class Sweep:
+    """A sweep folder: the robot turning its wrist through many poses, seen by one camera.
+
+    Attributes:
+        root: the sweep folder (holds sweep.json, rgb/, depth/, optional gt/).
+        kind: 'arm', 'object' or 'background'.
+        object: the held object's name for 'object' sweeps, else None.
+        robot: URDF path (absolute) and gripper link.
+        camera: the camera, with its mount.
+        frames: frame metadata in file order.
+        camera_ref: the camera path as sweep.json wrote it, or None when it was inline.
+        extra: sweep.json fields this version does not interpret, kept for round trips.
+    """
+
+    root: Path
+    kind: str
+    object: str | None
+    robot: RobotRef
+    camera: Camera
+    frames: tuple[FrameRecord, ...]
+    camera_ref: str | None = None
+    extra: Mapping[str, object] = field(default_factory=lambda: MappingProxyType({}))
+
+    @property
+    def name(self) -> str:
+        return self.root.name
+
+    @property
+    def json_path(self) -> Path:
+        return self.root / "sweep.json"
+
+    def rgb_path(self, frame_id: str) -> Path:
+        return self.root / "rgb" / f"{frame_id}.png"
+
+    def depth_path(self, frame_id: str) -> Path:
+        return self.root / "depth" / f"{frame_id}.png"
+
+    def gt_path(self, frame_id: str) -> Path:
+        return self.root / "gt" / f"{frame_id}.png"
+
+    def load_rgb(self, frame: FrameRecord) -> np.ndarray:
+        """(H, W, 3) uint8 RGB of ``frame``; checked against the camera's size."""
+        rgb = read_rgb(self.rgb_path(frame.id))
+        self._check_size(rgb, self.rgb_path(frame.id))
+        return rgb
+
+    def load_depth_m(self, frame: FrameRecord) -> np.ndarray:
+        """(H, W) float32 depth of ``frame`` in metres, NaN where the sensor gave no reading."""
+        raw = read_depth_raw(self.depth_path(frame.id))
+        self._check_size(raw, self.depth_path(frame.id))
+        return depth_to_meters(raw, self.camera.depth_unit_m)
+
+    def load_gt(self, frame: FrameRecord) -> np.ndarray | None:
+        """(H, W) uint8 ground truth of ``frame``, or None when the sweep has none for it."""
+        path = self.gt_path(frame.id)
+        if not path.exists():
+            return None
+        gt = read_label(path)
+        self._check_size(gt, path)
+        return gt
+
+    def load(self, frame: FrameRecord) -> FrameData:
+        """Reads all images of ``frame``."""
+        return FrameData(frame, self.load_rgb(frame), self.load_depth_m(frame), self.load_gt(frame))
+
+    def iter_frames(self) -> Iterator[FrameData]:
+        """Yields each frame's images in order, one at a time."""
+        for frame in self.frames:
+            yield self.load(frame)
+
+    def _check_size(self, image: np.ndarray, path: Path) -> None:
+        height, width = image.shape[:2]
+        if (width, height) != self.camera.size:
+            source = self.camera.source or f"{self.json_path} (inline camera)"
+            raise InputError(
+                path, None, f"{self.camera.width}x{self.camera.height} pixels as {source} says", f"{width}x{height}"
+            )
+
+
+def read_sweep(folder: str | Path) -> Sweep:
+    """Reads ``folder/sweep.json`` (``rslos3d.sweep/1``) and its camera; images stay on disk."""
+    root = Path(folder).resolve()
+    path = root / "sweep.json"
+    data = read_json(path)
+    if not isinstance(data, dict):
+        raise InputError(path, None, "a JSON object", type(data).__name__)
+    if data.get("format") != SWEEP_FORMAT:
+        raise InputError(path, "format", f"'{SWEEP_FORMAT}'", data.get("format"))
+    kind = data.get("kind")
+    if kind not in SWEEP_KINDS:
+        raise InputError(path, "kind", f"one of {SWEEP_KINDS}", kind)
+    obj = data.get("object")
+    if kind == "object" and (not isinstance(obj, str) or not obj):
+        raise InputError(path, "object", "the held object's name for an 'object' sweep", obj)
+    if obj is not None and not isinstance(obj, str):
+        raise InputError(path, "object", "a string or null", obj)
+
+    robot = data.get("robot")
+    if not isinstance(robot, dict) or not isinstance(robot.get("urdf"), str) or not isinstance(
+        robot.get("gripper_link"), str
+    ):
+        raise InputError(path, "robot", "an object with strings 'urdf' and 'gripper_link'", robot)
+    robot_ref = RobotRef(_resolve(root, robot["urdf"]), robot["gripper_link"])
+
+    camera_field = data.get("camera")
+    if isinstance(camera_field, str):
+        camera = read_camera(_resolve(root, camera_field))
+        camera_ref = camera_field
+    elif isinstance(camera_field, dict):
+        camera = camera_from_dict(camera_field, f"{path} (field 'camera')")
+        camera_ref = None
+    else:
+        raise InputError(path, "camera", "a camera file path or an inline camera object", camera_field)
+
+    frames_field = data.get("frames")
+    if not isinstance(frames_field, list):
+        raise InputError(path, "frames", "a list of frame objects", type(frames_field).__name__)
+    frames = tuple(_frame_record(item, path, i) for i, item in enumerate(frames_field))
+    seen: dict[str, int] = {}
+    for i, frame in enumerate(frames):
+        if frame.id in seen:
+            raise InputError(path, f"frames[{i}].id", "ids unique within the sweep", f"{frame.id!r} again (first at frames[{seen[frame.id]}])")
+        seen[frame.id] = i
+
+    known = {"format", "kind", "object", "robot", "camera", "frames"}
+    extra = MappingProxyType({k: v for k, v in data.items() if k not in known})
+    return Sweep(root, kind, obj, robot_ref, camera, frames, camera_ref, extra)
+
+
+def _frame_record(item: object, path: Path, index: int) -> FrameRecord:
+    where = f"frames[{index}]"
+    if not isinstance(item, dict):
+        raise InputError(path, where, "a frame object", item)
+    frame_id = item.get("id")
+    if not isinstance(frame_id, str) or not FRAME_ID_PATTERN.match(frame_id):
+        raise InputError(path, f"{where}.id", "a string of letters, digits, '_', '-', '.'", frame_id)
+    stamp = item.get("stamp_s", 0.0)
+    if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
+        raise InputError(path, f"{where}.stamp_s", "a number of seconds", stamp)
+    joints = item.get("joints", {})
+    if not isinstance(joints, dict):
+        raise InputError(path, f"{where}.joints", "an object mapping joint names to numbers", joints)
+    for name, value in joints.items():
+        # NaN is accepted here (Python's JSON reads it); a frame with a NaN joint is skipped later with a reason.
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(path, f"{where}.joints.{name}", "a number (radians or metres)", value)
+    extra = {k: v for k, v in item.items() if k not in ("id", "stamp_s", "joints")}
+    return FrameRecord(frame_id, float(stamp), MappingProxyType({k: float(v) for k, v in joints.items()}), MappingProxyType(extra))
+
+
+def _resolve(root: Path, reference: str) -> Path:
+    return (root / reference).resolve() if not os.path.isabs(reference) else Path(reference)
+
+
+def sweep_to_dict(sweep: Sweep) -> dict:
+    """The ``rslos3d.sweep/1`` JSON object of ``sweep``; paths are written relative to its folder."""
+    camera: object
+    if sweep.camera_ref is not None:
+        camera = sweep.camera_ref
+    else:
+        camera = sweep.camera.to_dict()
+    frames = []
+    for frame in sweep.frames:
+        entry = {"id": frame.id, "stamp_s": frame.stamp_s, "joints": dict(frame.joints)}
+        entry.update(frame.extra)
+        frames.append(entry)
+    data = {
+        "format": SWEEP_FORMAT,
+        "kind": sweep.kind,
+        "object": sweep.object,
+        "robot": {"urdf": _relative(sweep.robot.urdf, sweep.root), "gripper_link": sweep.robot.gripper_link},
+        "camera": camera,
+        "frames": frames,
+    }
+    data.update(sweep.extra)
+    return data
+
+
+def write_sweep_json(sweep: Sweep) -> None:
+    """Writes ``sweep.root/sweep.json`` atomically (images are written separately)."""
+    write_json_atomic(sweep.json_path, sweep_to_dict(sweep))
+
+
+def _relative(target: Path, root: Path) -> str:
+    return os.path.relpath(Path(target).resolve(), Path(root).resolve())
+
+
+@dataclass(frozen=True, eq=False)
+class Dataset:
+    """A dataset folder: ``calib/``, ``robots/`` and ``sweeps/<name>/``; sweeps sorted by name."""
+
+    root: Path
+    sweeps: tuple[Sweep, ...]
+
+    def by_kind(self, kind: str) -> tuple[Sweep, ...]:
+        return tuple(s for s in self.sweeps if s.kind == kind)
+
+
+def read_dataset(folder: str | Path) -> Dataset:
+    """Reads every ``sweeps/*/sweep.json`` of a dataset folder."""
+    root = Path(folder).resolve()
+    sweeps_dir = root / "sweeps"
+    if not sweeps_dir.is_dir():
+        raise InputError(root, None, "a dataset folder with a 'sweeps/' subfolder", "no sweeps/ folder")
+    sweep_dirs = sorted(p for p in sweeps_dir.iterdir() if (p / "sweep.json").is_file())
+    if not sweep_dirs:
+        raise InputError(sweeps_dir, None, "at least one <sweep>/sweep.json", "none")
+    return Dataset(root, tuple(read_sweep(p) for p in sweep_dirs))
+
+
+def find_sweeps(paths: Iterable[str | Path]) -> tuple[Sweep, ...]:
+    """Sweeps named by ``paths``: each a dataset folder (all its sweeps) or a sweep folder."""
+    sweeps: list[Sweep] = []
+    for path in map(Path, paths):
+        if (path / "sweep.json").is_file():
+            sweeps.append(read_sweep(path))
+        elif (path / "sweeps").is_dir():
+            sweeps.extend(read_dataset(path).sweeps)
+        else:
+            raise InputError(path, None, "a sweep folder (with sweep.json) or a dataset folder (with sweeps/)", "neither")
+    return tuple(sweeps)
+
+
+def finite_joints(frame: FrameRecord) -> bool:
+    """True when every joint reading of ``frame`` is a finite number."""
+    return all(math.isfinite(v) for v in frame.joints.values())

@@ -1,0 +1,70 @@
+"""``python -m rslos3d.synth --out DATASET``: render a synthetic dataset with ground truth (the embedded demo)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from tqdm import tqdm
+
+from ..errors import InputError
+from ..resources import DEMO_OBJECTS
+from .dataset import SynthConfig, make_dataset
+from .objects import PROCEDURAL_OBJECTS
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT such as 640x480, got {text!r}") from None
+    if width <= 0 or height <= 0:
+        raise argparse.ArgumentTypeError(f"expected positive sizes, got {text!r}")
+    return width, height
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m rslos3d.synth", description=__doc__)
+    parser.add_argument("--out", type=Path, required=True, help="dataset folder to write")
+    parser.add_argument("--robot", type=Path, help="URDF of the robot (default: the demo HSR-like robot)")
+    parser.add_argument("--profile", type=Path, help="synth profile JSON (joints to sweep, grasp, camera placement)")
+    parser.add_argument("--camera", type=Path, help="camera file (head camera, or intrinsics for a stand camera)")
+    parser.add_argument("--objects", nargs="+", default=list(DEMO_OBJECTS),
+                        help=f"objects to hold: built-in names ({', '.join(PROCEDURAL_OBJECTS)}) or mesh files")
+    parser.add_argument("--frames", type=int, default=24, help="frames per sweep")
+    parser.add_argument("--arm-sweeps", type=int, default=2, help="number of arm sweeps (different presentation poses)")
+    parser.add_argument("--background-frames", type=int, help="frames of the background sweep (default --frames)")
+    parser.add_argument("--positions-per-joint", type=int, default=3, help="grid positions per sweep joint")
+    parser.add_argument("--size", type=parse_size, default=(640, 480), help="image size WIDTHxHEIGHT")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (scene, noise)")
+    parser.add_argument("--package-path", type=Path, action="append", default=[],
+                        help="folder to resolve package:// mesh paths in (repeatable)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.frames < 1:
+        build_parser().error("--frames must be at least 1")
+    config = SynthConfig(
+        robot_urdf=args.robot, profile_path=args.profile, camera_path=args.camera, objects=tuple(args.objects),
+        frames_per_sweep=args.frames, arm_sweeps=args.arm_sweeps, background_frames=args.background_frames,
+        positions_per_joint=args.positions_per_joint, size=args.size, seed=args.seed,
+        package_paths=tuple(args.package_path),
+    )
+    total = args.frames * (args.arm_sweeps + len(args.objects)) + (args.background_frames or args.frames)
+    try:
+        with tqdm(total=total, unit="frame", desc="synth", file=sys.stderr) as bar:
+            summary = make_dataset(args.out, config, progress=bar.update)
+    except InputError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(f"wrote {summary.frames} frames in {len(summary.sweeps)} sweeps to {summary.root} "
+          f"({summary.render_s / max(summary.frames, 1) * 1000:.0f} ms/frame)")
+    print(f"contact sheet: {summary.contact_sheet}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
