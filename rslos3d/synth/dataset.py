@@ -9,28 +9,36 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
 
-import cv2
 import numpy as np
 import trimesh
 
 from ..camera import Camera, read_camera, write_camera
-from ..geometry import meters_to_depth_raw
-from ..imageio import write_json_atomic, write_png
+from ..geometry import in_image, meters_to_depth_raw, project
+from ..imageio import PNG_STRATEGY_LABELS, write_json_atomic, write_png
 from ..resources import DEMO_CAMERA, DEMO_OBJECTS, DEMO_ROBOT_URDF
 from ..robot import RobotModel
 from ..sweep import FrameRecord, RobotRef, Sweep, write_sweep_json
-from ..transforms import inv_T
+from ..timing import StageTimer
+from ..transforms import apply_T, inv_T
+from .contact_sheet import write_contact_sheet
 from .noise import DepthNoiseConfig, apply_depth_noise
 from .objects import load_object, object_name
-from .poses import aim_camera, grasp_for, grasp_point_base, grid_configs, set_fingers, stand_camera
+from .poses import (
+    aim_camera,
+    grasp_for,
+    grasp_point_base,
+    grid_configs,
+    set_fingers,
+    stand_camera,
+)
 from .profile import SynthProfile, profile_for
-from .render import LightingConfig, Placed, render, render_surface_index
+from .render import LightingConfig, Placed, render
 from .room import RoomConfig, build_room
-from .surfaces import LABEL_ROBOT, Surface, robot_surfaces
+from .surfaces import Surface, robot_surfaces
 
 
 @dataclass(frozen=True)
@@ -72,19 +80,28 @@ class SynthSummary:
     sweeps: tuple[str, ...]
     frames: int
     render_s: float
+    """Seconds spent making frames (poses, rendering, noise, writing), set-up and contact sheet excluded."""
     contact_sheet: Path | None
+    setup_s: float
+    """Seconds loading the robot, objects and room and planning poses."""
+    stage_ms: dict[str, float]
+    """Milliseconds per frame of each frame stage."""
 
 
 class SceneRenderer:
     """Renders frames of one robot in one room: robot and object posed by FK, noise applied."""
 
-    def __init__(self, robot: RobotModel, camera: Camera, config: SynthConfig, rng: np.random.Generator):
+    def __init__(self, robot: RobotModel, camera: Camera, config: SynthConfig, rng: np.random.Generator,
+                 gripper_link: str, timer: StageTimer | None = None):
         self.robot, self.camera, self.config, self.rng = robot, camera, config, rng
+        self.gripper_link = gripper_link
+        self.timer = timer or StageTimer()
         self.room = build_room(rng, config.room)
         self.links = robot_surfaces(robot)
         camera_chain = set(robot.chain_to(camera.mount_link))
-        #: Robot surfaces that move with the arm (not the camera's own chain: torso, head, base).
-        self.arm_surface = np.array([link not in camera_chain for link, _ in self.links])
+        #: Up to 500 vertices per surface that moves with the arm (not the camera's own chain: base, torso, head).
+        self._arm_samples = [(link, surface.vertices[:: max(1, len(surface.vertices) // 500)])
+                             for link, surface in self.links if link not in camera_chain]
 
     def placed(self, q: np.ndarray, held: tuple[Surface, np.ndarray] | None = None) -> tuple[list[Placed], np.ndarray]:
         """The posed scene for joints ``q`` (n,) and ``T_base_camera``; ``held`` = (object, T_gripper_object)."""
@@ -93,25 +110,55 @@ class SceneRenderer:
         placed += [Placed(surface, T_base_link[link]) for link, surface in self.links]
         if held is not None:
             surface, T_gripper_object = held
-            placed.append(Placed(surface, T_base_link[self.profile_gripper] @ T_gripper_object))
+            placed.append(Placed(surface, T_base_link[self.gripper_link] @ T_gripper_object))
         return placed, self.robot.camera_pose(T_base_link, self.camera)
-
-    profile_gripper: str = ""
 
     def frame(self, q: np.ndarray, held=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(rgb (H, W, 3) uint8, depth raw (H, W) uint16, gt (H, W) uint8) for joints ``q``."""
-        placed, T_base_camera = self.placed(q, held)
-        view = render(placed, self.camera, T_base_camera, self.rng, self.config.lighting, self.config.noise.baseline_m)
-        depth_m = apply_depth_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
-                                    self.camera.fx, self.rng, self.config.noise)
-        return view.rgb, meters_to_depth_raw(depth_m, self.camera.depth_unit_m), view.label
+        with self.timer("kinematics"):
+            placed, T_base_camera = self.placed(q, held)
+        with self.timer("render"):
+            view = render(placed, self.camera, T_base_camera, self.rng, self.config.lighting, self.config.noise.baseline_m)
+        with self.timer("depth_noise"):
+            depth_m = apply_depth_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
+                                        self.camera.fx, self.rng, self.config.noise)
+            depth_raw = meters_to_depth_raw(depth_m, self.camera.depth_unit_m)
+        return view.rgb, depth_raw, view.label
 
-    def arm_pixels(self, q: np.ndarray) -> int:
-        """How many pixels show the arm (robot links outside the camera's own chain) at joints ``q``."""
-        placed, T_base_camera = self.placed(q)
-        index = render_surface_index(placed, self.camera, T_base_camera).ravel() - len(self.room)
-        in_arm = (index >= 0) & (index < len(self.links))
-        return int(self.arm_surface[index[in_arm]].sum())
+    def arm_points_in_view(self, q: np.ndarray) -> int:
+        """How many sampled arm surface points (links outside the camera's own chain) project into the image.
+
+        Occlusion is ignored (conservative: an arm behind a wall counts as seen), which makes this
+        a projection of a few thousand vertices instead of a ray cast.
+        """
+        T_base_link = self.robot.forward_kinematics(q)
+        T_camera_base = inv_T(self.robot.camera_pose(T_base_link, self.camera))
+        count = 0
+        for link, points_link in self._arm_samples:
+            points_camera = apply_T(T_camera_base @ T_base_link[link], points_link)
+            uv, z = project(points_camera, self.camera)
+            count += int(np.sum(in_image(uv, self.camera) & (z > 0)))
+        return count
+
+
+@dataclass(frozen=True, eq=False)
+class SweepPlan:
+    """One sweep to render: its folder name, kind, held object, and the presentation pose it uses."""
+
+    name: str
+    kind: str
+    object_name: str | None = None
+    surface: Surface | None = None
+    variant: int = 0
+
+
+def sweep_plans(config: SynthConfig, objects: list[Surface]) -> list[SweepPlan]:
+    """Arm sweeps, one background sweep, then one object sweep per object (each a different presentation pose)."""
+    plans = [SweepPlan(f"arm_{i:02d}", "arm", variant=i) for i in range(config.arm_sweeps)]
+    plans.append(SweepPlan("background_00", "background"))
+    for i, (name, surface) in enumerate(zip(config.objects, objects)):
+        plans.append(SweepPlan(f"object_{object_name(name)}", "object", object_name(name), surface, config.arm_sweeps + i))
+    return plans
 
 
 def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
@@ -120,98 +167,100 @@ def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
 
     ``progress`` is called with 1 after each frame (for a progress bar).
     """
+    start = time.perf_counter()
     out = Path(out)
     rng = np.random.default_rng(config.seed)
     urdf = Path(config.robot_urdf) if config.robot_urdf is not None else DEMO_ROBOT_URDF
     robot = RobotModel(urdf, config.package_paths)
     profile = profile_for(robot, config.profile_path)
     objects = [load_object(name) for name in config.objects]
+    urdf_in_dataset = _place_robot(out, urdf)
+    camera, camera_file = _place_camera(out, config, robot, profile)
 
-    # The robot: the demo's primitives URDF is copied in; other URDFs (with meshes) are referenced.
-    if urdf.resolve() == DEMO_ROBOT_URDF.resolve():
-        robot_dir = out / "robots" / DEMO_ROBOT_URDF.parent.name
-        robot_dir.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(DEMO_ROBOT_URDF, robot_dir / "robot.urdf")
-        shutil.copyfile(DEMO_ROBOT_URDF.parent / "synth_profile.json", robot_dir / "synth_profile.json")
-        urdf_in_dataset = (robot_dir / "robot.urdf").resolve()
-    else:
-        urdf_in_dataset = urdf.resolve()
-
-    template = read_camera(config.camera_path or DEMO_CAMERA).resized(*config.size)
-    homes = profile.homes
-    if profile.camera == "stand":
-        target = grasp_point_base(robot, profile, grid_configs(robot, profile, 27, 3, homes[0])).mean(axis=0)
-        camera = stand_camera(template, robot, profile, target)
-        camera_name = "stand_camera"
-    else:
-        camera = Camera(template.width, template.height, template.K, template.distortion, template.depth_unit_m,
-                        template.mount_link, template.T_link_camera)
-        camera_name = Path(config.camera_path or DEMO_CAMERA).stem
-    robot.camera_pose(robot.forward_kinematics(np.zeros(len(robot.joint_names))), camera)  # mount link exists
-    camera_file = out / "calib" / f"{camera_name}.json"
-    write_camera(camera_file, camera)
-
-    renderer = SceneRenderer(robot, camera, config, rng)
-    renderer.profile_gripper = profile.gripper_link
-    head_joints = [j for j in robot.moving_joints_above(camera.mount_link)]
-    n = config.frames_per_sweep
-
-    plans: list[tuple[str, str, str | None, int, Surface | None]] = []
-    for i in range(config.arm_sweeps):
-        plans.append((f"arm_{i:02d}", "arm", None, i, None))
-    plans.append(("background_00", "background", None, 0, None))
-    for i, (name, surface) in enumerate(zip(config.objects, objects)):
-        plans.append((f"object_{object_name(name)}", "object", object_name(name), i + config.arm_sweeps, surface))
-
-    start = time.perf_counter()
+    timer = StageTimer()
+    renderer = SceneRenderer(robot, camera, config, rng, profile.gripper_link, timer)
+    setup_s = time.perf_counter() - start
+    frame_start = time.perf_counter()
     total = 0
-    written = []
-    for sweep_name, kind, obj, variant, surface in plans:
-        root = out / "sweeps" / sweep_name
+    for plan in sweep_plans(config, objects):
+        root = out / "sweeps" / plan.name
         if root.exists():
             shutil.rmtree(root)
-        home = homes[variant % len(homes)]
-        held, extra = None, {}
-        if kind == "background":
-            configs = [_background_config(renderer, robot, profile, head_joints, rng, config)
-                       for _ in range(config.background_frames or n)]
-        else:
-            configs = list(grid_configs(robot, profile, n, config.positions_per_joint, home))
-            if kind == "object":
-                grasp = grasp_for(profile, surface)
-                held = (surface, grasp.T_gripper_object)
-                mesh_path = out / "objects" / f"{obj}.ply"
-                _write_mesh(mesh_path, surface)
-                extra = {"synth": {"object_mesh": f"../../objects/{obj}.ply",
-                                   "T_gripper_object": grasp.T_gripper_object.tolist()}}
-            gap = grasp.gap_m if kind == "object" else config.finger_gap_empty_m
-            configs = [set_fingers(robot, profile, q, gap) for q in configs]
-            configs = [_aimed(renderer, robot, profile, head_joints, q, held) for q in configs]
+        with timer("poses"):
+            configs, held, extra = _plan_joints(renderer, profile, plan, out, rng)
         frames = []
         for index, q in enumerate(configs):
             frame_id = f"{index:06d}"
             rgb, depth_raw, gt = renderer.frame(q, held)
-            write_png(root / "rgb" / f"{frame_id}.png", rgb)
-            write_png(root / "depth" / f"{frame_id}.png", depth_raw)
-            write_png(root / "gt" / f"{frame_id}.png", gt)
+            with timer("write_png"):
+                write_png(root / "rgb" / f"{frame_id}.png", rgb)
+                write_png(root / "depth" / f"{frame_id}.png", depth_raw)
+                write_png(root / "gt" / f"{frame_id}.png", gt, PNG_STRATEGY_LABELS)
             joints = {name: float(value) for name, value in zip(robot.joint_names, q)}
             frames.append(FrameRecord(frame_id, index / 10.0, MappingProxyType(joints)))
             total += 1
             if progress is not None:
                 progress(1)
-        sweep = Sweep(root.resolve(), kind, obj, RobotRef(urdf_in_dataset, profile.gripper_link),
-                      camera, tuple(frames), f"../../calib/{camera_file.name}", MappingProxyType(extra))
-        write_sweep_json(sweep)
-        written.append(sweep_name)
-    elapsed = time.perf_counter() - start
+        # sweep.json last: a sweep folder is complete once it has one.
+        write_sweep_json(Sweep(root.resolve(), plan.kind, plan.object_name, RobotRef(urdf_in_dataset, profile.gripper_link),
+                               camera, tuple(frames), f"../../calib/{camera_file.name}", MappingProxyType(extra)))
+    elapsed = time.perf_counter() - frame_start
     write_json_atomic(out / "synth.json", {
         "format": "rslos3d.synth/1", "seed": config.seed, "robot": str(urdf), "objects": list(config.objects),
-        "frames_per_sweep": n, "size": list(config.size), "sweeps": written,
+        "frames_per_sweep": config.frames_per_sweep, "size": list(config.size),
+        "sweeps": [plan.name for plan in sweep_plans(config, objects)],
     })
-    from .contact_sheet import write_contact_sheet
-
     sheet = write_contact_sheet(out, out / "contact_sheet.png")
-    return SynthSummary(out, tuple(written), total, elapsed, sheet)
+    return SynthSummary(out, tuple(p.name for p in sweep_plans(config, objects)), total, elapsed, sheet, setup_s,
+                        timer.per_frame_ms(total))
+
+
+def _place_robot(out: Path, urdf: Path) -> Path:
+    """The URDF path sweeps will name: the demo's primitives URDF is copied in, others (with meshes) referenced."""
+    if urdf.resolve() != DEMO_ROBOT_URDF.resolve():
+        return urdf.resolve()
+    robot_dir = out / "robots" / DEMO_ROBOT_URDF.parent.name
+    robot_dir.mkdir(parents=True, exist_ok=True)
+    for name in ("robot.urdf", "synth_profile.json"):
+        shutil.copyfile(DEMO_ROBOT_URDF.parent / name, robot_dir / name)
+    return (robot_dir / "robot.urdf").resolve()
+
+
+def _place_camera(out: Path, config: SynthConfig, robot: RobotModel, profile: SynthProfile) -> tuple[Camera, Path]:
+    """The dataset's camera (the head camera file, or a stand camera aimed at the workspace), written to calib/."""
+    source = Path(config.camera_path or DEMO_CAMERA)
+    template = read_camera(source).resized(*config.size)
+    if profile.camera == "stand":
+        target = grasp_point_base(robot, profile, grid_configs(robot, profile, 27, 3, profile.homes[0])).mean(axis=0)
+        camera, name = stand_camera(template, robot, profile, target), "stand_camera"
+    else:
+        camera, name = template, source.stem
+    robot.camera_pose(robot.forward_kinematics(np.zeros(len(robot.joint_names))), camera)  # the mount link exists
+    path = out / "calib" / f"{name}.json"
+    write_camera(path, camera)
+    return read_camera(path), path
+
+
+def _plan_joints(renderer: SceneRenderer, profile: SynthProfile, plan: SweepPlan, out: Path,
+                 rng: np.random.Generator) -> tuple[list[np.ndarray], tuple | None, dict]:
+    """Joint vectors of a sweep's frames, the held object (surface, T_gripper_object) and sweep.json extras."""
+    robot, config = renderer.robot, renderer.config
+    head_joints = robot.moving_joints_above(renderer.camera.mount_link)
+    if plan.kind == "background":
+        count = config.background_frames or config.frames_per_sweep
+        return [_background_config(renderer, robot, profile, head_joints, rng, config) for _ in range(count)], None, {}
+    home = profile.homes[plan.variant % len(profile.homes)]
+    configs = list(grid_configs(robot, profile, config.frames_per_sweep, config.positions_per_joint, home))
+    held, extra, gap = None, {}, config.finger_gap_empty_m
+    if plan.kind == "object":
+        grasp = grasp_for(profile, plan.surface)
+        held, gap = (plan.surface, grasp.T_gripper_object), grasp.gap_m
+        _write_mesh(out / "objects" / f"{plan.object_name}.ply", plan.surface)
+        # Optional fields (contract extension): the true object mesh and its pose in the gripper, for evaluation.
+        extra = {"synth": {"object_mesh": f"../../objects/{plan.object_name}.ply",
+                           "T_gripper_object": grasp.T_gripper_object.tolist()}}
+    configs = [set_fingers(robot, profile, q, gap) for q in configs]
+    return [_aimed(renderer, robot, profile, head_joints, q, held) for q in configs], held, extra
 
 
 def _aimed(renderer: SceneRenderer, robot: RobotModel, profile: SynthProfile, head_joints: list[str],
@@ -229,7 +278,10 @@ def _aimed(renderer: SceneRenderer, robot: RobotModel, profile: SynthProfile, he
 
 def _background_config(renderer: SceneRenderer, robot: RobotModel, profile: SynthProfile, head_joints: list[str],
                        rng: np.random.Generator, config: SynthConfig) -> np.ndarray:
-    """Joints for a view with the arm out of sight: stowed arm, head turned (or arm moved) at random."""
+    """Joints for a view with the arm out of sight: stowed arm, head turned (or arm moved) at random.
+
+    Up to ``background_tries`` random candidates; the first with no arm point in view, else the one with fewest.
+    """
     best, best_pixels = None, None
     stow = robot.joint_vector(profile.stow)
     for _ in range(config.background_tries):
@@ -242,7 +294,7 @@ def _background_config(renderer: SceneRenderer, robot: RobotModel, profile: Synt
             if name in head_joints and robot.joint_types.get(name) == "revolute" and "tilt" in name:
                 lower, upper = max(lower, -0.4), min(upper, 0.7)
             q[i] = rng.uniform(lower, upper)
-        pixels = renderer.arm_pixels(q)
+        pixels = renderer.arm_points_in_view(q)
         if best_pixels is None or pixels < best_pixels:
             best, best_pixels = q, pixels
         if pixels == 0:

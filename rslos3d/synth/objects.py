@@ -14,7 +14,13 @@ import trimesh
 
 from ..errors import InputError
 from ..robot import load_mesh_file
-from .surfaces import LABEL_OBJECT, Material, Surface, surface_from_parts, surface_from_trimesh
+from .surfaces import (
+    LABEL_OBJECT,
+    Material,
+    Surface,
+    surface_from_parts,
+    surface_from_trimesh,
+)
 
 
 def tube(path: np.ndarray, radii: np.ndarray, sections: int = 16) -> trimesh.Trimesh:

@@ -19,7 +19,6 @@ from ..transforms import apply_T, inv_T
 from .surfaces import Surface
 from .textures import triplanar_lookup
 
-
 #: Threads Open3D may use per ray cast (0 = all cores); the benchmark sets 1 to measure per-core time.
 RAYCAST_THREADS = 0
 
@@ -81,14 +80,9 @@ def build_scene(placed: list[Placed]) -> o3d.t.geometry.RaycastingScene:
     scene = o3d.t.geometry.RaycastingScene(nthreads=RAYCAST_THREADS)
     for item in placed:
         vertices = apply_T(item.T_world_surface, item.surface.vertices).astype(np.float32)
-        scene.add_triangles(o3d.core.Tensor(vertices), o3d.core.Tensor(item.surface.faces.astype(np.uint32)))
+        scene.add_triangles(o3d.core.Tensor.from_numpy(vertices),
+                            o3d.core.Tensor.from_numpy(np.ascontiguousarray(item.surface.faces, dtype=np.uint32)))
     return scene
-
-
-def render_surface_index(placed: list[Placed], camera: Camera, T_world_camera: np.ndarray) -> np.ndarray:
-    """Only which surface each pixel sees, (H, W) int64 index into ``placed`` (-1 none): one ray cast, no shading."""
-    hit = _cast(build_scene(placed), camera, T_world_camera)
-    return np.where(hit["valid"], hit["gid"], -1).reshape(camera.height, camera.width)
 
 
 def render(
@@ -122,9 +116,11 @@ def render(
     key = np.clip(-(normals @ key_dir), 0.0, None)
     if lighting.shadows:
         lit = np.flatnonzero(key > 0)
-        origins = points[lit] + normals[lit] * np.float32(lighting.shadow_offset_m)
-        shadow_rays = np.concatenate([origins, np.broadcast_to(-key_dir, origins.shape)], axis=1)
-        occluded = scene.test_occlusions(o3d.core.Tensor(np.ascontiguousarray(shadow_rays)), nthreads=RAYCAST_THREADS).numpy()
+        shadow_rays = np.empty((len(lit), 6), np.float32)
+        np.multiply(normals[lit], np.float32(lighting.shadow_offset_m), out=shadow_rays[:, :3])
+        shadow_rays[:, :3] += points[lit]
+        shadow_rays[:, 3:] = -key_dir
+        occluded = scene.test_occlusions(o3d.core.Tensor.from_numpy(shadow_rays), nthreads=RAYCAST_THREADS).numpy()
         key[lit[occluded]] = 0.0
     to_lamp = np.asarray(lighting.fill_position_world_m, dtype=np.float32) - points
     distance = np.sqrt(np.einsum("ij,ij->i", to_lamp, to_lamp))
@@ -194,8 +190,10 @@ def projector_visibility(depth_m: np.ndarray, focal_px: float, baseline_m: float
 def _cast(scene: o3d.t.geometry.RaycastingScene, camera: Camera, T_world_camera: np.ndarray) -> dict:
     rays_camera = pixel_rays(camera).reshape(-1, 3)
     directions = rays_camera @ T_world_camera[:3, :3].T.astype(np.float32)
-    origins = np.broadcast_to(T_world_camera[:3, 3].astype(np.float32), directions.shape)
-    result = scene.cast_rays(o3d.core.Tensor(np.concatenate([origins, directions], axis=1)), nthreads=RAYCAST_THREADS)
+    rays = np.empty((len(rays_camera), 6), np.float32)
+    rays[:, :3] = T_world_camera[:3, 3]
+    rays[:, 3:] = directions
+    result = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=RAYCAST_THREADS)  # zero-copy
     t = result["t_hit"].numpy()
     return {
         "t": t,  # rays have z = 1 in the camera frame, so t is z-depth

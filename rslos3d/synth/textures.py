@@ -89,6 +89,6 @@ def triplanar_lookup(points_local: np.ndarray, normals_local: np.ndarray, patter
     t = np.where(along_z, y, z)
     texels_per_m = np.float32(ATLAS_SIZE_PX) / scale_m
     mask = ATLAS_SIZE_PX - 1  # the atlas size is a power of two: wrap with a bit mask
-    u = np.floor(s * texels_per_m).astype(np.int64) & mask
-    v = np.floor(t * texels_per_m).astype(np.int64) & mask
-    return atlas.ravel()[(pattern.astype(np.int64) * ATLAS_SIZE_PX + v) * ATLAS_SIZE_PX + u]
+    u = np.floor(s * texels_per_m).astype(np.int32) & mask
+    v = np.floor(t * texels_per_m).astype(np.int32) & mask
+    return atlas.ravel()[(pattern.astype(np.int32) * ATLAS_SIZE_PX + v) * ATLAS_SIZE_PX + u]

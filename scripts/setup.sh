@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Installs everything rslos3d needs on a fresh Debian machine, idempotently:
+#   - the system library open3d loads (libusb-1.0-0), through apt-get;
+#   - a virtual environment in .venv with the exact versions of requirements.lock;
+#   - rslos3d itself, editable.
+# Re-running is cheap: the pip step is skipped while requirements.lock is unchanged.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PYTHON=${PYTHON:-python3.11}
+command -v "$PYTHON" >/dev/null 2>&1 || PYTHON=python3
+if ! "$PYTHON" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))'; then
+    echo "rslos3d needs Python 3.11 (torch 2.14.1 wheels); $PYTHON is $("$PYTHON" --version 2>&1)" >&2
+    exit 1
+fi
+
+apt_install() {
+    local sudo=""
+    [ "$(id -u)" -eq 0 ] || sudo="sudo"
+    $sudo apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq "$@" >/dev/null
+}
+system_packages=()
+ldconfig -p | grep -q 'libusb-1.0.so.0' || system_packages+=(libusb-1.0-0)
+for extra in "$@"; do system_packages+=("$extra"); done
+if [ ${#system_packages[@]} -gt 0 ]; then
+    echo "installing system packages: ${system_packages[*]}"
+    apt_install "${system_packages[@]}"
+fi
+
+if [ ! -x .venv/bin/python ]; then
+    "$PYTHON" -m venv .venv
+fi
+stamp=.venv/.rslos3d-lock.sha256
+want=$(sha256sum requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
+if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
+    echo "installing Python packages from requirements.lock (first time: a few minutes)"
+    .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
+    .venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.lock 2>&1 | grep -v '^WARNING: Location' || true
+    .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e . 2>&1 | grep -v '^WARNING: Location' || true
+    .venv/bin/python -c 'import open3d, cv2, torch, torchvision, pytorch_kinematics, trimesh, meshcat, pycocotools, rslos3d' \
+        || { echo "set-up failed: a package does not import (see above)" >&2; exit 1; }
+    echo "$want" > "$stamp"
+fi

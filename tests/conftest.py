@@ -1,0 +1,71 @@
+"""Shared fixtures: paths to ../shared/assets (skipped on a user's machine, required in CI) and small scenes."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rslos3d.camera import Camera
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_ASSETS = REPO.parent / "shared" / "assets"
+
+
+@pytest.fixture(scope="session")
+def shared_assets() -> Path:
+    """``../shared/assets``; a test needing it is skipped when it is absent, except in CI where that fails."""
+    if not SHARED_ASSETS.is_dir():
+        if os.environ.get("CI"):
+            pytest.fail(f"{SHARED_ASSETS} is missing; CI must run with ../shared beside the clone")
+        pytest.skip("../shared/assets not present (a user's machine)")
+    return SHARED_ASSETS
+
+
+@pytest.fixture
+def small_camera() -> Camera:
+    """A 64x48 pinhole camera (f = 50 px) mounted at a link's origin, looking along the link's +x."""
+    T_link_camera = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=float)
+    return Camera(64, 48, np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]]), np.zeros(5), 0.001, "base", T_link_camera)
+
+
+TWO_LINK_URDF = """<?xml version="1.0"?>
+<robot name="two_link">
+  <link name="base"/>
+  <joint name="shoulder" type="revolute">
+    <parent link="base"/><child link="upper"/>
+    <origin xyz="0 0 0.5"/><axis xyz="0 0 1"/>
+    <limit lower="-3" upper="3" effort="1" velocity="1"/>
+  </joint>
+  <link name="upper">
+    <visual><origin xyz="0.2 0 0"/><geometry><box size="0.4 0.05 0.05"/></geometry></visual>
+  </link>
+  <joint name="elbow" type="revolute">
+    <parent link="upper"/><child link="lower"/>
+    <origin xyz="0.4 0 0"/><axis xyz="0 1 0"/>
+    <limit lower="-2" upper="2" effort="1" velocity="1"/>
+  </joint>
+  <link name="lower">
+    <visual><origin xyz="0.15 0 0"/><geometry><cylinder radius="0.02" length="0.3"/></geometry></visual>
+    <visual><origin xyz="0.3 0 0"/><geometry><sphere radius="0.03"/></geometry></visual>
+  </link>
+  <joint name="tool" type="fixed">
+    <parent link="lower"/><child link="tip"/><origin xyz="0.3 0 0"/>
+  </joint>
+  <link name="tip"/>
+  <transmission name="t1"><type>transmission_interface/SimpleTransmission</type>
+    <joint name="shoulder"><hardwareInterface>PositionJointInterface</hardwareInterface></joint>
+    <actuator name="m1"><mechanicalReduction>100</mechanicalReduction></actuator>
+  </transmission>
+</robot>
+"""
+
+
+@pytest.fixture
+def two_link_urdf(tmp_path: Path) -> Path:
+    """A 2-link arm written inline: shoulder (z) at 0.5 m, upper arm 0.4 m, elbow (y), forearm 0.3 m to 'tip'."""
+    path = tmp_path / "two_link.urdf"
+    path.write_text(TWO_LINK_URDF)
+    return path
