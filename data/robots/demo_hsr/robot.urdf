@@ -18,12 +18,12 @@
     <parent link="base_link"/><child link="torso_link"/><origin xyz="-0.04 0 0.26"/>
   </joint>
   <link name="torso_link">
-    <visual><origin xyz="0 0 0.37"/><geometry><box size="0.12 0.14 0.74"/></geometry><material name="light"/></visual>
-    <visual><origin xyz="0.061 0 0.37"/><geometry><box size="0.004 0.06 0.62"/></geometry><material name="dark"/></visual>
+    <visual><origin xyz="0 0 0.47"/><geometry><box size="0.12 0.14 0.94"/></geometry><material name="light"/></visual>
+    <visual><origin xyz="0.061 0 0.47"/><geometry><box size="0.004 0.06 0.8"/></geometry><material name="dark"/></visual>
   </link>
 
   <joint name="head_pan_joint" type="revolute">
-    <parent link="torso_link"/><child link="head_pan_link"/><origin xyz="0 0 0.76"/><axis xyz="0 0 1"/>
+    <parent link="torso_link"/><child link="head_pan_link"/><origin xyz="0 0 0.96"/><axis xyz="0 0 1"/>
     <limit lower="-3.0" upper="1.7" effort="10" velocity="1"/>
   </joint>
   <link name="head_pan_link">

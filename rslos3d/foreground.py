@@ -1,0 +1,329 @@
+"""Kinematics-based foreground in 3D: link origins seed a region grown over the organized point cloud.
+
+1. Depth test (the paper's): each link origin, in the camera frame at depth z, is projected
+   to pixel (u, v); it seeds where the measured depth in a small window around it satisfies
+   ``D <= z + lambda`` (lambda 200 mm). Origins behind the camera or outside the image seed
+   nothing. Points along each link's axis are tested the same way, so a link whose origin has
+   no reading still seeds.
+2. Candidates: valid 3D points inside the robot's volumes — a bounding cylinder per link,
+   fitted to the URDF's visual geometry and posed by FK — plus a larger region at the gripper
+   when it holds an object; points below the robot's base plane (table, mount plate, floor)
+   are dropped.
+3. Region growing: candidates join their 8-neighbours (and neighbours across one missing pixel)
+   while the 3D distance stays below a threshold growing with depth; connected components
+   (scipy.sparse.csgraph) that contain a seed are foreground.
+4. The result, in image space, is ``M0``.
+
+The paper's variant (``segmenter='felzenszwalb'``): Felzenszwalb's graph segmentation of the
+depth image (sigma 0.5, k 800); segments containing a seed pixel are foreground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from .camera import Camera
+from .geometry import back_project, project
+from .robot import RobotModel
+from .transforms import apply_T, inv_T
+
+#: Reference image width of the paper's pixel parameters (640x480).
+REFERENCE_WIDTH_PX = 640
+
+
+@dataclass(frozen=True)
+class ForegroundConfig:
+    """Thresholds of the 3D foreground; units in the names, sources in the docstrings."""
+
+    lambda_m: float = 0.200
+    """Depth test margin: a link seeds where D <= z + lambda (paper: 200 mm)."""
+    axis_seed_points: int = 5
+    """Points along each link cylinder's axis that are depth-tested as seeds too (besides the link origins)."""
+    seed_window_px: int = 7
+    """Side of the window around a projected link origin whose readings decide the test, px at 640 wide."""
+    seed_min_fraction: float = 0.5
+    """Fraction of the window's valid readings that must pass the test (one noisy reading does not decide)."""
+    link_radius_default_m: float = 0.08
+    """Capsule radius of a link without geometry in the URDF, m."""
+    link_radius_margin_m: float = 0.015
+    """Added to each link's cylinder radius and length: calibration error and depth noise, m
+    (measured on the real Med7 frames: 0.015 m gives IoU 0.900, 0.03 m 0.894, 0 m 0.85)."""
+    link_radius_percentile: float = 95.0
+    """Percentile of a link's surface distances to its axis taken as the cylinder radius (robust to odd vertices)."""
+    held_object_radius_m: float = 0.20
+    """Sphere around the grasp point that may hold an object (object sweeps), m (the YCB objects: up to 0.33 m long)."""
+    grasp_offset_m: float = 0.08
+    """Distance from the gripper link's origin along its z axis to the sphere's centre, m."""
+    base_plane_margin_m: float = 0.01
+    """Points lower than this above the robot's base plane (z = 0 of the root link) are not robot, m."""
+    grow_step_base_m: float = 0.006
+    """Region growing: largest 3D step between neighbouring pixels at zero depth, m."""
+    grow_step_per_m: float = 0.014
+    """Growth of that step with depth, m per m (pixel footprint ~1.9 mm/m at f = 525 px, plus noise)."""
+    segmenter: str = "region"
+    """'region' (3D region growing) or 'felzenszwalb' (the paper's depth-image segmentation)."""
+    felzenszwalb_sigma: float = 0.5
+    """Gaussian pre-smoothing of the depth image, px (paper: 0.5)."""
+    felzenszwalb_k: float = 800.0
+    """Felzenszwalb's scale k (paper: 800), on depth in millimetres."""
+    felzenszwalb_min_size_px: int = 50
+    """Smallest Felzenszwalb segment, px."""
+
+
+@dataclass(frozen=True, eq=False)
+class LinkVolumes:
+    """The robot as one bounding cylinder per link, in the link's own frame.
+
+    Cylinder i belongs to ``links[i]``: axis from ``starts_link[i]`` to ``ends_link[i]`` (3,) m,
+    radius ``radii_m[i]`` and flat caps (a point within the radius of the axis *segment*).
+    """
+
+    links: tuple[str, ...]
+    starts_link: np.ndarray
+    ends_link: np.ndarray
+    radii_m: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class Foreground:
+    """The foreground of one frame.
+
+    Attributes:
+        mask: (H, W) bool, M0.
+        seeded_links: links whose origin passed the depth test (and seeded a region).
+        tested_links: links whose origin projected into the image in front of the camera.
+        seed_pixels: (K, 2) int (v, u) pixels that seeded.
+    """
+
+    mask: np.ndarray
+    seeded_links: tuple[str, ...]
+    tested_links: tuple[str, ...]
+    seed_pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
+
+
+def link_volumes(robot: RobotModel, config: ForegroundConfig = ForegroundConfig()) -> LinkVolumes:
+    """A bounding cylinder per link fitted to its visual geometry (principal axis, extent, radius).
+
+    The axis is the principal direction of the link's surface points; the cylinder spans their
+    extent along it and its radius is the ``link_radius_percentile`` of their distances to it,
+    both widened by ``link_radius_margin_m``. Flat caps keep it from reaching past the link's
+    end (a tool on the flange that the URDF does not model stays out). A link without geometry
+    gets capsule-like cylinders of the default radius from its origin to each child's origin.
+    """
+    surface: dict[str, list[np.ndarray]] = {}
+    for visual in robot.visual_meshes:
+        surface.setdefault(visual.link, []).append(np.asarray(visual.mesh.vertices))
+    T = robot.forward_kinematics(robot.joint_vector({}))
+    children: dict[str, list[str]] = {}
+    for link in robot.link_names:
+        chain = robot.chain_to(link)
+        if len(chain) > 1:
+            children.setdefault(chain[-2], []).append(link)
+    margin = config.link_radius_margin_m
+    links, starts, ends, radii = [], [], [], []
+    for link in robot.link_names:
+        if link in surface:
+            points = np.concatenate(surface[link])
+            center = points.mean(axis=0)
+            axis = np.linalg.svd(points - center, full_matrices=False)[2][0]
+            t = (points - center) @ axis
+            perpendicular = np.linalg.norm((points - center) - t[:, None] * axis, axis=1)
+            links.append(link)
+            starts.append(center + (t.min() - margin) * axis)
+            ends.append(center + (t.max() + margin) * axis)
+            radii.append(float(np.percentile(perpendicular, config.link_radius_percentile)) + margin)
+        else:
+            T_link_base = inv_T(T[link])
+            for child in children.get(link, []):
+                links.append(link)
+                starts.append(np.zeros(3))
+                ends.append(apply_T(T_link_base, T[child][:3, 3]))
+                radii.append(config.link_radius_default_m)
+    return LinkVolumes(tuple(links), np.array(starts), np.array(ends), np.array(radii))
+
+
+def seed_links(depth_m: np.ndarray, origins_camera: np.ndarray, camera: Camera,
+               config: ForegroundConfig = ForegroundConfig()) -> tuple[np.ndarray, np.ndarray, list[np.ndarray]]:
+    """The paper's depth test for each link origin (L, 3) in the camera frame.
+
+    Returns (tested (L,) bool — projected into the image in front of the camera; seeded (L,) bool;
+    per link the (k, 2) (v, u) window pixels whose readings passed).
+    """
+    uv, z = project(origins_camera, camera)
+    half = max(1, round(config.seed_window_px * camera.width / REFERENCE_WIDTH_PX) // 2)
+    tested = np.zeros(len(origins_camera), bool)
+    seeded = np.zeros(len(origins_camera), bool)
+    pixels: list[np.ndarray] = []
+    for i, ((u, v), depth) in enumerate(zip(uv, z)):
+        if not (depth > 0 and np.isfinite(u)):
+            pixels.append(np.zeros((0, 2), int))
+            continue
+        u, v = int(round(u)), int(round(v))
+        if not (0 <= u < camera.width and 0 <= v < camera.height):
+            pixels.append(np.zeros((0, 2), int))
+            continue
+        tested[i] = True
+        v0, v1, u0, u1 = max(v - half, 0), min(v + half + 1, camera.height), max(u - half, 0), min(u + half + 1, camera.width)
+        window = depth_m[v0:v1, u0:u1]
+        valid = np.isfinite(window)
+        passing = valid & (window <= depth + config.lambda_m)
+        if valid.any() and passing.sum() >= config.seed_min_fraction * valid.sum():
+            seeded[i] = True
+            vv, uu = np.nonzero(passing)
+            pixels.append(np.stack([vv + v0, uu + u0], axis=1))
+        else:
+            pixels.append(np.zeros((0, 2), int))
+    return tested, seeded, pixels
+
+
+def candidate_mask(points_camera: np.ndarray, T_camera_base: np.ndarray, segments_a: np.ndarray, segments_b: np.ndarray,
+                   radii_m: np.ndarray, camera: Camera, config: ForegroundConfig = ForegroundConfig()) -> np.ndarray:
+    """(H, W) bool: valid points inside a cylinder of the robot's volumes and above the base plane.
+
+    ``points_camera`` (H, W, 3) organized cloud; cylinder axes (S, 3) -> (S, 3) in the camera
+    frame with radii (S,), flat caps. Only the image region they can project into is examined.
+    """
+    H, W = points_camera.shape[:2]
+    v0, v1, u0, u1 = _capsule_roi(segments_a, segments_b, radii_m, camera)
+    mask = np.zeros((H, W), bool)
+    roi = points_camera[v0:v1, u0:u1].reshape(-1, 3)
+    valid = np.flatnonzero(np.isfinite(roi[:, 2]))
+    if len(valid) == 0:
+        return mask
+    points = roi[valid]
+    inside = np.zeros(len(points), bool)
+    ab = segments_b - segments_a
+    length2 = np.maximum(np.einsum("sk,sk->s", ab, ab), 1e-12)
+    for s in range(len(segments_a)):
+        t = ((points - segments_a[s]) @ ab[s]) / length2[s]
+        offset = points - segments_a[s] - t[:, None] * ab[s]
+        inside |= (np.einsum("nk,nk->n", offset, offset) <= radii_m[s] ** 2) & (t >= 0.0) & (t <= 1.0)
+    # Above the robot's base plane: z in the base frame.
+    T_base_camera = inv_T(T_camera_base)
+    z_base = points @ T_base_camera[2, :3] + T_base_camera[2, 3]
+    inside &= z_base >= config.base_plane_margin_m
+    flat = np.zeros(roi.shape[0], bool)
+    flat[valid[inside]] = True
+    mask[v0:v1, u0:u1] = flat.reshape(v1 - v0, u1 - u0)
+    return mask
+
+
+def _capsule_roi(a: np.ndarray, b: np.ndarray, radii: np.ndarray, camera: Camera) -> tuple[int, int, int, int]:
+    """Image rows/columns (v0, v1, u0, u1) that capsules a->b with radii can cover (whole image if one is behind)."""
+    ends = np.concatenate([a, b])
+    r = np.concatenate([radii, radii])
+    near = ends[:, 2] - r
+    if np.any(near <= 0.05):
+        return 0, camera.height, 0, camera.width
+    uv, z = project(ends, camera)
+    pad = camera.fx * r / near
+    u0 = int(np.clip(np.floor(np.min(uv[:, 0] - pad)), 0, camera.width))
+    u1 = int(np.clip(np.ceil(np.max(uv[:, 0] + pad)) + 1, 0, camera.width))
+    v0 = int(np.clip(np.floor(np.min(uv[:, 1] - pad)), 0, camera.height))
+    v1 = int(np.clip(np.ceil(np.max(uv[:, 1] + pad)) + 1, 0, camera.height))
+    return v0, v1, u0, u1
+
+
+#: Neighbour offsets (dv, du) of region growing: 8-connectivity, plus steps over one missing pixel.
+GROW_OFFSETS = ((0, 1), (1, 0), (1, 1), (1, -1), (0, 2), (2, 0))
+
+
+def grow_regions(points_camera: np.ndarray, candidates: np.ndarray, seeds: np.ndarray,
+                 config: ForegroundConfig = ForegroundConfig()) -> np.ndarray:
+    """(H, W) bool: candidate pixels connected to a seed pixel through small 3D steps.
+
+    ``seeds`` (K, 2) (v, u). Two candidates are linked when their 3D distance is below
+    ``grow_step_base_m + grow_step_per_m * z`` (times the pixel offset's length).
+    """
+    H, W = candidates.shape
+    index = np.full((H, W), -1, np.int64)
+    nodes = np.flatnonzero(candidates.ravel())
+    index.ravel()[nodes] = np.arange(len(nodes))
+    if len(nodes) == 0 or len(seeds) == 0:
+        return np.zeros((H, W), bool)
+    z = points_camera[..., 2]
+    rows, cols = [], []
+    for dv, du in GROW_OFFSETS:
+        a = (slice(0, H - dv), slice(max(0, -du), W - max(0, du)))
+        b = (slice(dv, H), slice(max(0, du), W - max(0, -du)))
+        both = candidates[a] & candidates[b]
+        step = points_camera[a] - points_camera[b]
+        distance2 = np.einsum("hwk,hwk->hw", step, step)
+        limit = (config.grow_step_base_m + config.grow_step_per_m * z[a]) * np.hypot(dv, du)
+        linked = both & (distance2 <= limit**2)
+        rows.append(index[a][linked])
+        cols.append(index[b][linked])
+    rows, cols = np.concatenate(rows), np.concatenate(cols)
+    graph = coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(len(nodes), len(nodes)))
+    _, component = connected_components(graph, directed=False)
+    seed_nodes = index[seeds[:, 0], seeds[:, 1]]
+    seed_nodes = seed_nodes[seed_nodes >= 0]
+    keep = np.zeros(component.max() + 1, bool)
+    keep[component[seed_nodes]] = True
+    mask = np.zeros(H * W, bool)
+    mask[nodes[keep[component]]] = True
+    return mask.reshape(H, W)
+
+
+def felzenszwalb_foreground(depth_m: np.ndarray, seeds: np.ndarray, config: ForegroundConfig = ForegroundConfig()) -> np.ndarray:
+    """The paper's variant: Felzenszwalb segments of the depth image (mm, missing = 0) that contain a seed."""
+    from skimage.segmentation import felzenszwalb
+
+    depth_mm = np.nan_to_num(depth_m, nan=0.0) * 1000.0
+    segments = felzenszwalb(depth_mm, scale=config.felzenszwalb_k, sigma=config.felzenszwalb_sigma,
+                            min_size=config.felzenszwalb_min_size_px, channel_axis=None)
+    if len(seeds) == 0:
+        return np.zeros(depth_m.shape, bool)
+    chosen = np.unique(segments[seeds[:, 0], seeds[:, 1]])
+    return np.isin(segments, chosen) & np.isfinite(depth_m)
+
+
+def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray,
+                       robot: RobotModel, volumes: LinkVolumes, camera: Camera, gripper_link: str, holding: bool,
+                       config: ForegroundConfig = ForegroundConfig()) -> Foreground:
+    """M0 for one frame.
+
+    Args:
+        depth_m: (H, W) float32 depth in metres, NaN = no reading.
+        T_base_link: FK of every link, (4, 4) each; T_base_camera: (4, 4) the camera pose.
+        volumes: from ``link_volumes``; gripper_link: the link that holds objects.
+        holding: add the held-object sphere at the gripper (object sweeps).
+    """
+    T_camera_base = inv_T(T_base_camera)
+    links = robot.link_names
+    origins = robot.link_origins_camera(T_base_link, T_base_camera, links)
+    tested, seeded, windows = seed_links(depth_m, origins, camera, config)
+    # Beyond the paper's link origins, points along each link's axis are tested the same way, so a
+    # link whose origin reading is missing or occluded (an elbow nearer than the sensor's range) still seeds.
+    T_camera_link = np.stack([T_camera_base @ T_base_link[link] for link in volumes.links])
+    fractions = np.linspace(0.0, 1.0, config.axis_seed_points)
+    axis_link = volumes.starts_link[:, None] + fractions[None, :, None] * (volumes.ends_link - volumes.starts_link)[:, None]
+    axis_camera = np.einsum("sij,snj->sni", T_camera_link[:, :3, :3], axis_link) + T_camera_link[:, None, :3, 3]
+    _, _, axis_windows = seed_links(depth_m, axis_camera.reshape(-1, 3), camera, config)
+    windows = windows + axis_windows
+    seed_pixels = np.concatenate(windows) if any(len(w) for w in windows) else np.zeros((0, 2), int)
+    if config.segmenter == "felzenszwalb":
+        mask = felzenszwalb_foreground(depth_m, seed_pixels, config)
+    elif config.segmenter == "region":
+        points = back_project(depth_m, camera)
+        a = np.einsum("sij,sj->si", T_camera_link[:, :3, :3], volumes.starts_link) + T_camera_link[:, :3, 3]
+        b = np.einsum("sij,sj->si", T_camera_link[:, :3, :3], volumes.ends_link) + T_camera_link[:, :3, 3]
+        radii = volumes.radii_m
+        if holding:  # a sphere: a cylinder of zero length would be empty, so one of length 2r along z
+            T_camera_gripper = T_camera_base @ T_base_link[gripper_link]
+            r = config.held_object_radius_m
+            center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.grasp_offset_m]))
+            axis = T_camera_gripper[:3, 2] * r
+            a, b = np.vstack([a, center - axis]), np.vstack([b, center + axis])
+            radii = np.append(radii, r)
+        candidates = candidate_mask(points, T_camera_base, a, b, radii, camera, config)
+        mask = grow_regions(points, candidates, seed_pixels, config)
+    else:
+        raise ValueError(f"segmenter: expected 'region' or 'felzenszwalb', got {config.segmenter!r}")
+    seeded_links = tuple(l for l, s in zip(links, seeded) if s)
+    tested_links = tuple(l for l, t in zip(links, tested) if t)
+    return Foreground(mask, seeded_links, tested_links, seed_pixels)

@@ -1,0 +1,141 @@
+"""Refinement of the kinematic foreground M0 into Mfg: morphology and GrabCut (the paper's), plus variants.
+
+The paper's recipe at 640x480: fill holes, open with J8 -> M0; Mp = erode(M0, J10);
+Mr = dilate(M0, J75); GrabCut (8 iterations) initialised with Mgc = Mr + M0 + Mp
+(0 background, 1 probable background, 2 probable foreground, 3 foreground); Mfg = its
+foreground. Kernel sizes scale with image width. Modes:
+
+- ``grabcut``: the paper's, exactly.
+- ``grabcut_depth``: as the paper's, but pixels with valid depth outside M0's 3D
+  neighbourhood are definite background (a white robot before white walls otherwise leaks).
+- ``depth_gated``: where depth is valid, 3D decides (M0 foreground, the rest background);
+  GrabCut decides only the pixels without a reading near M0 (stereo holes, nearer than range).
+- ``grabcut_fused``: the paper's GrabCut, then 3D overrides it wherever depth is valid.
+- ``morphology``: hole filling and opening only (no colour model).
+
+GrabCut runs on the crop around Mr, optionally downscaled (``grabcut_scale``), and is upsampled back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .foreground import REFERENCE_WIDTH_PX
+
+REFINE_MODES = ("grabcut", "grabcut_depth", "depth_gated", "grabcut_fused", "morphology")
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Refinement parameters; pixel sizes are for 640 px wide images (the paper's) and scale with width."""
+
+    mode: str = "depth_gated"
+    """One of ``REFINE_MODES``. Default: the one that measured best on both the synthetic demo
+    (structured-light noise: holes at edges) and the real Med7 frames (stereo: holes on
+    textureless walls) — see README and scripts/bench_foreground.py."""
+    open_px: int = 8
+    """Opening kernel J8 (paper)."""
+    erode_px: int = 10
+    """Erosion kernel J10 giving the definite foreground Mp (paper)."""
+    dilate_px: int = 75
+    """Dilation kernel J75 giving the GrabCut region Mr (paper)."""
+    grabcut_iterations: int = 8
+    """GrabCut iterations (paper: 8)."""
+    grabcut_crop: bool = True
+    """Run GrabCut on the bounding box of Mr only (outside it every pixel is definite background anyway)."""
+    grabcut_scale: float = 1.0
+    """Resample the crop by this factor for GrabCut (1 = full resolution); the mask is upsampled back."""
+    depth_background_margin_m: float = 0.05
+    """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background, m."""
+    gate_band_px: int = 9
+    """``depth_gated``: only pixels without a reading this close to M0 are left to GrabCut, px at 640 wide."""
+    fill_holes: bool = True
+    """Fill holes enclosed by the mask (the paper's first step)."""
+
+
+def scaled_kernel(size_px: int, width: int) -> np.ndarray:
+    """An elliptical structuring element of ``size_px`` at 640 px, scaled to ``width`` (at least 1 px)."""
+    size = max(1, round(size_px * width / REFERENCE_WIDTH_PX))
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
+
+
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` (H, W) bool with every region not connected to the border through background filled."""
+    padded = np.pad(mask.astype(np.uint8), 1)
+    flood = padded.copy()
+    cv2.floodFill(flood, None, (0, 0), 1)
+    holes = flood == 0
+    return (padded.astype(bool) | holes)[1:-1, 1:-1]
+
+
+def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineConfig = RefineConfig()) -> np.ndarray:
+    """Mfg (H, W) bool from M0 (H, W) bool, the RGB image (H, W, 3) uint8 and depth (H, W) metres."""
+    if config.mode not in REFINE_MODES:
+        raise ValueError(f"refine mode: expected one of {REFINE_MODES}, got {config.mode!r}")
+    width = m0.shape[1]
+    mask = fill_holes(m0) if config.fill_holes else m0.copy()
+    mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, scaled_kernel(config.open_px, width)).astype(bool)
+    if config.mode == "morphology" or not mask.any():
+        return mask
+    mp = cv2.erode(mask.astype(np.uint8), scaled_kernel(config.erode_px, width)).astype(bool)
+    mr = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.dilate_px, width)).astype(bool)
+    # The paper's sum Mr + M0 + Mp: 0 bg, 1 probable bg, 2 probable fg, 3 fg, in OpenCV's codes.
+    paper = mr.astype(np.uint8) + mask + mp
+    codes = np.array([cv2.GC_BGD, cv2.GC_PR_BGD, cv2.GC_PR_FGD, cv2.GC_FGD], np.uint8)[paper]
+    if config.mode == "grabcut_depth":
+        codes[_depth_background(mask, depth_m, width, config) & (codes != cv2.GC_FGD)] = cv2.GC_BGD
+    elif config.mode == "depth_gated":
+        valid = np.isfinite(depth_m)
+        band = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.gate_band_px, width)).astype(bool)
+        # The 3D decision before opening: opening would delete thin valid parts (fingers) for good.
+        codes[(valid & ~m0) | ~band] = cv2.GC_BGD
+        codes[valid & m0] = cv2.GC_FGD
+    region = band if config.mode == "depth_gated" else mr
+    result = _grabcut(rgb, codes, region, config)
+    if config.mode == "grabcut_fused":
+        # 3D decides wherever there is a reading; the paper's GrabCut only where there is none.
+        valid = np.isfinite(depth_m)
+        result = np.where(valid, m0, result)
+    return result
+
+
+def _depth_background(mask: np.ndarray, depth_m: np.ndarray, width: int, config: RefineConfig) -> np.ndarray:
+    """Pixels with a valid reading outside the depth range M0 spans in their neighbourhood."""
+    kernel = scaled_kernel(config.dilate_px, width)
+    near = np.where(mask, np.nan_to_num(depth_m, nan=np.inf), np.inf).astype(np.float32)
+    far = np.where(mask, np.nan_to_num(depth_m, nan=-np.inf), -np.inf).astype(np.float32)
+    nearest = -cv2.dilate(-near, kernel)  # erosion of +inf-padded values = local minimum
+    farthest = cv2.dilate(far, kernel)
+    valid = np.isfinite(depth_m)
+    margin = config.depth_background_margin_m
+    return valid & ~mask & ((depth_m < nearest - margin) | (depth_m > farthest + margin))
+
+
+def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: RefineConfig) -> np.ndarray:
+    H, W = codes.shape
+    if config.grabcut_crop:
+        rows, cols = np.nonzero(region)
+        v0, v1, u0, u1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    else:
+        v0, v1, u0, u1 = 0, H, 0, W
+    image = np.ascontiguousarray(rgb[v0:v1, u0:u1, ::-1])  # OpenCV wants BGR
+    crop = codes[v0:v1, u0:u1].copy()
+    scale = config.grabcut_scale
+    if scale != 1.0:
+        size = (max(1, round((u1 - u0) * scale)), max(1, round((v1 - v0) * scale)))
+        image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
+        crop = cv2.resize(crop, size, interpolation=cv2.INTER_NEAREST)
+    if not np.any((crop == cv2.GC_BGD) | (crop == cv2.GC_PR_BGD)) or not np.any((crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)):
+        foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
+    else:
+        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        cv2.grabCut(image, crop, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
+        foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
+    if scale != 1.0:
+        foreground = cv2.resize(foreground.astype(np.uint8), (u1 - u0, v1 - v0), interpolation=cv2.INTER_NEAREST).astype(bool)
+    out = np.zeros((H, W), bool)
+    out[v0:v1, u0:u1] = foreground
+    return out

@@ -1,0 +1,59 @@
+"""Test helper (not a product feature): the real LBR Med7 / ZED 2i frames of ../shared/assets as a sweep folder.
+
+Conventions from ../shared/assets/README.md: ``HT_left_dr.npy`` is the pose, in the robot base
+frame ``lbr_link_0``, of a camera body frame (x forward, y left, z up); the optical frame is
+``R_opt @ body`` with ``R_opt = [[0,-1,0],[0,0,-1],[1,0,0]]``. Depth is float metres (0 = none),
+written here as 16-bit millimetres. SAM2 masks (255 = robot) become ``gt/`` labels (1 = robot).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from rslos3d.camera import read_ros_camera_info, write_camera
+from rslos3d.geometry import meters_to_depth_raw
+from rslos3d.imageio import write_png
+
+R_OPT = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=float)
+FRAMES = range(5)
+
+
+def T_base_optical(HT_base_body: np.ndarray) -> np.ndarray:
+    """The optical camera frame's pose in the base frame from the README's body-frame pose."""
+    T_body_optical = np.eye(4)
+    T_body_optical[:3, :3] = R_OPT.T
+    return np.asarray(HT_base_body, dtype=float).reshape(4, 4) @ T_body_optical
+
+
+def write_med7_sweep(assets: Path, out: Path, extrinsic: str = "HT_left_dr.npy",
+                     T_correction: np.ndarray | None = None) -> Path:
+    """Writes the 5 real frames as ``out/sweeps/med7_real`` and returns the sweep folder."""
+    real = assets / "real" / "lbr_med7_zed2i"
+    T_base_camera = T_base_optical(np.load(real / extrinsic))
+    if T_correction is not None:
+        T_base_camera = T_base_camera @ T_correction
+    camera = read_ros_camera_info(real / "left_camera_info.yaml", "lbr_link_0", T_base_camera, depth_unit_m=0.001)
+    write_camera(out / "calib" / "zed2i_left.json", camera)
+    sweep = out / "sweeps" / "med7_real"
+    frames = []
+    for i in FRAMES:
+        frame_id = f"{i:06d}"
+        rgb = cv2.cvtColor(cv2.imread(str(real / f"left_image_{i}.png"), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        write_png(sweep / "rgb" / f"{frame_id}.png", rgb)
+        depth_m = np.load(real / f"depth_{i}.npy").astype(np.float32)
+        write_png(sweep / "depth" / f"{frame_id}.png", meters_to_depth_raw(np.where(depth_m > 0, depth_m, np.nan), 0.001))
+        mask = cv2.imread(str(real / f"mask_sam2_left_image_{i}.png"), cv2.IMREAD_GRAYSCALE)
+        write_png(sweep / "gt" / f"{frame_id}.png", (mask > 127).astype(np.uint8))
+        joints = np.load(real / f"joint_states_{i}.npy")
+        frames.append({"id": frame_id, "stamp_s": float(i), "joints": {f"lbr_A{j + 1}": float(v) for j, v in enumerate(joints)}})
+    data = {
+        "format": "rslos3d.sweep/1", "kind": "arm", "object": None,
+        "robot": {"urdf": str((assets / "robots" / "lbr_med7" / "med7.urdf").resolve()), "gripper_link": "lbr_link_ee"},
+        "camera": "../../calib/zed2i_left.json", "frames": frames,
+    }
+    (sweep / "sweep.json").write_text(json.dumps(data, indent=2))
+    return sweep
