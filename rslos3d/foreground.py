@@ -61,9 +61,10 @@ class ForegroundConfig:
     base_plane_margin_m: float = 0.01
     """Points lower than this above the robot's base plane (z = 0 of the root link) are not robot, m."""
     grow_step_base_m: float = 0.006
-    """Region growing: largest 3D step between neighbouring pixels at zero depth, m."""
-    grow_step_per_m: float = 0.014
-    """Growth of that step with depth, m per m (pixel footprint ~1.9 mm/m at f = 525 px, plus noise)."""
+    """Region growing: largest 3D step between neighbouring pixels, constant part (depth noise), m."""
+    grow_step_footprints: float = 7.0
+    """Depth-proportional part of that step, in pixel footprints z / f (1.9 mm at 1 m for f = 525 px):
+    a surface inclined up to ~80 degrees to the ray stays connected."""
     segmenter: str = "region"
     """'region' (3D region growing) or 'felzenszwalb' (the paper's depth-image segmentation)."""
     felzenszwalb_sigma: float = 0.5
@@ -185,46 +186,51 @@ def candidate_mask(points_camera: np.ndarray, T_camera_base: np.ndarray, segment
     """(H, W) bool: valid points inside a cylinder of the robot's volumes and above the base plane.
 
     ``points_camera`` (H, W, 3) organized cloud; cylinder axes (S, 3) -> (S, 3) in the camera
-    frame with radii (S,), flat caps. Only the image region they can project into is examined.
+    frame with radii (S,), flat caps. Each cylinder examines only the pixels it can project to;
+    cylinders nearer than every reading (the camera's own head) are skipped.
     """
     H, W = points_camera.shape[:2]
-    v0, v1, u0, u1 = _capsule_roi(segments_a, segments_b, radii_m, camera)
+    z = points_camera[..., 2]
+    valid = np.isfinite(z)
     mask = np.zeros((H, W), bool)
-    roi = points_camera[v0:v1, u0:u1].reshape(-1, 3)
-    valid = np.flatnonzero(np.isfinite(roi[:, 2]))
-    if len(valid) == 0:
+    if not valid.any():
         return mask
-    points = roi[valid]
-    inside = np.zeros(len(points), bool)
-    ab = segments_b - segments_a
-    length2 = np.maximum(np.einsum("sk,sk->s", ab, ab), 1e-12)
-    for s in range(len(segments_a)):
-        t = ((points - segments_a[s]) @ ab[s]) / length2[s]
-        offset = points - segments_a[s] - t[:, None] * ab[s]
-        inside |= (np.einsum("nk,nk->n", offset, offset) <= radii_m[s] ** 2) & (t >= 0.0) & (t <= 1.0)
-    # Above the robot's base plane: z in the base frame.
+    z_min = float(np.min(z[valid]))
     T_base_camera = inv_T(T_camera_base)
-    z_base = points @ T_base_camera[2, :3] + T_base_camera[2, 3]
-    inside &= z_base >= config.base_plane_margin_m
-    flat = np.zeros(roi.shape[0], bool)
-    flat[valid[inside]] = True
-    mask[v0:v1, u0:u1] = flat.reshape(v1 - v0, u1 - u0)
+    for a, b, r in zip(segments_a, segments_b, radii_m):
+        if max(a[2], b[2]) + r < z_min:
+            continue  # wholly nearer than the nearest reading
+        v0, v1, u0, u1 = _cylinder_roi(a, b, r, camera)
+        if v0 >= v1 or u0 >= u1:
+            continue
+        ok = valid[v0:v1, u0:u1] & ~mask[v0:v1, u0:u1]
+        points = points_camera[v0:v1, u0:u1][ok]
+        if len(points) == 0:
+            continue
+        a32, ab = a.astype(np.float32), (b - a).astype(np.float32)
+        relative = points - a32
+        t = (relative @ ab) / np.float32(max(float(ab @ ab), 1e-12))
+        offset = relative - t[:, None] * ab
+        inside = (np.einsum("nk,nk->n", offset, offset) <= np.float32(r * r)) & (t >= 0.0) & (t <= 1.0)
+        # Above the robot's base plane: z in the base frame.
+        height = points @ T_base_camera[2, :3].astype(np.float32) + np.float32(T_base_camera[2, 3])
+        inside &= height >= np.float32(config.base_plane_margin_m)
+        block = mask[v0:v1, u0:u1]
+        block[ok] = inside
     return mask
 
 
-def _capsule_roi(a: np.ndarray, b: np.ndarray, radii: np.ndarray, camera: Camera) -> tuple[int, int, int, int]:
-    """Image rows/columns (v0, v1, u0, u1) that capsules a->b with radii can cover (whole image if one is behind)."""
-    ends = np.concatenate([a, b])
-    r = np.concatenate([radii, radii])
-    near = ends[:, 2] - r
-    if np.any(near <= 0.05):
+def _cylinder_roi(a: np.ndarray, b: np.ndarray, r: float, camera: Camera) -> tuple[int, int, int, int]:
+    """Image rows/columns (v0, v1, u0, u1) a cylinder a->b of radius r can cover (whole image if it reaches behind)."""
+    corners = np.array([[x, y, zz] for x in (-r, r) for y in (-r, r) for zz in (-r, r)])
+    box = np.concatenate([a + corners, b + corners])
+    if np.any(box[:, 2] <= 0.01):
         return 0, camera.height, 0, camera.width
-    uv, z = project(ends, camera)
-    pad = camera.fx * r / near
-    u0 = int(np.clip(np.floor(np.min(uv[:, 0] - pad)), 0, camera.width))
-    u1 = int(np.clip(np.ceil(np.max(uv[:, 0] + pad)) + 1, 0, camera.width))
-    v0 = int(np.clip(np.floor(np.min(uv[:, 1] - pad)), 0, camera.height))
-    v1 = int(np.clip(np.ceil(np.max(uv[:, 1] + pad)) + 1, 0, camera.height))
+    uv, _ = project(box, camera)
+    u0 = int(np.clip(np.floor(uv[:, 0].min()), 0, camera.width))
+    u1 = int(np.clip(np.ceil(uv[:, 0].max()) + 1, 0, camera.width))
+    v0 = int(np.clip(np.floor(uv[:, 1].min()), 0, camera.height))
+    v1 = int(np.clip(np.ceil(uv[:, 1].max()) + 1, 0, camera.height))
     return v0, v1, u0, u1
 
 
@@ -232,19 +238,26 @@ def _capsule_roi(a: np.ndarray, b: np.ndarray, radii: np.ndarray, camera: Camera
 GROW_OFFSETS = ((0, 1), (1, 0), (1, 1), (1, -1), (0, 2), (2, 0))
 
 
-def grow_regions(points_camera: np.ndarray, candidates: np.ndarray, seeds: np.ndarray,
+def grow_regions(points_camera: np.ndarray, candidates: np.ndarray, seeds: np.ndarray, focal_px: float,
                  config: ForegroundConfig = ForegroundConfig()) -> np.ndarray:
     """(H, W) bool: candidate pixels connected to a seed pixel through small 3D steps.
 
-    ``seeds`` (K, 2) (v, u). Two candidates are linked when their 3D distance is below
-    ``grow_step_base_m + grow_step_per_m * z`` (times the pixel offset's length).
+    ``seeds`` (K, 2) (v, u); ``focal_px`` the camera's focal length. Two candidates are linked
+    when their 3D distance is below ``grow_step_base_m + grow_step_footprints * z / focal_px``
+    (times the pixel offset's length).
     """
+    full_shape = candidates.shape
+    if not candidates.any() or len(seeds) == 0:
+        return np.zeros(full_shape, bool)
+    rows_any, cols_any = np.flatnonzero(candidates.any(axis=1)), np.flatnonzero(candidates.any(axis=0))
+    v0, v1, u0, u1 = rows_any[0], rows_any[-1] + 1, cols_any[0], cols_any[-1] + 1
+    candidates, points_camera = candidates[v0:v1, u0:u1], points_camera[v0:v1, u0:u1]
+    seeds = seeds - [v0, u0]
+    seeds = seeds[(seeds[:, 0] >= 0) & (seeds[:, 0] < v1 - v0) & (seeds[:, 1] >= 0) & (seeds[:, 1] < u1 - u0)]
     H, W = candidates.shape
     index = np.full((H, W), -1, np.int64)
     nodes = np.flatnonzero(candidates.ravel())
     index.ravel()[nodes] = np.arange(len(nodes))
-    if len(nodes) == 0 or len(seeds) == 0:
-        return np.zeros((H, W), bool)
     z = points_camera[..., 2]
     rows, cols = [], []
     for dv, du in GROW_OFFSETS:
@@ -253,7 +266,7 @@ def grow_regions(points_camera: np.ndarray, candidates: np.ndarray, seeds: np.nd
         both = candidates[a] & candidates[b]
         step = points_camera[a] - points_camera[b]
         distance2 = np.einsum("hwk,hwk->hw", step, step)
-        limit = (config.grow_step_base_m + config.grow_step_per_m * z[a]) * np.hypot(dv, du)
+        limit = (config.grow_step_base_m + config.grow_step_footprints / focal_px * z[a]) * np.hypot(dv, du)
         linked = both & (distance2 <= limit**2)
         rows.append(index[a][linked])
         cols.append(index[b][linked])
@@ -266,7 +279,9 @@ def grow_regions(points_camera: np.ndarray, candidates: np.ndarray, seeds: np.nd
     keep[component[seed_nodes]] = True
     mask = np.zeros(H * W, bool)
     mask[nodes[keep[component]]] = True
-    return mask.reshape(H, W)
+    out = np.zeros(full_shape, bool)
+    out[v0:v1, u0:u1] = mask.reshape(H, W)
+    return out
 
 
 def felzenszwalb_foreground(depth_m: np.ndarray, seeds: np.ndarray, config: ForegroundConfig = ForegroundConfig()) -> np.ndarray:
@@ -321,7 +336,7 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
             a, b = np.vstack([a, center - axis]), np.vstack([b, center + axis])
             radii = np.append(radii, r)
         candidates = candidate_mask(points, T_camera_base, a, b, radii, camera, config)
-        mask = grow_regions(points, candidates, seed_pixels, config)
+        mask = grow_regions(points, candidates, seed_pixels, camera.fx, config)
     else:
         raise ValueError(f"segmenter: expected 'region' or 'felzenszwalb', got {config.segmenter!r}")
     seeded_links = tuple(l for l, s in zip(links, seeded) if s)

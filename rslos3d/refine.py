@@ -46,8 +46,12 @@ class RefineConfig:
     """GrabCut iterations (paper: 8)."""
     grabcut_crop: bool = True
     """Run GrabCut on the bounding box of Mr only (outside it every pixel is definite background anyway)."""
-    grabcut_scale: float = 1.0
+    crop_margin_px: int = 20
+    """Definite background kept around that box, px at 640 wide."""
+    grabcut_scale: float = 0.5
     """Resample the crop by this factor for GrabCut (1 = full resolution); the mask is upsampled back."""
+    grabcut_min_width_px: int = 96
+    """Crops that would be narrower than this after resampling run at full resolution (they are cheap)."""
     depth_background_margin_m: float = 0.05
     """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background, m."""
     gate_band_px: int = 9
@@ -57,8 +61,11 @@ class RefineConfig:
 
 
 def scaled_kernel(size_px: int, width: int) -> np.ndarray:
-    """An elliptical structuring element of ``size_px`` at 640 px, scaled to ``width`` (at least 1 px)."""
-    size = max(1, round(size_px * width / REFERENCE_WIDTH_PX))
+    """An elliptical structuring element of ``size_px`` at 640 px, scaled to ``width``, made odd.
+
+    Odd sizes keep the anchor at the centre, so opening and closing do not shift the mask.
+    """
+    size = max(1, round(size_px * width / REFERENCE_WIDTH_PX)) | 1
     return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
 
 
@@ -80,6 +87,17 @@ def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineC
     mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, scaled_kernel(config.open_px, width)).astype(bool)
     if config.mode == "morphology" or not mask.any():
         return mask
+    valid = np.isfinite(depth_m)
+    if config.mode == "depth_gated":
+        # Where there is a reading, 3D has decided (M0 before opening: opening would delete thin valid
+        # parts such as fingers); GrabCut decides the pixels without one in a band around the mask.
+        band = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.gate_band_px, width)).astype(bool)
+        codes = np.full(m0.shape, cv2.GC_BGD, np.uint8)
+        codes[band & ~valid] = cv2.GC_PR_BGD
+        codes[mask & ~valid] = cv2.GC_PR_FGD
+        codes[valid & m0] = cv2.GC_FGD
+        result = _grabcut(rgb, codes, band, config)
+        return np.where(valid, m0, result)
     mp = cv2.erode(mask.astype(np.uint8), scaled_kernel(config.erode_px, width)).astype(bool)
     mr = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.dilate_px, width)).astype(bool)
     # The paper's sum Mr + M0 + Mp: 0 bg, 1 probable bg, 2 probable fg, 3 fg, in OpenCV's codes.
@@ -87,18 +105,9 @@ def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineC
     codes = np.array([cv2.GC_BGD, cv2.GC_PR_BGD, cv2.GC_PR_FGD, cv2.GC_FGD], np.uint8)[paper]
     if config.mode == "grabcut_depth":
         codes[_depth_background(mask, depth_m, width, config) & (codes != cv2.GC_FGD)] = cv2.GC_BGD
-    elif config.mode == "depth_gated":
-        valid = np.isfinite(depth_m)
-        band = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.gate_band_px, width)).astype(bool)
-        # The 3D decision before opening: opening would delete thin valid parts (fingers) for good.
-        codes[(valid & ~m0) | ~band] = cv2.GC_BGD
-        codes[valid & m0] = cv2.GC_FGD
-    region = band if config.mode == "depth_gated" else mr
-    result = _grabcut(rgb, codes, region, config)
+    result = _grabcut(rgb, codes, mr, config)
     if config.mode == "grabcut_fused":
-        # 3D decides wherever there is a reading; the paper's GrabCut only where there is none.
-        valid = np.isfinite(depth_m)
-        result = np.where(valid, m0, result)
+        result = np.where(valid, m0, result)  # 3D decides wherever there is a reading
     return result
 
 
@@ -117,13 +126,16 @@ def _depth_background(mask: np.ndarray, depth_m: np.ndarray, width: int, config:
 def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: RefineConfig) -> np.ndarray:
     H, W = codes.shape
     if config.grabcut_crop:
+        # The region's bounding box plus a margin of definite background, so the background model has samples.
         rows, cols = np.nonzero(region)
-        v0, v1, u0, u1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+        pad = max(4, round(config.crop_margin_px * W / REFERENCE_WIDTH_PX))
+        v0, v1 = max(rows.min() - pad, 0), min(rows.max() + 1 + pad, H)
+        u0, u1 = max(cols.min() - pad, 0), min(cols.max() + 1 + pad, W)
     else:
         v0, v1, u0, u1 = 0, H, 0, W
     image = np.ascontiguousarray(rgb[v0:v1, u0:u1, ::-1])  # OpenCV wants BGR
     crop = codes[v0:v1, u0:u1].copy()
-    scale = config.grabcut_scale
+    scale = config.grabcut_scale if (u1 - u0) * config.grabcut_scale >= config.grabcut_min_width_px else 1.0
     if scale != 1.0:
         size = (max(1, round((u1 - u0) * scale)), max(1, round((v1 - v0) * scale)))
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)

@@ -1,0 +1,67 @@
+"""``python -m rslos3d.collect [DATASET_OR_SWEEP ...] --out OUT``: label every frame of the given sweeps.
+
+With no input it runs on the embedded demo (rendered into demo/dataset on first use).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .errors import InputError
+from .pipeline import CollectConfig, collect
+from .refine import REFINE_MODES
+from .resources import DEMO_DATASET
+from .sweep import find_sweeps
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m rslos3d.collect", description=__doc__)
+    parser.add_argument("inputs", nargs="*", type=Path, help="dataset folders or sweep folders (default: the demo)")
+    parser.add_argument("--out", type=Path, required=True, help="output folder (labels/, report.json, report.md)")
+    parser.add_argument("--method", choices=["rslos"], default="rslos", help="labelling method")
+    parser.add_argument("--segmenter", choices=["region", "felzenszwalb"], default="region",
+                        help="3D region growing (default) or the paper's Felzenszwalb on depth")
+    parser.add_argument("--refine", choices=REFINE_MODES, default=CollectConfig().refine.mode,
+                        help="refinement of the foreground (default: %(default)s)")
+    parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
+    return parser
+
+
+def ensure_demo_dataset() -> Path:
+    """The embedded demo dataset, rendered on first use."""
+    if not (DEMO_DATASET / "synth.json").is_file():
+        from .synth.dataset import SynthConfig, make_dataset
+
+        config = SynthConfig()
+        total = config.frames_per_sweep * (config.arm_sweeps + len(config.objects) + 1)
+        with tqdm(total=total, unit="frame", desc="rendering the demo", file=sys.stderr) as bar:
+            make_dataset(DEMO_DATASET, config, progress=bar.update)
+    return DEMO_DATASET
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    config = CollectConfig()
+    config = replace(config, foreground=replace(config.foreground, segmenter=args.segmenter),
+                     refine=replace(config.refine, mode=args.refine))
+    try:
+        inputs = args.inputs or [ensure_demo_dataset()]
+        sweeps = find_sweeps(inputs)
+        total = sum(len(s.frames) for s in sweeps)
+        with tqdm(total=total, unit="frame", desc="collect", file=sys.stderr) as bar:
+            summary = collect(sweeps, args.out, config, progress=bar.update, force=args.force)
+    except InputError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(f"{summary.labelled} frames labelled, {summary.skipped} skipped ({summary.resumed} resumed) -> {args.out}")
+    print(f"report: {args.out / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

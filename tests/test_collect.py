@@ -1,0 +1,122 @@
+"""collect and evaluate end to end in tmp_path: layout, resume, bad frames, configuration errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from rslos3d.collect import main as collect_main
+from rslos3d.evaluate import main as evaluate_main
+from rslos3d.imageio import read_label, write_png
+from rslos3d.sweep import read_dataset
+from rslos3d.synth.__main__ import main as synth_main
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    out = tmp_path_factory.mktemp("collect_data")
+    assert synth_main(["--out", str(out), "--frames", "3", "--size", "320x240", "--objects", "mug",
+                       "--arm-sweeps", "1", "--background-frames", "2"]) == 0
+    return out
+
+
+def _copy(dataset, tmp_path):
+    target = tmp_path / "data"
+    shutil.copytree(dataset, target)
+    return target
+
+
+def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_path):
+    out = tmp_path / "out"
+    assert collect_main([str(dataset), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["format"] == "rslos3d.report/1"
+    assert report["sweeps"]["arm_00"]["labelled"] == 3
+    labels = read_label(out / "labels" / "arm_00" / "000000.png")
+    assert set(np.unique(labels)) <= {0, 1} and (labels == 1).sum() > 500
+    assert (out / "report.md").read_text().startswith("# rslos3d collect report")
+    assert any((out / "overlays" / "arm_00").iterdir())
+    assert "SRN" in (out / "report.md").read_text()  # object sweeps are labelled 1 until the SRN exists
+    assert evaluate_main([str(out), "--gt", str(dataset)]) == 0
+    evaluation = json.loads((out / "evaluation.json").read_text())
+    assert evaluation["overall"]["robot_miou_arm_sweeps"] > 0.9
+    assert evaluation["overall"]["foreground_miou_object_sweeps"] > 0.85
+    assert "| robot mIoU (arm sweeps) |" in (out / "evaluation.md").read_text()
+
+
+def test_collect_resumes_and_loses_nothing(dataset, tmp_path):
+    out = tmp_path / "out"
+    assert collect_main([str(dataset), "--out", str(out)]) == 0
+    first = {p.relative_to(out): p.read_bytes() for p in (out / "labels").rglob("*.png")}
+    # Simulate an interrupted run: one label and its journal line gone, a torn line appended.
+    (out / "labels" / "arm_00" / "000001.png").unlink()
+    journal = out / "journal" / "arm_00.jsonl"
+    lines = journal.read_text().splitlines()
+    journal.write_text("\n".join(l for l in lines if '"000001"' not in l) + '\n{"sweep": "arm_00", "id": "0000')
+    assert collect_main([str(dataset), "--out", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["resumed_frames"] == sum(len(s.frames) for s in read_dataset(dataset).sweeps) - 1
+    again = {p.relative_to(out): p.read_bytes() for p in (out / "labels").rglob("*.png")}
+    assert again == first
+    assert not list(out.rglob("*.tmp"))
+
+
+def test_bad_frames_are_skipped_with_reasons(dataset, tmp_path):
+    data = _copy(dataset, tmp_path)
+    sweep_json = data / "sweeps" / "arm_00" / "sweep.json"
+    content = json.loads(sweep_json.read_text())
+    content["frames"][0]["joints"]["wrist_flex_joint"] = 5.0  # beyond its limit
+    content["frames"][1]["joints"]["wrist_roll_joint"] = float("nan")
+    sweep_json.write_text(json.dumps(content))
+    write_png(data / "sweeps" / "arm_00" / "depth" / "000002.png", np.zeros((240, 320), np.uint16))
+    (data / "sweeps" / "object_mug" / "rgb" / "000000.png").write_bytes(b"not a png")
+    # Point the object sweep's joints so the robot is out of view: head turned away.
+    obj_json = data / "sweeps" / "object_mug" / "sweep.json"
+    obj = json.loads(obj_json.read_text())
+    obj["frames"][1]["joints"]["head_pan_joint"] = -3.0
+    obj["frames"][1]["joints"]["head_tilt_joint"] = -1.4
+    obj_json.write_text(json.dumps(obj))
+    out = tmp_path / "out"
+    assert collect_main([str(data / "sweeps" / "arm_00"), str(data / "sweeps" / "object_mug"), "--out", str(out)]) == 0
+    outcomes = {(o["sweep"], o["id"]): o for s in json.loads((out / "report.json").read_text())["sweeps"].values()
+                for o in s["outcomes"]}
+    assert "outside their URDF limits: wrist_flex_joint" in outcomes[("arm_00", "000000")]["reason"]
+    assert "non-finite joint reading: wrist_roll_joint" in outcomes[("arm_00", "000001")]["reason"]
+    assert "no valid depth" in outcomes[("arm_00", "000002")]["reason"]
+    assert "rgb/000000.png: expected a readable PNG" in outcomes[("object_mug", "000000")]["reason"]
+    assert outcomes[("object_mug", "000001")]["reason"].startswith(("robot out of view", "nothing seeded"))
+    assert outcomes[("object_mug", "000002")]["status"] == "labelled"
+    assert not (out / "labels" / "arm_00" / "000000.png").exists()
+    assert "| arm_00 | 000002 | no valid depth" in (out / "report.md").read_text()
+
+
+def test_configuration_errors_stop_before_any_work(dataset, tmp_path, capsys):
+    data = _copy(dataset, tmp_path)
+    sweep_json = data / "sweeps" / "arm_00" / "sweep.json"
+    content = json.loads(sweep_json.read_text())
+    content["frames"][2]["joints"]["shoulder_lift"] = 0.0
+    sweep_json.write_text(json.dumps(content))
+    out = tmp_path / "out"
+    assert collect_main([str(data), "--out", str(out)]) == 2
+    assert "sweep.json: field 'frames[2].joints.shoulder_lift': expected a movable joint" in capsys.readouterr().err
+    assert not (out / "labels").exists()
+
+    data = _copy(dataset, tmp_path / "b")
+    camera_json = data / "calib" / "demo_head_camera.json"
+    camera = json.loads(camera_json.read_text())
+    camera["width"], camera["height"] = 640, 480
+    camera_json.write_text(json.dumps(camera))
+    assert collect_main([str(data), "--out", str(tmp_path / "out_b")]) == 2
+    err = capsys.readouterr().err
+    assert "demo_head_camera.json: field 'width/height': expected the size of the sweep's images (320x240" in err
+
+
+def test_resume_refuses_other_settings(dataset, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out)]) == 0
+    assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out), "--refine", "grabcut"]) == 2
+    assert "expected the settings of the run being resumed" in capsys.readouterr().err
+    assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out), "--refine", "grabcut", "--force"]) == 0

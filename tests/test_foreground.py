@@ -1,0 +1,141 @@
+"""The 3D foreground and refinement: known scenes, the synthetic demo, and the real LBR Med7 frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rslos3d.camera import Camera
+from rslos3d.foreground import ForegroundConfig, grow_regions, link_volumes, seed_links, segment_foreground
+from rslos3d.geometry import back_project
+from rslos3d.refine import REFINE_MODES, RefineConfig, fill_holes, refine, scaled_kernel
+from rslos3d.robot import RobotModel
+from rslos3d.sweep import read_dataset, read_sweep
+from rslos3d.synth.__main__ import main as synth_main
+
+CAMERA = Camera(64, 48, np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]]))
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return (a & b).sum() / max((a | b).sum(), 1)
+
+
+def test_depth_test_seeds_only_where_the_reading_is_not_far_behind():
+    depth = np.full((48, 64), 2.0, np.float32)
+    origins = np.array([[0.0, 0.0, 1.9], [0.0, 0.0, 1.5], [0.0, 0.0, -1.0], [5.0, 0.0, 1.0]])
+    tested, seeded, windows = seed_links(depth, origins, CAMERA, ForegroundConfig(lambda_m=0.2))
+    # 2.0 <= 1.9 + 0.2 seeds; 2.0 > 1.5 + 0.2 does not; behind the camera / outside the image are not tested.
+    assert tested.tolist() == [True, True, False, False]
+    assert seeded.tolist() == [True, False, False, False]
+    assert len(windows[0]) > 0 and len(windows[1]) == 0
+
+
+def test_one_missing_reading_does_not_decide():
+    depth = np.full((48, 64), 1.0, np.float32)
+    depth[24, 32] = np.nan
+    _, seeded, _ = seed_links(depth, np.array([[0.0, 0.0, 1.0]]), CAMERA)
+    assert seeded[0]
+
+
+def test_region_growing_stops_at_depth_discontinuities():
+    depth = np.full((48, 64), 2.0, np.float32)
+    depth[10:30, 10:30] = 1.0  # a box in front of a wall
+    points = back_project(depth, CAMERA)
+    everything = np.ones((48, 64), bool)
+    grown = grow_regions(points, everything, np.array([[20, 20]]), CAMERA.fx)
+    assert grown[10:30, 10:30].all() and grown.sum() == 400
+    wall = grow_regions(points, everything, np.array([[40, 60]]), CAMERA.fx)
+    assert wall.sum() == 48 * 64 - 400
+
+
+def test_fill_holes_and_kernel_scaling():
+    ring = np.zeros((20, 20), bool)
+    ring[5:15, 5:15] = True
+    ring[8:12, 8:12] = False
+    assert fill_holes(ring)[9, 9] and not fill_holes(ring)[0, 0]
+    assert scaled_kernel(75, 640).shape == (75, 75) and scaled_kernel(75, 320).shape == (39, 39)
+
+
+@pytest.mark.parametrize("mode", REFINE_MODES)
+def test_every_refinement_mode_keeps_a_clean_square(mode):
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 60, (96, 128, 3), dtype=np.uint8)
+    m0 = np.zeros((96, 128), bool)
+    m0[30:70, 40:90] = True
+    rgb[m0] = (230, 230, 220)
+    depth = np.where(m0, 1.0, 2.0).astype(np.float32)
+    result = refine(m0, rgb, depth, RefineConfig(mode=mode))
+    assert _iou(result, m0) > 0.95
+
+
+def test_depth_gated_grabcut_fills_missing_readings_by_colour():
+    rng = np.random.default_rng(1)
+    rgb = rng.integers(0, 60, (480, 640, 3), dtype=np.uint8)
+    truth = np.zeros((480, 640), bool)
+    truth[150:350, 200:300] = True
+    rgb[truth] = (230, 230, 220)
+    depth = np.where(truth, 1.0, 2.0).astype(np.float32)
+    depth[150:350, 293:306] = np.nan  # the object's right edge and the background beside it have no reading
+    m0 = truth & np.isfinite(depth)
+    result = refine(m0, rgb, depth, RefineConfig(mode="depth_gated"))
+    assert _iou(m0, truth) < 0.94 and _iou(result, truth) > 0.96
+
+
+@pytest.fixture(scope="module")
+def small_demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("fg_demo")
+    assert synth_main(["--out", str(out), "--frames", "4", "--size", "320x240", "--objects", "mug", "banana",
+                       "--background-frames", "2"]) == 0
+    return read_dataset(out)
+
+
+def _foreground_iou(sweep, refine_config=RefineConfig(), config=ForegroundConfig()):
+    robot = RobotModel(sweep.robot.urdf)
+    volumes = link_volumes(robot, config)
+    ious = []
+    for frame in sweep.frames:
+        data = sweep.load(frame)
+        T = robot.forward_kinematics(robot.joint_vector(frame.joints))
+        fg = segment_foreground(data.depth_m, T, robot.camera_pose(T, sweep.camera), robot, volumes, sweep.camera,
+                                sweep.robot.gripper_link, sweep.kind == "object", config)
+        mask = refine(fg.mask, data.rgb, data.depth_m, refine_config)
+        ious.append(_iou(mask, (data.gt > 0) & (data.gt != 255)))
+    return np.array(ious)
+
+
+def test_synthetic_arm_and_object_foreground(small_demo):
+    """At 320x240 (the suite's size; the 640x480 targets are checked by scripts/bench_foreground.py)."""
+    arm = np.concatenate([_foreground_iou(s) for s in small_demo.by_kind("arm")])
+    held = np.concatenate([_foreground_iou(s) for s in small_demo.by_kind("object")])
+    print(arm.mean(), held.mean())
+    assert arm.mean() >= 0.93 and held.mean() >= 0.90
+
+
+def test_felzenszwalb_variant_runs(small_demo):
+    ious = _foreground_iou(small_demo.by_kind("arm")[0], config=ForegroundConfig(segmenter="felzenszwalb"))
+    assert len(ious) == 4 and np.all((ious >= 0) & (ious <= 1))
+
+
+@pytest.fixture(scope="module")
+def med7_sweep(tmp_path_factory, shared_assets):
+    from real_med7 import write_med7_sweep
+
+    return read_sweep(write_med7_sweep(shared_assets, tmp_path_factory.mktemp("med7")))
+
+
+def test_real_med7_robot_iou_against_sam2(med7_sweep):
+    """Real stereo depth (15-20 % missing, biased), a second unlabelled robot at the left edge."""
+    ious = _foreground_iou(med7_sweep)
+    assert ious.mean() >= 0.88 and ious.min() >= 0.80, ious
+
+
+def test_real_med7_second_robot_is_not_labelled(med7_sweep):
+    robot = RobotModel(med7_sweep.robot.urdf)
+    volumes = link_volumes(robot)
+    for frame in med7_sweep.frames:
+        data = med7_sweep.load(frame)
+        T = robot.forward_kinematics(robot.joint_vector(frame.joints))
+        fg = segment_foreground(data.depth_m, T, robot.camera_pose(T, med7_sweep.camera), robot, volumes,
+                                med7_sweep.camera, "lbr_link_ee", False)
+        assert not fg.mask[:, :200].any()  # the other robot stands in the leftmost ~200 px
+        assert set(fg.seeded_links) >= {"lbr_link_3", "lbr_link_5"}
