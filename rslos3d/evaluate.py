@@ -62,6 +62,8 @@ def evaluate(out: Path, gt_inputs: list[Path]) -> dict:
         "foreground_miou_object_sweeps": _mean(sweep_mean("object", "foreground")),
         "object_miou": _mean([_mean(v) for v in per_object.values()]),
         "per_object_iou": {k: _mean(v) for k, v in per_object.items()},
+        "object_labels_present": any(image["scores"].get("object", {}).get("precision", 0) > 0
+                                     for s in sweeps_out.values() for image in s["images"]),
         "frames": sum(s["frames_with_gt"] for s in sweeps_out.values()),
         "labelled": sum(s["labelled"] for s in sweeps_out.values()),
     }
@@ -81,7 +83,11 @@ def markdown(evaluation: dict) -> str:
              "| metric | value |", "|---|---|",
              f"| robot mIoU (arm sweeps) | {fmt(o['robot_miou_arm_sweeps'])} |",
              f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",
-             f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |", "",
+             f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |", ""]
+    if o["object_miou"] is not None and not o["object_labels_present"]:
+        lines += ["No frame carries object labels (2): object sweeps hold the arm + object foreground as robot (1) "
+                  "until the SRN separates them, so object mIoU is 0 and the foreground row is the one to read.", ""]
+    lines += [
              "| sweep | kind | object | labelled | class | IoU | precision | recall |", "|---|---|---|---|---|---|---|---|"]
     for name, s in evaluation["sweeps"].items():
         for cls, m in s["mean"].items():

@@ -50,7 +50,7 @@ class RefineConfig:
     """Definite background kept around that box, px at 640 wide."""
     grabcut_scale: float = 0.5
     """Resample the crop by this factor for GrabCut (1 = full resolution); the mask is upsampled back."""
-    grabcut_min_width_px: int = 96
+    grabcut_min_width_px: int = 48
     """Crops that would be narrower than this after resampling run at full resolution (they are cheap)."""
     depth_background_margin_m: float = 0.05
     """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background, m."""
@@ -96,7 +96,8 @@ def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineC
         codes[band & ~valid] = cv2.GC_PR_BGD
         codes[mask & ~valid] = cv2.GC_PR_FGD
         codes[valid & m0] = cv2.GC_FGD
-        result = _grabcut(rgb, codes, band, config)
+        # Valid background pixels inside the band's box give the background model its samples: no margin needed.
+        result = _grabcut(rgb, codes, band, config, margin_px=0)
         return np.where(valid, m0, result)
     mp = cv2.erode(mask.astype(np.uint8), scaled_kernel(config.erode_px, width)).astype(bool)
     mr = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.dilate_px, width)).astype(bool)
@@ -123,12 +124,15 @@ def _depth_background(mask: np.ndarray, depth_m: np.ndarray, width: int, config:
     return valid & ~mask & ((depth_m < nearest - margin) | (depth_m > farthest + margin))
 
 
-def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: RefineConfig) -> np.ndarray:
+def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: RefineConfig,
+             margin_px: int | None = None) -> np.ndarray:
+    """GrabCut initialised with ``codes`` on the box around ``region`` (plus ``margin_px``, default the config's)."""
     H, W = codes.shape
     if config.grabcut_crop:
         # The region's bounding box plus a margin of definite background, so the background model has samples.
         rows, cols = np.nonzero(region)
-        pad = max(4, round(config.crop_margin_px * W / REFERENCE_WIDTH_PX))
+        margin = config.crop_margin_px if margin_px is None else margin_px
+        pad = round(margin * W / REFERENCE_WIDTH_PX)
         v0, v1 = max(rows.min() - pad, 0), min(rows.max() + 1 + pad, H)
         u0, u1 = max(cols.min() - pad, 0), min(cols.max() + 1 + pad, W)
     else:

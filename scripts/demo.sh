@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# The main job on the embedded demo: set up, then render the demo dataset into demo/dataset
-# (arm, background and object sweeps of the demo robot, with ground truth and a contact sheet).
+# The main job on the embedded demo: set up, then `collect` with no input — it renders the demo
+# dataset into demo/dataset on first use (arm, background and object sweeps with ground truth),
+# labels every frame into demo/out — then scores the labels against the ground truth.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
-.venv/bin/python -m rslos3d.synth --out demo/dataset "$@"
+.venv/bin/python -m rslos3d.collect --out demo/out "$@"
+.venv/bin/python -m rslos3d.evaluate demo/out --gt demo/dataset
