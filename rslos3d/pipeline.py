@@ -203,16 +203,15 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if len(set(names)) != len(names):
         duplicate = next(n for n in names if names.count(n) > 1)
         raise InputError(None, "sweeps", "sweep folders with distinct names", f"'{duplicate}' twice")
-    robots: dict[Path, RobotModel] = {}
+    models: dict[Path, tuple[RobotModel, LinkVolumes]] = {}
     contexts = []
     for sweep in sweeps:  # configuration errors first, before any frame is touched
-        if sweep.robot.urdf not in robots:
-            robots[sweep.robot.urdf] = RobotModel(sweep.robot.urdf)
-        robot = robots[sweep.robot.urdf]
+        if sweep.robot.urdf not in models:
+            robot = RobotModel(sweep.robot.urdf)
+            models[sweep.robot.urdf] = (robot, link_volumes(robot, config.foreground))
+        robot, volumes = models[sweep.robot.urdf]
         check_sweep(sweep, robot)
-        contexts.append(SweepContext(sweep, robot, None))
-    volumes = {path: link_volumes(robot, config.foreground) for path, robot in robots.items()}
-    contexts = [SweepContext(c.sweep, c.robot, volumes[c.sweep.robot.urdf]) for c in contexts]
+        contexts.append(SweepContext(sweep, robot, volumes))
 
     out.mkdir(parents=True, exist_ok=True)
     settings = {"format": REPORT_FORMAT, "config": _jsonable(asdict(config))}

@@ -56,25 +56,24 @@ def test_fill_holes_and_kernel_scaling():
     assert scaled_kernel(75, 640).shape == (75, 75) and scaled_kernel(75, 320).shape == (39, 39)
 
 
+def _bright_box_scene(height: int, width: int, box: tuple[slice, slice], seed: int):
+    """A bright box 1 m away before a dark, noisy background 2 m away: (rgb, box mask, depth)."""
+    rgb = np.random.default_rng(seed).integers(0, 60, (height, width, 3), dtype=np.uint8)
+    truth = np.zeros((height, width), bool)
+    truth[box] = True
+    rgb[truth] = (230, 230, 220)
+    return rgb, truth, np.where(truth, 1.0, 2.0).astype(np.float32)
+
+
 @pytest.mark.parametrize("mode", REFINE_MODES)
 def test_every_refinement_mode_keeps_a_clean_square(mode):
-    rng = np.random.default_rng(0)
-    rgb = rng.integers(0, 60, (96, 128, 3), dtype=np.uint8)
-    m0 = np.zeros((96, 128), bool)
-    m0[30:70, 40:90] = True
-    rgb[m0] = (230, 230, 220)
-    depth = np.where(m0, 1.0, 2.0).astype(np.float32)
+    rgb, m0, depth = _bright_box_scene(96, 128, (slice(30, 70), slice(40, 90)), seed=0)
     result = refine(m0, rgb, depth, RefineConfig(mode=mode))
     assert _iou(result, m0) > 0.95
 
 
 def test_depth_gated_grabcut_fills_missing_readings_by_colour():
-    rng = np.random.default_rng(1)
-    rgb = rng.integers(0, 60, (480, 640, 3), dtype=np.uint8)
-    truth = np.zeros((480, 640), bool)
-    truth[150:350, 200:300] = True
-    rgb[truth] = (230, 230, 220)
-    depth = np.where(truth, 1.0, 2.0).astype(np.float32)
+    rgb, truth, depth = _bright_box_scene(480, 640, (slice(150, 350), slice(200, 300)), seed=1)
     depth[150:350, 293:306] = np.nan  # the object's right edge and the background beside it have no reading
     m0 = truth & np.isfinite(depth)
     result = refine(m0, rgb, depth, RefineConfig(mode="depth_gated"))
