@@ -10,7 +10,7 @@ import numpy as np
 import yaml
 
 from .errors import InputError
-from .imageio import write_text_atomic
+from .imageio import read_json, write_text_atomic
 from .transforms import as_rigid_T
 
 CAMERA_FORMAT = "rslos3d.camera/1"
@@ -195,20 +195,6 @@ def read_ros_camera_info(
         T_link_camera=np.eye(4) if T_link_camera is None else T_link_camera,
         source=str(path),
     )
-
-
-def read_json(path: Path) -> object:
-    """Parses a JSON file, turning a missing file or a syntax error into an ``InputError``."""
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise InputError(path, None, "an existing file", "no such file") from None
-    except (IsADirectoryError, UnicodeDecodeError) as error:
-        raise InputError(path, None, "a UTF-8 JSON file", type(error).__name__) from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as error:
-        raise InputError(path, None, "valid JSON", f"{error.msg} at line {error.lineno} column {error.colno}") from None
 
 
 def _numbers(value: object, source: str | Path | None, field_name: str) -> np.ndarray:

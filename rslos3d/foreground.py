@@ -119,11 +119,6 @@ def link_volumes(robot: RobotModel, config: ForegroundConfig = ForegroundConfig(
     for visual in robot.visual_meshes:
         surface.setdefault(visual.link, []).append(np.asarray(visual.mesh.vertices))
     T = robot.forward_kinematics(robot.joint_vector({}))
-    children: dict[str, list[str]] = {}
-    for link in robot.link_names:
-        chain = robot.chain_to(link)
-        if len(chain) > 1:
-            children.setdefault(chain[-2], []).append(link)
     margin = config.link_radius_margin_m
     links, starts, ends, radii = [], [], [], []
     for link in robot.link_names:
@@ -139,7 +134,7 @@ def link_volumes(robot: RobotModel, config: ForegroundConfig = ForegroundConfig(
             radii.append(float(np.percentile(perpendicular, config.link_radius_percentile)) + margin)
         else:
             T_link_base = inv_T(T[link])
-            for child in children.get(link, []):
+            for child in robot.children[link]:
                 links.append(link)
                 starts.append(np.zeros(3))
                 ends.append(apply_T(T_link_base, T[child][:3, 3]))

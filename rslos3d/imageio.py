@@ -80,6 +80,21 @@ def write_json_atomic(path: str | Path, data: object) -> None:
     write_text_atomic(path, json.dumps(data, indent=2) + "\n")
 
 
+def read_json(path: str | Path) -> object:
+    """Parses a JSON file, turning a missing file or a syntax error into an ``InputError``."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise InputError(path, None, "an existing file", "no such file") from None
+    except (IsADirectoryError, UnicodeDecodeError) as error:
+        raise InputError(path, None, "a UTF-8 JSON file", type(error).__name__) from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as error:
+        raise InputError(path, None, "valid JSON", f"{error.msg} at line {error.lineno} column {error.colno}") from None
+
+
 def _imread(path: str | Path) -> np.ndarray:
     path = Path(path)
     if not path.is_file():

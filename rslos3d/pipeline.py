@@ -22,16 +22,22 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .errors import InputError
 from .foreground import ForegroundConfig, LinkVolumes, link_volumes, segment_foreground
-from .imageio import PNG_STRATEGY_LABELS, read_rgb, write_json_atomic, write_png, write_text_atomic
+from .imageio import (
+    PNG_STRATEGY_LABELS,
+    read_rgb,
+    write_json_atomic,
+    write_png,
+    write_text_atomic,
+)
 from .refine import RefineConfig, refine
 from .robot import RobotModel
 from .sweep import FrameRecord, Sweep
 from .timing import StageTimer
+from .visualize import overlay_labels
 
 LABEL_ROBOT = 1
 REPORT_FORMAT = "rslos3d.report/1"
@@ -140,16 +146,6 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     return outcome, labels, data.rgb
 
 
-def overlay(rgb: np.ndarray, labels: np.ndarray, color=(40, 110, 255)) -> np.ndarray:
-    """(H, W, 3) uint8: ``rgb`` with label > 0 tinted and outlined."""
-    out = rgb.copy()
-    mask = labels > 0
-    out[mask] = (0.5 * out[mask] + 0.5 * np.array(color)).astype(np.uint8)
-    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    cv2.drawContours(out, contours, -1, color, max(1, rgb.shape[1] // 320))
-    return out
-
-
 class Journal:
     """Append-only record of finished frames per sweep; a torn last line (a killed run) is ignored."""
 
@@ -252,7 +248,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                 with timer("write"):
                     write_png(label_path, labels, PNG_STRATEGY_LABELS)
                     if frame.id in overlay_ids:
-                        write_png(out / "overlays" / sweep.name / f"{frame.id}.png", overlay(rgb, labels))
+                        write_png(out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
             outcome = FrameOutcome(outcome.sweep, outcome.id, outcome.status, outcome.reason, outcome.seeded_links,
                                    outcome.foreground_px, {"total": 1000 * (time.perf_counter() - start)})
             journal.append(outcome)  # after the label file: a journal line means the frame is finished

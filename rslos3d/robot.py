@@ -129,16 +129,21 @@ class RobotModel:
             chain.append(self._parents[chain[-1]])
         return chain[::-1]
 
-    def descendants(self, link: str) -> list[str]:
-        """``link`` and every link below it in the tree."""
-        children: dict[str, list[str]] = {}
+    @cached_property
+    def children(self) -> dict[str, tuple[str, ...]]:
+        """Child links of every link (leaves map to an empty tuple)."""
+        children: dict[str, list[str]] = {link: [] for link in self.link_names}
         for child, parent in self._parents.items():
             children.setdefault(parent, []).append(child)
+        return {link: tuple(c) for link, c in children.items()}
+
+    def descendants(self, link: str) -> list[str]:
+        """``link`` and every link below it in the tree."""
         found, stack = [], [link]
         while stack:
             current = stack.pop()
             found.append(current)
-            stack.extend(children.get(current, []))
+            stack.extend(self.children.get(current, ()))
         return found
 
     def moving_joints_above(self, link: str) -> list[str]:

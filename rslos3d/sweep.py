@@ -17,10 +17,10 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .camera import Camera, camera_from_dict, read_camera, read_json
+from .camera import Camera, camera_from_dict, read_camera
 from .errors import InputError
 from .geometry import depth_to_meters
-from .imageio import read_depth_raw, read_label, read_rgb, write_json_atomic
+from .imageio import read_depth_raw, read_json, read_label, read_rgb, write_json_atomic
 
 SWEEP_FORMAT = "rslos3d.sweep/1"
 SWEEP_KINDS = ("arm", "object", "background")

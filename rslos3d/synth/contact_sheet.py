@@ -9,28 +9,7 @@ import numpy as np
 
 from ..imageio import write_png
 from ..sweep import read_dataset
-
-#: Overlay colours (RGB) of the ground-truth labels: robot blue, object orange, ignore grey.
-LABEL_COLORS = {1: (40, 110, 255), 2: (255, 140, 0), 255: (128, 128, 128)}
-
-
-def colorize_depth(depth_m: np.ndarray, near_m: float = 0.4, far_m: float = 4.0) -> np.ndarray:
-    """(H, W, 3) uint8 RGB turbo colour map of depth in metres; no reading is black."""
-    scaled = np.clip((np.nan_to_num(depth_m, nan=far_m) - near_m) / (far_m - near_m), 0, 1)
-    colored = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_TURBO)[:, :, ::-1].copy()
-    colored[~np.isfinite(depth_m)] = 0
-    return colored
-
-
-def overlay_labels(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> np.ndarray:
-    """(H, W, 3) uint8: label colours blended over ``rgb`` with outlines."""
-    out = rgb.astype(np.float32).copy()
-    for value, color in LABEL_COLORS.items():
-        mask = labels == value
-        out[mask] = (1 - alpha) * out[mask] + alpha * np.array(color, np.float32)
-        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        cv2.drawContours(out, contours, -1, color, 1)
-    return np.clip(out, 0, 255).astype(np.uint8)
+from ..visualize import colorize_depth, overlay_labels
 
 
 def write_contact_sheet(dataset: Path, path: Path, per_sweep: int = 2, tile_width: int = 320) -> Path:

@@ -18,7 +18,12 @@ import trimesh
 
 from ..camera import Camera, read_camera, write_camera
 from ..geometry import in_image, meters_to_depth_raw, project
-from ..imageio import PNG_STRATEGY_LABELS, write_json_atomic, write_png
+from ..imageio import (
+    PNG_STRATEGY_LABELS,
+    write_bytes_atomic,
+    write_json_atomic,
+    write_png,
+)
 from ..resources import DEMO_CAMERA, DEMO_OBJECTS, DEMO_ROBOT_URDF
 from ..robot import RobotModel
 from ..sweep import FrameRecord, RobotRef, Sweep, write_sweep_json
@@ -182,7 +187,8 @@ def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
     setup_s = time.perf_counter() - start
     frame_start = time.perf_counter()
     total = 0
-    for plan in sweep_plans(config, objects):
+    plans = sweep_plans(config, objects)
+    for plan in plans:
         root = out / "sweeps" / plan.name
         if root.exists():
             shutil.rmtree(root)
@@ -208,10 +214,10 @@ def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
     write_json_atomic(out / "synth.json", {
         "format": "rslos3d.synth/1", "seed": config.seed, "robot": str(urdf), "objects": list(config.objects),
         "frames_per_sweep": config.frames_per_sweep, "size": list(config.size),
-        "sweeps": [plan.name for plan in sweep_plans(config, objects)],
+        "sweeps": [plan.name for plan in plans],
     })
     sheet = write_contact_sheet(out, out / "contact_sheet.png")
-    return SynthSummary(out, tuple(p.name for p in sweep_plans(config, objects)), total, elapsed, sheet, setup_s,
+    return SynthSummary(out, tuple(plan.name for plan in plans), total, elapsed, sheet, setup_s,
                         timer.per_frame_ms(total))
 
 
@@ -303,7 +309,5 @@ def _background_config(renderer: SceneRenderer, robot: RobotModel, profile: Synt
 
 
 def _write_mesh(path: Path, surface: Surface) -> None:
-    from ..imageio import write_bytes_atomic
-
     mesh = trimesh.Trimesh(surface.vertices, surface.faces, process=False)
     write_bytes_atomic(path, mesh.export(file_type="ply"))

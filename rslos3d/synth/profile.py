@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..camera import read_json
 from ..errors import InputError
+from ..imageio import read_json
 from ..robot import RobotModel
 from ..transforms import apply_T, inv_T
 
@@ -125,18 +125,19 @@ def derive_profile(robot: RobotModel) -> SynthProfile:
     if finger_joints:
         axis_base = fk[robot.joint_child(finger_joints[0])][:3, :3] @ robot.joint_axis(finger_joints[0])
         closing = T_gripper_base[:3, :3] @ axis_base
-    arm_chain = [j for j in robot.moving_joints_above(gripper) if robot.joint_types.get(j) in ("revolute", "continuous")]
+    arm_joints = robot.moving_joints_above(gripper)
+    arm_chain = [j for j in arm_joints if robot.joint_types.get(j) in ("revolute", "continuous")]
     sweep = tuple(arm_chain[-3:])
     home = {}
-    for name in robot.moving_joints_above(gripper):
+    for name in arm_joints:
         if name in sweep:
             continue
         i = robot.joint_names.index(name)
         lower, upper = robot.joint_lower[i], robot.joint_upper[i]
         home[name] = 0.0 if not (np.isfinite(lower) and np.isfinite(upper)) else float((lower + upper) / 2)
     stow = dict(home)
-    first = robot.moving_joints_above(gripper)[0] if robot.moving_joints_above(gripper) else None
-    if first is not None:
+    if arm_joints:
+        first = arm_joints[0]
         i = robot.joint_names.index(first)
         # Turn the arm's first joint away from the camera (the stand looks at the front).
         stow[first] = float(np.clip(np.pi, robot.joint_lower[i], robot.joint_upper[i]))
