@@ -13,22 +13,28 @@ from pathlib import Path
 from tqdm import tqdm
 
 from .errors import InputError
-from .pipeline import CollectConfig, collect
+from .pipeline import ARM_MASKS, METHODS, CollectConfig, collect
 from .refine import REFINE_MODES
 from .resources import DEMO_DATASET
 from .sweep import find_sweeps
+from .train_srn import add_training_arguments, training_config, training_progress
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m rslos3d.collect", description=__doc__)
     parser.add_argument("inputs", nargs="*", type=Path, help="dataset folders or sweep folders (default: the demo)")
     parser.add_argument("--out", type=Path, required=True, help="output folder (labels/, report.json, report.md)")
-    parser.add_argument("--method", choices=["rslos"], default="rslos", help="labelling method")
+    parser.add_argument("--method", choices=METHODS, default="rslos",
+                        help="object sweeps: rslos (foreground minus arm, default) or the browatzki baseline")
+    parser.add_argument("--srn", type=Path, help="a trained SRN checkpoint (train_srn --out) instead of training one")
+    parser.add_argument("--arm-mask", choices=ARM_MASKS, default="srn",
+                        help="subtract the arm found by the SRN (default) or rendered from the URDF's meshes (model)")
     parser.add_argument("--segmenter", choices=["region", "felzenszwalb"], default="region",
                         help="3D region growing (default) or the paper's Felzenszwalb on depth")
     parser.add_argument("--refine", choices=REFINE_MODES, default=CollectConfig().refine.mode,
                         help="refinement of the foreground (default: %(default)s)")
     parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
+    add_training_arguments(parser)
     return parser
 
 
@@ -47,18 +53,27 @@ def ensure_demo_dataset() -> Path:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     config = CollectConfig()
-    config = replace(config, foreground=replace(config.foreground, segmenter=args.segmenter),
+    config = replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args),
+                     foreground=replace(config.foreground, segmenter=args.segmenter),
                      refine=replace(config.refine, mode=args.refine))
     try:
         inputs = args.inputs or [ensure_demo_dataset()]
         sweeps = find_sweeps(inputs)
         total = sum(len(s.frames) for s in sweeps)
+        train_progress, close = training_progress()
         with tqdm(total=total, unit="frame", desc="collect", file=sys.stderr) as bar:
-            summary = collect(sweeps, args.out, config, progress=bar.update, force=args.force)
+            summary = collect(sweeps, args.out, config, progress=bar.update, force=args.force, srn_checkpoint=args.srn,
+                              train_progress=train_progress)
+        close()
     except InputError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"{summary.labelled} frames labelled, {summary.skipped} skipped ({summary.resumed} resumed) -> {args.out}")
+    if summary.srn and not summary.srn["given"]:
+        print(f"SRN: validation IoU {summary.srn['val_iou']:.3f} after {summary.srn['epochs_run']} epochs "
+              f"({summary.srn['minutes']:.1f} min) -> {args.out / summary.srn['checkpoint']}")
+    if summary.metrics and summary.metrics.get("object_miou") is not None:
+        print(f"object mIoU {summary.metrics['object_miou']:.3f} (against gt/)")
     print(f"report: {args.out / 'report.md'}")
     return 0
 

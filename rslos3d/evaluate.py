@@ -9,24 +9,29 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from .errors import InputError
 from .imageio import read_label, write_json_atomic, write_text_atomic
 from .metrics import image_scores, mean_scores
-from .sweep import find_sweeps
+from .sweep import Sweep, find_sweeps
 
 EVALUATION_FORMAT = "rslos3d.evaluation/1"
 
 
-def evaluate(out: Path, gt_inputs: list[Path]) -> dict:
-    """The evaluation of ``out/labels`` against the ground truth of the sweeps in ``gt_inputs``."""
+def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
+    """The evaluation of ``out/labels`` against the ground truth of the sweeps (or dataset / sweep folders) ``gt_inputs``."""
+    out = Path(out)
     if not (out / "labels").is_dir():
         raise InputError(out, None, "a collect output folder with labels/", "no labels/ folder")
     sweeps_out = {}
-    for sweep in find_sweeps(gt_inputs):
+    paths = [p for p in gt_inputs if not isinstance(p, Sweep)]
+    sweeps = [s for s in gt_inputs if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
+    for sweep in sweeps:
         images, labelled, with_gt = [], 0, 0
         for frame in sweep.frames:
             gt = sweep.load_gt(frame)
@@ -40,7 +45,10 @@ def evaluate(out: Path, gt_inputs: list[Path]) -> dict:
             else:
                 prediction = np.zeros_like(gt)  # an unlabelled frame scores as an empty prediction
             scores = image_scores(prediction, gt)
-            images.append({"id": frame.id, "labelled": path.exists(), "scores": scores})
+            image = {"id": frame.id, "labelled": path.exists(), "scores": scores}
+            if "object" in scores:  # what the paper plots per-object IoU against
+                image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == 2)
+            images.append(image)
         if with_gt == 0:
             continue
         sweeps_out[sweep.name] = {
@@ -48,20 +56,29 @@ def evaluate(out: Path, gt_inputs: list[Path]) -> dict:
             "mean": mean_scores(image["scores"] for image in images), "images": images,
         }
     if not sweeps_out:
-        raise InputError(gt_inputs[0], "gt/", "sweeps with ground-truth label images", "none")
+        raise InputError(paths[0] if paths else None, "gt/", "sweeps with ground-truth label images", "none")
 
     def sweep_mean(kind: str, cls: str) -> list[float]:
         return [s["mean"][cls]["iou"] for s in sweeps_out.values() if s["kind"] == kind and cls in s["mean"]]
 
     per_object: dict[str, list[float]] = {}
+    object_images: dict[str, list[dict]] = {}
     for s in sweeps_out.values():
         if s["kind"] == "object" and "object" in s["mean"]:
             per_object.setdefault(s["object"], []).append(s["mean"]["object"]["iou"])
+            object_images.setdefault(s["object"], []).extend(i for i in s["images"] if "object" in i["scores"])
     overall = {
         "robot_miou_arm_sweeps": _mean(sweep_mean("arm", "robot")),
         "foreground_miou_object_sweeps": _mean(sweep_mean("object", "foreground")),
         "object_miou": _mean([_mean(v) for v in per_object.values()]),
         "per_object_iou": {k: _mean(v) for k, v in per_object.items()},
+        "per_object": {name: {
+            "iou": _mean([i["scores"]["object"]["iou"] for i in images]),
+            "precision": _mean([i["scores"]["object"]["precision"] for i in images]),
+            "recall": _mean([i["scores"]["object"]["recall"] for i in images]),
+            "object_px": _mean([i["scores"]["object"]["gt_px"] for i in images]),
+            "saturation": _mean([i["object_saturation"] for i in images]),
+            "frames": len(images)} for name, images in object_images.items()},
         "object_labels_present": any(image["scores"].get("object", {}).get("precision", 0) > 0
                                      for s in sweeps_out.values() for image in s["images"]),
         "frames": sum(s["frames_with_gt"] for s in sweeps_out.values()),
@@ -70,7 +87,75 @@ def evaluate(out: Path, gt_inputs: list[Path]) -> dict:
     return {"format": EVALUATION_FORMAT, "overall": overall, "sweeps": sweeps_out}
 
 
+def object_saturation(rgb: np.ndarray, mask: np.ndarray) -> float:
+    """Mean HSV saturation in [0, 1] of the (H, W, 3) uint8 RGB pixels under the (H, W) bool mask."""
+    saturation = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[..., 1]
+    return float(saturation[mask].mean() / 255.0) if mask.any() else float("nan")
+
+
+def object_summary(evaluation: dict) -> dict[str, float | None]:
+    """The paper's Table III row: object mIoU, precision and recall, each the mean of per-object means."""
+    per_object = evaluation["overall"]["per_object"]
+    return {key: _mean([v[key] for v in per_object.values()]) for key in ("iou", "precision", "recall")}
+
+
+def paper_tables(evaluations: dict[str, dict]) -> str:
+    """Markdown of the paper's Table III (one row per method / ablation) and Table IV (per object, every method)."""
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = ["## Table III: object segmentation (means of per-object means)", "",
+             "| method | mIoU | precision | recall |", "|---|---|---|---|"]
+    for name, evaluation in evaluations.items():
+        row = object_summary(evaluation)
+        lines.append(f"| {name} | {fmt(row['iou'])} | {fmt(row['precision'])} | {fmt(row['recall'])} |")
+    objects = sorted({o for e in evaluations.values() for o in e["overall"]["per_object"]})
+    names = list(evaluations)
+    lines += ["", "## Table IV: object mIoU per object", "",
+              "| object | px per frame | mean saturation | " + " | ".join(names) + " |",
+              "|---|---|---|" + "---|" * len(names)]
+    for obj in objects:
+        any_entry = next(e["overall"]["per_object"][obj] for e in evaluations.values() if obj in e["overall"]["per_object"])
+        cells = [fmt(e["overall"]["per_object"].get(obj, {}).get("iou")) for e in evaluations.values()]
+        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {any_entry['saturation']:.2f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_per_object(evaluations: dict[str, dict], folder: Path) -> list[Path]:
+    """PNG plots of per-object mIoU against pixels per object and against mean saturation (the paper's figures)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for key, label, name in (("object_px", "object pixels per frame (ground truth)", "miou_vs_pixels.png"),
+                             ("saturation", "mean HSV saturation of the object", "miou_vs_saturation.png")):
+        figure, axes = plt.subplots(figsize=(6, 4), dpi=120)
+        for method, evaluation in evaluations.items():
+            per_object = evaluation["overall"]["per_object"]
+            xs = [v[key] for v in per_object.values()]
+            ys = [v["iou"] for v in per_object.values()]
+            axes.scatter(xs, ys, label=method, s=24)
+            if method == next(iter(evaluations)):
+                for obj, x, y in zip(per_object, xs, ys):
+                    axes.annotate(obj, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        axes.set_xlabel(label)
+        axes.set_ylabel("object mIoU")
+        axes.set_ylim(0, 1)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=7)
+        figure.tight_layout()
+        path = Path(folder) / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp.png")
+        figure.savefig(tmp)
+        plt.close(figure)
+        tmp.replace(path)
+        written.append(path)
+    return written
+
+
 def _mean(values: list[float]) -> float | None:
+    values = [v for v in values if v is not None and np.isfinite(v)]
     return float(np.mean(values)) if values else None
 
 
@@ -87,6 +172,12 @@ def markdown(evaluation: dict) -> str:
     if o["object_miou"] is not None and not o["object_labels_present"]:
         lines += ["No frame carries object labels (2): object sweeps hold the arm + object foreground as robot (1) "
                   "until the SRN separates them, so object mIoU is 0 and the foreground row is the one to read.", ""]
+    if o["per_object"]:
+        lines += ["| object | frames | px per frame | saturation | IoU | precision | recall |", "|---|---|---|---|---|---|---|"]
+        for name, v in o["per_object"].items():
+            lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {fmt(v['saturation'])} | {fmt(v['iou'])} | "
+                         f"{fmt(v['precision'])} | {fmt(v['recall'])} |")
+        lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`.", ""]
     lines += [
              "| sweep | kind | object | labelled | class | IoU | precision | recall |", "|---|---|---|---|---|---|---|---|"]
     for name, s in evaluation["sweeps"].items():
@@ -109,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     write_json_atomic(args.out / "evaluation.json", evaluation)
     text = markdown(evaluation)
     write_text_atomic(args.out / "evaluation.md", text)
+    if evaluation["overall"]["per_object"]:
+        plot_per_object({"this run": evaluation}, args.out)
     print(text)
     return 0
 

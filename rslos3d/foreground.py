@@ -27,7 +27,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .camera import Camera
-from .geometry import back_project, project
+from .geometry import back_project, in_image, project
 from .robot import RobotModel
 from .transforms import apply_T, inv_T
 
@@ -54,8 +54,9 @@ class ForegroundConfig:
     (measured on the real Med7 frames: 0.015 m gives IoU 0.900, 0.03 m 0.894, 0 m 0.85)."""
     link_radius_percentile: float = 95.0
     """Percentile of a link's surface distances to its axis taken as the cylinder radius (robust to odd vertices)."""
-    held_object_radius_m: float = 0.20
-    """Sphere around the grasp point that may hold an object (object sweeps), m (the YCB objects: up to 0.33 m long)."""
+    held_object_radius_m: float = 0.30
+    """Sphere around the grasp point that may hold an object (object sweeps), m: a YCB hammer or
+    spatula held at its handle reaches 0.25 m from the grasp (0.2 m cut the hammer's head)."""
     grasp_offset_m: float = 0.08
     """Distance from the gripper link's origin along its z axis to the sphere's centre, m."""
     base_plane_margin_m: float = 0.01
@@ -337,3 +338,13 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
     seeded_links = tuple(l for l, s in zip(links, seeded) if s)
     tested_links = tuple(l for l, t in zip(links, tested) if t)
     return Foreground(mask, seeded_links, tested_links, seed_pixels)
+
+
+def grasp_pixel(T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, gripper_link: str, camera: Camera,
+                grasp_offset_m: float) -> np.ndarray | None:
+    """(2,) pixel (u, v) where a held object sits (``grasp_offset_m`` along the gripper's z); None when out of view."""
+    point = apply_T(inv_T(T_base_camera) @ T_base_link[gripper_link], np.array([0.0, 0.0, grasp_offset_m]))
+    uv, z = project(point[None], camera)
+    if z[0] <= 0 or not in_image(uv, camera)[0]:
+        return None
+    return uv[0]

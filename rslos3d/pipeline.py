@@ -2,10 +2,17 @@
 
 ``collect`` writes the contract's output folder::
 
-    OUT/labels/<sweep>/<id>.png   0 background, 1 robot (arm sweeps; arm + held object until the SRN exists)
-    OUT/overlays/<sweep>/<id>.png mask outline over RGB for a sample of frames
+    OUT/labels/<sweep>/<id>.png   0 background, 1 robot, 2 object
+    OUT/overlays/<sweep>/<id>.png labels over RGB for a sample of frames
+    OUT/srn/srn.pt                the SRN trained on the arm sweeps (and srn.pt.resume, its training state)
     OUT/journal/<sweep>.jsonl     one line per finished frame (what makes a rerun resume)
     OUT/report.json, report.md    per-frame status and reasons, per-stage timings
+
+Order of work: arm and background sweeps are labelled first (the kinematic foreground Mfg is
+the arm label); the SRN is trained on them (or given with ``srn_checkpoint``); then each object
+sweep frame gets Mobject = open(Mfg AND NOT Msrn, J3). ``method='browatzki'`` labels object
+sweeps with the pixel-model baseline instead; ``arm_mask='model'`` subtracts the arm rendered
+from the URDF's meshes instead of the SRN's.
 
 A frame that cannot be labelled (no valid depth, joints outside limits or NaN, robot out of
 view, nothing seeded, empty foreground, an unreadable image) is skipped with its reason; the
@@ -19,13 +26,14 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
-from .foreground import ForegroundConfig, LinkVolumes, link_volumes, segment_foreground
+from .browatzki import BrowatzkiConfig, browatzki_mask
+from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
@@ -33,28 +41,52 @@ from .imageio import (
     write_png,
     write_text_atomic,
 )
+from .objectmask import ObjectConfig, compose_labels, object_mask
 from .refine import RefineConfig, refine
 from .robot import RobotModel
-from .sweep import FrameRecord, Sweep
+from .robot_render import render_robot, robot_mesh, visible_robot_mask
+from .srn.model import ArmSegmenter, check_compatible, read_checkpoint
+from .srn.train import TrainConfig, TrainSummary, resolve_device, train_from_sweeps
+from .sweep import FrameData, FrameRecord, Sweep
 from .timing import StageTimer
 from .visualize import overlay_labels
 
 LABEL_ROBOT = 1
 REPORT_FORMAT = "rslos3d.report/1"
+METHODS = ("rslos", "browatzki")
+ARM_MASKS = ("srn", "model")
+SRN_FILE = Path("srn") / "srn.pt"
+
+#: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
+ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
 
 
 @dataclass(frozen=True)
 class CollectConfig:
     """Everything that decides the labels (a rerun resumes only with the same settings)."""
 
+    method: str = "rslos"
+    """``rslos`` (foreground minus arm) or ``browatzki`` (the paper's baseline) for object sweeps."""
+    arm_mask: str = "srn"
+    """Marm from the ``srn`` (default) or the URDF's meshes rendered at FK (``model``)."""
     foreground: ForegroundConfig = field(default_factory=ForegroundConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
+    objects: ObjectConfig = field(default_factory=ObjectConfig)
+    browatzki: BrowatzkiConfig = field(default_factory=BrowatzkiConfig)
+    srn: TrainConfig = field(default_factory=TrainConfig)
+    """How the SRN is trained when no checkpoint is given."""
     overlays_per_sweep: int = 6
     """Frames per sweep drawn as overlays (evenly spaced)."""
     joint_limit_tolerance: float = 1e-3
     """Joint readings this far outside the URDF limits are still accepted (rad or m)."""
     min_foreground_px: int = 50
     """A foreground smaller than this (px at 640x480, scaled by area) is reported, not labelled."""
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
+        if self.arm_mask not in ARM_MASKS:
+            raise ValueError(f"arm_mask: expected one of {ARM_MASKS}, got {self.arm_mask!r}")
 
 
 @dataclass(frozen=True)
@@ -67,16 +99,18 @@ class FrameOutcome:
     reason: str | None = None
     seeded_links: tuple[str, ...] = ()
     foreground_px: int = 0
+    object_px: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True, eq=False)
 class SweepContext:
-    """What every frame of a sweep shares: the robot, its volumes and the sweep."""
+    """What every frame of a sweep shares: the robot, its volumes, the sweep and (object sweeps) the arm mask."""
 
     sweep: Sweep
     robot: RobotModel
     volumes: LinkVolumes
+    arm_mask: ArmMask | None = None
 
 
 def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
@@ -122,6 +156,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     with timer("kinematics"):
         T_base_link = robot.forward_kinematics(q)
         T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+    if sweep.kind == "object" and config.method == "browatzki":
+        return _label_browatzki(context, frame, data, T_base_link, T_base_camera, config, timer)
     with timer("foreground"):
         foreground = segment_foreground(data.depth_m, T_base_link, T_base_camera, robot, context.volumes, sweep.camera,
                                         sweep.robot.gripper_link, sweep.kind == "object", config.foreground)
@@ -141,9 +177,46 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip(f"empty foreground ({pixels} px)")
     if pixels >= mask.size * 0.98:
         return skip("foreground covers the whole image")
-    labels = np.where(mask, LABEL_ROBOT, 0).astype(np.uint8)
-    outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels)
-    return outcome, labels, data.rgb
+    if sweep.kind != "object":
+        labels = np.where(mask, LABEL_ROBOT, 0).astype(np.uint8)
+        return FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels), labels, data.rgb
+    with timer(f"arm_{config.arm_mask}"):
+        arm = context.arm_mask(data, T_base_link, T_base_camera)
+    with timer("object"):
+        obj = object_mask(mask, arm, config.objects)
+    object_px = int(obj.sum())
+    if object_px < config.objects.min_object_px * area_scale:
+        return skip(f"all-robot foreground: {config.arm_mask} arm mask leaves {object_px} object px of {pixels}")
+    outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px)
+    return outcome, compose_labels(mask, obj), data.rgb
+
+
+def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData, T_base_link: dict,
+                     T_base_camera: np.ndarray, config: CollectConfig, timer: StageTimer):
+    """The baseline on one object frame: boxes at the projected grasp point, object = 2, the rest 0."""
+    sweep = context.sweep
+    uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera, config.srn.grasp_offset_m)
+    if uv is None:
+        return FrameOutcome(sweep.name, frame.id, "skipped", "gripper out of view"), None, None
+    with timer("browatzki"):
+        obj = browatzki_mask(data.rgb, (float(uv[0]), float(uv[1])), config.browatzki)
+    labels = np.where(obj, 2, 0).astype(np.uint8)
+    return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data.rgb
+
+
+def srn_arm_mask(segmenter: ArmSegmenter) -> ArmMask:
+    """Marm from the SRN: the network's robot mask of the frame's RGB."""
+    return lambda data, T_base_link, T_base_camera: segmenter(data.rgb)
+
+
+def model_arm_mask(robot: RobotModel, camera, config: ObjectConfig) -> ArmMask:
+    """Marm from the URDF's visual meshes ray cast at FK, less what is measured in front of them."""
+    mesh = robot_mesh(robot)
+
+    def arm(data: FrameData, T_base_link: dict, T_base_camera: np.ndarray) -> np.ndarray:
+        render = render_robot(mesh, T_base_link, T_base_camera, camera)
+        return visible_robot_mask(render, data.depth_m, config.model_occluder_margin_m)
+    return arm
 
 
 class Journal:
@@ -181,6 +254,10 @@ class CollectSummary:
     outcomes: tuple[FrameOutcome, ...]
     stage_ms: dict[str, float]
     resumed: int
+    srn: dict | None = None
+    """How the SRN was trained (or which checkpoint was given), for the report."""
+    metrics: dict | None = None
+    """``evaluate``'s overall figures, where the sweeps have ground truth."""
 
     @property
     def labelled(self) -> int:
@@ -192,8 +269,14 @@ class CollectSummary:
 
 
 def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = CollectConfig(),
-            progress: Callable[[int], None] | None = None, force: bool = False) -> CollectSummary:
-    """Labels every frame of ``sweeps`` into ``out``; frames already in the journal are kept (resume)."""
+            progress: Callable[[int], None] | None = None, force: bool = False, srn_checkpoint: Path | None = None,
+            train_progress: Callable[[str, int, int], None] | None = None) -> CollectSummary:
+    """Labels every frame of ``sweeps`` into ``out``; frames already in the journal are kept (resume).
+
+    Arm and background sweeps first, then (for object sweeps, method ``rslos`` with the SRN) the
+    SRN is trained into ``out/srn/srn.pt`` unless ``srn_checkpoint`` is given, then object sweeps.
+    ``progress(n)`` counts frames; ``train_progress`` is passed to the SRN training.
+    """
     out = Path(out)
     names = [s.name for s in sweeps]
     if len(set(names)) != len(names):
@@ -208,14 +291,31 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         robot, volumes = models[sweep.robot.urdf]
         check_sweep(sweep, robot)
         contexts.append(SweepContext(sweep, robot, volumes))
+    object_sweeps = [c.sweep for c in contexts if c.sweep.kind == "object"]
+    needs_srn = bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "srn"
+    checkpoint = None
+    if needs_srn and srn_checkpoint is None and not any(s.kind == "arm" for s in sweeps):
+        raise InputError(object_sweeps[0].json_path, "kind", "arm sweeps among the inputs to train the SRN on, "
+                         "or a trained SRN (--srn CKPT)", f"only object/background sweeps ({len(object_sweeps)} object)")
+    if needs_srn and srn_checkpoint is not None:
+        checkpoint, _ = read_checkpoint(srn_checkpoint)
+        for sweep in object_sweeps:
+            check_compatible(checkpoint, sweep.camera.size, sweep.json_path)
+    if bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "model":
+        for context in contexts:
+            if context.sweep.kind == "object" and robot_mesh(context.robot) is None:
+                raise InputError(context.robot.urdf_path, "visual", "visual meshes (needed by --arm-mask model)", "none")
 
     out.mkdir(parents=True, exist_ok=True)
-    settings = {"format": REPORT_FORMAT, "config": _jsonable(asdict(config))}
+    settings = {"format": REPORT_FORMAT, "config": _jsonable(asdict(config)),
+                "srn_checkpoint": _file_digest(srn_checkpoint) if srn_checkpoint else None}
     settings_path = out / "journal" / "settings.json"
     journal = Journal(out)
     if force:
         for path in journal.folder.glob("*.jsonl"):
             path.unlink()
+        for path in (out / SRN_FILE, out / SRN_FILE.with_name(SRN_FILE.name + ".resume")):
+            path.unlink(missing_ok=True)
     elif settings_path.exists() and json.loads(settings_path.read_text()) != settings:
         raise InputError(out, "journal/settings.json", "the settings of the run being resumed (use --force "
                          "to relabel, or another --out)", "different settings")
@@ -224,41 +324,84 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     timer = StageTimer()
     outcomes: list[FrameOutcome] = []
     resumed = 0
-    for context in contexts:
-        sweep = context.sweep
-        done = journal.read(sweep.name)
-        overlay_ids = {sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
-                                                                  min(config.overlays_per_sweep, len(sweep.frames))).astype(int)} if sweep.frames else set()
-        for frame in sweep.frames:
-            label_path = out / "labels" / sweep.name / f"{frame.id}.png"
-            record = done.get(frame.id)
-            if record is not None and (record["status"] == "skipped" or label_path.exists()):
-                outcomes.append(FrameOutcome(**{**record, "seeded_links": tuple(record["seeded_links"])}))
-                resumed += 1
-                if progress:
-                    progress(1)
-                continue
-            start = time.perf_counter()
-            try:
-                outcome, labels, rgb = label_frame(context, frame, config, timer)
-            except Exception as error:  # one bad frame never stops a sweep: it is reported instead
-                outcome, labels, rgb = FrameOutcome(sweep.name, frame.id, "skipped",
-                                                    f"failed: {type(error).__name__}: {error}"), None, None
-            if labels is not None:
-                with timer("write"):
-                    write_png(label_path, labels, PNG_STRATEGY_LABELS)
-                    if frame.id in overlay_ids:
-                        write_png(out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
-            outcome = FrameOutcome(outcome.sweep, outcome.id, outcome.status, outcome.reason, outcome.seeded_links,
-                                   outcome.foreground_px, {"total": 1000 * (time.perf_counter() - start)})
-            journal.append(outcome)  # after the label file: a journal line means the frame is finished
-            outcomes.append(outcome)
-            if progress:
-                progress(1)
+    first = [c for c in contexts if c.sweep.kind != "object"]
+    later = [c for c in contexts if c.sweep.kind == "object"]
+    for context in first:
+        resumed += _label_sweep(context, out, journal, config, timer, outcomes, progress)
+    srn_report = None
+    if later:
+        if needs_srn and checkpoint is None:
+            training = train_from_sweeps([c.sweep for c in first], out / "labels", out / SRN_FILE, config.srn, train_progress)
+            srn_report = _training_report(training, out)
+            checkpoint, _ = read_checkpoint(out / SRN_FILE)
+        elif checkpoint is not None:
+            srn_report = {"checkpoint": str(srn_checkpoint), "given": True, "val_iou": checkpoint.val_iou,
+                          "epoch": checkpoint.epoch, "kind": checkpoint.kind}
+        for context in later:
+            if config.method == "rslos":
+                arm = (srn_arm_mask(ArmSegmenter(checkpoint, str(resolve_device(config.srn.device))))
+                       if config.arm_mask == "srn" else model_arm_mask(context.robot, context.sweep.camera, config.objects))
+                context = SweepContext(context.sweep, context.robot, context.volumes, arm)
+            resumed += _label_sweep(context, out, journal, config, timer, outcomes, progress)
     processed = len(outcomes) - resumed
-    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed)
+    metrics = None
+    with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
+    if with_gt:
+        from .evaluate import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
+
+        metrics = {k: v for k, v in evaluate(out, with_gt)["overall"].items()}
+    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics)
     write_reports(summary, sweeps, config)
     return summary
+
+
+def _label_sweep(context: SweepContext, out: Path, journal: Journal, config: CollectConfig, timer: StageTimer,
+                 outcomes: list[FrameOutcome], progress: Callable[[int], None] | None) -> int:
+    """Labels one sweep's frames not yet in the journal; appends every outcome; returns how many were resumed."""
+    sweep = context.sweep
+    done = journal.read(sweep.name)
+    resumed = 0
+    overlay_ids = {sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
+                                                              min(config.overlays_per_sweep, len(sweep.frames))).astype(int)} if sweep.frames else set()
+    for frame in sweep.frames:
+        label_path = out / "labels" / sweep.name / f"{frame.id}.png"
+        record = done.get(frame.id)
+        if record is not None and (record["status"] == "skipped" or label_path.exists()):
+            outcomes.append(FrameOutcome(**{**record, "seeded_links": tuple(record["seeded_links"])}))
+            resumed += 1
+            if progress:
+                progress(1)
+            continue
+        start = time.perf_counter()
+        try:
+            outcome, labels, rgb = label_frame(context, frame, config, timer)
+        except Exception as error:  # one bad frame never stops a sweep: it is reported instead
+            outcome, labels, rgb = FrameOutcome(sweep.name, frame.id, "skipped",
+                                                f"failed: {type(error).__name__}: {error}"), None, None
+        if labels is not None:
+            with timer("write"):
+                write_png(label_path, labels, PNG_STRATEGY_LABELS)
+                if frame.id in overlay_ids:
+                    write_png(out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
+        outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
+        journal.append(outcome)  # after the label file: a journal line means the frame is finished
+        outcomes.append(outcome)
+        if progress:
+            progress(1)
+    return resumed
+
+
+def _training_report(training: TrainSummary, out: Path) -> dict:
+    return {"checkpoint": str((out / SRN_FILE).relative_to(out)), "given": False, "val_iou": training.best_val_iou,
+            "epoch": training.best_epoch, "epochs_run": training.epochs_run, "minutes": training.seconds / 60,
+            "stopped_early": training.stopped_early, "train_frames": training.train_frames,
+            "val_frames": training.val_frames, "history": list(training.history)}
+
+
+def _file_digest(path: Path) -> dict:
+    import hashlib
+
+    return {"path": str(Path(path).resolve()), "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest()}
 
 
 def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: CollectConfig) -> None:
@@ -271,8 +414,17 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "(the default: best on both the synthetic structured-light demo and the real stereo Med7 frames).",
     ]
     if any(s.kind == "object" for s in sweeps):
-        notes.append("Object sweeps are labelled with the arm + object foreground as robot (1): the SRN that "
-                     "separates the object from the arm is not part of this version yet.")
+        if config.method == "browatzki":
+            notes.append("Object sweeps: the Browatzki baseline (one Gaussian of the ring between the "
+                         f"{config.browatzki.outer_box_px} and {config.browatzki.inner_box_px} px boxes around the grasp "
+                         f"point; likelihood < {config.browatzki.likelihood_threshold:g} is object, 2); no robot label.")
+        else:
+            source = "the SRN" if config.arm_mask == "srn" else "the URDF's meshes rendered at FK"
+            notes.append(f"Object sweeps: object (2) = open(Mfg AND NOT Marm, J{config.objects.open_px}) with Marm from "
+                         f"{source}; the rest of the foreground is robot (1).")
+    if summary.srn and not summary.srn["given"] and summary.srn.get("stopped_early"):
+        notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
+                     f"{summary.srn['epochs_run']} of {config.srn.epochs} epochs.")
     report = {
         "format": REPORT_FORMAT,
         "sweeps": {
@@ -286,6 +438,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         },
         "stage_ms_per_frame": summary.stage_ms,
         "resumed_frames": summary.resumed,
+        "srn": summary.srn,
+        "metrics": summary.metrics,
         "notes": notes,
         "config": _jsonable(asdict(config)),
     }
@@ -295,6 +449,23 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
              "|---|---|---|---|---|---|"]
     for name, entry in report["sweeps"].items():
         lines.append(f"| {name} | {entry['kind']} | {entry['object'] or ''} | {entry['frames']} | {entry['labelled']} | {entry['skipped']} |")
+    if summary.metrics:
+        m = summary.metrics
+        fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+        lines += ["", "## Against ground truth (gt/)", "", "| metric | value |", "|---|---|",
+                  f"| object mIoU (mean of per-object means) | {fmt(m['object_miou'])} |",
+                  f"| robot mIoU (arm sweeps) | {fmt(m['robot_miou_arm_sweeps'])} |",
+                  f"| arm + object foreground mIoU (object sweeps) | {fmt(m['foreground_miou_object_sweeps'])} |"]
+        lines += [f"| object IoU, {name} | {fmt(v)} |" for name, v in m["per_object_iou"].items()]
+    if summary.srn:
+        srn = summary.srn
+        lines += ["", "## SRN", ""]
+        if srn["given"]:
+            lines.append(f"Given checkpoint {srn['checkpoint']} ({srn['kind']}, validation IoU {srn['val_iou']:.3f}).")
+        else:
+            lines.append(f"Trained {srn['epochs_run']} epochs in {srn['minutes']:.1f} min on {srn['train_frames']} arm frames; "
+                         f"best validation IoU {srn['val_iou']:.3f} (epoch {srn['epoch']}, {srn['val_frames']} held-out "
+                         f"frames, against collect's labels) -> {srn['checkpoint']}.")
     skipped = [o for o in summary.outcomes if o.status == "skipped"]
     if skipped:
         lines += ["", "## Skipped frames", "", "| sweep | frame | reason |", "|---|---|---|"]

@@ -1,0 +1,44 @@
+"""Stage: the object mask of a held-object frame, Mobject = open(Mfg AND NOT Marm, J3) (the paper's).
+
+``Marm`` comes from the SRN (default) or from the robot's meshes rendered at FK
+(``robot_render.visible_robot_mask``). The final label image is 2 on the object, 1 on the
+rest of the foreground (the arm), 0 elsewhere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .refine import scaled_kernel
+
+LABEL_ROBOT = 1
+LABEL_OBJECT = 2
+
+
+@dataclass(frozen=True)
+class ObjectConfig:
+    """Parameters of the subtraction (pixel sizes at 640 px wide, scaled with the image width)."""
+
+    open_px: int = 3
+    """Opening kernel J3 applied to Mfg AND NOT Marm (paper)."""
+    min_object_px: int = 50
+    """An object mask smaller than this (px at 640x480, scaled by area) is reported, not labelled."""
+    model_occluder_margin_m: float = 0.02
+    """``--arm-mask model``: a reading this much nearer than the rendered arm is an occluder (the object), m."""
+
+
+def object_mask(foreground: np.ndarray, arm: np.ndarray, config: ObjectConfig = ObjectConfig()) -> np.ndarray:
+    """(H, W) bool Mobject from the foreground Mfg and the arm mask Marm (both (H, W) bool)."""
+    width = foreground.shape[1]
+    remainder = (foreground & ~arm).astype(np.uint8)
+    return cv2.morphologyEx(remainder, cv2.MORPH_OPEN, scaled_kernel(config.open_px, width)).astype(bool)
+
+
+def compose_labels(foreground: np.ndarray, obj: np.ndarray) -> np.ndarray:
+    """(H, W) uint8 labels: 2 on ``obj``, 1 on the rest of ``foreground``, 0 elsewhere."""
+    labels = np.where(foreground, LABEL_ROBOT, 0).astype(np.uint8)
+    labels[obj] = LABEL_OBJECT
+    return labels

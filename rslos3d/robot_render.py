@@ -1,0 +1,97 @@
+"""Stage: the robot's visual meshes rendered at FK into a camera (Open3D ray casting): z-depth and link per pixel.
+
+Used to subtract the arm by its model (``collect --arm-mask model``, for comparison with the
+SRN) and, later, to compare model and measurement in the calibration check. The meshes are
+concatenated once per robot (``RobotMesh``); each frame only moves their vertices by
+``T_camera_link`` and casts one ray per pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import open3d as o3d
+
+from .camera import Camera
+from .geometry import pixel_rays
+from .robot import RobotModel
+from .transforms import inv_T
+
+
+@dataclass(frozen=True, eq=False)
+class RobotMesh:
+    """Every visual mesh of a robot in its link's frame, concatenated.
+
+    vertices_link: (V, 3) float32 m, each in the frame of link ``links[vertex_link[i]]``;
+    triangles: (T, 3) uint32; triangle_link: (T,) index into ``links``.
+    """
+
+    links: tuple[str, ...]
+    vertices_link: np.ndarray
+    vertex_link: np.ndarray
+    triangles: np.ndarray
+
+    @cached_property
+    def triangle_link(self) -> np.ndarray:
+        return self.vertex_link[self.triangles[:, 0]]
+
+
+def robot_mesh(robot: RobotModel) -> RobotMesh | None:
+    """The robot's visual meshes as one ``RobotMesh``; None when the URDF has no visual geometry."""
+    visuals = robot.visual_meshes
+    if not visuals:
+        return None
+    links = tuple(sorted({v.link for v in visuals}, key=robot.link_names.index))
+    vertices, owners, triangles, offset = [], [], [], 0
+    for visual in visuals:
+        vertices.append(np.asarray(visual.mesh.vertices, np.float32))
+        owners.append(np.full(len(visual.mesh.vertices), links.index(visual.link), np.int32))
+        triangles.append(np.asarray(visual.mesh.faces, np.uint32) + offset)
+        offset += len(visual.mesh.vertices)
+    return RobotMesh(links, np.concatenate(vertices), np.concatenate(owners), np.concatenate(triangles))
+
+
+@dataclass(frozen=True, eq=False)
+class RobotRender:
+    """depth_m: (H, W) float32 z-depth of the robot's surface, NaN where no link is hit; link: (H, W) int32
+    index into ``RobotMesh.links`` (-1 = none)."""
+
+    depth_m: np.ndarray
+    link: np.ndarray
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.link >= 0
+
+
+def render_robot(mesh: RobotMesh, T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, camera: Camera,
+                 threads: int = 0) -> RobotRender:
+    """Ray casts ``mesh`` posed by FK (``T_base_link`` (4, 4) per link) into ``camera`` at ``T_base_camera``."""
+    T_camera_base = inv_T(T_base_camera)
+    T_camera_link = np.stack([T_camera_base @ T_base_link[link] for link in mesh.links]).astype(np.float32)
+    R = T_camera_link[mesh.vertex_link, :3, :3]
+    vertices = np.einsum("vij,vj->vi", R, mesh.vertices_link) + T_camera_link[mesh.vertex_link, :3, 3]
+    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
+    scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, np.float32)),
+                        o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.triangles)))
+    directions = pixel_rays(camera)
+    rays = np.concatenate([np.zeros_like(directions), directions], axis=-1)
+    result = scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=threads)
+    t_hit = result["t_hit"].numpy()  # rays have z = 1, so t is z-depth
+    hit = np.isfinite(t_hit)
+    link = np.full(t_hit.shape, -1, np.int32)
+    link[hit] = mesh.triangle_link[result["primitive_ids"].numpy()[hit]]
+    return RobotRender(np.where(hit, t_hit, np.nan).astype(np.float32), link)
+
+
+def visible_robot_mask(render: RobotRender, depth_m: np.ndarray, occluder_margin_m: float) -> np.ndarray:
+    """(H, W) bool: rendered robot pixels not hidden by something measured in front of the model.
+
+    A pixel counts as robot where the model is hit and the measured depth is missing or not
+    nearer than the model's by more than ``occluder_margin_m`` (a held object in front of the
+    fingers is measured nearer, so it is not robot).
+    """
+    nearer = depth_m < render.depth_m - occluder_margin_m  # NaN compares False: a missing reading keeps the model
+    return render.mask & ~nearer

@@ -1,0 +1,64 @@
+"""Object labels: Mobject = open(Mfg AND NOT Marm, J3), the Browatzki baseline, the arm rendered from the URDF."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rslos3d.browatzki import BrowatzkiConfig, browatzki_mask
+from rslos3d.objectmask import compose_labels, object_mask
+from rslos3d.robot import RobotModel
+from rslos3d.robot_render import render_robot, robot_mesh, visible_robot_mask
+
+
+def test_object_mask_subtracts_the_arm_and_opens_away_slivers():
+    foreground = np.zeros((480, 640), bool)  # J3 is 3 px at 640 wide
+    foreground[10:40, 10:50] = True
+    arm = np.zeros_like(foreground)
+    arm[10:40, 10:30] = True
+    arm[10:40, 32:50] = True  # leaves a 2 px sliver at columns 30-31
+    arm[20:30, 40:50] = False  # and a 10x10 object
+    obj = object_mask(foreground, arm)
+    assert obj[21:29, 41:49].all()
+    assert not obj[:, 30:32].any()
+    labels = compose_labels(foreground, obj)
+    assert labels[25, 45] == 2 and labels[15, 15] == 1 and labels[0, 0] == 0
+
+
+def test_browatzki_finds_an_unlikely_patch_inside_the_inner_box():
+    rng = np.random.default_rng(0)
+    rgb = np.clip(rng.normal(120, 5, (480, 640, 3)), 0, 255).astype(np.uint8)
+    rgb[200:260, 300:360] = (250, 20, 20)  # the object: far from the ring's colours
+    rgb[0:50, 0:50] = (250, 20, 20)  # the same colour outside the inner box: not object
+    mask = browatzki_mask(rgb, (330, 230))
+    assert mask[200:260, 300:360].all()
+    assert not mask[0:50, 0:50].any()
+    assert mask.sum() < 60 * 60 * 1.05  # ring-like noise stays above 1e-15
+    # The boxes scale with the image: at half size the same scene gives the same mask, halved.
+    small = browatzki_mask(rgb[::2, ::2], (165, 115))
+    assert small[100:130, 150:180].all() and small.sum() < 30 * 30 * 1.1
+
+
+def test_browatzki_off_image_gives_an_empty_mask():
+    rgb = np.zeros((48, 64, 3), np.uint8)
+    assert not browatzki_mask(rgb, (-500, -500), BrowatzkiConfig()).any()
+
+
+def test_rendered_arm_has_the_known_depth_and_yields_to_occluders(two_link_urdf, small_camera):
+    robot = RobotModel(two_link_urdf)
+    mesh = robot_mesh(robot)
+    assert mesh is not None and set(mesh.links) == {"upper", "lower"}
+    # Camera at the base origin looking along +x: the upper-arm box (x 0..0.4 at z 0.5) is above the view;
+    # put the camera 1 m back at the arm's height instead, looking along +x at the straight arm.
+    T_base_link = robot.forward_kinematics(np.zeros(len(robot.joint_names)))
+    T_base_camera = np.array([[0, 0, 1, -1.0], [-1, 0, 0, 0], [0, -1, 0, 0.5], [0, 0, 0, 1]], float)
+    render = render_robot(mesh, T_base_link, T_base_camera, small_camera)
+    v, u = 23, 31  # the image centre looks down the arm's axis: the box's near face at x = 0 is 1 m away
+    assert render.mask[v, u]
+    assert abs(render.depth_m[v, u] - 1.0) < 1e-4
+    assert mesh.links[render.link[v, u]] == "upper"
+    depth = np.full(render.depth_m.shape, np.nan, np.float32)
+    assert visible_robot_mask(render, depth, 0.02)[v, u]  # no reading: the model stands
+    depth[v, u] = 0.7  # something 0.3 m in front of the arm
+    assert not visible_robot_mask(render, depth, 0.02)[v, u]
+    depth[v, u] = 1.01
+    assert visible_robot_mask(render, depth, 0.02)[v, u]
