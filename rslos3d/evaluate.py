@@ -21,6 +21,9 @@ from .metrics import image_scores, mean_scores
 from .sweep import Sweep, find_sweeps
 
 EVALUATION_FORMAT = "rslos3d.evaluation/1"
+MIN_OBJECT_PX = 100
+"""A ground-truth object smaller than this (px at 640x480, scaled by area) is all but hidden behind the
+arm: its pixels are ignored (255) instead of scored, and the frames are counted in ``tiny_objects``."""
 
 
 def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
@@ -32,12 +35,17 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
     paths = [p for p in gt_inputs if not isinstance(p, Sweep)]
     sweeps = [s for s in gt_inputs if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
     for sweep in sweeps:
-        images, labelled, with_gt = [], 0, 0
+        images, labelled, with_gt, tiny = [], 0, 0, 0
+        min_object_px = MIN_OBJECT_PX * sweep.camera.width * sweep.camera.height / (640 * 480)
         for frame in sweep.frames:
             gt = sweep.load_gt(frame)
             if gt is None:
                 continue
             with_gt += 1
+            object_px = int(np.sum(gt == 2))
+            if 0 < object_px < min_object_px:
+                gt = np.where(gt == 2, 255, gt).astype(np.uint8)
+                tiny += 1
             path = out / "labels" / sweep.name / f"{frame.id}.png"
             if path.exists():
                 prediction = read_label(path)
@@ -47,12 +55,16 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
             scores = image_scores(prediction, gt)
             image = {"id": frame.id, "labelled": path.exists(), "scores": scores}
             if "object" in scores:  # what the paper plots per-object IoU against
-                image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == 2)
+                try:
+                    image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == 2)
+                except InputError:  # an unreadable RGB frame: scored, but it has no colour to report
+                    image["object_saturation"] = float("nan")
             images.append(image)
         if with_gt == 0:
             continue
         sweeps_out[sweep.name] = {
             "kind": sweep.kind, "object": sweep.object, "frames_with_gt": with_gt, "labelled": labelled,
+            "tiny_objects": tiny,
             "mean": mean_scores(image["scores"] for image in images), "images": images,
         }
     if not sweeps_out:
@@ -83,6 +95,7 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
                                      for s in sweeps_out.values() for image in s["images"]),
         "frames": sum(s["frames_with_gt"] for s in sweeps_out.values()),
         "labelled": sum(s["labelled"] for s in sweeps_out.values()),
+        "tiny_objects": sum(s["tiny_objects"] for s in sweeps_out.values()),
     }
     return {"format": EVALUATION_FORMAT, "overall": overall, "sweeps": sweeps_out}
 
@@ -164,7 +177,9 @@ def markdown(evaluation: dict) -> str:
     o = evaluation["overall"]
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["# rslos3d evaluation", "",
-             f"{o['labelled']} of {o['frames']} frames with ground truth were labelled (unlabelled frames score as empty).", "",
+             f"{o['labelled']} of {o['frames']} frames with ground truth were labelled (unlabelled frames score as empty). "
+             f"{o['tiny_objects']} frames show less than {MIN_OBJECT_PX} px (at 640x480) of the object: its pixels there "
+             "are ignored, not scored.", "",
              "| metric | value |", "|---|---|",
              f"| robot mIoU (arm sweeps) | {fmt(o['robot_miou_arm_sweeps'])} |",
              f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",

@@ -27,7 +27,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .camera import Camera
-from .geometry import back_project, in_image, project
+from .geometry import back_project, in_image, pixel_rays, project
 from .robot import RobotModel
 from .transforms import apply_T, inv_T
 
@@ -99,12 +99,15 @@ class Foreground:
         seeded_links: links whose origin passed the depth test (and seeded a region).
         tested_links: links whose origin projected into the image in front of the camera.
         seed_pixels: (K, 2) int (v, u) pixels that seeded.
+        held_region: (H, W) bool where a held object can be (object sweeps): points inside the
+            held-object sphere, and pixels without a reading inside its image disk; None otherwise.
     """
 
     mask: np.ndarray
     seeded_links: tuple[str, ...]
     tested_links: tuple[str, ...]
     seed_pixels: np.ndarray = field(default_factory=lambda: np.zeros((0, 2), int))
+    held_region: np.ndarray | None = None
 
 
 def link_volumes(robot: RobotModel, config: ForegroundConfig = ForegroundConfig()) -> LinkVolumes:
@@ -317,6 +320,11 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
     _, _, axis_windows = seed_links(depth_m, axis_camera.reshape(-1, 3), camera, config)
     windows = windows + axis_windows
     seed_pixels = np.concatenate(windows) if any(len(w) for w in windows) else np.zeros((0, 2), int)
+    held_region = None
+    if holding:
+        T_camera_gripper = T_camera_base @ T_base_link[gripper_link]
+        held_center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.grasp_offset_m]))
+        held_region = held_object_region(depth_m, camera, held_center, config.held_object_radius_m)
     if config.segmenter == "felzenszwalb":
         mask = felzenszwalb_foreground(depth_m, seed_pixels, config)
     elif config.segmenter == "region":
@@ -337,7 +345,19 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
         raise ValueError(f"segmenter: expected 'region' or 'felzenszwalb', got {config.segmenter!r}")
     seeded_links = tuple(l for l, s in zip(links, seeded) if s)
     tested_links = tuple(l for l, t in zip(links, tested) if t)
-    return Foreground(mask, seeded_links, tested_links, seed_pixels)
+    return Foreground(mask, seeded_links, tested_links, seed_pixels, held_region)
+
+
+def held_object_region(depth_m: np.ndarray, camera: Camera, center_camera: np.ndarray, radius_m: float) -> np.ndarray:
+    """(H, W) bool: pixels whose point lies within ``radius_m`` of ``center_camera`` (3,), camera frame, m;
+    pixels without a reading count when their ray passes within ``radius_m`` of the centre."""
+    rays = pixel_rays(camera)
+    points = rays * depth_m[..., None]
+    inside = np.sum((points - center_camera) ** 2, axis=-1) < radius_m ** 2
+    # Distance from the centre to each pixel's ray (through the origin): |c x r| / |r|.
+    cross = np.cross(rays, center_camera.astype(np.float32))
+    near_ray = np.sum(cross ** 2, axis=-1) < (radius_m ** 2) * np.sum(rays ** 2, axis=-1)
+    return np.where(np.isfinite(depth_m), inside, near_ray & (center_camera[2] > 0))
 
 
 def grasp_pixel(T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, gripper_link: str, camera: Camera,

@@ -28,12 +28,19 @@ class ObjectConfig:
     """An object mask smaller than this (px at 640x480, scaled by area) is reported, not labelled."""
     model_occluder_margin_m: float = 0.02
     """``--arm-mask model``: a reading this much nearer than the rendered arm is an occluder (the object), m."""
+    held_region_only: bool = True
+    """Keep object pixels only where a held object can be (inside the foreground's held-object
+    sphere in 3D). Beyond the paper: an arm pixel the SRN misses far from the hand is not object."""
 
 
-def object_mask(foreground: np.ndarray, arm: np.ndarray, config: ObjectConfig = ObjectConfig()) -> np.ndarray:
-    """(H, W) bool Mobject from the foreground Mfg and the arm mask Marm (both (H, W) bool)."""
+def object_mask(foreground: np.ndarray, arm: np.ndarray, config: ObjectConfig = ObjectConfig(),
+                held_region: np.ndarray | None = None) -> np.ndarray:
+    """(H, W) bool Mobject from the foreground Mfg, the arm mask Marm and (optionally) the held region, all (H, W) bool."""
     width = foreground.shape[1]
-    remainder = (foreground & ~arm).astype(np.uint8)
+    remainder = foreground & ~arm
+    if config.held_region_only and held_region is not None:
+        remainder &= held_region
+    remainder = remainder.astype(np.uint8)
     return cv2.morphologyEx(remainder, cv2.MORPH_OPEN, scaled_kernel(config.open_px, width)).astype(bool)
 
 

@@ -170,7 +170,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     if len(foreground.seed_pixels) == 0:
         return skip("nothing seeded: no link passed the depth test D <= z + lambda")
     with timer("refine"):
-        mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine)
+        mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
     area_scale = sweep.camera.width * sweep.camera.height / (640 * 480)
     pixels = int(mask.sum())
     if pixels < config.min_foreground_px * area_scale:
@@ -183,7 +183,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     with timer(f"arm_{config.arm_mask}"):
         arm = context.arm_mask(data, T_base_link, T_base_camera)
     with timer("object"):
-        obj = object_mask(mask, arm, config.objects)
+        obj = object_mask(mask, arm, config.objects, foreground.held_region)
     object_px = int(obj.sum())
     if object_px < config.objects.min_object_px * area_scale:
         return skip(f"all-robot foreground: {config.arm_mask} arm mask leaves {object_px} object px of {pixels}")
@@ -330,14 +330,26 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         resumed += _label_sweep(context, out, journal, config, timer, outcomes, progress)
     srn_report = None
     if later:
+        no_srn = None
         if needs_srn and checkpoint is None:
-            training = train_from_sweeps([c.sweep for c in first], out / "labels", out / SRN_FILE, config.srn, train_progress)
-            srn_report = _training_report(training, out)
-            checkpoint, _ = read_checkpoint(out / SRN_FILE)
+            try:
+                training = train_from_sweeps([c.sweep for c in first], out / "labels", out / SRN_FILE, config.srn,
+                                             train_progress)
+            except InputError as error:  # e.g. every arm frame was skipped: the object frames say so, the run ends
+                no_srn = f"no SRN to subtract the arm: {error}"
+            else:
+                srn_report = _training_report(training, out)
+                checkpoint, _ = read_checkpoint(out / SRN_FILE)
         elif checkpoint is not None:
             srn_report = {"checkpoint": str(srn_checkpoint), "given": True, "val_iou": checkpoint.val_iou,
                           "epoch": checkpoint.epoch, "kind": checkpoint.kind}
         for context in later:
+            if no_srn:
+                for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
+                    outcomes.append(FrameOutcome(context.sweep.name, frame.id, "skipped", no_srn))
+                    if progress:
+                        progress(1)
+                continue
             if config.method == "rslos":
                 arm = (srn_arm_mask(ArmSegmenter(checkpoint, str(resolve_device(config.srn.device))))
                        if config.arm_mask == "srn" else model_arm_mask(context.robot, context.sweep.camera, config.objects))

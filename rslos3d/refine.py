@@ -56,6 +56,9 @@ class RefineConfig:
     """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background, m."""
     gate_band_px: int = 9
     """``depth_gated``: only pixels without a reading this close to M0 are left to GrabCut, px at 640 wide."""
+    held_band_px: int = 41
+    """``depth_gated``, object sweeps: inside the held-object region the band is this wide, px at 640 wide
+    (thin or dark held objects, scissors or a marker, often have no reading at all)."""
     fill_holes: bool = True
     """Fill holes enclosed by the mask (the paper's first step)."""
 
@@ -78,8 +81,13 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
     return (padded.astype(bool) | holes)[1:-1, 1:-1]
 
 
-def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineConfig = RefineConfig()) -> np.ndarray:
-    """Mfg (H, W) bool from M0 (H, W) bool, the RGB image (H, W, 3) uint8 and depth (H, W) metres."""
+def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineConfig = RefineConfig(),
+           held_region: np.ndarray | None = None) -> np.ndarray:
+    """Mfg (H, W) bool from M0 (H, W) bool, the RGB image (H, W, 3) uint8 and depth (H, W) metres.
+
+    ``held_region`` (H, W) bool: where a held object can be (object sweeps); ``depth_gated`` lets
+    GrabCut reach ``held_band_px`` into it instead of ``gate_band_px``.
+    """
     if config.mode not in REFINE_MODES:
         raise ValueError(f"refine mode: expected one of {REFINE_MODES}, got {config.mode!r}")
     width = m0.shape[1]
@@ -92,6 +100,8 @@ def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineC
         # Where there is a reading, 3D has decided (M0 before opening: opening would delete thin valid
         # parts such as fingers); GrabCut decides the pixels without one in a band around the mask.
         band = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.gate_band_px, width)).astype(bool)
+        if held_region is not None:
+            band |= held_region & cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.held_band_px, width)).astype(bool)
         codes = np.full(m0.shape, cv2.GC_BGD, np.uint8)
         codes[band & ~valid] = cv2.GC_PR_BGD
         codes[mask & ~valid] = cv2.GC_PR_FGD

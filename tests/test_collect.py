@@ -1,4 +1,4 @@
-"""collect and evaluate end to end in tmp_path: layout, resume, bad frames, configuration errors."""
+"""collect, train_srn and evaluate end to end in tmp_path: layout, SRN object labels, baselines, resume, bad input."""
 
 from __future__ import annotations
 
@@ -13,6 +13,10 @@ from rslos3d.evaluate import main as evaluate_main
 from rslos3d.imageio import read_label, write_png
 from rslos3d.sweep import read_dataset
 from rslos3d.synth.__main__ import main as synth_main
+from rslos3d.train_srn import main as train_srn_main
+
+#: SRN training small enough for a test (the default trains for minutes).
+FAST_SRN = ["--epochs", "8", "--samples-per-epoch", "32", "--input-width", "160"]
 
 
 @pytest.fixture(scope="module")
@@ -23,6 +27,16 @@ def dataset(tmp_path_factory):
     return out
 
 
+@pytest.fixture(scope="module")
+def srn_checkpoint(dataset, tmp_path_factory):
+    """An SRN trained by the train_srn CLI on the dataset's arm sweep (labelling it first)."""
+    path = tmp_path_factory.mktemp("srn") / "srn.pt"
+    assert train_srn_main([str(dataset), "--out", str(path), *FAST_SRN]) == 0
+    assert (path.parent / "srn_labels" / "labels" / "arm_00").is_dir()
+    assert (path.parent / "srn_augment.png").is_file() and (path.parent / "srn_curve.png").is_file()
+    return path
+
+
 def _copy(dataset, tmp_path):
     target = tmp_path / "data"
     shutil.copytree(dataset, target)
@@ -31,7 +45,7 @@ def _copy(dataset, tmp_path):
 
 def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_path):
     out = tmp_path / "out"
-    assert collect_main([str(dataset), "--out", str(out)]) == 0
+    assert collect_main([str(dataset), "--out", str(out), *FAST_SRN]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["format"] == "rslos3d.report/1"
     assert report["sweeps"]["arm_00"]["labelled"] == 3
@@ -39,24 +53,32 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert set(np.unique(labels)) <= {0, 1} and (labels == 1).sum() > 500
     assert (out / "report.md").read_text().startswith("# rslos3d collect report")
     assert any((out / "overlays" / "arm_00").iterdir())
-    assert "SRN" in (out / "report.md").read_text()  # object sweeps are labelled 1 until the SRN exists
+    report_md = (out / "report.md").read_text()
+    assert "## SRN" in report_md and "## Against ground truth" in report_md
+    assert (out / "srn" / "srn.pt").is_file() and report["srn"]["epochs_run"] == 8
+    assert report["metrics"]["object_miou"] is not None
+    object_labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
+    assert object_labels and all(set(np.unique(l)) <= {0, 1, 2} for l in object_labels)
     assert evaluate_main([str(out), "--gt", str(dataset)]) == 0
     evaluation = json.loads((out / "evaluation.json").read_text())
     assert evaluation["overall"]["robot_miou_arm_sweeps"] > 0.9
-    assert evaluation["overall"]["foreground_miou_object_sweeps"] > 0.85
+    # Object frames the test-sized SRN left without an object are skipped and score 0 here; the 3D
+    # foreground itself is held to 0.9 in test_foreground and bench_foreground.
+    assert evaluation["overall"]["foreground_miou_object_sweeps"] > 0.3
     assert "| robot mIoU (arm sweeps) |" in (out / "evaluation.md").read_text()
+    assert (out / "miou_vs_pixels.png").is_file() and (out / "miou_vs_saturation.png").is_file()
 
 
-def test_collect_resumes_and_loses_nothing(dataset, tmp_path):
+def test_collect_resumes_and_loses_nothing(dataset, srn_checkpoint, tmp_path):
     out = tmp_path / "out"
-    assert collect_main([str(dataset), "--out", str(out)]) == 0
+    assert collect_main([str(dataset), "--out", str(out), "--srn", str(srn_checkpoint)]) == 0
     first = {p.relative_to(out): p.read_bytes() for p in (out / "labels").rglob("*.png")}
     # Simulate an interrupted run: one label and its journal line gone, a torn line appended.
     (out / "labels" / "arm_00" / "000001.png").unlink()
     journal = out / "journal" / "arm_00.jsonl"
     lines = journal.read_text().splitlines()
     journal.write_text("\n".join(l for l in lines if '"000001"' not in l) + '\n{"sweep": "arm_00", "id": "0000')
-    assert collect_main([str(dataset), "--out", str(out)]) == 0
+    assert collect_main([str(dataset), "--out", str(out), "--srn", str(srn_checkpoint)]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["resumed_frames"] == sum(len(s.frames) for s in read_dataset(dataset).sweeps) - 1
     again = {p.relative_to(out): p.read_bytes() for p in (out / "labels").rglob("*.png")}
@@ -64,7 +86,7 @@ def test_collect_resumes_and_loses_nothing(dataset, tmp_path):
     assert not list(out.rglob("*.tmp"))
 
 
-def test_bad_frames_are_skipped_with_reasons(dataset, tmp_path):
+def test_bad_frames_are_skipped_with_reasons(dataset, srn_checkpoint, tmp_path):
     data = _copy(dataset, tmp_path)
     sweep_json = data / "sweeps" / "arm_00" / "sweep.json"
     content = json.loads(sweep_json.read_text())
@@ -80,7 +102,8 @@ def test_bad_frames_are_skipped_with_reasons(dataset, tmp_path):
     obj["frames"][1]["joints"]["head_tilt_joint"] = -1.4
     obj_json.write_text(json.dumps(obj))
     out = tmp_path / "out"
-    assert collect_main([str(data / "sweeps" / "arm_00"), str(data / "sweeps" / "object_mug"), "--out", str(out)]) == 0
+    assert collect_main([str(data / "sweeps" / "arm_00"), str(data / "sweeps" / "object_mug"), "--out", str(out),
+                         "--srn", str(srn_checkpoint)]) == 0
     outcomes = {(o["sweep"], o["id"]): o for s in json.loads((out / "report.json").read_text())["sweeps"].values()
                 for o in s["outcomes"]}
     assert "outside their URDF limits: wrist_flex_joint" in outcomes[("arm_00", "000000")]["reason"]
@@ -120,3 +143,52 @@ def test_resume_refuses_other_settings(dataset, tmp_path, capsys):
     assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out), "--refine", "grabcut"]) == 2
     assert "expected the settings of the run being resumed" in capsys.readouterr().err
     assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out), "--refine", "grabcut", "--force"]) == 0
+
+
+def test_object_sweeps_need_arm_sweeps_or_a_checkpoint(dataset, srn_checkpoint, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert collect_main([str(dataset / "sweeps" / "object_mug"), "--out", str(out)]) == 2
+    assert "expected arm sweeps among the inputs to train the SRN on, or a trained SRN (--srn CKPT)" in capsys.readouterr().err
+    assert not out.exists()
+    # A checkpoint trained for other images: a clear error before any work.
+    data = _copy(dataset, tmp_path)
+    camera_json = data / "calib" / "demo_head_camera.json"
+    camera = json.loads(camera_json.read_text())
+    camera["width"], camera["height"] = 160, 120
+    camera["K"] = [[v / 2 if i < 2 else v for v in row] for i, row in enumerate(camera["K"])]
+    camera_json.write_text(json.dumps(camera))
+    sweep = data / "sweeps" / "object_mug"
+    for folder in ("rgb", "depth", "gt"):
+        import cv2
+        for path in (sweep / folder).glob("*.png"):
+            image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+            cv2.imwrite(str(path), cv2.resize(image, (160, 120), interpolation=cv2.INTER_NEAREST))
+    assert collect_main([str(sweep), "--out", str(out), "--srn", str(srn_checkpoint)]) == 2
+    assert "field 'image_size': expected the size of the sweep's images 160x120" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_browatzki_and_model_arm_mask_label_objects(dataset, tmp_path):
+    for method in (["--method", "browatzki"], ["--arm-mask", "model"]):
+        out = tmp_path / method[1]
+        assert collect_main([str(dataset), "--out", str(out), *method]) == 0
+        report = json.loads((out / "report.json").read_text())
+        assert report["srn"] is None and not (out / "srn").exists()  # neither needs an SRN
+        labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
+        assert labels and any((l == 2).any() for l in labels)
+        if method[0] == "--arm-mask":  # the URDF's own meshes subtract the arm well (the baseline need not)
+            assert report["metrics"]["object_miou"] > 0.5
+
+
+def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
+    from rslos3d.foreground import link_volumes
+    from rslos3d.pipeline import CollectConfig, SweepContext, label_frame
+    from rslos3d.robot import RobotModel
+    from rslos3d.timing import StageTimer
+
+    sweep = next(s for s in read_dataset(dataset).sweeps if s.kind == "object")
+    robot = RobotModel(sweep.robot.urdf)
+    everything = lambda data, T_base_link, T_base_camera: np.ones(data.depth_m.shape, bool)  # noqa: E731
+    context = SweepContext(sweep, robot, link_volumes(robot), everything)
+    outcome, labels, _ = label_frame(context, sweep.frames[0], CollectConfig(), StageTimer())
+    assert outcome.status == "skipped" and outcome.reason.startswith("all-robot foreground") and labels is None

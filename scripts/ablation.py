@@ -1,0 +1,120 @@
+"""The paper's evaluation on a dataset: SRN augmentation ablation (Table III), per object (Table IV), plots.
+
+For each augmentation mode (orig, fg, bg, fgbg, all) ``collect`` trains its own SRN on the
+dataset's arm sweeps and labels the object sweeps; then the Browatzki baseline and (optional)
+the arm rendered from the URDF label the same frames. Every run is scored against ``gt/``.
+Also measured: the SRN's robot IoU on its held-out arm frames against ``gt/`` (training never
+sees ``gt/``), and SRN inference time at the images' size.
+
+    .venv/bin/python scripts/ablation.py DATASET --out ABLATION [--modes orig fg bg fgbg all]
+        [--epochs 30] [--max-minutes 15] [--model-arm-mask]
+
+Writes ABLATION/<run>/ (collect outputs), ABLATION/tables.md, ablation.json and the plots
+miou_vs_pixels.png, miou_vs_saturation.png. Reruns resume (collect and SRN training do).
+Targets (issue 4): SRN robot IoU >= 0.90 on held-out arm frames; object mIoU >= 0.80 and at
+least 0.25 above Browatzki; inference <= 50 ms per 640x480 frame on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from rslos3d.collect import main as collect_main
+from rslos3d.evaluate import evaluate, object_summary, paper_tables, plot_per_object
+from rslos3d.imageio import write_json_atomic, write_text_atomic
+from rslos3d.srn.data import split_by_frame
+from rslos3d.srn.model import ArmSegmenter, read_checkpoint
+from rslos3d.sweep import find_sweeps
+
+MODES = ("orig", "fg", "bg", "fgbg", "all")
+ROW_NAMES = {"orig": "SRN Orig", "fg": "SRN FG", "bg": "SRN BG", "fgbg": "SRN FGBG", "all": "SRN all"}
+
+
+def held_out_robot_iou(out: Path, dataset: Path) -> dict:
+    """Robot IoU of the run's SRN on the arm frames it held out for validation, against gt/, at full size."""
+    checkpoint, _ = read_checkpoint(out / "srn" / "srn.pt")
+    config = checkpoint.train_config
+    segmenter = ArmSegmenter(checkpoint)
+    sweeps = [s for s in find_sweeps([dataset]) if s.kind == "arm"]
+    keys = [(s, f) for s in sweeps for f in s.frames if (out / "labels" / s.name / f"{f.id}.png").exists()]
+    _, val_index = split_by_frame(len(keys), float(config["val_fraction"]), int(config["seed"]))
+    ious, times = [], []
+    for i in val_index:
+        sweep, frame = keys[i]
+        rgb, gt = sweep.load_rgb(frame), sweep.load_gt(frame)
+        start = time.perf_counter()
+        predicted = segmenter(rgb)
+        times.append(time.perf_counter() - start)
+        keep = gt != 255
+        truth = (gt == 1) & keep
+        predicted &= keep
+        ious.append((predicted & truth).sum() / max((predicted | truth).sum(), 1))
+    return {"held_out_frames": len(val_index), "robot_iou_vs_gt": float(np.mean(ious)),
+            "inference_ms": 1000 * float(np.median(times[1:] if len(times) > 1 else times)),
+            "val_iou_vs_collect_labels": checkpoint.val_iou}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("dataset", type=Path)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--max-minutes", type=float, default=15.0)
+    parser.add_argument("--model-arm-mask", action="store_true", help="also subtract the arm rendered from the URDF")
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    runs: dict[str, Path] = {}
+    srn: dict[str, dict] = {}
+    for mode in args.modes:
+        out = args.out / f"srn_{mode}"
+        print(f"== SRN {mode}", flush=True)
+        if collect_main([str(args.dataset), "--out", str(out), "--augment", mode, "--epochs", str(args.epochs),
+                         "--max-minutes", str(args.max_minutes)]) != 0:
+            return 1
+        runs[ROW_NAMES[mode]] = out
+        srn[ROW_NAMES[mode]] = {**held_out_robot_iou(out, args.dataset),
+                                **{k: v for k, v in json.loads((out / "report.json").read_text())["srn"].items()
+                                   if k in ("minutes", "epochs_run", "stopped_early")}}
+    extra = [("Browatzki", ["--method", "browatzki"])]
+    if args.model_arm_mask:
+        extra.append(("URDF arm mask", ["--arm-mask", "model"]))
+    for name, options in extra:
+        out = args.out / name.lower().replace(" ", "_")
+        print(f"== {name}", flush=True)
+        if collect_main([str(args.dataset), "--out", str(out), *options]) != 0:
+            return 1
+        runs[name] = out
+    evaluations = {name: evaluate(out, [args.dataset]) for name, out in runs.items()}
+    lines = [f"# Object segmentation on {args.dataset.name}", "", paper_tables(evaluations),
+             "## SRN on its held-out arm frames", "",
+             "| run | frames | robot IoU vs gt | validation IoU vs collect labels | inference ms/frame | training min | epochs |",
+             "|---|---|---|---|---|---|---|"]
+    for name, entry in srn.items():
+        lines.append(f"| {name} | {entry['held_out_frames']} | {entry['robot_iou_vs_gt']:.3f} | "
+                     f"{entry['val_iou_vs_collect_labels']:.3f} | {entry['inference_ms']:.1f} | {entry['minutes']:.1f} | "
+                     f"{entry['epochs_run']}{' (time limit)' if entry['stopped_early'] else ''} |")
+    best = max((n for n in runs if n.startswith("SRN")), key=lambda n: object_summary(evaluations[n])["iou"] or 0, default=None)
+    if best and "Browatzki" in evaluations:
+        margin = object_summary(evaluations[best])["iou"] - object_summary(evaluations["Browatzki"])["iou"]
+        lines += ["", f"Best SRN run: {best}, {margin:+.3f} object mIoU over Browatzki on the same frames."]
+    text = "\n".join(lines) + "\n"
+    args.out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(args.out / "tables.md", text)
+    write_json_atomic(args.out / "ablation.json", {"runs": {n: str(p) for n, p in runs.items()}, "srn": srn,
+                                                   "table3": {n: object_summary(e) for n, e in evaluations.items()},
+                                                   "per_object": {n: e["overall"]["per_object"] for n, e in evaluations.items()}})
+    plot_per_object(evaluations, args.out)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
