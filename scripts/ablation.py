@@ -7,7 +7,7 @@ Also measured: the SRN's robot IoU on its held-out arm frames against ``gt/`` (t
 sees ``gt/``), and SRN inference time at the images' size.
 
     .venv/bin/python scripts/ablation.py DATASET --out ABLATION [--modes orig fg bg fgbg all]
-        [--epochs 30] [--max-minutes 15] [--model-arm-mask]
+        [--epochs 40] [--max-minutes 15] [--model-arm-mask]
 
 Writes ABLATION/<run>/ (collect outputs), ABLATION/tables.md, ablation.json and the plots
 miou_vs_pixels.png, miou_vs_saturation.png. Reruns resume (collect and SRN training do).
@@ -21,6 +21,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ import torch
 from rslos3d.collect import main as collect_main
 from rslos3d.evaluate import evaluate, object_summary, paper_tables, plot_per_object
 from rslos3d.imageio import write_json_atomic, write_text_atomic
+from rslos3d.pipeline import CollectConfig, collect
 from rslos3d.srn.data import split_by_frame
 from rslos3d.srn.model import ArmSegmenter, read_checkpoint
 from rslos3d.sweep import find_sweeps
@@ -66,9 +68,11 @@ def main() -> int:
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
-    parser.add_argument("--epochs", type=int, default=30)
+    parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--max-minutes", type=float, default=15.0)
     parser.add_argument("--model-arm-mask", action="store_true", help="also subtract the arm rendered from the URDF")
+    parser.add_argument("--paper-subtraction", action="store_true",
+                        help="also label with the last SRN as the paper does: no held-region restriction, 9 px GrabCut band")
     args = parser.parse_args()
     torch.set_num_threads(2)
     runs: dict[str, Path] = {}
@@ -91,6 +95,17 @@ def main() -> int:
         print(f"== {name}", flush=True)
         if collect_main([str(args.dataset), "--out", str(out), *options]) != 0:
             return 1
+        runs[name] = out
+    if args.paper_subtraction and srn:
+        last = args.out / f"srn_{args.modes[-1]}"
+        name = f"{ROW_NAMES[args.modes[-1]]}, paper's subtraction"
+        out = args.out / f"srn_{args.modes[-1]}_paper_subtraction"
+        print(f"== {name}", flush=True)
+        base = CollectConfig()
+        config = replace(base, objects=replace(base.objects, held_region_only=False),
+                         refine=replace(base.refine, held_band_px=base.refine.gate_band_px))
+        sweeps = find_sweeps([args.dataset])
+        collect(sweeps, out, config, srn_checkpoint=last / "srn" / "srn.pt")
         runs[name] = out
     evaluations = {name: evaluate(out, [args.dataset]) for name, out in runs.items()}
     lines = [f"# Object segmentation on {args.dataset.name}", "", paper_tables(evaluations),

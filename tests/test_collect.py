@@ -180,6 +180,22 @@ def test_browatzki_and_model_arm_mask_label_objects(dataset, tmp_path):
             assert report["metrics"]["object_miou"] > 0.5
 
 
+def test_paper_tables_compare_runs(dataset, srn_checkpoint, tmp_path):
+    from rslos3d.evaluate import evaluate, paper_tables, plot_per_object
+
+    runs = {"SRN": ["--srn", str(srn_checkpoint)], "Browatzki": ["--method", "browatzki"]}
+    evaluations = {}
+    for name, options in runs.items():
+        out = tmp_path / name
+        assert collect_main([str(dataset), "--out", str(out), *options]) == 0
+        evaluations[name] = evaluate(out, [dataset])
+    text = paper_tables(evaluations)
+    assert "## Table III" in text and "| SRN |" in text and "| Browatzki |" in text
+    assert "## Table IV" in text and "| mug |" in text
+    paths = plot_per_object(evaluations, tmp_path / "plots")
+    assert all(p.stat().st_size > 1000 for p in paths)
+
+
 def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
     from rslos3d.foreground import link_volumes
     from rslos3d.pipeline import CollectConfig, SweepContext, label_frame
@@ -192,3 +208,12 @@ def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
     context = SweepContext(sweep, robot, link_volumes(robot), everything)
     outcome, labels, _ = label_frame(context, sweep.frames[0], CollectConfig(), StageTimer())
     assert outcome.status == "skipped" and outcome.reason.startswith("all-robot foreground") and labels is None
+
+
+def test_train_srn_needs_arm_sweeps(dataset, tmp_path, capsys):
+    assert train_srn_main([str(dataset / "sweeps" / "object_mug"), "--out", str(tmp_path / "srn.pt")]) == 2
+    assert "expected at least one arm sweep" in capsys.readouterr().err
+    # Arm sweeps with no labelled frame (an empty labels folder): a clear error naming it.
+    (tmp_path / "labels").mkdir()
+    assert train_srn_main([str(dataset), "--labels", str(tmp_path / "labels"), "--out", str(tmp_path / "srn.pt")]) == 2
+    assert "expected labelled frames of at least one arm sweep" in capsys.readouterr().err

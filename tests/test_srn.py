@@ -100,6 +100,18 @@ def test_augmentation_is_reproducible_by_seed_and_switchable():
         AugmentConfig(mode="everything")
 
 
+def test_rendered_crops_are_shaded_3d_shapes_with_soft_alpha():
+    from rslos3d.srn.augment import rendered_crops
+
+    crops = rendered_crops(4, np.random.default_rng(0), size_px=48)
+    assert len(crops) == 4
+    for crop in crops:
+        assert crop.rgb.shape[:2] == crop.alpha.shape and crop.alpha.max() == pytest.approx(1.0)
+        assert ((crop.alpha > 0) & (crop.alpha < 1)).any()  # anti-aliased edges
+        inside = crop.rgb[crop.alpha > 0.99].astype(float)
+        assert inside.std(axis=0).max() > 1.0  # shading varies across the shape
+
+
 def test_coco_crops_cut_instances_by_their_masks(tmp_path):
     from rslos3d.imageio import write_png
 

@@ -38,12 +38,16 @@ class AugmentConfig:
     """Brightness / contrast / saturation / hue jitter and sensor noise."""
     flip: bool = True
     """Horizontal flip with probability 1/2."""
-    crop_size_range: tuple[float, float] = (0.06, 0.5)
-    """Longest side of a superposed crop, as a fraction of the image height (a held object's size range)."""
+    crop_size_range: tuple[float, float] = (0.06, 0.45)
+    """Longest side of a superposed crop, as a fraction of the image height, drawn log-uniformly
+    (held objects span this range; most are small)."""
     crop_jitter: float = 0.06
     """Crop centre offset from the gripper pixel, standard deviation as a fraction of the image width."""
     crops_per_sample: tuple[int, int] = (1, 2)
     """Crops superposed per ``fg`` sample (inclusive range)."""
+    behind_probability: float = 0.5
+    """Share of crops laid behind the arm instead of over it: a held object sits between the
+    fingers, and the fingers in front of it must stay arm."""
     brightness: float = 0.3
     """Brightness gain drawn from 1 ± this."""
     contrast: float = 0.3
@@ -88,6 +92,66 @@ def procedural_crops(count: int, rng: np.random.Generator, size_px: int = 128) -
             continue
         y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
         crops.append(Crop(rgb[y0:y1, x0:x1].copy(), alpha[y0:y1, x0:x1].copy()))
+    return crops
+
+
+def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> list[Crop]:
+    """``count`` crops of 3D shapes ray cast with shading and shadows (the synth renderer), random textures.
+
+    Shapes: the synth's procedural objects (mug, bowl, banana, hammer...) and boxes, cylinders,
+    capsules and ellipsoids of random size, each recoloured (colour drawn as in ``procedural_crops``,
+    one of the renderer's textures) and seen from a random direction under random lighting.
+    Rendered at twice ``size_px`` and area-downsampled, so alpha edges are anti-aliased.
+    """
+    import trimesh
+
+    from ..camera import Camera
+    from ..transforms import make_T
+    from ..synth.objects import PROCEDURAL_OBJECTS
+    from ..synth.render import LightingConfig, Placed, render
+    from ..synth.surfaces import LABEL_OBJECT, Material, surface_from_parts
+    from ..synth.textures import PATTERNS
+
+    crops: list[Crop] = []
+    big = 2 * size_px
+    distance_m = 0.6
+    for _ in range(count):
+        kind = int(rng.integers(0, len(PROCEDURAL_OBJECTS) + 4))
+        names = list(PROCEDURAL_OBJECTS)
+        if kind < len(names):
+            base = PROCEDURAL_OBJECTS[names[kind]]()
+            mesh = trimesh.Trimesh(base.vertices, base.faces, process=False)
+        elif kind == len(names):
+            mesh = trimesh.creation.box(extents=rng.uniform(0.02, 0.2, 3))
+        elif kind == len(names) + 1:
+            mesh = trimesh.creation.cylinder(radius=rng.uniform(0.01, 0.06), height=rng.uniform(0.03, 0.25), sections=24)
+        elif kind == len(names) + 2:
+            mesh = trimesh.creation.capsule(radius=rng.uniform(0.01, 0.05), height=rng.uniform(0.02, 0.2))
+        else:
+            mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+            mesh.apply_scale(rng.uniform(0.02, 0.09, 3))
+        mesh.apply_translation(-mesh.bounding_box.centroid)
+        rgb = _texture(rng, 1)[0, 0].astype(np.float32) / 255.0
+        pattern = PATTERNS[int(rng.integers(0, len(PATTERNS)))] if rng.random() < 0.6 else None
+        material = Material(tuple(float(c) for c in rgb), pattern, float(rng.uniform(0.03, 0.2)), float(rng.uniform(0.2, 1.0)))
+        surface = surface_from_parts("crop", LABEL_OBJECT, [(mesh, material)])
+        R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+        radius = float(np.max(np.linalg.norm(mesh.vertices, axis=1)))
+        focal = 0.48 * big * distance_m / max(radius, 1e-3)
+        camera = Camera(big, big, np.array([[focal, 0, (big - 1) / 2], [0, focal, (big - 1) / 2], [0, 0, 1]]),
+                        np.zeros(5), 0.001, "crop", np.eye(4))
+        direction = rng.normal(size=3)
+        lighting = LightingConfig(ambient=float(rng.uniform(0.15, 0.45)), key_intensity=float(rng.uniform(0.4, 1.0)),
+                                  key_direction_world=tuple(float(v) for v in direction / np.linalg.norm(direction)),
+                                  fill_intensity=float(rng.uniform(0.0, 0.6)), fill_position_world_m=(0.5, -0.5, -1.0))
+        view = render([Placed(surface, make_T(R, None))], camera, make_T(None, np.array([0, 0, -distance_m])), rng, lighting)
+        alpha = cv2.resize((view.label == LABEL_OBJECT).astype(np.float32), (size_px, size_px), interpolation=cv2.INTER_AREA)
+        image = cv2.resize(view.rgb, (size_px, size_px), interpolation=cv2.INTER_AREA)
+        ys, xs = np.nonzero(alpha > 0.01)
+        if len(ys) < 16:
+            continue
+        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+        crops.append(Crop(image[y0:y1, x0:x1].copy(), alpha[y0:y1, x0:x1].copy()))
     return crops
 
 
@@ -201,10 +265,11 @@ def substitute_background(rgb: np.ndarray, robot: np.ndarray, background: np.nda
 
 
 def superpose(rgb: np.ndarray, robot: np.ndarray, crop: Crop, center_uv: tuple[float, float], size_px: float,
-              angle_deg: float) -> tuple[np.ndarray, np.ndarray]:
+              angle_deg: float, behind: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """``crop`` scaled to ``size_px`` (longest side), rotated, laid over ``rgb`` at ``center_uv``.
 
-    Returns the new image and the robot mask with the crop's pixels (alpha > 0.5) removed.
+    Returns the new image and the robot mask with the crop's pixels (alpha > 0.5) removed. With
+    ``behind`` the crop is hidden wherever the robot is (the arm in front of it keeps its label).
     """
     h, w = crop.alpha.shape
     scale = size_px / max(h, w)
@@ -213,6 +278,8 @@ def superpose(rgb: np.ndarray, robot: np.ndarray, crop: Crop, center_uv: tuple[f
     height, width = rgb.shape[:2]
     warped_rgb = cv2.warpAffine(crop.rgb, matrix, (width, height), flags=cv2.INTER_LINEAR)
     alpha = cv2.warpAffine(crop.alpha, matrix, (width, height), flags=cv2.INTER_LINEAR)[..., None]
+    if behind:
+        alpha = alpha * (1 - cv2.GaussianBlur(robot.astype(np.float32), (3, 3), 0))[..., None]
     out = (alpha * warped_rgb + (1 - alpha) * rgb).astype(np.uint8)
     return out, robot & (alpha[..., 0] <= 0.5)
 
@@ -249,8 +316,9 @@ def augment(rgb: np.ndarray, robot: np.ndarray, gripper_uv: tuple[float, float] 
         cu, cv = gripper_uv if gripper_uv is not None else (width / 2, height / 2)
         for _ in range(rng.integers(config.crops_per_sample[0], config.crops_per_sample[1] + 1)):
             center = (cu + rng.normal(0, config.crop_jitter * width), cv + rng.normal(0, config.crop_jitter * width))
-            size = rng.uniform(*config.crop_size_range) * height
-            rgb, robot = superpose(rgb, robot, crops[rng.integers(0, len(crops))], center, size, rng.uniform(0, 360))
+            size = np.exp(rng.uniform(*np.log(config.crop_size_range))) * height
+            behind = bool(rng.random() < config.behind_probability)
+            rgb, robot = superpose(rgb, robot, crops[rng.integers(0, len(crops))], center, size, rng.uniform(0, 360), behind)
     if config.photometric:
         rgb = photometric(rgb, rng, config)
     if config.flip and rng.random() < 0.5:

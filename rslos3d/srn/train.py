@@ -27,7 +27,7 @@ import torch.nn.functional as F
 
 from ..sweep import Sweep
 from ..imageio import write_png
-from .augment import AugmentConfig, Crop, augment, coco_crops, preview, procedural_crops
+from .augment import AugmentConfig, Crop, augment, coco_crops, preview, procedural_crops, rendered_crops
 from .data import TrainingSet, load_arm_frames, load_backgrounds, split_by_frame
 from .model import CLASSES, Checkpoint, build_model, read_checkpoint, save_checkpoint, to_input
 
@@ -43,7 +43,7 @@ class TrainConfig:
     rounded to a multiple of 16 (640x480 frames -> 320x240)."""
     fcn_width: int = 16
     """Channels of the FCN's first stage (later stages 2x, 4x, 6x)."""
-    epochs: int = 30
+    epochs: int = 40
     samples_per_epoch: int = 256
     batch_size: int = 8
     learning_rate: float = 3e-3
@@ -57,8 +57,10 @@ class TrainConfig:
     max_minutes: float | None = 15.0
     """Stop after this much training time (None: run every epoch)."""
     augment: AugmentConfig = field(default_factory=AugmentConfig)
-    procedural_crops: int = 300
-    """Procedural object crops made for foreground superposition (when no COCO crops are given)."""
+    procedural_crops: int = 200
+    """2D procedural crops (random shapes and textures) for foreground superposition, when no COCO crops are given."""
+    rendered_crops: int = 200
+    """Crops of 3D procedural shapes ray cast with shading (``augment.rendered_crops``), besides the 2D ones."""
     coco_annotations: str | None = None
     """A COCO instances JSON whose masked instances are the superposed crops (instead of procedural ones)."""
     coco_images: str | None = None
@@ -111,7 +113,8 @@ def train_from_sweeps(sweeps: Sequence[Sweep], labels_dir: Path, out: Path, conf
         crops = coco_crops(Path(config.coco_annotations), Path(config.coco_images) if config.coco_images else None,
                            seed=config.seed)
     else:
-        crops = procedural_crops(config.procedural_crops, np.random.default_rng([config.seed, 7919]))
+        crops = (procedural_crops(config.procedural_crops, np.random.default_rng([config.seed, 7919]))
+                 + rendered_crops(config.rendered_crops, np.random.default_rng([config.seed, 7920])))
     train = data.subset(train_index)
     write_png(Path(out).with_name(Path(out).stem + "_augment.png"),
               preview(train.images, train.robot, train.gripper_uv, backgrounds, crops, config.augment, config.seed))

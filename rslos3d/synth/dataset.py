@@ -67,8 +67,9 @@ class SynthConfig:
     size: tuple[int, int] = (640, 480)
     """Image (width, height) in pixels; intrinsics are scaled from the camera file."""
     seed: int = 0
-    finger_gap_empty_m: float = 0.04
-    """Finger gap in arm sweeps (nothing held), m."""
+    finger_gap_empty_m: tuple[float, float] = (0.0, 0.08)
+    """Finger gap range in arm sweeps (nothing held), m, drawn per frame: a robot sweeping its arm
+    also works its gripper, so the SRN sees the fingers as closed on an object as wide open."""
     background_tries: int = 40
     """Candidate views tried per background frame before taking the one showing least arm."""
     noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
@@ -257,15 +258,16 @@ def _plan_joints(renderer: SceneRenderer, profile: SynthProfile, plan: SweepPlan
         return [_background_config(renderer, robot, profile, head_joints, rng, config) for _ in range(count)], None, {}
     home = profile.homes[plan.variant % len(profile.homes)]
     configs = list(grid_configs(robot, profile, config.frames_per_sweep, config.positions_per_joint, home))
-    held, extra, gap = None, {}, config.finger_gap_empty_m
+    held, extra = None, {}
+    gaps = rng.uniform(*config.finger_gap_empty_m, len(configs))
     if plan.kind == "object":
         grasp = grasp_for(profile, plan.surface)
-        held, gap = (plan.surface, grasp.T_gripper_object), grasp.gap_m
+        held, gaps = (plan.surface, grasp.T_gripper_object), np.full(len(configs), grasp.gap_m)
         _write_mesh(out / "objects" / f"{plan.object_name}.ply", plan.surface)
         # Optional fields (contract extension): the true object mesh and its pose in the gripper, for evaluation.
         extra = {"synth": {"object_mesh": f"../../objects/{plan.object_name}.ply",
                            "T_gripper_object": grasp.T_gripper_object.tolist()}}
-    configs = [set_fingers(robot, profile, q, gap) for q in configs]
+    configs = [set_fingers(robot, profile, q, gap) for q, gap in zip(configs, gaps)]
     return [_aimed(renderer, robot, profile, head_joints, q, held) for q in configs], held, extra
 
 
