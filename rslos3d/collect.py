@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     if summary.srn and not summary.srn["given"]:
         print(f"SRN: validation IoU {summary.srn['val_iou']:.3f} after {summary.srn['epochs_run']} epochs "
               f"({summary.srn['minutes']:.1f} min) -> {args.out / summary.srn['checkpoint']}")
-    if summary.metrics and summary.metrics.get("object_miou") is not None:
+    if summary.metrics and summary.metrics.get("object_miou") is not None:  # also absent: {"error": ...}
         print(f"object mIoU {summary.metrics['object_miou']:.3f} (against gt/)")
     print(f"report: {args.out / 'report.md'}")
     return 0

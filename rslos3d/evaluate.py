@@ -21,6 +21,7 @@ from .metrics import image_scores, mean_scores
 from .sweep import Sweep, find_sweeps
 
 EVALUATION_FORMAT = "rslos3d.evaluation/1"
+REFERENCE_AREA_PX = 640 * 480
 MIN_OBJECT_PX = 100
 """A ground-truth object smaller than this (px at 640x480, scaled by area) is all but hidden behind the
 arm: its pixels are ignored (255) instead of scored, and the frames are counted in ``tiny_objects``."""
@@ -36,7 +37,7 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
     sweeps = [s for s in gt_inputs if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
     for sweep in sweeps:
         images, labelled, with_gt, tiny = [], 0, 0, 0
-        min_object_px = MIN_OBJECT_PX * sweep.camera.width * sweep.camera.height / (640 * 480)
+        min_object_px = MIN_OBJECT_PX * sweep.camera.width * sweep.camera.height / REFERENCE_AREA_PX
         for frame in sweep.frames:
             gt = sweep.load_gt(frame)
             if gt is None:
@@ -128,7 +129,7 @@ def paper_tables(evaluations: dict[str, dict]) -> str:
     for obj in objects:
         any_entry = next(e["overall"]["per_object"][obj] for e in evaluations.values() if obj in e["overall"]["per_object"])
         cells = [fmt(e["overall"]["per_object"].get(obj, {}).get("iou")) for e in evaluations.values()]
-        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {any_entry['saturation']:.2f} | " + " | ".join(cells) + " |")
+        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {fmt(any_entry['saturation'])} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 

@@ -41,7 +41,7 @@ from .imageio import (
     write_png,
     write_text_atomic,
 )
-from .objectmask import ObjectConfig, compose_labels, object_mask
+from .objectmask import LABEL_OBJECT, LABEL_ROBOT, ObjectConfig, compose_labels, object_mask
 from .refine import RefineConfig, refine
 from .robot import RobotModel
 from .robot_render import render_robot, robot_mesh, visible_robot_mask
@@ -51,7 +51,8 @@ from .sweep import FrameData, FrameRecord, Sweep
 from .timing import StageTimer
 from .visualize import overlay_labels
 
-LABEL_ROBOT = 1
+REFERENCE_AREA_PX = 640 * 480
+"""Pixel counts in the configs are for 640x480 images (the paper's) and scale with the image area."""
 REPORT_FORMAT = "rslos3d.report/1"
 METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
@@ -81,6 +82,8 @@ class CollectConfig:
     """Joint readings this far outside the URDF limits are still accepted (rad or m)."""
     min_foreground_px: int = 50
     """A foreground smaller than this (px at 640x480, scaled by area) is reported, not labelled."""
+    max_foreground_fraction: float = 0.98
+    """A foreground covering more of the image than this is reported, not labelled (a wall at arm's length)."""
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
@@ -171,11 +174,11 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("nothing seeded: no link passed the depth test D <= z + lambda")
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
-    area_scale = sweep.camera.width * sweep.camera.height / (640 * 480)
+    area_scale = sweep.camera.width * sweep.camera.height / REFERENCE_AREA_PX
     pixels = int(mask.sum())
     if pixels < config.min_foreground_px * area_scale:
         return skip(f"empty foreground ({pixels} px)")
-    if pixels >= mask.size * 0.98:
+    if pixels >= mask.size * config.max_foreground_fraction:
         return skip("foreground covers the whole image")
     if sweep.kind != "object":
         labels = np.where(mask, LABEL_ROBOT, 0).astype(np.uint8)
@@ -195,12 +198,12 @@ def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData,
                      T_base_camera: np.ndarray, config: CollectConfig, timer: StageTimer):
     """The baseline on one object frame: boxes at the projected grasp point, object = 2, the rest 0."""
     sweep = context.sweep
-    uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera, config.srn.grasp_offset_m)
+    uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera, config.foreground.grasp_offset_m)
     if uv is None:
         return FrameOutcome(sweep.name, frame.id, "skipped", "gripper out of view"), None, None
     with timer("browatzki"):
         obj = browatzki_mask(data.rgb, (float(uv[0]), float(uv[1])), config.browatzki)
-    labels = np.where(obj, 2, 0).astype(np.uint8)
+    labels = np.where(obj, LABEL_OBJECT, 0).astype(np.uint8)
     return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data.rgb
 
 
@@ -240,8 +243,14 @@ class Journal:
         return done
 
     def append(self, outcome: FrameOutcome) -> None:
+        path = self.folder / f"{outcome.sweep}.jsonl"
         line = json.dumps(asdict(outcome)) + "\n"
-        with open(self.folder / f"{outcome.sweep}.jsonl", "a") as handle:
+        if path.exists() and path.stat().st_size:
+            with open(path, "rb") as handle:  # a killed run's torn last line must not swallow this one
+                handle.seek(-1, 2)
+                if handle.read(1) != b"\n":
+                    line = "\n" + line
+        with open(path, "a") as handle:
             handle.write(line)
             handle.flush()
 
@@ -297,10 +306,20 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if needs_srn and srn_checkpoint is None and not any(s.kind == "arm" for s in sweeps):
         raise InputError(object_sweeps[0].json_path, "kind", "arm sweeps among the inputs to train the SRN on, "
                          "or a trained SRN (--srn CKPT)", f"only object/background sweeps ({len(object_sweeps)} object)")
+    segmenter = None
     if needs_srn and srn_checkpoint is not None:
         checkpoint, _ = read_checkpoint(srn_checkpoint)
         for sweep in object_sweeps:
             check_compatible(checkpoint, sweep.camera.size, sweep.json_path)
+        segmenter = ArmSegmenter(checkpoint, str(resolve_device(config.srn.device)))
+    elif needs_srn:
+        arm_sizes = {s.camera.size for s in sweeps if s.kind == "arm"}
+        for sweep in object_sweeps:
+            if sweep.camera.size not in arm_sizes:
+                raise InputError(sweep.camera.source or sweep.json_path, "width/height",
+                                 "the image size of the arm sweeps the SRN is trained on (" +
+                                 ", ".join(f"{w}x{h}" for w, h in sorted(arm_sizes)) + ")",
+                                 f"{sweep.camera.width}x{sweep.camera.height}")
     if bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "model":
         for context in contexts:
             if context.sweep.kind == "object" and robot_mesh(context.robot) is None:
@@ -331,15 +350,21 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     srn_report = None
     if later:
         no_srn = None
-        if needs_srn and checkpoint is None:
+        pending = any(_pending_frames(c, out, journal) for c in later)
+        if needs_srn and checkpoint is None and not pending and (out / SRN_FILE).exists():
+            # A resumed run whose object frames are all done: the trained SRN is reported, not retrained.
+            checkpoint, _ = read_checkpoint(out / SRN_FILE)
+            srn_report = _trained_report(out, checkpoint)
+        elif needs_srn and checkpoint is None:
             try:
                 training = train_from_sweeps([c.sweep for c in first], out / "labels", out / SRN_FILE, config.srn,
-                                             train_progress)
+                                             train_progress, config.foreground.grasp_offset_m)
             except InputError as error:  # e.g. every arm frame was skipped: the object frames say so, the run ends
                 no_srn = f"no SRN to subtract the arm: {error}"
             else:
                 srn_report = _training_report(training, out)
                 checkpoint, _ = read_checkpoint(out / SRN_FILE)
+                segmenter = ArmSegmenter(checkpoint, str(resolve_device(config.srn.device)))
         elif checkpoint is not None:
             srn_report = {"checkpoint": str(srn_checkpoint), "given": True, "val_iou": checkpoint.val_iou,
                           "epoch": checkpoint.epoch, "kind": checkpoint.kind}
@@ -351,8 +376,10 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                         progress(1)
                 continue
             if config.method == "rslos":
-                arm = (srn_arm_mask(ArmSegmenter(checkpoint, str(resolve_device(config.srn.device))))
-                       if config.arm_mask == "srn" else model_arm_mask(context.robot, context.sweep.camera, config.objects))
+                if config.arm_mask == "srn" and segmenter is None and pending:
+                    segmenter = ArmSegmenter(checkpoint, str(resolve_device(config.srn.device)))
+                arm = (srn_arm_mask(segmenter) if config.arm_mask == "srn"
+                       else model_arm_mask(context.robot, context.sweep.camera, config.objects))
                 context = SweepContext(context.sweep, context.robot, context.volumes, arm)
             resumed += _label_sweep(context, out, journal, config, timer, outcomes, progress)
     processed = len(outcomes) - resumed
@@ -361,7 +388,10 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if with_gt:
         from .evaluate import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
 
-        metrics = {k: v for k, v in evaluate(out, with_gt)["overall"].items()}
+        try:
+            metrics = dict(evaluate(out, with_gt)["overall"])
+        except (InputError, ValueError) as error:  # a broken gt/ file costs the metrics, never the labels or report
+            metrics = {"error": str(error)}
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics)
     write_reports(summary, sweeps, config)
     return summary
@@ -396,11 +426,32 @@ def _label_sweep(context: SweepContext, out: Path, journal: Journal, config: Col
                 if frame.id in overlay_ids:
                     write_png(out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
         outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
-        journal.append(outcome)  # after the label file: a journal line means the frame is finished
+        if not (outcome.reason or "").startswith("failed:"):  # an unexpected error may pass: a rerun retries it
+            journal.append(outcome)  # after the label file: a journal line means the frame is finished
         outcomes.append(outcome)
         if progress:
             progress(1)
     return resumed
+
+
+def _pending_frames(context: SweepContext, out: Path, journal: Journal) -> list[FrameRecord]:
+    """Frames of the sweep not finished by an earlier run (no journal line, or a label file lost since)."""
+    done = journal.read(context.sweep.name)
+    return [f for f in context.sweep.frames if f.id not in done or (
+        done[f.id]["status"] == "labelled" and not (out / "labels" / context.sweep.name / f"{f.id}.png").exists())]
+
+
+def _trained_report(out: Path, checkpoint) -> dict:
+    """The report entry of an SRN trained by an earlier run (from its resume state when present)."""
+    entry = {"checkpoint": str(SRN_FILE), "given": False, "val_iou": checkpoint.val_iou, "epoch": checkpoint.epoch,
+             "epochs_run": checkpoint.epoch, "minutes": float("nan"), "stopped_early": False, "train_frames": None,
+             "val_frames": None, "history": []}
+    resume = out / SRN_FILE.with_name(SRN_FILE.name + ".resume")
+    if resume.exists():
+        state = json.loads(read_checkpoint(resume)[1]["progress"])
+        entry.update(epochs_run=state["epoch"], minutes=state["seconds"] / 60, history=state["history"],
+                     stopped_early=state.get("stopped_early", False))
+    return entry
 
 
 def _training_report(training: TrainSummary, out: Path) -> dict:
@@ -461,7 +512,9 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
              "|---|---|---|---|---|---|"]
     for name, entry in report["sweeps"].items():
         lines.append(f"| {name} | {entry['kind']} | {entry['object'] or ''} | {entry['frames']} | {entry['labelled']} | {entry['skipped']} |")
-    if summary.metrics:
+    if summary.metrics and "error" in summary.metrics:
+        lines += ["", "## Against ground truth (gt/)", "", f"Not scored: {summary.metrics['error']}"]
+    elif summary.metrics:
         m = summary.metrics
         fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
         lines += ["", "## Against ground truth (gt/)", "", "| metric | value |", "|---|---|",
@@ -475,9 +528,10 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         if srn["given"]:
             lines.append(f"Given checkpoint {srn['checkpoint']} ({srn['kind']}, validation IoU {srn['val_iou']:.3f}).")
         else:
-            lines.append(f"Trained {srn['epochs_run']} epochs in {srn['minutes']:.1f} min on {srn['train_frames']} arm frames; "
-                         f"best validation IoU {srn['val_iou']:.3f} (epoch {srn['epoch']}, {srn['val_frames']} held-out "
-                         f"frames, against collect's labels) -> {srn['checkpoint']}.")
+            frames = f" on {srn['train_frames']} arm frames" if srn["train_frames"] is not None else ""
+            held_out = f", {srn['val_frames']} held-out frames" if srn["val_frames"] is not None else ""
+            lines.append(f"Trained {srn['epochs_run']} epochs in {srn['minutes']:.1f} min{frames}; best validation IoU "
+                         f"{srn['val_iou']:.3f} (epoch {srn['epoch']}{held_out}, against collect's labels) -> {srn['checkpoint']}.")
     skipped = [o for o in summary.outcomes if o.status == "skipped"]
     if skipped:
         lines += ["", "## Skipped frames", "", "| sweep | frame | reason |", "|---|---|---|"]

@@ -57,7 +57,8 @@ class RefineConfig:
     gate_band_px: int = 9
     """``depth_gated``: only pixels without a reading this close to M0 are left to GrabCut, px at 640 wide."""
     held_band_px: int = 41
-    """``depth_gated``, object sweeps: inside the held-object region the band is this wide, px at 640 wide
+    """``depth_gated``, object sweeps: inside the held-object region the band kernel is this wide (J41 reaches
+    20 px from M0), px at 640 wide
     (thin or dark held objects, scissors or a marker, often have no reading at all)."""
     fill_holes: bool = True
     """Fill holes enclosed by the mask (the paper's first step)."""

@@ -41,15 +41,19 @@ ROW_NAMES = {"orig": "SRN Orig", "fg": "SRN FG", "bg": "SRN BG", "fgbg": "SRN FG
 
 def held_out_robot_iou(out: Path, dataset: Path) -> dict:
     """Robot IoU of the run's SRN on the arm frames it held out for validation, against gt/, at full size."""
-    checkpoint, _ = read_checkpoint(out / "srn" / "srn.pt")
+    checkpoint, saved = read_checkpoint(out / "srn" / "srn.pt")
     config = checkpoint.train_config
+    torch.set_num_threads(2)  # the target is per frame on 2 cores (training may have set every core)
     segmenter = ArmSegmenter(checkpoint)
     sweeps = [s for s in find_sweeps([dataset]) if s.kind == "arm"]
-    keys = [(s, f) for s in sweeps for f in s.frames if (out / "labels" / s.name / f"{f.id}.png").exists()]
-    _, val_index = split_by_frame(len(keys), float(config["val_fraction"]), int(config["seed"]))
+    frames = {f"{s.name}/{f.id}": (s, f) for s in sweeps for f in s.frames}
+    if "val_keys" in saved:  # the checkpoint names the frames its training held out
+        held_out = [frames[k] for k in saved["val_keys"]]
+    else:
+        keys = [frames[k] for k in frames if (out / "labels" / k).with_suffix(".png").exists()]
+        held_out = [keys[i] for i in split_by_frame(len(keys), float(config["val_fraction"]), int(config["seed"]))[1]]
     ious, times = [], []
-    for i in val_index:
-        sweep, frame = keys[i]
+    for sweep, frame in held_out:
         rgb, gt = sweep.load_rgb(frame), sweep.load_gt(frame)
         start = time.perf_counter()
         predicted = segmenter(rgb)
@@ -58,7 +62,7 @@ def held_out_robot_iou(out: Path, dataset: Path) -> dict:
         truth = (gt == 1) & keep
         predicted &= keep
         ious.append((predicted & truth).sum() / max((predicted | truth).sum(), 1))
-    return {"held_out_frames": len(val_index), "robot_iou_vs_gt": float(np.mean(ious)),
+    return {"held_out_frames": len(held_out), "robot_iou_vs_gt": float(np.mean(ious)),
             "inference_ms": 1000 * float(np.median(times[1:] if len(times) > 1 else times)),
             "val_iou_vs_collect_labels": checkpoint.val_iou}
 

@@ -59,6 +59,16 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert report["metrics"]["object_miou"] is not None
     object_labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
     assert object_labels and all(set(np.unique(l)) <= {0, 1, 2} for l in object_labels)
+    # A rerun finds every frame done and the SRN trained: it resumes, retrains nothing, reports the same.
+    labels_before = {p: p.read_bytes() for p in (out / "labels").rglob("*.png")}
+    srn_before = (out / "srn" / "srn.pt").read_bytes()
+    assert collect_main([str(dataset), "--out", str(out), *FAST_SRN]) == 0
+    again = json.loads((out / "report.json").read_text())
+    assert again["resumed_frames"] == sum(len(s.frames) for s in read_dataset(dataset).sweeps)
+    assert again["srn"]["val_iou"] == report["srn"]["val_iou"] and again["srn"]["epochs_run"] == 8
+    assert again["srn"]["train_frames"] is None  # taken from the finished run, not trained again
+    assert (out / "srn" / "srn.pt").read_bytes() == srn_before
+    assert {p: p.read_bytes() for p in (out / "labels").rglob("*.png")} == labels_before
     assert evaluate_main([str(out), "--gt", str(dataset)]) == 0
     evaluation = json.loads((out / "evaluation.json").read_text())
     assert evaluation["overall"]["robot_miou_arm_sweeps"] > 0.9
@@ -84,6 +94,10 @@ def test_collect_resumes_and_loses_nothing(dataset, srn_checkpoint, tmp_path):
     again = {p.relative_to(out): p.read_bytes() for p in (out / "labels").rglob("*.png")}
     assert again == first
     assert not list(out.rglob("*.tmp"))
+    # The line written after the torn one is whole: a third run resumes every frame.
+    assert collect_main([str(dataset), "--out", str(out), "--srn", str(srn_checkpoint)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert report["resumed_frames"] == sum(len(s.frames) for s in read_dataset(dataset).sweeps)
 
 
 def test_bad_frames_are_skipped_with_reasons(dataset, srn_checkpoint, tmp_path):

@@ -24,6 +24,49 @@ def test_object_mask_subtracts_the_arm_and_opens_away_slivers():
     assert labels[25, 45] == 2 and labels[15, 15] == 1 and labels[0, 0] == 0
 
 
+def test_object_pixels_stay_in_the_held_region():
+    foreground = np.zeros((480, 640), bool)
+    foreground[100:200, 100:400] = True
+    arm = np.zeros_like(foreground)
+    held = np.zeros_like(foreground)
+    held[:, 250:] = True  # the arm the SRN missed at columns 100-250 lies outside the hand's reach
+    obj = object_mask(foreground, arm, held_region=held)
+    assert obj[110:190, 260:390].all() and not obj[:, :250].any()
+    from rslos3d.objectmask import ObjectConfig
+
+    assert object_mask(foreground, arm, ObjectConfig(held_region_only=False), held)[150, 150]
+
+
+def test_held_region_widens_the_grabcut_band_only_there():
+    from rslos3d.foreground import held_object_region
+    from rslos3d.refine import RefineConfig, refine
+
+    rng = np.random.default_rng(0)
+    rgb = np.clip(rng.normal(60, 8, (480, 640, 3)), 0, 255).astype(np.uint8)
+    rgb[200:280, 200:300] = (230, 40, 40)  # a red part with a reading
+    rgb[200:280, 300:330] = (230, 40, 40)  # and its continuation without one, 30 px wide (20 within the band)
+    rgb[200:280, 330:345] = (230, 40, 40)  # and 15 px more, beyond the 9 px band
+    depth = np.full((480, 640), 2.0, np.float32)
+    depth[200:280, 200:300] = 1.0
+    depth[190:290, 300:345] = np.nan
+    m0 = np.isfinite(depth) & (depth < 1.5)
+    narrow = refine(m0, rgb, depth, RefineConfig())
+    held = np.zeros_like(m0)
+    held[:, 250:] = True
+    wide = refine(m0, rgb, depth, RefineConfig(), held)
+    assert not narrow[240, 310] and wide[240, 300:318].all() and not wide[240, 330]  # J41: 20 px either side
+    # held_object_region: points inside the sphere, and missing readings whose ray passes through it
+    from rslos3d.camera import Camera
+
+    camera = Camera(640, 480, np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]]), np.zeros(5), 0.001, "base", np.eye(4))
+    depth = np.full((480, 640), 3.0, np.float32)
+    depth[240, 320] = 1.0
+    depth[0, 0] = np.nan
+    depth[240, 330] = np.nan
+    region = held_object_region(depth, camera, np.array([0.0, 0.0, 1.0]), 0.1)
+    assert region[240, 320] and not region[240, 100] and region[240, 330] and not region[0, 0]
+
+
 def test_browatzki_finds_an_unlikely_patch_inside_the_inner_box():
     rng = np.random.default_rng(0)
     rgb = np.clip(rng.normal(120, 5, (480, 640, 3)), 0, 255).astype(np.uint8)

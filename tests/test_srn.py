@@ -177,16 +177,31 @@ def test_training_learns_keeps_the_best_and_resumes_to_the_same_weights(tmp_path
     best, _ = read_checkpoint(tmp_path / "full" / "srn.pt")
     assert best.epoch == full.best_epoch and best.image_size == (64, 48)
 
-    # An interrupted run (2 epochs), continued to 4, ends with the uninterrupted run's weights.
-    train_srn(train, val, backgrounds, crops, tmp_path / "cut" / "srn.pt", _toy_config(epochs=4, max_minutes=1e-9))
-    resumed = train_srn(train, val, backgrounds, crops, tmp_path / "cut" / "srn.pt", _toy_config())
-    assert resumed.epochs_run == 4
+    # A run killed after epoch 2 and rerun with the same settings ends with the uninterrupted run's weights.
+    class Killed(Exception):
+        pass
+
+    def kill_after_two(stage, done, total, info):
+        if stage == "epoch" and done == 2:
+            raise Killed
+
+    with pytest.raises(Killed):
+        train_srn(train, val, backgrounds, crops, tmp_path / "cut" / "srn.pt", _toy_config(), kill_after_two)
+    epochs_seen = []
+    resumed = train_srn(train, val, backgrounds, crops, tmp_path / "cut" / "srn.pt", _toy_config(),
+                        lambda stage, done, total, info: epochs_seen.append(done) if stage == "epoch" else None)
+    assert epochs_seen == [3, 4] and resumed.epochs_run == 4 and resumed.history == full.history
     a = torch.load(tmp_path / "full" / "srn.pt.resume", weights_only=True)["state_dict"]
     b = torch.load(tmp_path / "cut" / "srn.pt.resume", weights_only=True)["state_dict"]
     assert all(torch.equal(a[k], b[k]) for k in a)
     # Finished: a rerun does nothing and reports the same.
     again = train_srn(train, val, backgrounds, crops, tmp_path / "full" / "srn.pt", _toy_config())
     assert again.history == full.history
+    # Stopped by its time limit, a run continues under a larger one (the limit is not part of the settings).
+    stopped = train_srn(train, val, backgrounds, crops, tmp_path / "timed" / "srn.pt", _toy_config(max_minutes=1e-9))
+    assert stopped.epochs_run == 1 and stopped.stopped_early
+    continued = train_srn(train, val, backgrounds, crops, tmp_path / "timed" / "srn.pt", _toy_config())
+    assert continued.epochs_run == 4 and continued.history == full.history
 
 
 def test_mask_rcnn_option_trains_a_step_and_runs(tmp_path):

@@ -72,10 +72,14 @@ def load_arm_frames(sweeps: Sequence[Sweep], labels_dir: Path, input_size: tuple
                 rgb = read_rgb(sweep.rgb_path(frame.id))
             except InputError:
                 continue
-            label = read_label(path)
+            try:
+                label = read_label(path)
+            except InputError:
+                continue  # a label file damaged since collect wrote it: that frame is not training data
             images.append(cv2.resize(rgb, input_size, interpolation=cv2.INTER_AREA))
             robots.append(cv2.resize((label == 1).astype(np.uint8), input_size, interpolation=cv2.INTER_NEAREST) > 0)
-            uvs.append(_grasp_pixel(robot, sweep, frame.joints, grasp_offset_m) * (input_size[0] / sweep.camera.width))
+            scale = np.array([input_size[0] / sweep.camera.width, input_size[1] / sweep.camera.height])
+            uvs.append(_grasp_pixel(robot, sweep, frame.joints, grasp_offset_m) * scale)
             keys.append(f"{sweep.name}/{frame.id}")
     if not keys:
         raise InputError(labels_dir, None, "labelled frames of at least one arm sweep (kind 'arm')",

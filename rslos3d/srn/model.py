@@ -197,14 +197,41 @@ def to_input(rgb: np.ndarray | torch.Tensor) -> torch.Tensor:
     return (x - mean) / std
 
 
-class ArmSegmenter:
-    """Runs a checkpoint on full-size RGB frames: ``segmenter(rgb)`` → (H, W) bool robot mask."""
+MASKRCNN_SCORE_THRESHOLD = 0.5
+"""Mask R-CNN robot instances scoring below this are ignored (torchvision's usual display threshold)."""
+MASKRCNN_MASK_THRESHOLD = 0.5
+"""Mask R-CNN's soft masks are cut at this probability."""
 
-    def __init__(self, checkpoint: Checkpoint, device: str = "cpu", score_threshold: float = 0.5):
+
+def image_tensor(rgb: np.ndarray, device: torch.device | str = "cpu") -> torch.Tensor:
+    """(H, W, 3) uint8 RGB → (3, H, W) float in [0, 1], as torchvision's detection models take it."""
+    return torch.as_tensor(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div(255.0).to(device)
+
+
+def robot_instance_mask(result: Mapping[str, torch.Tensor], shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool mask of Mask R-CNN's highest-scoring robot instance (score >= threshold); empty if none."""
+    keep = (result["labels"] == CLASSES.index("robot")) & (result["scores"] >= MASKRCNN_SCORE_THRESHOLD)
+    if not bool(keep.any()):
+        return np.zeros(shape, bool)
+    best = int(torch.argmax(torch.where(keep, result["scores"], torch.zeros_like(result["scores"]))))
+    return (result["masks"][best, 0] > MASKRCNN_MASK_THRESHOLD).cpu().numpy()
+
+
+class ArmSegmenter:
+    """Runs a checkpoint on full-size RGB frames: ``segmenter(rgb)`` → (H, W) bool robot mask.
+
+    Raises ``InputError`` when the checkpoint's weights do not fit its model (another width or
+    torchvision version).
+    """
+
+    def __init__(self, checkpoint: Checkpoint, device: str = "cpu"):
         self.checkpoint = checkpoint
         self.device = torch.device(device)
-        self.model = checkpoint.build().to(self.device)
-        self.score_threshold = score_threshold
+        try:
+            self.model = checkpoint.build().to(self.device)
+        except (RuntimeError, KeyError, ValueError) as error:
+            first = str(error).strip().splitlines()[0][:200]
+            raise InputError(checkpoint.source, "state_dict", f"weights of a {checkpoint.kind} SRN", first) from None
 
     @torch.inference_mode()
     def __call__(self, rgb: np.ndarray) -> np.ndarray:
@@ -216,10 +243,5 @@ class ArmSegmenter:
             logits = self.model(to_input(small).to(self.device))
             logits = F.interpolate(logits, size=(height, width), mode="bilinear", align_corners=False)
             return (logits[0, 0] > 0).cpu().numpy()
-        x = torch.as_tensor(rgb).permute(2, 0, 1).float().div(255.0).to(self.device)
-        result = self.model([x])[0]
-        keep = (result["labels"] == CLASSES.index("robot")) & (result["scores"] >= self.score_threshold)
-        if not bool(keep.any()):
-            return np.zeros((height, width), bool)
-        best = int(torch.argmax(torch.where(keep, result["scores"], torch.zeros_like(result["scores"]))))
-        return (result["masks"][best, 0] > 0.5).cpu().numpy()
+        result = self.model([image_tensor(rgb, self.device)])[0]
+        return robot_instance_mask(result, (height, width))

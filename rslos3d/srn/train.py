@@ -3,7 +3,9 @@
 An epoch is ``samples_per_epoch`` augmented samples drawn from the training frames (so epochs
 mean the same work whatever the sweep length). Every random draw of epoch ``e`` comes from a
 generator seeded by ``(seed, e)``, and torch runs deterministic kernels, so a run killed after
-epoch ``e`` and resumed gives the weights an uninterrupted run gives. ``max_minutes`` stops
+epoch ``e`` and resumed gives the weights an uninterrupted run gives — on the CPU; CUDA
+kernels (bilinear upsampling's backward) are not bit-deterministic, so on a GPU a resumed run is
+equivalent, not identical. ``max_minutes`` stops
 training early (then the result depends on the machine's speed; the report says when it did).
 
 Files: ``CKPT`` is the best checkpoint (highest validation IoU); ``CKPT.resume`` the latest
@@ -25,11 +27,18 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..sweep import Sweep
+from ..errors import InputError
+from ..foreground import ForegroundConfig
 from ..imageio import write_png
+from ..sweep import Sweep
 from .augment import AugmentConfig, Crop, augment, coco_crops, preview, procedural_crops, rendered_crops
 from .data import TrainingSet, load_arm_frames, load_backgrounds, split_by_frame
-from .model import CLASSES, Checkpoint, build_model, read_checkpoint, save_checkpoint, to_input
+from .model import (CLASSES, Checkpoint, build_model, image_tensor, read_checkpoint, robot_instance_mask,
+                    save_checkpoint, to_input)
+
+#: Seeds of the crop generators and of torch per epoch derive from ``TrainConfig.seed`` with these
+#: fixed offsets, so each stream is distinct and reproducible.
+CROPS_2D_SEED, CROPS_3D_SEED, EPOCH_SEED_STRIDE = 7919, 7920, 100003
 
 
 @dataclass(frozen=True)
@@ -69,10 +78,13 @@ class TrainConfig:
     """Folders of images used for background substitution besides the robot's ``background`` sweeps."""
     maskrcnn_weights: str | None = None
     """A torchvision Mask R-CNN state_dict to start from (no downloads); None: random weights."""
-    grasp_offset_m: float = 0.08
-    """Where a held object sits: this far along the gripper link's z (m; the foreground's value)."""
     device: str = "auto"
     """``auto`` (a GPU when present), ``cpu`` or ``cuda``."""
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "samples_per_epoch", "batch_size", "input_width_px", "fcn_width"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True)
@@ -91,8 +103,12 @@ class TrainSummary:
 
 
 def train_from_sweeps(sweeps: Sequence[Sweep], labels_dir: Path, out: Path, config: TrainConfig = TrainConfig(),
-                      progress: Callable[..., None] | None = None) -> TrainSummary:
-    """The whole SRN step: arm frames + collect labels → split → augmentation pools → ``train_srn``."""
+                      progress: Callable[..., None] | None = None,
+                      grasp_offset_m: float = ForegroundConfig().grasp_offset_m) -> TrainSummary:
+    """The whole SRN step: arm frames + collect labels → split → augmentation pools → ``train_srn``.
+
+    ``grasp_offset_m``: where a held object sits along the gripper link's z (the foreground's value).
+    """
     set_threads(None)
     frames = sum(len(s.frames) for s in sweeps if s.kind == "arm")
     counter = [0]
@@ -103,9 +119,10 @@ def train_from_sweeps(sweeps: Sequence[Sweep], labels_dir: Path, out: Path, conf
             progress("load", counter[0], frames, None)
 
     arm = [s for s in sweeps if s.kind == "arm"]
-    image_width, image_height = arm[0].camera.size if arm else (4, 3)
-    size = input_size(config.input_width_px, (image_width, image_height))
-    data = load_arm_frames(sweeps, labels_dir, size, config.grasp_offset_m, loaded)
+    if not arm:
+        raise InputError(None, "sweeps", "at least one arm sweep (the SRN's training data)", "none")
+    size = input_size(config.input_width_px, arm[0].camera.size)
+    data = load_arm_frames(sweeps, labels_dir, size, grasp_offset_m, loaded)
     train_index, val_index = split_by_frame(len(data), config.val_fraction, config.seed)
     backgrounds = load_backgrounds(sweeps, [Path(f) for f in config.background_folders], size,
                                    seed=config.seed)
@@ -113,8 +130,8 @@ def train_from_sweeps(sweeps: Sequence[Sweep], labels_dir: Path, out: Path, conf
         crops = coco_crops(Path(config.coco_annotations), Path(config.coco_images) if config.coco_images else None,
                            seed=config.seed)
     else:
-        crops = (procedural_crops(config.procedural_crops, np.random.default_rng([config.seed, 7919]))
-                 + rendered_crops(config.rendered_crops, np.random.default_rng([config.seed, 7920])))
+        crops = (procedural_crops(config.procedural_crops, np.random.default_rng([config.seed, CROPS_2D_SEED]))
+                 + rendered_crops(config.rendered_crops, np.random.default_rng([config.seed, CROPS_3D_SEED])))
     train = data.subset(train_index)
     write_png(Path(out).with_name(Path(out).stem + "_augment.png"),
               preview(train.images, train.robot, train.gripper_uv, backgrounds, crops, config.augment, config.seed))
@@ -162,8 +179,13 @@ def resolve_device(name: str) -> torch.device:
 
 def fingerprint(config: TrainConfig, train: TrainingSet, val: TrainingSet, backgrounds: list[np.ndarray],
                 crops: list[Crop]) -> str:
-    """A hash of the settings and the data: a resume state is used only when it matches."""
-    digest = hashlib.sha256(json.dumps(asdict(config), sort_keys=True, default=str).encode())
+    """A hash of the settings and the data: a resume state is used only when it matches.
+
+    ``max_minutes`` and ``device`` are left out: they decide when and where training runs, not
+    what an epoch computes, so a run stopped by its time limit continues under a larger one.
+    """
+    settings = {k: v for k, v in asdict(config).items() if k not in ("max_minutes", "device")}
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode())
     for array in (train.images, train.robot, val.images, val.robot):
         digest.update(hashlib.sha256(np.ascontiguousarray(array)).digest())
     digest.update(f"{len(backgrounds)} backgrounds {len(crops)} crops".encode())
@@ -201,20 +223,21 @@ def train_srn(train: TrainingSet, val: TrainingSet, backgrounds: list[np.ndarray
     key = fingerprint(config, train, val, backgrounds, crops)
     state = {"epoch": 0, "best_val_iou": -1.0, "best_epoch": 0, "history": [], "seconds": 0.0, "finished": False}
     if resume_path.exists():
-        _, saved = read_checkpoint(resume_path)
+        saved_checkpoint, saved = read_checkpoint(resume_path)
         if saved.get("fingerprint") == key:
-            payload = torch.load(resume_path, map_location="cpu", weights_only=True)
-            model.load_state_dict(payload["state_dict"])
-            optimizer.load_state_dict(payload["optimizer"])
-            schedule.load_state_dict(payload["schedule"])
-            state = json.loads(payload["progress"])
+            model.load_state_dict(saved_checkpoint.state_dict)
+            optimizer.load_state_dict(saved["optimizer"])
+            schedule.load_state_dict(saved["schedule"])
+            state = json.loads(saved["progress"])
+            # Finished is decided again under this run's limits (a larger --max-minutes continues).
+            state["finished"] = state["epoch"] >= config.epochs or _over_time(state["seconds"], config)
     image_size = train.image_size
     stopped_early = state.get("stopped_early", False)
     start = time.perf_counter() - state["seconds"]
     while not state["finished"]:
         epoch = state["epoch"]
         rng = np.random.default_rng([config.seed, epoch])
-        torch.manual_seed(config.seed * 100003 + epoch)
+        torch.manual_seed(config.seed * EPOCH_SEED_STRIDE + epoch)
         model.train()
         losses = []
         for step in range(steps_per_epoch):
@@ -237,17 +260,21 @@ def train_srn(train: TrainingSet, val: TrainingSet, backgrounds: list[np.ndarray
                                 _config_dict(config), epoch + 1, val_iou)
         if not (val_iou <= state["best_val_iou"]):  # also when NaN (no validation frames): keep the latest
             state["best_val_iou"], state["best_epoch"] = val_iou, epoch + 1
-            save_checkpoint(out, checkpoint)
-        over_time = config.max_minutes is not None and state["seconds"] > 60 * config.max_minutes
+            save_checkpoint(out, checkpoint, {"val_keys": list(val.keys)})
+        over_time = _over_time(state["seconds"], config)
         stopped_early = stopped_early or (over_time and epoch + 1 < config.epochs)
         state["stopped_early"] = stopped_early
         state["finished"] = epoch + 1 >= config.epochs or over_time
-        save_checkpoint(resume_path, checkpoint, {"fingerprint": key, "optimizer": optimizer.state_dict(),
+        save_checkpoint(resume_path, checkpoint, {"fingerprint": key, "val_keys": list(val.keys), "optimizer": optimizer.state_dict(),
                                                   "schedule": schedule.state_dict(), "progress": json.dumps(state)})
         if progress:
             progress("epoch", epoch + 1, config.epochs, state["history"][-1])
     return TrainSummary(out, state["best_val_iou"], state["best_epoch"], state["epoch"], tuple(state["history"]),
                         state["seconds"], stopped_early, len(train), len(val))
+
+
+def _over_time(seconds: float, config: TrainConfig) -> bool:
+    return config.max_minutes is not None and seconds > 60 * config.max_minutes
 
 
 def _config_dict(config: TrainConfig) -> dict:
@@ -270,7 +297,7 @@ def _loss(model: torch.nn.Module, samples: list[tuple[np.ndarray, np.ndarray]], 
         return bce + config.dice_weight * dice.mean()
     inputs, targets = [], []
     for image, mask in samples:
-        inputs.append(torch.as_tensor(image).permute(2, 0, 1).float().div(255).to(device))
+        inputs.append(image_tensor(image, device))
         ys, xs = np.nonzero(mask)
         if len(ys) == 0:
             targets.append({"boxes": torch.zeros((0, 4), device=device), "labels": torch.zeros(0, dtype=torch.int64, device=device),
@@ -293,12 +320,8 @@ def predict_masks(model: torch.nn.Module, images: np.ndarray, kind: str, device:
         if kind == "fcn":
             out.append((model(to_input(chunk).to(device))[:, 0] > 0).cpu().numpy())
             continue
-        results = model([torch.as_tensor(im).permute(2, 0, 1).float().div(255).to(device) for im in chunk])
-        for image, result in zip(chunk, results):
-            if len(result["scores"]) == 0:
-                out.append(np.zeros((1, *image.shape[:2]), bool))
-            else:
-                out.append((result["masks"][int(torch.argmax(result["scores"])), :1] > 0.5).cpu().numpy())
+        results = model([image_tensor(im, device) for im in chunk])
+        out.extend(robot_instance_mask(result, im.shape[:2])[None] for im, result in zip(chunk, results))
     return np.concatenate(out)
 
 
