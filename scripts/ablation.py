@@ -28,8 +28,8 @@ import numpy as np
 import torch
 
 from rslos3d.collect import main as collect_main
-from rslos3d.evaluate import evaluate, object_summary, paper_tables, plot_per_object
-from rslos3d.imageio import write_json_atomic, write_text_atomic
+from rslos3d.evaluate import MIN_OBJECT_PX, evaluate, object_summary, paper_tables, plot_per_object
+from rslos3d.imageio import read_label, write_json_atomic, write_text_atomic
 from rslos3d.pipeline import CollectConfig, collect
 from rslos3d.srn.data import split_by_frame
 from rslos3d.srn.model import ArmSegmenter, read_checkpoint
@@ -65,6 +65,30 @@ def held_out_robot_iou(out: Path, dataset: Path) -> dict:
     return {"held_out_frames": len(held_out), "robot_iou_vs_gt": float(np.mean(ious)),
             "inference_ms": 1000 * float(np.median(times[1:] if len(times) > 1 else times)),
             "val_iou_vs_collect_labels": checkpoint.val_iou}
+
+
+def object_pixel_breakdown(out: Path, dataset: Path) -> dict[str, float]:
+    """Where the ground-truth object pixels went (fractions, frames with >= MIN_OBJECT_PX of object):
+    labelled object, labelled robot, left background with / without a depth reading, or in a skipped frame."""
+    counts = dict.fromkeys(("object", "robot", "background_no_depth", "background_with_depth", "skipped_frame"), 0)
+    for sweep in (s for s in find_sweeps([dataset]) if s.kind == "object"):
+        min_px = MIN_OBJECT_PX * sweep.camera.width * sweep.camera.height / (640 * 480)
+        for frame in sweep.frames:
+            gt = sweep.load_gt(frame)
+            if gt is None or (gt == 2).sum() < min_px:
+                continue
+            truth = gt == 2
+            path = out / "labels" / sweep.name / f"{frame.id}.png"
+            if not path.exists():
+                counts["skipped_frame"] += int(truth.sum())
+                continue
+            labels, valid = read_label(path), np.isfinite(sweep.load_depth_m(frame))
+            counts["object"] += int((truth & (labels == 2)).sum())
+            counts["robot"] += int((truth & (labels == 1)).sum())
+            counts["background_no_depth"] += int((truth & (labels == 0) & ~valid).sum())
+            counts["background_with_depth"] += int((truth & (labels == 0) & valid).sum())
+    total = max(sum(counts.values()), 1)
+    return {k: v / total for k, v in counts.items()}
 
 
 def main() -> int:
@@ -120,6 +144,13 @@ def main() -> int:
         lines.append(f"| {name} | {entry['held_out_frames']} | {entry['robot_iou_vs_gt']:.3f} | "
                      f"{entry['val_iou_vs_collect_labels']:.3f} | {entry['inference_ms']:.1f} | {entry['minutes']:.1f} | "
                      f"{entry['epochs_run']}{' (time limit)' if entry['stopped_early'] else ''} |")
+    breakdown = {name: object_pixel_breakdown(out, args.dataset) for name, out in runs.items()}
+    lines += ["", "## Where the ground-truth object pixels went (fraction of all of them)", "",
+              "| run | labelled object | labelled robot | background, no depth | background, with depth | skipped frame |",
+              "|---|---|---|---|---|---|"]
+    for name, b in breakdown.items():
+        lines.append(f"| {name} | {b['object']:.3f} | {b['robot']:.3f} | {b['background_no_depth']:.3f} | "
+                     f"{b['background_with_depth']:.3f} | {b['skipped_frame']:.3f} |")
     best = max((n for n in runs if n.startswith("SRN")), key=lambda n: object_summary(evaluations[n])["iou"] or 0, default=None)
     if best and "Browatzki" in evaluations:
         margin = object_summary(evaluations[best])["iou"] - object_summary(evaluations["Browatzki"])["iou"]
@@ -129,7 +160,8 @@ def main() -> int:
     write_text_atomic(args.out / "tables.md", text)
     write_json_atomic(args.out / "ablation.json", {"runs": {n: str(p) for n, p in runs.items()}, "srn": srn,
                                                    "table3": {n: object_summary(e) for n, e in evaluations.items()},
-                                                   "per_object": {n: e["overall"]["per_object"] for n, e in evaluations.items()}})
+                                                   "per_object": {n: e["overall"]["per_object"] for n, e in evaluations.items()},
+                                                   "object_pixels": breakdown})
     plot_per_object(evaluations, args.out)
     print(text)
     return 0
