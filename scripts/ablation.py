@@ -99,6 +99,8 @@ def main() -> int:
     parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--max-minutes", type=float, default=15.0)
     parser.add_argument("--model-arm-mask", action="store_true", help="also subtract the arm rendered from the URDF")
+    parser.add_argument("--report-only", action="store_true",
+                        help="score the runs already in --out again (no labelling): rewrites the tables and plots")
     parser.add_argument("--paper-subtraction", action="store_true",
                         help="also label with the last SRN as the paper does: no held-region restriction, 9 px GrabCut band")
     args = parser.parse_args()
@@ -108,7 +110,7 @@ def main() -> int:
     for mode in args.modes:
         out = args.out / f"srn_{mode}"
         print(f"== SRN {mode}", flush=True)
-        if collect_main([str(args.dataset), "--out", str(out), "--augment", mode, "--epochs", str(args.epochs),
+        if not args.report_only and collect_main([str(args.dataset), "--out", str(out), "--augment", mode, "--epochs", str(args.epochs),
                          "--max-minutes", str(args.max_minutes)]) != 0:
             return 1
         runs[ROW_NAMES[mode]] = out
@@ -121,7 +123,7 @@ def main() -> int:
     for name, options in extra:
         out = args.out / name.lower().replace(" ", "_")
         print(f"== {name}", flush=True)
-        if collect_main([str(args.dataset), "--out", str(out), *options]) != 0:
+        if not args.report_only and collect_main([str(args.dataset), "--out", str(out), *options]) != 0:
             return 1
         runs[name] = out
     if args.paper_subtraction and srn:
@@ -132,8 +134,8 @@ def main() -> int:
         base = CollectConfig()
         config = replace(base, objects=replace(base.objects, held_region_only=False),
                          refine=replace(base.refine, held_band_px=base.refine.gate_band_px))
-        sweeps = find_sweeps([args.dataset])
-        collect(sweeps, out, config, srn_checkpoint=last / "srn" / "srn.pt")
+        if not args.report_only:
+            collect(find_sweeps([args.dataset]), out, config, srn_checkpoint=last / "srn" / "srn.pt")
         runs[name] = out
     evaluations = {name: evaluate(out, [args.dataset]) for name, out in runs.items()}
     lines = [f"# Object segmentation on {args.dataset.name}", "", paper_tables(evaluations),
