@@ -95,6 +95,16 @@ def procedural_crops(count: int, rng: np.random.Generator, size_px: int = 128) -
     return crops
 
 
+#: ``rendered_crops``: the virtual camera's distance from the shape (m) and the fraction of the image
+#: width the shape's bounding sphere spans (its scale in the crop comes later, from ``crop_size_range``).
+RENDER_DISTANCE_M, RENDER_FILL = 0.6, 0.96
+#: Primitive size ranges (m): box edges, cylinder and capsule radii and lengths, ellipsoid
+#: semi-axes — the range of graspable household objects.
+BOX_EDGE_M, ELLIPSOID_AXIS_M = (0.02, 0.2), (0.02, 0.09)
+CYLINDER_RADIUS_M, CYLINDER_LENGTH_M = (0.01, 0.06), (0.03, 0.25)
+CAPSULE_RADIUS_M, CAPSULE_LENGTH_M = (0.01, 0.05), (0.02, 0.2)
+
+
 def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> list[Crop]:
     """``count`` crops of 3D shapes ray cast with shading and shadows (the synth renderer), random textures.
 
@@ -114,7 +124,7 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
 
     crops: list[Crop] = []
     big = 2 * size_px
-    distance_m = 0.6
+    distance_m = RENDER_DISTANCE_M
     for _ in range(count):
         kind = int(rng.integers(0, len(PROCEDURAL_OBJECTS) + 4))
         names = list(PROCEDURAL_OBJECTS)
@@ -122,14 +132,15 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
             base = PROCEDURAL_OBJECTS[names[kind]]()
             mesh = trimesh.Trimesh(base.vertices, base.faces, process=False)
         elif kind == len(names):
-            mesh = trimesh.creation.box(extents=rng.uniform(0.02, 0.2, 3))
+            mesh = trimesh.creation.box(extents=rng.uniform(*BOX_EDGE_M, 3))
         elif kind == len(names) + 1:
-            mesh = trimesh.creation.cylinder(radius=rng.uniform(0.01, 0.06), height=rng.uniform(0.03, 0.25), sections=24)
+            mesh = trimesh.creation.cylinder(radius=rng.uniform(*CYLINDER_RADIUS_M),
+                                             height=rng.uniform(*CYLINDER_LENGTH_M), sections=24)
         elif kind == len(names) + 2:
-            mesh = trimesh.creation.capsule(radius=rng.uniform(0.01, 0.05), height=rng.uniform(0.02, 0.2))
+            mesh = trimesh.creation.capsule(radius=rng.uniform(*CAPSULE_RADIUS_M), height=rng.uniform(*CAPSULE_LENGTH_M))
         else:
             mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
-            mesh.apply_scale(rng.uniform(0.02, 0.09, 3))
+            mesh.apply_scale(rng.uniform(*ELLIPSOID_AXIS_M, 3))
         mesh.apply_translation(-mesh.bounding_box.centroid)
         rgb = _texture(rng, 1)[0, 0].astype(np.float32) / 255.0
         pattern = PATTERNS[int(rng.integers(0, len(PATTERNS)))] if rng.random() < 0.6 else None
@@ -137,7 +148,7 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
         surface = surface_from_parts("crop", LABEL_OBJECT, [(mesh, material)])
         R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
         radius = float(np.max(np.linalg.norm(mesh.vertices, axis=1)))
-        focal = 0.48 * big * distance_m / max(radius, 1e-3)
+        focal = RENDER_FILL / 2 * big * distance_m / max(radius, 1e-3)
         camera = Camera(big, big, np.array([[focal, 0, (big - 1) / 2], [0, focal, (big - 1) / 2], [0, 0, 1]]),
                         np.zeros(5), 0.001, "crop", np.eye(4))
         direction = rng.normal(size=3)
