@@ -186,8 +186,8 @@ def markdown(evaluation: dict) -> str:
              f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",
              f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |", ""]
     if o["object_miou"] is not None and not o["object_labels_present"]:
-        lines += ["No frame carries object labels (2): object sweeps hold the arm + object foreground as robot (1) "
-                  "until the SRN separates them, so object mIoU is 0 and the foreground row is the one to read.", ""]
+        lines += ["No frame carries object labels (2) — an output of a version before the SRN, or every object frame "
+                  "skipped (see report.md) — so object mIoU is 0 and the foreground row is the one to read.", ""]
     if o["per_object"]:
         lines += ["| object | frames | px per frame | saturation | IoU | precision | recall |", "|---|---|---|---|---|---|---|"]
         for name, v in o["per_object"].items():
