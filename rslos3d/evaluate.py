@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError
-from .imageio import read_label, write_json_atomic, write_text_atomic
+from .imageio import read_label, write_figure, write_json_atomic, write_text_atomic
 from .metrics import image_scores, mean_scores
 from .sweep import Sweep, find_sweeps
 
@@ -159,11 +159,7 @@ def plot_per_object(evaluations: dict[str, dict], folder: Path) -> list[Path]:
         axes.legend(fontsize=7)
         figure.tight_layout()
         path = Path(folder) / name
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp.png")
-        figure.savefig(tmp)
-        plt.close(figure)
-        tmp.replace(path)
+        write_figure(path, figure)
         written.append(path)
     return written
 

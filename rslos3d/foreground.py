@@ -333,11 +333,9 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
         b = np.einsum("sij,sj->si", T_camera_link[:, :3, :3], volumes.ends_link) + T_camera_link[:, :3, 3]
         radii = volumes.radii_m
         if holding:  # a sphere: a cylinder of zero length would be empty, so one of length 2r along z
-            T_camera_gripper = T_camera_base @ T_base_link[gripper_link]
             r = config.held_object_radius_m
-            center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.grasp_offset_m]))
             axis = T_camera_gripper[:3, 2] * r
-            a, b = np.vstack([a, center - axis]), np.vstack([b, center + axis])
+            a, b = np.vstack([a, held_center - axis]), np.vstack([b, held_center + axis])
             radii = np.append(radii, r)
         candidates = candidate_mask(points, T_camera_base, a, b, radii, camera, config)
         mask = grow_regions(points, candidates, seed_pixels, camera.fx, config)

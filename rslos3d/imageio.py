@@ -70,6 +70,18 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
         raise
 
 
+def write_figure(path: str | Path, figure) -> None:
+    """Writes a matplotlib ``figure`` as PNG to ``path`` atomically, then closes it."""
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    plt.close(figure)
+    write_bytes_atomic(path, buffer.getvalue())
+
+
 def write_text_atomic(path: str | Path, text: str) -> None:
     """Writes UTF-8 ``text`` to ``path`` atomically."""
     write_bytes_atomic(path, text.encode("utf-8"))

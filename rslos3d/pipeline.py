@@ -322,7 +322,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                                  f"{sweep.camera.width}x{sweep.camera.height}")
     if bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "model":
         for context in contexts:
-            if context.sweep.kind == "object" and robot_mesh(context.robot) is None:
+            if context.sweep.kind == "object" and not context.robot.visual_meshes:
                 raise InputError(context.robot.urdf_path, "visual", "visual meshes (needed by --arm-mask model)", "none")
 
     out.mkdir(parents=True, exist_ok=True)
@@ -408,7 +408,7 @@ def _label_sweep(context: SweepContext, out: Path, journal: Journal, config: Col
     for frame in sweep.frames:
         label_path = out / "labels" / sweep.name / f"{frame.id}.png"
         record = done.get(frame.id)
-        if record is not None and (record["status"] == "skipped" or label_path.exists()):
+        if _finished(record, label_path):
             outcomes.append(FrameOutcome(**{**record, "seeded_links": tuple(record["seeded_links"])}))
             resumed += 1
             if progress:
@@ -437,8 +437,13 @@ def _label_sweep(context: SweepContext, out: Path, journal: Journal, config: Col
 def _pending_frames(context: SweepContext, out: Path, journal: Journal) -> list[FrameRecord]:
     """Frames of the sweep not finished by an earlier run (no journal line, or a label file lost since)."""
     done = journal.read(context.sweep.name)
-    return [f for f in context.sweep.frames if f.id not in done or (
-        done[f.id]["status"] == "labelled" and not (out / "labels" / context.sweep.name / f"{f.id}.png").exists())]
+    return [f for f in context.sweep.frames
+            if not _finished(done.get(f.id), out / "labels" / context.sweep.name / f"{f.id}.png")]
+
+
+def _finished(record: dict | None, label_path: Path) -> bool:
+    """A journaled frame is finished when it was skipped, or labelled and its label file is still there."""
+    return record is not None and (record["status"] == "skipped" or label_path.exists())
 
 
 def _trained_report(out: Path, checkpoint) -> dict:

@@ -30,6 +30,7 @@ import torch
 from rslos3d.collect import main as collect_main
 from rslos3d.evaluate import MIN_OBJECT_PX, evaluate, object_summary, paper_tables, plot_per_object
 from rslos3d.imageio import read_label, write_json_atomic, write_text_atomic
+from rslos3d.metrics import CLASSES, class_scores
 from rslos3d.pipeline import CollectConfig, collect
 from rslos3d.srn.data import split_by_frame
 from rslos3d.srn.model import ArmSegmenter, read_checkpoint
@@ -58,10 +59,7 @@ def held_out_robot_iou(out: Path, dataset: Path) -> dict:
         start = time.perf_counter()
         predicted = segmenter(rgb)
         times.append(time.perf_counter() - start)
-        keep = gt != 255
-        truth = (gt == 1) & keep
-        predicted &= keep
-        ious.append((predicted & truth).sum() / max((predicted | truth).sum(), 1))
+        ious.append(class_scores(predicted.astype(np.uint8), gt, CLASSES["robot"])["iou"])
     return {"held_out_frames": len(held_out), "robot_iou_vs_gt": float(np.mean(ious)),
             "inference_ms": 1000 * float(np.median(times[1:] if len(times) > 1 else times)),
             "val_iou_vs_collect_labels": checkpoint.val_iou}

@@ -87,12 +87,19 @@ def procedural_crops(count: int, rng: np.random.Generator, size_px: int = 128) -
             _draw_shape(mask, rng, big)
         alpha = cv2.resize(mask, (size_px, size_px), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
         rgb = _texture(rng, size_px)
-        ys, xs = np.nonzero(alpha > 0.01)
-        if len(ys) < 16:
-            continue
-        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        crops.append(Crop(rgb[y0:y1, x0:x1].copy(), alpha[y0:y1, x0:x1].copy()))
+        crop = _trimmed(rgb, alpha)
+        if crop is not None:
+            crops.append(crop)
     return crops
+
+
+def _trimmed(rgb: np.ndarray, alpha: np.ndarray, threshold: float = 0.01, min_px: int = 16) -> Crop | None:
+    """The crop of ``rgb`` (h, w, 3) and ``alpha`` (h, w) to the box of alpha > ``threshold``; None below ``min_px`` pixels."""
+    ys, xs = np.nonzero(alpha > threshold)
+    if len(ys) < min_px:
+        return None
+    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    return Crop(rgb[y0:y1, x0:x1].copy(), alpha[y0:y1, x0:x1].copy())
 
 
 #: ``rendered_crops``: the virtual camera's distance from the shape (m) and the fraction of the image
@@ -158,11 +165,9 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
         view = render([Placed(surface, make_T(R, None))], camera, make_T(None, np.array([0, 0, -distance_m])), rng, lighting)
         alpha = cv2.resize((view.label == LABEL_OBJECT).astype(np.float32), (size_px, size_px), interpolation=cv2.INTER_AREA)
         image = cv2.resize(view.rgb, (size_px, size_px), interpolation=cv2.INTER_AREA)
-        ys, xs = np.nonzero(alpha > 0.01)
-        if len(ys) < 16:
-            continue
-        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        crops.append(Crop(image[y0:y1, x0:x1].copy(), alpha[y0:y1, x0:x1].copy()))
+        crop = _trimmed(image, alpha)
+        if crop is not None:
+            crops.append(crop)
     return crops
 
 
@@ -260,12 +265,9 @@ def coco_crops(annotation_file: Path, image_root: Path | None = None, max_crops:
         if mask.shape != rgb.shape[:2]:
             raise InputError(annotation_file, f"annotations[id={annotation.get('id')}]",
                              f"a mask of the image's size {rgb.shape[1]}x{rgb.shape[0]}", f"{mask.shape[1]}x{mask.shape[0]}")
-        ys, xs = np.nonzero(mask)
-        if len(ys) == 0:
-            continue
-        y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
-        alpha = cv2.GaussianBlur(mask[y0:y1, x0:x1], (3, 3), 0)
-        crops.append(Crop(rgb[y0:y1, x0:x1].copy(), alpha))
+        crop = _trimmed(rgb, mask, threshold=0.0, min_px=1)
+        if crop is not None:
+            crops.append(Crop(crop.rgb, cv2.GaussianBlur(crop.alpha, (3, 3), 0)))
     return crops
 
 

@@ -12,6 +12,7 @@ the class names and the training configuration.
 
 from __future__ import annotations
 
+import io
 import json
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..errors import InputError
+from ..imageio import write_bytes_atomic
 
 SRN_FORMAT = "rslos3d.srn/1"
 MODEL_KINDS = ("fcn", "maskrcnn")
@@ -138,17 +140,15 @@ class Checkpoint:
 
 def save_checkpoint(path: str | Path, checkpoint: Checkpoint, extra: Mapping[str, object] | None = None) -> None:
     """Writes ``checkpoint`` atomically (temporary file, then rename); ``extra`` adds resume state."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     payload = {
         "format": SRN_FORMAT, "kind": checkpoint.kind, "input_size": list(checkpoint.input_size),
         "image_size": list(checkpoint.image_size), "classes": list(checkpoint.classes),
         "train_config": json.dumps(dict(checkpoint.train_config)), "epoch": checkpoint.epoch,
         "val_iou": float(checkpoint.val_iou), "state_dict": dict(checkpoint.state_dict), **(extra or {}),
     }
-    tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    write_bytes_atomic(path, buffer.getvalue())
 
 
 def read_checkpoint(path: str | Path) -> tuple[Checkpoint, dict]:

@@ -29,7 +29,7 @@ import torch.nn.functional as F
 
 from ..errors import InputError
 from ..foreground import ForegroundConfig
-from ..imageio import write_png
+from ..imageio import write_figure, write_png
 from ..sweep import Sweep
 from .augment import AugmentConfig, Crop, augment, coco_crops, preview, procedural_crops, rendered_crops
 from .data import TrainingSet, load_arm_frames, load_backgrounds, split_by_frame
@@ -158,10 +158,7 @@ def write_training_curve(summary: TrainSummary, path: Path) -> None:
     right.set_ylim(0, 1)
     left.set_title(f"SRN: best validation IoU {summary.best_val_iou:.3f} (epoch {summary.best_epoch})")
     figure.tight_layout()
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    figure.savefig(tmp)
-    plt.close(figure)
-    tmp.replace(path)
+    write_figure(path, figure)
 
 
 def input_size(width_px: int, image_size: tuple[int, int]) -> tuple[int, int]:
