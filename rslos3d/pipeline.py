@@ -497,7 +497,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "format": REPORT_FORMAT,
         "sweeps": {
             s.name: {
-                "kind": s.kind, "object": s.object, "frames": len(s.frames),
+                "root": str(s.root), "kind": s.kind, "object": s.object, "frames": len(s.frames),
                 "labelled": sum(o.status == "labelled" for o in by_sweep.get(s.name, [])),
                 "skipped": sum(o.status == "skipped" for o in by_sweep.get(s.name, [])),
                 "outcomes": [asdict(o) for o in by_sweep.get(s.name, [])],
