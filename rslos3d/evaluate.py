@@ -98,7 +98,12 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
         "labelled": sum(s["labelled"] for s in sweeps_out.values()),
         "tiny_objects": sum(s["tiny_objects"] for s in sweeps_out.values()),
     }
-    return {"format": EVALUATION_FORMAT, "overall": overall, "sweeps": sweeps_out}
+    evaluation = {"format": EVALUATION_FORMAT, "overall": overall, "sweeps": sweeps_out}
+    if (out / "clouds").is_dir():
+        from .clouds import score_clouds
+
+        evaluation["clouds"] = score_clouds(out, sweeps)
+    return evaluation
 
 
 def object_saturation(rgb: np.ndarray, mask: np.ndarray) -> float:
@@ -190,6 +195,7 @@ def markdown(evaluation: dict) -> str:
             lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {fmt(v['saturation'])} | {fmt(v['iou'])} | "
                          f"{fmt(v['precision'])} | {fmt(v['recall'])} |")
         lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`.", ""]
+    lines += clouds_markdown(evaluation.get("clouds") or {})
     lines += [
              "| sweep | kind | object | labelled | class | IoU | precision | recall |", "|---|---|---|---|---|---|---|---|"]
     for name, s in evaluation["sweeps"].items():
@@ -197,6 +203,32 @@ def markdown(evaluation: dict) -> str:
             lines.append(f"| {name} | {s['kind']} | {s['object'] or ''} | {s['labelled']}/{s['frames_with_gt']} | {cls} | "
                          f"{m['iou']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} |")
     return "\n".join(lines) + "\n"
+
+
+def clouds_markdown(clouds: dict[str, dict]) -> list[str]:
+    """The fused clouds' table (Chamfer, precision / recall / F at 5 mm), markdown lines; none without clouds."""
+    if not clouds:
+        return []
+    fmt = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
+    lines = ["## Fused object clouds against the true mesh", "",
+             "Gripper frame. Precision: fused points within 5 mm of the true surface. Recall: true-surface points "
+             "with a fused point within 5 mm, on the whole surface and on the part some view saw (observed). "
+             "Chamfer: Open3D's (the sum of both mean nearest-neighbour distances).", "",
+             "| object | points | precision@5mm | recall@5mm | F@5mm | Chamfer (mm) | observed share | recall@5mm observed | F@5mm observed |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, c in clouds.items():
+        if "reason" in c:
+            lines.append(f"| {name} | no cloud: {c['reason']} | | | | | | | |")
+            continue
+        s, o = c["surface"], c["observed"]
+        lines.append(f"| {name} | {s['points']} | {fmt(s['precision@5mm'])} | {fmt(s['recall@5mm'])} | {fmt(s['fscore@5mm'])} "
+                     f"| {fmt(s['chamfer_mm'], 2)} | {fmt(c['observed_fraction'], 2)} | {fmt(o['recall@5mm'])} | {fmt(o['fscore@5mm'])} |")
+    scored = [c for c in clouds.values() if "surface" in c]
+    if scored:
+        mean = lambda key: float(np.mean([c["surface"][key] for c in scored]))  # noqa: E731
+        lines.append(f"| mean of {len(scored)} | | {mean('precision@5mm'):.3f} | {mean('recall@5mm'):.3f} | "
+                     f"{mean('fscore@5mm'):.3f} | {mean('chamfer_mm'):.2f} | | | |")
+    return lines + [""]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -59,3 +59,49 @@ def mean_scores(per_image: Iterable[Mapping[str, Mapping[str, float]]]) -> dict[
                 entry[key].append(values[key])
     return {name: {**{k: float(np.mean(v)) for k, v in entry.items()}, "images": len(entry["iou"])}
             for name, entry in sums.items()}
+
+
+def surface_scores(points_m: np.ndarray, vertices_m: np.ndarray, faces: np.ndarray,
+                   thresholds_m: Iterable[float] = (0.005,), samples: int = 100_000, seed: int = 0,
+                   surface_samples_m: np.ndarray | None = None) -> dict:
+    """A fused cloud against the true surface: precision, recall, F-score at each threshold, Chamfer (mm).
+
+    ``points_m`` (N, 3) and the true mesh (``vertices_m`` (V, 3), ``faces`` (F, 3)) in the same frame, metres.
+    Precision: share of fused points within the threshold of the true surface (exact point-to-mesh
+    distance, Open3D's RaycastingScene). Recall: share of ``samples`` points spread uniformly over
+    the true surface with a fused point within the threshold; F is their harmonic mean. Chamfer is
+    Open3D's (``t.geometry.PointCloud.compute_metrics``): the sum of the two mean nearest-neighbour
+    distances (fused -> surface samples and back), and ``chamfer_mean_mm`` their mean.
+    The whole surface counts for recall, also the part the gripper hides in every view, unless
+    ``surface_samples_m`` (M, 3) gives the surface points to score recall on (e.g. the observed ones).
+    """
+    import open3d as o3d
+
+    points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(np.asarray(vertices_m, dtype=np.float32))
+    mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, dtype=np.int32))
+    legacy = mesh.to_legacy()
+    o3d.utility.random.seed(seed)
+    truth = (np.asarray(legacy.sample_points_uniformly(samples).points) if surface_samples_m is None
+             else np.asarray(surface_samples_m, dtype=np.float64).reshape(-1, 3))
+    if len(points) == 0:
+        return {"points": 0, "chamfer_mm": None, "chamfer_mean_mm": None,
+                **{f"{key}@{1000 * t:g}mm": 0.0 for t in thresholds_m for key in ("precision", "recall", "fscore")}}
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(mesh)
+    to_surface = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+    fused = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    sampled = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(truth))
+    to_fused = np.asarray(sampled.compute_point_cloud_distance(fused))
+    to_samples = np.asarray(fused.compute_point_cloud_distance(sampled))
+    scores = {"points": int(len(points)), "chamfer_mm": 1000 * float(to_samples.mean() + to_fused.mean()),
+              "chamfer_mean_mm": 500 * float(to_samples.mean() + to_fused.mean()),
+              "surface_distance_median_mm": 1000 * float(np.median(to_surface))}
+    for t in thresholds_m:
+        precision = float(np.mean(to_surface < t))
+        recall = float(np.mean(to_fused < t))
+        f = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+        scores.update({f"precision@{1000 * t:g}mm": precision, f"recall@{1000 * t:g}mm": recall,
+                       f"fscore@{1000 * t:g}mm": f})
+    return scores

@@ -6,6 +6,7 @@
     OUT/overlays/<sweep>/<id>.png labels over RGB for a sample of frames
     OUT/srn/srn.pt                the SRN trained on the arm sweeps (and srn.pt.resume, its training state)
     OUT/journal/<sweep>.jsonl     one line per finished frame (what makes a rerun resume)
+    OUT/clouds/<object>.ply       each object fused over its sweep in the gripper frame (+ _mesh.ply, fusion.json)
     OUT/report.json, report.md    per-frame status and reasons, per-stage timings
 
 Order of work: arm and background sweeps are labelled first (the kinematic foreground Mfg is
@@ -33,6 +34,8 @@ import numpy as np
 
 from .errors import InputError
 from .browatzki import BrowatzkiConfig, browatzki_mask
+from .clouds import fuse_outputs
+from .fusion import FusionConfig
 from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .imageio import (
     PNG_STRATEGY_LABELS,
@@ -76,6 +79,8 @@ class CollectConfig:
     browatzki: BrowatzkiConfig = field(default_factory=BrowatzkiConfig)
     srn: TrainConfig = field(default_factory=TrainConfig)
     """How the SRN is trained when no checkpoint is given."""
+    fusion: FusionConfig = field(default_factory=FusionConfig)
+    """How each object sweep's labelled frames are fused into ``clouds/``."""
     overlays_per_sweep: int = 6
     """Frames per sweep drawn as overlays (evenly spaced)."""
     joint_limit_tolerance: float = 1e-3
@@ -267,6 +272,10 @@ class CollectSummary:
     """How the SRN was trained (or which checkpoint was given), for the report."""
     metrics: dict | None = None
     """``evaluate``'s overall figures, where the sweeps have ground truth."""
+    clouds: dict | None = None
+    """``clouds/fusion.json``: per object the views fused or why there is no cloud."""
+    cloud_scores: dict | None = None
+    """``evaluate``'s cloud scores against the true meshes, where the sweeps name them."""
 
     @property
     def labelled(self) -> int:
@@ -383,16 +392,22 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                 context = SweepContext(context.sweep, context.robot, context.volumes, arm)
             resumed += _label_sweep(context, out, journal, config, timer, outcomes, progress)
     processed = len(outcomes) - resumed
-    metrics = None
+    clouds = None
+    if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
+        with timer("fusion"):
+            clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion)
+    metrics = cloud_scores = None
     with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
     if with_gt:
         from .evaluate import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
 
         try:
-            metrics = dict(evaluate(out, with_gt)["overall"])
+            evaluation = evaluate(out, with_gt)
+            metrics, cloud_scores = dict(evaluation["overall"]), evaluation.get("clouds")
         except (InputError, ValueError) as error:  # a broken gt/ file costs the metrics, never the labels or report
             metrics = {"error": str(error)}
-    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics)
+    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
+                             clouds, cloud_scores)
     write_reports(summary, sweeps, config)
     return summary
 
@@ -508,6 +523,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "resumed_frames": summary.resumed,
         "srn": summary.srn,
         "metrics": summary.metrics,
+        "clouds": summary.clouds,
+        "cloud_scores": summary.cloud_scores,
         "notes": notes,
         "config": _jsonable(asdict(config)),
     }
@@ -537,6 +554,19 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             held_out = f", {srn['val_frames']} held-out frames" if srn["val_frames"] is not None else ""
             lines.append(f"Trained {srn['epochs_run']} epochs in {srn['minutes']:.1f} min{frames}; best validation IoU "
                          f"{srn['val_iou']:.3f} (epoch {srn['epoch']}{held_out}, against collect's labels) -> {srn['checkpoint']}.")
+    if summary.clouds:
+        lines += ["", "## Fused object clouds (clouds/, gripper frame)", "",
+                  "| object | sweep | views fused | points | cloud | mesh |", "|---|---|---|---|---|---|"]
+        for name, entry in summary.clouds["objects"].items():
+            if entry["cloud"] is None:
+                lines.append(f"| {name} | {entry['sweep']} | no cloud: {entry['reason']} | | | |")
+            else:
+                lines.append(f"| {name} | {entry['sweep']} | {entry['views_used']} of {entry['frames']} | {entry['points']} | "
+                             f"{entry['cloud']} | {entry['mesh'] or '–'} |")
+        if summary.cloud_scores:
+            from .evaluate import clouds_markdown
+
+            lines += [""] + clouds_markdown(summary.cloud_scores)[:-1]
     skipped = [o for o in summary.outcomes if o.status == "skipped"]
     if skipped:
         lines += ["", "## Skipped frames", "", "| sweep | frame | reason |", "|---|---|---|"]

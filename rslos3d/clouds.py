@@ -1,0 +1,220 @@
+"""``OUT/clouds/``: each object sweep's labelled frames fused into a cloud and mesh in the gripper frame.
+
+Reads what ``collect`` wrote (``labels/<sweep>/<id>.png``, object = 2) or, for measuring the
+fusion stage alone, the sweeps' ground truth (``gt/``); poses come from forward kinematics at
+each frame's joints (``T_gripper_camera = inv(T_base_gripper) @ T_base_camera``). Writes::
+
+    clouds/<object>.ply         coloured point cloud, gripper frame, metres (FusionConfig.cloud_source)
+    clouds/<object>_mesh.ply    the TSDF's triangle mesh
+    clouds/fusion.json          per object: views used and skipped (with reasons), timings, and the
+                                Chamfer / F-score against the true mesh where the sweep names one
+
+A sweep whose object appears in no other sweep writes ``<object>.ply``; objects held in several
+sweeps (another grasp each, so their gripper frames differ) write ``<object>-<sweep>.ply``.
+An object with fewer than ``min_views`` usable views writes no cloud and says why.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .fusion import FusedObject, FusionConfig, View, fuse_views
+from .imageio import read_json, read_label, write_bytes_atomic, write_json_atomic
+from .metrics import surface_scores
+from .robot import RobotModel
+from .sweep import Sweep, finite_joints
+from .transforms import as_rigid_T, inv_T
+
+LABEL_OBJECT = 2
+MASK_SOURCES = ("labels", "gt")
+FUSION_FORMAT = "rslos3d.fusion/1"
+SCORE_THRESHOLDS_M = (0.002, 0.005, 0.010)
+"""Distances the fused clouds are scored at (the issue's target is at 5 mm)."""
+SURFACE_SAMPLES = 100_000
+"""Points spread over the true mesh to score recall on."""
+OBSERVED_DEPTH_TOLERANCE_M = 0.005
+"""A true-surface point counts as observed when some view's object pixel reads its depth to within this."""
+
+
+def cloud_names(sweeps: Sequence[Sweep]) -> dict[str, str]:
+    """Sweep name -> cloud file stem for the object sweeps (``<object>``, or ``<object>-<sweep>`` when shared)."""
+    objects = [s.object for s in sweeps if s.kind == "object"]
+    return {s.name: (s.object if objects.count(s.object) == 1 else f"{s.object}-{s.name}")
+            for s in sweeps if s.kind == "object"}
+
+
+def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "labels") -> Iterator[View | tuple[str, str]]:
+    """The sweep's frames as ``View``s (object mask from ``out/labels`` or ``gt/``), or (key, reason) when unusable."""
+    if source not in MASK_SOURCES:
+        raise ValueError(f"source: expected one of {MASK_SOURCES}, got {source!r}")
+    gripper = sweep.robot.gripper_link
+    for frame in sweep.frames:
+        key = f"{sweep.name}/{frame.id}"
+        path = out / "labels" / sweep.name / f"{frame.id}.png" if source == "labels" else sweep.gt_path(frame.id)
+        if not path.exists():
+            yield key, f"no {'label' if source == 'labels' else 'ground truth'} file {path.name}"
+            continue
+        if not finite_joints(frame):
+            yield key, "joint readings not finite"
+            continue
+        try:
+            labels = read_label(path)
+            depth_m = sweep.load_depth_m(frame)
+            rgb = sweep.load_rgb(frame)
+            if labels.shape != depth_m.shape:
+                raise InputError(path, "size", f"{depth_m.shape[1]}x{depth_m.shape[0]} like the depth image",
+                                 f"{labels.shape[1]}x{labels.shape[0]}")
+        except InputError as error:
+            yield key, str(error)
+            continue
+        T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints, sweep.json_path))
+        T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+        yield View(depth_m, rgb, labels == LABEL_OBJECT, inv_T(T_base_link[gripper]) @ T_base_camera,
+                   sweep.camera, key)
+
+
+def true_surface(sweep: Sweep) -> tuple[np.ndarray, np.ndarray] | None:
+    """The object's true mesh in the gripper frame, (V, 3) m and (F, 3), from the optional ``synth`` field, or None.
+
+    ``synth.object_mesh`` (a path relative to sweep.json) and ``synth.T_gripper_object`` (4x4) are
+    written by ``rslos3d.synth``; recorded sweeps have no such field.
+    """
+    import trimesh
+
+    synth = sweep.extra.get("synth")
+    if not isinstance(synth, dict) or "object_mesh" not in synth or "T_gripper_object" not in synth:
+        return None
+    path = (sweep.root / synth["object_mesh"]).resolve()
+    if not path.exists():
+        raise InputError(sweep.json_path, "synth.object_mesh", "an existing mesh file", str(path))
+    T_gripper_object = as_rigid_T(synth["T_gripper_object"], sweep.json_path, "synth.T_gripper_object")
+    mesh = trimesh.load(path, force="mesh", process=False)
+    vertices = np.asarray(mesh.vertices) @ T_gripper_object[:3, :3].T + T_gripper_object[:3, 3]
+    return vertices, np.asarray(mesh.faces)
+
+
+def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig = FusionConfig(), source: str = "labels",
+                 progress: Callable[[int], None] | None = None, folder: str = "clouds") -> dict:
+    """Fuses every object sweep into ``out/<folder>/``; returns (and writes as ``fusion.json``) the report."""
+    out = Path(out)
+    models: dict[Path, RobotModel] = {}
+    names = cloud_names(sweeps)
+    report = {"format": FUSION_FORMAT, "source": source, "config": asdict(config), "objects": {}}
+    for sweep in sweeps:
+        if sweep.kind != "object":
+            continue
+        robot = models.setdefault(sweep.robot.urdf, RobotModel(sweep.robot.urdf))
+        skipped: dict[str, str] = {}
+
+        def views():
+            for item in sweep_views(sweep, robot, out, source):
+                if isinstance(item, View):
+                    yield item
+                else:
+                    skipped[item[0]] = item[1]
+                    if progress:
+                        progress(1)
+
+        fused, unusable = fuse_views(views(), config, progress)
+        skipped.update(unusable)
+        reason = skipped.pop("", None)
+        entry = {"sweep": sweep.name, "object": sweep.object, "frames": len(sweep.frames),
+                 "views_skipped": skipped, "cloud": None, "mesh": None, "reason": reason}
+        if fused is not None:
+            entry.update(_write_fused(out / folder, names[sweep.name], fused))
+        else:  # a cloud from an earlier run must not outlive the views it was fused from
+            for suffix in (".ply", "_mesh.ply"):
+                (out / folder / f"{names[sweep.name]}{suffix}").unlink(missing_ok=True)
+        report["objects"][names[sweep.name]] = entry
+    write_json_atomic(out / folder / "fusion.json", report)
+    return report
+
+
+def observed_surface(samples_gripper_m: np.ndarray, views) -> np.ndarray:
+    """(M,) bool: which true-surface samples (gripper frame, m) some view saw as object at their depth.
+
+    ``views`` carry ground-truth object masks; a sample is observed in a view when it projects onto
+    an object pixel whose depth reading is within ``OBSERVED_DEPTH_TOLERANCE_M`` of its own depth
+    (so the far side, the inside of a mug and what the fingers cover are not).
+    """
+    from .geometry import in_image, project
+
+    seen = np.zeros(len(samples_gripper_m), dtype=bool)
+    for view in views:
+        T_camera_gripper = inv_T(view.T_gripper_camera)
+        points_camera = samples_gripper_m @ T_camera_gripper[:3, :3].T + T_camera_gripper[:3, 3]
+        uv, z = project(points_camera, view.camera)
+        inside = in_image(uv, view.camera) & (z > 0)
+        u, v = np.rint(uv[inside]).astype(int).T
+        depth = np.nan_to_num(view.depth_m[v, u], nan=0.0)
+        hit = view.mask[v, u] & (np.abs(depth - z[inside]) < OBSERVED_DEPTH_TOLERANCE_M)
+        seen[np.flatnonzero(inside)[hit]] = True
+    return seen
+
+
+def cloud_scores(points_gripper_m: np.ndarray, sweep: Sweep, robot: RobotModel) -> dict | None:
+    """A fused cloud (N, 3), gripper frame, against the sweep's true mesh: on the whole surface and on its observed part.
+
+    None when the sweep names no true mesh (recorded data). ``observed`` scores recall only on
+    the surface some view saw (``observed_surface`` with the sweep's ground truth masks).
+    """
+    import trimesh
+
+    truth = true_surface(sweep)
+    if truth is None:
+        return None
+    samples = np.asarray(trimesh.Trimesh(*truth, process=False).sample(SURFACE_SAMPLES, seed=0))
+    gt_views = [v for v in sweep_views(sweep, robot, Path(), "gt") if isinstance(v, View)]
+    observed = samples[observed_surface(samples, gt_views)]
+    return {"surface": surface_scores(points_gripper_m, *truth, SCORE_THRESHOLDS_M, surface_samples_m=samples),
+            "observed": surface_scores(points_gripper_m, *truth, SCORE_THRESHOLDS_M, surface_samples_m=observed),
+            "observed_fraction": float(len(observed) / len(samples))}
+
+
+def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds") -> dict[str, dict]:
+    """Scores of every ``out/<folder>/<object>.ply`` whose sweep names its true mesh, by cloud name.
+
+    An object without a cloud gets ``{"reason": ...}`` (from fusion.json when it says why).
+    """
+    import open3d as o3d
+
+    out = Path(out)
+    report_path = out / folder / "fusion.json"
+    reasons = {}
+    if report_path.exists():
+        reasons = {name: entry.get("reason") for name, entry in read_json(report_path).get("objects", {}).items()}
+    models: dict[Path, RobotModel] = {}
+    names = cloud_names(sweeps)
+    results = {}
+    for sweep in sweeps:
+        if sweep.name not in names or true_surface(sweep) is None:
+            continue
+        name = names[sweep.name]
+        path = out / folder / f"{name}.ply"
+        if not path.exists():
+            results[name] = {"reason": reasons.get(name) or f"no {path.name} (fusion not run)"}
+            continue
+        points = np.asarray(o3d.io.read_point_cloud(str(path)).points)
+        robot = models.setdefault(sweep.robot.urdf, RobotModel(sweep.robot.urdf))
+        results[name] = cloud_scores(points, sweep, robot)
+    return results
+
+
+def _write_fused(folder: Path, stem: str, fused: FusedObject) -> dict:
+    import trimesh
+
+    cloud = trimesh.PointCloud(fused.points_m, colors=np.round(255 * fused.colors).astype(np.uint8))
+    write_bytes_atomic(folder / f"{stem}.ply", cloud.export(file_type="ply"))
+    entry = {"cloud": f"{stem}.ply", "points": int(len(fused.points_m)), "views_used": len(fused.views),
+             "integrate_ms_per_view": fused.integrate_ms}
+    if len(fused.mesh_faces):
+        mesh = trimesh.Trimesh(fused.mesh_vertices_m, fused.mesh_faces,
+                               vertex_colors=np.round(255 * fused.mesh_colors).astype(np.uint8), process=False)
+        write_bytes_atomic(folder / f"{stem}_mesh.ply", mesh.export(file_type="ply"))
+        entry.update(mesh=f"{stem}_mesh.ply", mesh_triangles=int(len(fused.mesh_faces)))
+    return entry

@@ -1,0 +1,265 @@
+"""Stage: fuse one object's masked depth views, in the gripper's frame, into a point cloud and a mesh.
+
+The held object is rigid in the gripper, so every view's object pixels land in one frame once
+they are carried there by forward kinematics: ``p_gripper = T_gripper_camera @ p_camera`` with
+``T_gripper_camera = inv(T_base_gripper) @ T_base_camera``. Two fusions run side by side:
+
+- **TSDF**: the masked depth (non-object pixels zeroed, so only the object is carved) is
+  integrated into an ``open3d.t.geometry.VoxelBlockGrid`` (``ScalableTSDFVolume`` extracts
+  nothing in Open3D 0.20); its zero level set gives the cloud (cleaned of statistical outliers)
+  and a triangle mesh. Averaging the signed distance of the views that overlap is what removes
+  the depth noise of each one.
+- **points**: the back-projected object points of all views, averaged per voxel and cleaned of
+  statistical outliers (a mislabelled fleck seen in one view).
+
+Inputs are ``View`` dataclasses built by the caller (``clouds.py`` reads them from an output
+folder); nothing here touches files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .geometry import back_project
+from .transforms import inv_T
+
+CLOUD_SOURCES = ("tsdf", "points")
+
+
+@dataclass(frozen=True)
+class FusionConfig:
+    """How views are cleaned and fused (lengths in metres)."""
+
+    voxel_size_m: float = 0.0015
+    """TSDF voxel edge; 1.5 mm resolves YCB objects (the smallest, the marker, is 18 mm across) at 20 ms a view."""
+    trunc_voxels: float = 4.0
+    """TSDF truncation in voxels (6 mm): above the synthetic structured-light noise at 0.6 m, below object thickness."""
+    block_resolution: int = 8
+    """Voxels per block edge of the VoxelBlockGrid (Open3D's default is 16; 8 wastes less on a small object)."""
+    block_count: int = 40_000
+    """Blocks the VoxelBlockGrid preallocates (a 30 cm object at 1.5 mm needs about 10k); it grows when full."""
+    depth_max_m: float = 3.0
+    """Readings farther than this are not integrated (beyond an arm's reach of the head camera)."""
+    weight_threshold: float = 0.5
+    """TSDF voxels with integration weight (views that saw them, 1 each) at or below this are not extracted.
+    0.5 keeps what one view saw: a wrist sweep sees much of the surface once only (asking for 2 views
+    cut YCB recall at 5 mm from 0.71 to 0.53 on the mug, measured with scripts/bench_fusion.py)."""
+    mask_erode_px: int = 0
+    """Object masks are eroded by this before fusion (boundary pixels mix object and background depth;
+    the depth-edge test below already drops the flying ones, and eroding thin parts such as a
+    spatula's handle loses them: 2 px cost the YCB spatula half its recall)."""
+    max_depth_step_m: float = 0.01
+    """A pixel whose 3x3 neighbourhood spans more depth than this sits on a depth edge (a flying pixel): dropped."""
+    point_voxel_m: float = 0.0015
+    """Point fusion averages the points of each voxel of this edge."""
+    outlier_neighbours: int = 20
+    """Statistical outlier removal: neighbours per point (Open3D's remove_statistical_outlier)."""
+    outlier_std_ratio: float = 2.0
+    """... and points farther than mean + this many standard deviations of the neighbour distance are dropped."""
+    min_view_px: int = 100
+    """A view needs this many object pixels with valid depth (after erosion) to be used."""
+    min_views: int = 3
+    """An object with fewer usable views gets no cloud: one view cannot be told from its noise."""
+    cloud_source: str = "tsdf"
+    """Which fusion ``clouds/<object>.ply`` holds: ``tsdf`` (default: least noise) or ``points``."""
+
+    def __post_init__(self) -> None:
+        if self.cloud_source not in CLOUD_SOURCES:
+            raise ValueError(f"cloud_source: expected one of {CLOUD_SOURCES}, got {self.cloud_source!r}")
+        if self.voxel_size_m <= 0 or self.point_voxel_m <= 0 or self.trunc_voxels <= 0:
+            raise ValueError("voxel_size_m, point_voxel_m and trunc_voxels must be positive")
+
+    @property
+    def trunc_m(self) -> float:
+        return self.voxel_size_m * self.trunc_voxels
+
+
+@dataclass(frozen=True, eq=False)
+class View:
+    """One frame of an object sweep, as fusion needs it.
+
+    Attributes:
+        depth_m: (H, W) float32 z-depth, metres, 0 or NaN where there is no reading.
+        rgb: (H, W, 3) uint8.
+        mask: (H, W) bool, the object's pixels.
+        T_gripper_camera: (4, 4) float64, camera frame -> gripper frame.
+        camera: the camera (intrinsics, distortion) of the frame.
+        key: ``sweep/id``, for reports.
+    """
+
+    depth_m: np.ndarray
+    rgb: np.ndarray
+    mask: np.ndarray
+    T_gripper_camera: np.ndarray
+    camera: Camera
+    key: str = ""
+
+
+@dataclass(frozen=True, eq=False)
+class FusedObject:
+    """The fused object, gripper frame, metres.
+
+    Attributes:
+        points_m, colors: (N, 3) float64 points and (N, 3) float64 RGB in 0..1 of the chosen ``cloud_source``.
+        tsdf_points_m, tsdf_colors: the TSDF's zero-level points; ``fused_points_m``, ``fused_colors``: point fusion's.
+        mesh_vertices_m, mesh_faces, mesh_colors: (V, 3), (F, 3) int, (V, 3) the TSDF mesh.
+        views: keys of the views used; ``integrate_ms``: milliseconds per view of TSDF integration.
+    """
+
+    points_m: np.ndarray
+    colors: np.ndarray
+    tsdf_points_m: np.ndarray
+    tsdf_colors: np.ndarray
+    fused_points_m: np.ndarray
+    fused_colors: np.ndarray
+    mesh_vertices_m: np.ndarray
+    mesh_faces: np.ndarray
+    mesh_colors: np.ndarray
+    views: tuple[str, ...]
+    integrate_ms: float
+
+
+def usable_mask(view: View, config: FusionConfig) -> np.ndarray:
+    """(H, W) bool: object pixels fit to fuse — eroded mask, valid depth in range, not on a depth edge."""
+    depth = np.nan_to_num(np.asarray(view.depth_m, dtype=np.float32), nan=0.0)
+    valid = (depth > 0) & (depth < config.depth_max_m)
+    mask = view.mask & valid
+    if config.mask_erode_px > 0:
+        size = 2 * config.mask_erode_px + 1
+        mask = cv2.erode(mask.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
+    # Depth edges inside the mask: the span of the 3x3 neighbourhood (invalid readings stand in as the pixel's own).
+    high = cv2.dilate(np.where(valid, depth, 0).astype(np.float32), np.ones((3, 3), np.uint8))
+    low = -cv2.dilate(np.where(valid, -depth, -np.inf).astype(np.float32), np.ones((3, 3), np.uint8))
+    edge = (high - low) > config.max_depth_step_m
+    return mask & ~edge
+
+
+def view_points(view: View, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The view's ``mask`` pixels as gripper-frame points (N, 3) float64 m and their colours (N, 3) in 0..1."""
+    points_camera = back_project(np.where(mask, view.depth_m, 0).astype(np.float32), view.camera)[mask]
+    points_gripper = points_camera @ view.T_gripper_camera[:3, :3].T + view.T_gripper_camera[:3, 3]
+    return points_gripper.astype(np.float64), view.rgb[mask].astype(np.float64) / 255.0
+
+
+def pinhole_depth(depth_m: np.ndarray, camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+    """Depth resampled to the camera's undistorted pinhole image (the TSDF projects with K alone), and that K.
+
+    Without distortion the inputs come back unchanged. Nearest-neighbour resampling: depth is not blended across edges.
+    """
+    if not camera.has_distortion:
+        return depth_m, camera.K
+    map_u, map_v = cv2.initUndistortRectifyMap(camera.K, camera.distortion, None, camera.K,
+                                               camera.size, cv2.CV_32FC1)
+    return cv2.remap(depth_m.astype(np.float32), map_u, map_v, cv2.INTER_NEAREST), camera.K
+
+
+class TsdfFusion:
+    """A VoxelBlockGrid (tsdf, weight, color) in the gripper frame, integrated one ``View`` at a time."""
+
+    def __init__(self, config: FusionConfig):
+        import open3d as o3d
+        import open3d.core as o3c
+
+        self._o3d, self._o3c, self.config = o3d, o3c, config
+        self.device = o3c.Device("CPU:0")
+        self.grid = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+            attr_channels=((1,), (1,), (3,)), voxel_size=config.voxel_size_m,
+            block_resolution=config.block_resolution, block_count=config.block_count, device=self.device)
+
+    def integrate(self, view: View, mask: np.ndarray) -> None:
+        """Adds the ``mask`` pixels of ``view`` (the rest of its depth is zeroed: only the object is carved)."""
+        o3d, o3c = self._o3d, self._o3c
+        depth = np.where(mask, np.nan_to_num(view.depth_m, nan=0.0), 0).astype(np.float32)
+        depth, K = pinhole_depth(depth, view.camera)
+        depth_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth)))
+        color_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(view.rgb.astype(np.float32) / 255.0)))
+        intrinsic = o3c.Tensor(np.asarray(K, dtype=np.float64))
+        T_camera_gripper = o3c.Tensor(inv_T(view.T_gripper_camera))
+        blocks = self.grid.compute_unique_block_coordinates(depth_image, intrinsic, T_camera_gripper, 1.0,
+                                                            self.config.depth_max_m, float(self.config.trunc_voxels))
+        self.grid.integrate(blocks, depth_image, color_image, intrinsic, T_camera_gripper, 1.0,
+                            self.config.depth_max_m, float(self.config.trunc_voxels))
+
+    def extract(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(points (N, 3), colors (N, 3), mesh vertices (V, 3), faces (F, 3), vertex colors (V, 3))."""
+        threshold = self.config.weight_threshold
+        cloud = self.grid.extract_point_cloud(threshold)
+        points = _attribute(cloud.point, "positions", 3)
+        colors = np.clip(_attribute(cloud.point, "colors", 3), 0, 1)
+        mesh = self.grid.extract_triangle_mesh(threshold)
+        vertices = _attribute(mesh.vertex, "positions", 3)
+        vertex_colors = np.clip(_attribute(mesh.vertex, "colors", 3), 0, 1)
+        faces = mesh.triangle.indices.numpy().astype(np.int64) if "indices" in mesh.triangle else np.zeros((0, 3), np.int64)
+        return points, colors, vertices, faces, vertex_colors
+
+
+def _attribute(table, name: str, channels: int) -> np.ndarray:
+    return table[name].numpy().astype(np.float64).reshape(-1, channels) if name in table else np.zeros((0, channels))
+
+
+def point_fusion(points_m: np.ndarray, colors: np.ndarray, config: FusionConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel-averaged (``point_voxel_m``) points of all views, statistical outliers removed; (N, 3) each."""
+    return remove_outliers(points_m, colors, config, config.point_voxel_m)
+
+
+def remove_outliers(points_m: np.ndarray, colors: np.ndarray, config: FusionConfig,
+                    voxel_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) points and colours, averaged per ``voxel_m`` voxel first when given, without statistical outliers."""
+    import open3d as o3d
+
+    if len(points_m) == 0:
+        return np.zeros((0, 3)), np.zeros((0, 3))
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
+    cloud.colors = o3d.utility.Vector3dVector(colors)
+    if voxel_m is not None:
+        cloud = cloud.voxel_down_sample(voxel_m)
+    if len(cloud.points) > config.outlier_neighbours:
+        cloud, _ = cloud.remove_statistical_outlier(config.outlier_neighbours, config.outlier_std_ratio)
+    return np.asarray(cloud.points), np.asarray(cloud.colors)
+
+
+def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> tuple[FusedObject | None, dict[str, str]]:
+    """Fuses ``views`` (an iterable of ``View``); returns (the fused object or None, skipped view key -> reason).
+
+    None when fewer than ``config.min_views`` views are usable; the reason is under key ``""``.
+    ``progress(1)`` is called per view.
+    """
+    import time
+
+    tsdf = TsdfFusion(config)
+    all_points, all_colors, used, skipped = [], [], [], {}
+    integrate_s = 0.0
+    for view in views:
+        mask = usable_mask(view, config)
+        if progress:
+            progress(1)
+        count = int(mask.sum())
+        if count < config.min_view_px:
+            skipped[view.key] = f"{count} usable object pixels (< {config.min_view_px})"
+            continue
+        points, colors = view_points(view, mask)
+        start = time.perf_counter()
+        try:
+            tsdf.integrate(view, mask)
+        except RuntimeError as error:  # Open3D: e.g. no voxel block touched (a pose that puts the points behind it)
+            skipped[view.key] = f"not integrated: {str(error).strip()[-160:]}"
+            continue
+        finally:
+            integrate_s += time.perf_counter() - start
+        all_points.append(points)
+        all_colors.append(colors)
+        used.append(view.key)
+    if len(used) < config.min_views:
+        skipped[""] = f"{len(used)} usable views (at least {config.min_views} needed)"
+        return None, skipped
+    tsdf_points, tsdf_colors, vertices, faces, vertex_colors = tsdf.extract()
+    tsdf_points, tsdf_colors = remove_outliers(tsdf_points, tsdf_colors, config)
+    fused_points, fused_colors = point_fusion(np.concatenate(all_points), np.concatenate(all_colors), config)
+    chosen = (tsdf_points, tsdf_colors) if config.cloud_source == "tsdf" else (fused_points, fused_colors)
+    return FusedObject(chosen[0], chosen[1], tsdf_points, tsdf_colors, fused_points, fused_colors,
+                       vertices, faces, vertex_colors, tuple(used), 1000 * integrate_s / len(used)), skipped
