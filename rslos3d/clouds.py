@@ -211,7 +211,7 @@ def _write_fused(folder: Path, stem: str, fused: FusedObject) -> dict:
     cloud = trimesh.PointCloud(fused.points_m, colors=np.round(255 * fused.colors).astype(np.uint8))
     write_bytes_atomic(folder / f"{stem}.ply", cloud.export(file_type="ply"))
     entry = {"cloud": f"{stem}.ply", "points": int(len(fused.points_m)), "views_used": len(fused.views),
-             "integrate_ms_per_view": fused.integrate_ms}
+             "stage_ms_per_view": fused.stage_ms}
     if len(fused.mesh_faces):
         mesh = trimesh.Trimesh(fused.mesh_vertices_m, fused.mesh_faces,
                                vertex_colors=np.round(255 * fused.mesh_colors).astype(np.uint8), process=False)

@@ -64,6 +64,9 @@ class FusionConfig:
     """A view needs this many object pixels with valid depth (after erosion) to be used."""
     min_views: int = 3
     """An object with fewer usable views gets no cloud: one view cannot be told from its noise."""
+    tsdf_outlier_removal: bool = False
+    """Also clean the TSDF's points of statistical outliers (off by default: with ground-truth masks it only
+    trims true boundary points, F@5mm 0.993 -> 0.982 on the YCB banana; ``points`` fusion always cleans)."""
     cloud_source: str = "tsdf"
     """Which fusion ``clouds/<object>.ply`` holds: ``tsdf`` (default: least noise) or ``points``."""
 
@@ -107,7 +110,7 @@ class FusedObject:
         points_m, colors: (N, 3) float64 points and (N, 3) float64 RGB in 0..1 of the chosen ``cloud_source``.
         tsdf_points_m, tsdf_colors: the TSDF's zero-level points; ``fused_points_m``, ``fused_colors``: point fusion's.
         mesh_vertices_m, mesh_faces, mesh_colors: (V, 3), (F, 3) int, (V, 3) the TSDF mesh.
-        views: keys of the views used; ``integrate_ms``: milliseconds per view of TSDF integration.
+        views: keys of the views used; ``stage_ms``: milliseconds per used view, by stage.
     """
 
     points_m: np.ndarray
@@ -120,7 +123,7 @@ class FusedObject:
     mesh_faces: np.ndarray
     mesh_colors: np.ndarray
     views: tuple[str, ...]
-    integrate_ms: float
+    stage_ms: dict[str, float]
 
 
 def usable_mask(view: View, config: FusionConfig) -> np.ndarray:
@@ -227,39 +230,42 @@ def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> t
     """Fuses ``views`` (an iterable of ``View``); returns (the fused object or None, skipped view key -> reason).
 
     None when fewer than ``config.min_views`` views are usable; the reason is under key ``""``.
-    ``progress(1)`` is called per view.
+    ``progress(1)`` is called per view. ``FusedObject.stage_ms`` holds milliseconds per used view by stage.
     """
-    import time
+    from .timing import StageTimer
 
+    timer = StageTimer()
     tsdf = TsdfFusion(config)
     all_points, all_colors, used, skipped = [], [], [], {}
-    integrate_s = 0.0
     for view in views:
-        mask = usable_mask(view, config)
+        with timer("mask"):
+            mask = usable_mask(view, config)
         if progress:
             progress(1)
         count = int(mask.sum())
         if count < config.min_view_px:
             skipped[view.key] = f"{count} usable object pixels (< {config.min_view_px})"
             continue
-        points, colors = view_points(view, mask)
-        start = time.perf_counter()
+        with timer("points"):
+            points, colors = view_points(view, mask)
         try:
-            tsdf.integrate(view, mask)
+            with timer("integrate"):
+                tsdf.integrate(view, mask)
         except RuntimeError as error:  # Open3D: e.g. no voxel block touched (a pose that puts the points behind it)
             skipped[view.key] = f"not integrated: {str(error).strip()[-160:]}"
             continue
-        finally:
-            integrate_s += time.perf_counter() - start
         all_points.append(points)
         all_colors.append(colors)
         used.append(view.key)
     if len(used) < config.min_views:
         skipped[""] = f"{len(used)} usable views (at least {config.min_views} needed)"
         return None, skipped
-    tsdf_points, tsdf_colors, vertices, faces, vertex_colors = tsdf.extract()
-    tsdf_points, tsdf_colors = remove_outliers(tsdf_points, tsdf_colors, config)
-    fused_points, fused_colors = point_fusion(np.concatenate(all_points), np.concatenate(all_colors), config)
+    with timer("extract"):
+        tsdf_points, tsdf_colors, vertices, faces, vertex_colors = tsdf.extract()
+        if config.tsdf_outlier_removal:
+            tsdf_points, tsdf_colors = remove_outliers(tsdf_points, tsdf_colors, config)
+    with timer("point_fusion"):
+        fused_points, fused_colors = point_fusion(np.concatenate(all_points), np.concatenate(all_colors), config)
     chosen = (tsdf_points, tsdf_colors) if config.cloud_source == "tsdf" else (fused_points, fused_colors)
     return FusedObject(chosen[0], chosen[1], tsdf_points, tsdf_colors, fused_points, fused_colors,
-                       vertices, faces, vertex_colors, tuple(used), 1000 * integrate_s / len(used)), skipped
+                       vertices, faces, vertex_colors, tuple(used), timer.per_frame_ms(len(used))), skipped
