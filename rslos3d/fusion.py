@@ -28,6 +28,8 @@ from .geometry import back_project
 from .transforms import inv_T
 
 CLOUD_SOURCES = ("tsdf", "points")
+REFERENCE_AREA_PX = 640 * 480
+"""Pixel counts in the config are for 640x480 images and scale with the image area."""
 
 
 @dataclass(frozen=True)
@@ -53,7 +55,8 @@ class FusionConfig:
     the depth-edge test below already drops the flying ones, and eroding thin parts such as a
     spatula's handle loses them: 2 px cost the YCB spatula half its recall)."""
     max_depth_step_m: float = 0.01
-    """A pixel whose 3x3 neighbourhood spans more depth than this sits on a depth edge (a flying pixel): dropped."""
+    """A pixel farther than this from the median depth of its 3x3 neighbourhood sits on a depth edge
+    (a flying pixel, or a boundary pixel whose neighbours are mostly background): dropped."""
     point_voxel_m: float = 0.0015
     """Point fusion averages the points of each voxel of this edge."""
     outlier_neighbours: int = 20
@@ -61,7 +64,7 @@ class FusionConfig:
     outlier_std_ratio: float = 2.0
     """... and points farther than mean + this many standard deviations of the neighbour distance are dropped."""
     min_view_px: int = 100
-    """A view needs this many object pixels with valid depth (after erosion) to be used."""
+    """A view needs this many object pixels with valid depth to be used (px at 640x480, scaled by image area)."""
     min_views: int = 3
     """An object with fewer usable views gets no cloud: one view cannot be told from its noise."""
     tsdf_outlier_removal: bool = False
@@ -127,17 +130,16 @@ class FusedObject:
 
 
 def usable_mask(view: View, config: FusionConfig) -> np.ndarray:
-    """(H, W) bool: object pixels fit to fuse — eroded mask, valid depth in range, not on a depth edge."""
+    """(H, W) bool: object pixels fit to fuse — (eroded) mask, valid depth in range, not on a depth edge."""
     depth = np.nan_to_num(np.asarray(view.depth_m, dtype=np.float32), nan=0.0)
     valid = (depth > 0) & (depth < config.depth_max_m)
     mask = view.mask & valid
     if config.mask_erode_px > 0:
         size = 2 * config.mask_erode_px + 1
         mask = cv2.erode(mask.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
-    # Depth edges inside the mask: the span of the 3x3 neighbourhood (invalid readings stand in as the pixel's own).
-    high = cv2.dilate(np.where(valid, depth, 0).astype(np.float32), np.ones((3, 3), np.uint8))
-    low = -cv2.dilate(np.where(valid, -depth, -np.inf).astype(np.float32), np.ones((3, 3), np.uint8))
-    edge = (high - low) > config.max_depth_step_m
+    # A flying pixel (a reading between two surfaces at a depth edge) is far from the median of its 3x3 neighbours.
+    median = cv2.medianBlur(depth, 3)
+    edge = np.abs(depth - median) > config.max_depth_step_m
     return mask & ~edge
 
 
@@ -243,8 +245,9 @@ def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> t
         if progress:
             progress(1)
         count = int(mask.sum())
-        if count < config.min_view_px:
-            skipped[view.key] = f"{count} usable object pixels (< {config.min_view_px})"
+        min_px = round(config.min_view_px * mask.size / REFERENCE_AREA_PX)
+        if count < min_px:
+            skipped[view.key] = f"{count} usable object pixels (< {min_px})"
             continue
         with timer("points"):
             points, colors = view_points(view, mask)

@@ -59,6 +59,12 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert report["metrics"]["object_miou"] is not None
     object_labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
     assert object_labels and all(set(np.unique(l)) <= {0, 1, 2} for l in object_labels)
+    fusion = json.loads((out / "clouds" / "fusion.json").read_text())["objects"]["mug"]
+    assert fusion["sweep"] == "object_mug" and fusion["frames"] == 3
+    if fusion["cloud"] is None:  # 3 test frames: a view the test-sized SRN leaves without object is not usable
+        assert "usable views" in fusion["reason"] and fusion["reason"] in report_md
+    else:
+        assert (out / "clouds" / "mug.ply").is_file() and "## Fused object clouds" in report_md
     # A rerun finds every frame done and the SRN trained: it resumes, retrains nothing, reports the same.
     labels_before = {p: p.read_bytes() for p in (out / "labels").rglob("*.png")}
     srn_before = (out / "srn" / "srn.pt").read_bytes()
@@ -231,3 +237,23 @@ def test_train_srn_needs_arm_sweeps(dataset, tmp_path, capsys):
     (tmp_path / "labels").mkdir()
     assert train_srn_main([str(dataset), "--labels", str(tmp_path / "labels"), "--out", str(tmp_path / "srn.pt")]) == 2
     assert "expected labelled frames of at least one arm sweep" in capsys.readouterr().err
+
+
+def test_clouds_from_ground_truth_score_well_and_too_few_views_leave_no_cloud(dataset, tmp_path):
+    from rslos3d.clouds import fuse_outputs, score_clouds
+    from rslos3d.sweep import find_sweeps
+
+    data = _copy(dataset, tmp_path)
+    sweeps = [s for s in find_sweeps([data]) if s.kind == "object"]
+    report = fuse_outputs(tmp_path / "out", sweeps, source="gt")
+    mug = report["objects"]["mug"]
+    assert mug["cloud"] == "mug.ply" and mug["views_used"] == 3 and (tmp_path / "out" / "clouds" / "mug_mesh.ply").is_file()
+    scores = score_clouds(tmp_path / "out", sweeps)["mug"]
+    assert scores["surface"]["precision@5mm"] > 0.9 and scores["observed"]["recall@5mm"] > 0.7
+    (data / "sweeps" / "object_mug" / "gt" / "000001.png").unlink()
+    report = fuse_outputs(tmp_path / "out", find_sweeps([data / "sweeps" / "object_mug"]), source="gt")
+    mug = report["objects"]["mug"]
+    assert mug["cloud"] is None and mug["reason"] == "2 usable views (at least 3 needed)"
+    assert mug["views_skipped"] == {"object_mug/000001": "no ground truth file 000001.png"}
+    assert not (tmp_path / "out" / "clouds" / "mug.ply").exists()  # the earlier cloud does not outlive its views
+    assert "reason" in score_clouds(tmp_path / "out", sweeps)["mug"]

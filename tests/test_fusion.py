@@ -55,7 +55,7 @@ def test_views_of_a_known_sphere_fuse_onto_its_surface():
     samples = np.asarray(mesh.sample(20_000, seed=3))
     observed = samples[observed_surface(samples, _views(8))]
     on_seen = surface_scores(fused.points_m, mesh.vertices, mesh.faces, (0.005,), surface_samples_m=observed)
-    assert on_seen["recall@5mm"] > 0.95 and on_seen["recall@5mm"] > scores["recall@5mm"] + 0.05 and on_seen["chamfer_mm"] < 3
+    assert on_seen["recall@5mm"] > 0.98 and on_seen["recall@5mm"] > scores["recall@5mm"] and on_seen["chamfer_mm"] < 3
 
 
 def test_too_few_usable_views_give_no_cloud_and_say_why():
