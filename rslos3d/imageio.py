@@ -56,6 +56,10 @@ def write_png(path: str | Path, image: np.ndarray, strategy: int = PNG_STRATEGY_
     write_bytes_atomic(path, encoded.tobytes())
 
 
+_UMASK = os.umask(0o022)
+os.umask(_UMASK)
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     """Writes ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part."""
     path = Path(path)
@@ -64,6 +68,7 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
+        os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; an output file gets the mode any new file would
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -7,6 +7,7 @@
     OUT/srn/srn.pt                the SRN trained on the arm sweeps (and srn.pt.resume, its training state)
     OUT/journal/<sweep>.jsonl     one line per finished frame (what makes a rerun resume)
     OUT/clouds/<object>.ply       each object fused over its sweep in the gripper frame (+ _mesh.ply, fusion.json)
+    OUT/view.html                 the clouds and one frame in 3D (Meshcat, a self-contained page)
     OUT/report.json, report.md    per-frame status and reasons, per-stage timings
 
 Order of work: arm and background sweeps are labelled first (the kinematic foreground Mfg is
@@ -60,6 +61,9 @@ REPORT_FORMAT = "rslos3d.report/1"
 METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
 SRN_FILE = Path("srn") / "srn.pt"
+VIEW_PAGE = "view.html"
+OUTPUT_ONLY_FIELDS = ("fusion", "view_page")
+"""CollectConfig fields that shape what is made from the labels, not the labels: a resumed run may change them."""
 
 #: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
 ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
@@ -67,7 +71,7 @@ ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """Everything that decides the labels (a rerun resumes only with the same settings)."""
+    """Everything that decides the outputs (a rerun resumes only with the same labelling settings)."""
 
     method: str = "rslos"
     """``rslos`` (foreground minus arm) or ``browatzki`` (the paper's baseline) for object sweeps."""
@@ -81,6 +85,8 @@ class CollectConfig:
     """How the SRN is trained when no checkpoint is given."""
     fusion: FusionConfig = field(default_factory=FusionConfig)
     """How each object sweep's labelled frames are fused into ``clouds/``."""
+    view_page: bool = True
+    """Write ``view.html``: the Meshcat scene of the clouds and one frame, a self-contained page."""
     overlays_per_sweep: int = 6
     """Frames per sweep drawn as overlays (evenly spaced)."""
     joint_limit_tolerance: float = 1e-3
@@ -276,6 +282,8 @@ class CollectSummary:
     """``clouds/fusion.json``: per object the views fused or why there is no cloud."""
     cloud_scores: dict | None = None
     """``evaluate``'s cloud scores against the true meshes, where the sweeps name them."""
+    view_page: str | None = None
+    """``view.html`` once written (the Meshcat scene as a static page), or why it was not."""
 
     @property
     def labelled(self) -> int:
@@ -335,7 +343,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                 raise InputError(context.robot.urdf_path, "visual", "visual meshes (needed by --arm-mask model)", "none")
 
     out.mkdir(parents=True, exist_ok=True)
-    settings = {"format": REPORT_FORMAT, "config": _jsonable(asdict(config)),
+    labelling = {k: v for k, v in asdict(config).items() if k not in OUTPUT_ONLY_FIELDS}
+    settings = {"format": REPORT_FORMAT, "config": _jsonable(labelling),
                 "srn_checkpoint": _file_digest(srn_checkpoint) if srn_checkpoint else None}
     settings_path = out / "journal" / "settings.json"
     journal = Journal(out)
@@ -408,7 +417,16 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
             metrics = {"error": str(error)}
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
                              clouds, cloud_scores)
-    write_reports(summary, sweeps, config)
+    write_reports(summary, sweeps, config)  # first: the viewer reads report.json
+    if config.view_page:
+        from .view import write_static_html
+
+        try:
+            write_static_html(out, out / VIEW_PAGE)
+            summary = replace(summary, view_page=VIEW_PAGE)
+        except (InputError, OSError, RuntimeError) as error:  # the page is a picture of the results, never worth them
+            summary = replace(summary, view_page=f"not written: {error}")
+        write_reports(summary, sweeps, config)
     return summary
 
 
@@ -524,6 +542,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "srn": summary.srn,
         "metrics": summary.metrics,
         "clouds": summary.clouds,
+        "view_page": summary.view_page,
         "cloud_scores": summary.cloud_scores,
         "notes": notes,
         "config": _jsonable(asdict(config)),
@@ -567,6 +586,10 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             from .evaluate import clouds_markdown
 
             lines += [""] + clouds_markdown(summary.cloud_scores)[:-1]
+    if summary.view_page:
+        lines += ["", "## 3D view", "", f"[{summary.view_page}]({summary.view_page}): the fused clouds, one frame's robot, "
+                  "camera and labelled points in Meshcat (open it in a browser; `python -m rslos3d.view OUT` serves it live)."
+                  if summary.view_page == VIEW_PAGE else f"view.html {summary.view_page}"]
     skipped = [o for o in summary.outcomes if o.status == "skipped"]
     if skipped:
         lines += ["", "## Skipped frames", "", "| sweep | frame | reason |", "|---|---|---|"]

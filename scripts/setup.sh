@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs everything rslos3d needs on a fresh Debian machine, idempotently:
-#   - the system library open3d loads (libusb-1.0-0), through apt-get;
+#   - the system library open3d loads (libusb-1.0-0) and Chromium (headless, for the viewer's
+#     screenshot and its browser test), through apt-get;
 #   - a virtual environment in .venv with the exact versions of requirements.lock;
 #   - rslos3d itself, editable.
 # Re-running is cheap: the pip step is skipped while requirements.lock is unchanged.
@@ -22,6 +23,7 @@ apt_install() {
 }
 system_packages=()
 ldconfig -p | grep -q 'libusb-1.0.so.0' || system_packages+=(libusb-1.0-0)
+command -v chromium >/dev/null 2>&1 || system_packages+=(chromium)
 for extra in "$@"; do system_packages+=("$extra"); done
 if [ ${#system_packages[@]} -gt 0 ]; then
     echo "installing system packages: ${system_packages[*]}"
