@@ -419,7 +419,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                              clouds, cloud_scores)
     write_reports(summary, sweeps, config)  # first: the viewer reads report.json
     if config.view_page:
-        from .view import write_static_html
+        from .viewer.meshcat_scene import write_static_html
 
         try:
             write_static_html(out, out / VIEW_PAGE)

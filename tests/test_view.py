@@ -26,7 +26,10 @@ from rslos3d.robot import RobotModel
 from rslos3d.sweep import read_sweep
 from rslos3d.synth.__main__ import main as synth_main
 from rslos3d.transforms import apply_T, inv_T
-from rslos3d.view import Scene, ViewConfig, build_scene, find_chromium, meshcat_server, screenshot, static_html
+from rslos3d.viewer import browser
+from rslos3d.viewer.browser import find_chromium, screenshot
+from rslos3d.viewer.meshcat_scene import meshcat_server, static_html, write_static_html
+from rslos3d.viewer.scene import Scene, ViewConfig, build_scene, subsample
 
 #: The test clouds' colours, chosen far from everything else the page draws (background, grid, robot, object).
 MUG_RGB = (255, 0, 255)
@@ -146,7 +149,7 @@ def test_points_are_subsampled_to_the_named_maximum(collected):
     assert drawn_robot >= 1 and drawn_object >= 1
     assert abs(drawn_robot / 40 - robot_n / (robot_n + object_n)) < 0.05  # shared in proportion
     assert [len(c.points_gripper) for c in scene.clouds] == [100, 100]
-    assert view.subsample(np.arange(10), 3).tolist() == [0, 4, 9]  # evenly, ends kept, deterministic
+    assert subsample(np.arange(10), 3).tolist() == [0, 4, 9]  # evenly, ends kept, deterministic
 
 
 def test_bad_input_is_named_or_left_out_with_a_note(collected, tmp_path):
@@ -199,7 +202,7 @@ def test_static_page_is_written_and_no_server_is_left_running(collected, tmp_pat
     page = html.read_text()
     assert page.count("viewer.handle_command_bytearray") > 20 and "MeshCat.Viewer" in page  # scene and three.js inline
     assert "viewer.connect(" not in page and "127.0.0.1" not in page  # self-contained: no server needed to open it
-    assert view.write_static_html(collected, tmp_path / "again.html") == tmp_path / "again.html"
+    assert write_static_html(collected, tmp_path / "again.html") == tmp_path / "again.html"
     assert not list(tmp_path.glob(".*.tmp"))
     assert _children() == before
 
@@ -254,7 +257,7 @@ def test_chromium_renders_the_page_and_an_empty_page_shows_nothing(collected, ch
     assert counts["scene"]["object"] > 3 and counts["scene"]["robot"] > 50
     assert all(v <= 2 for v in counts["empty"].values())  # only the background: nothing of the scene's colours
     # A blank canvas is refused: the flags Chromium 156 draws no WebGL with give one flat colour.
-    monkeypatch.setattr(view, "CHROMIUM_FLAGS", ("--headless", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader"))
+    monkeypatch.setattr(browser, "CHROMIUM_FLAGS", ("--headless", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader"))
     with pytest.raises(RuntimeError, match=r"one flat colour .* WebGL did not draw"):
         screenshot(tmp_path / "scene.html", tmp_path / "blank.png", (400, 300), chromium=chromium)
     assert not (tmp_path / "blank.png").exists()

@@ -1,0 +1,469 @@
+"""The viewer's scene: a collect output read into frozen numpy arrays in one frame, the robot's base frame.
+
+Holds ``ViewConfig`` (layout and colours), the ``Cloud`` / ``FrameView`` / ``Scene`` dataclasses,
+``build_scene`` (reads ``OUT/report.json``, ``OUT/labels``, ``OUT/clouds`` and the frame's sweep) and
+the pure geometry behind it: labelled depth points and the camera frustum in the base frame,
+even subsampling, the row layout of the clouds and the floor grid. Nothing here draws.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import MappingProxyType
+
+import numpy as np
+
+from ..camera import Camera
+from ..errors import InputError
+from ..geometry import back_project
+from ..imageio import read_json, read_label
+from ..transforms import apply_T, make_T
+
+#: report.json's format string starts with this (``rslos3d.report/1`` today).
+REPORT_FORMAT_PREFIX = "rslos3d.report/"
+#: Suffix of a fused object's triangle mesh beside its cloud: ``clouds/<object>_mesh.ply``.
+MESH_SUFFIX = "_mesh"
+#: Label values (DESIGN.md: 0 background, 1 robot, 2 object, 255 ignore).
+LABEL_ROBOT = 1
+LABEL_OBJECT = 2
+
+
+@dataclass(frozen=True)
+class ViewConfig:
+    """How the scene is laid out and drawn. Every length is in metres."""
+
+    cloud_gap_m: float = 0.10
+    """Gap between neighbouring clouds' bounding boxes along the row (+x of the scene frame)."""
+    cloud_row_gap_m: float = 0.30
+    """Gap between the frame's geometry (robot, camera, points) and the row of clouds (along -y, towards the viewer)."""
+    frustum_depth_m: float = 0.30
+    """Distance from the camera centre at which the image corners are drawn (the frustum's far face)."""
+    triad_length_m: float = 0.05
+    """Length of each link frame's x / y / z axis lines."""
+    max_frame_points: int = 20000
+    """Most robot + object points of the frame drawn (evenly subsampled beyond it)."""
+    max_cloud_points: int = 50000
+    """Most points drawn per fused cloud (evenly subsampled beyond it)."""
+    frame_point_size_m: float = 0.006
+    """Drawn size of the frame's points (three.js PointsMaterial.size, world units)."""
+    cloud_point_size_m: float = 0.003
+    """Drawn size of the fused clouds' points."""
+    label_size_m: float = 0.25
+    """Width of a text label's square (the text fills its middle band)."""
+    floor_step_m: float = 0.1
+    """Spacing of the floor grid drawn on the base plane (z = 0) under the scene."""
+    robot_rgb: tuple[int, int, int] = (40, 90, 200)
+    """Colour of the frame's robot points (label 1)."""
+    object_rgb: tuple[int, int, int] = (255, 120, 0)
+    """Colour of the frame's object points (label 2)."""
+    cloud_rgb: tuple[int, int, int] = (128, 128, 128)
+    """Colour of a fused cloud whose PLY has no colours."""
+    skeleton_rgb: tuple[int, int, int] = (60, 60, 60)
+    """Colour of the lines joining each link's origin to its parent's."""
+    frustum_rgb: tuple[int, int, int] = (20, 20, 20)
+    """Colour of the camera frustum's lines."""
+    floor_rgb: tuple[int, int, int] = (150, 155, 165)
+    """Colour of the floor grid's lines."""
+    background_top_rgb: tuple[int, int, int] = (236, 239, 243)
+    background_bottom_rgb: tuple[int, int, int] = (178, 186, 199)
+    """Meshcat's background gradient (light, so the labels' black text reads)."""
+    view_margin: float = 1.15
+    """The initial camera distance is this times the distance that fits the scene's bounding sphere."""
+
+    def __post_init__(self) -> None:
+        for name in ("cloud_gap_m", "cloud_row_gap_m", "frustum_depth_m", "triad_length_m", "frame_point_size_m",
+                     "cloud_point_size_m", "label_size_m", "floor_step_m", "view_margin"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise InputError(None, name, "a positive number", value)
+        for name in ("max_frame_points", "max_cloud_points"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) > 0):
+                raise InputError(None, name, "a positive integer", getattr(self, name))
+
+
+@dataclass(frozen=True, eq=False)
+class Cloud:
+    """One fused object model, placed in the scene.
+
+    Attributes:
+        name: the object's name (``clouds/<name>.ply``).
+        points_gripper: (N, 3) float32 points in the gripper frame, metres (N may be 0 when only a mesh exists).
+        colors_rgb: (N, 3) uint8 RGB of the points.
+        T_scene_gripper: (4, 4) float64 where the cloud is drawn: its slot in the row (a translation).
+        mesh_vertices_gripper: (V, 3) float32 mesh vertices in the gripper frame, metres, or None.
+        mesh_faces: (F, 3) int32 vertex indices of the mesh's triangles, or None.
+        mesh_colors_rgb: (V, 3) uint8 per-vertex colours, or None.
+        source: the PLY file the points came from (or the mesh file).
+    """
+
+    name: str
+    points_gripper: np.ndarray
+    colors_rgb: np.ndarray
+    T_scene_gripper: np.ndarray
+    mesh_vertices_gripper: np.ndarray | None = None
+    mesh_faces: np.ndarray | None = None
+    mesh_colors_rgb: np.ndarray | None = None
+    source: Path | None = None
+
+    def __post_init__(self) -> None:
+        _check_array(self.points_gripper, (None, 3), "points_gripper", self.source)
+        _check_array(self.colors_rgb, (len(self.points_gripper), 3), "colors_rgb", self.source)
+        _check_array(self.T_scene_gripper, (4, 4), "T_scene_gripper", self.source)
+        if (self.mesh_vertices_gripper is None) != (self.mesh_faces is None):
+            raise InputError(self.source, "mesh", "both vertices and faces, or neither", "one of them")
+        if self.mesh_vertices_gripper is not None:
+            _check_array(self.mesh_vertices_gripper, (None, 3), "mesh_vertices_gripper", self.source)
+            _check_array(self.mesh_faces, (None, 3), "mesh_faces", self.source)
+            if self.mesh_colors_rgb is not None:
+                _check_array(self.mesh_colors_rgb, (len(self.mesh_vertices_gripper), 3), "mesh_colors_rgb", self.source)
+
+    def bounds_gripper(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi), each (3,) float64 metres: the bounding box of the points and mesh, gripper frame."""
+        parts = [p for p in (self.points_gripper, self.mesh_vertices_gripper) if p is not None and len(p)]
+        return _bounds(np.concatenate(parts)) if parts else (np.zeros(3), np.zeros(3))
+
+    def bounds_scene(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi) of the drawn cloud in the scene frame (its slot is a pure translation)."""
+        lo, hi = self.bounds_gripper()
+        return lo + self.T_scene_gripper[:3, 3], hi + self.T_scene_gripper[:3, 3]
+
+
+@dataclass(frozen=True, eq=False)
+class FrameView:
+    """One labelled frame in 3D, everything in the robot's base frame (the scene frame), metres.
+
+    Attributes:
+        sweep, id: the frame (``SWEEP/ID``).
+        object: the held object's name (object sweeps) or None.
+        T_base_link: link name -> (4, 4) float64 pose from forward kinematics at the frame's joints.
+        link_pairs: (parent, child) link names: the lines of the robot's skeleton.
+        T_base_camera: (4, 4) float64 camera pose (OpenCV optical frame).
+        gripper_link: the sweep's gripper link (``T_base_link[gripper_link]`` holds the object).
+        frustum_base: (8, 2, 3) float64 line segments: centre to each image corner, then the far rectangle.
+        robot_points_base: (N, 3) float32 depth points labelled robot (1), subsampled.
+        object_points_base: (M, 3) float32 depth points labelled object (2), subsampled.
+        labelled_points: (robot, object) counts before subsampling.
+    """
+
+    sweep: str
+    id: str
+    object: str | None
+    T_base_link: Mapping[str, np.ndarray]
+    link_pairs: tuple[tuple[str, str], ...]
+    T_base_camera: np.ndarray
+    gripper_link: str
+    frustum_base: np.ndarray
+    robot_points_base: np.ndarray
+    object_points_base: np.ndarray
+    labelled_points: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        _check_array(self.T_base_camera, (4, 4), "T_base_camera")
+        _check_array(self.frustum_base, (8, 2, 3), "frustum_base")
+        _check_array(self.robot_points_base, (None, 3), "robot_points_base")
+        _check_array(self.object_points_base, (None, 3), "object_points_base")
+        if self.gripper_link not in self.T_base_link:
+            raise InputError(None, "gripper_link", "a link with a pose in T_base_link", self.gripper_link)
+        for parent, child in self.link_pairs:
+            if parent not in self.T_base_link or child not in self.T_base_link:
+                raise InputError(None, "link_pairs", "links with a pose in T_base_link", (parent, child))
+
+    @property
+    def name(self) -> str:
+        return f"{self.sweep}/{self.id}"
+
+    def bounds_base(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi), each (3,) float64 metres, of every drawn element of the frame, base frame."""
+        parts = [np.stack([T[:3, 3] for T in self.T_base_link.values()]), self.frustum_base.reshape(-1, 3),
+                 self.robot_points_base, self.object_points_base]
+        return _bounds(np.concatenate([np.asarray(p, dtype=np.float64) for p in parts if len(p)]))
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """What ``show`` draws: the clouds, one frame (or None) and notes for the user (what was left out and why)."""
+
+    clouds: tuple[Cloud, ...]
+    frame: FrameView | None
+    notes: tuple[str, ...] = ()
+    config: ViewConfig = field(default_factory=ViewConfig)
+
+    def cloud(self, name: str) -> Cloud | None:
+        return next((c for c in self.clouds if c.name == name), None)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(lo, hi) of everything drawn, scene frame, metres; None for an empty scene."""
+        boxes = [c.bounds_scene() for c in self.clouds]
+        if self.frame is not None:
+            boxes.append(self.frame.bounds_base())
+        if not boxes:
+            return None
+        return np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0)
+
+
+# ---------------------------------------------------------------------------------------------- building
+
+
+def build_scene(out: str | Path, frame: str | None = None, config: ViewConfig = ViewConfig()) -> Scene:
+    """The scene of the collect output folder ``out``.
+
+    ``frame`` is ``SWEEP/ID`` of a labelled frame (default: the first labelled frame of the first
+    object sweep, else of any sweep). Raises ``InputError`` when ``out/report.json`` is missing or
+    malformed, or ``frame`` is not a labelled frame of the report. A frame whose sweep folder moved
+    (or whose images, URDF or label cannot be read) is left out with a note; so are unreadable clouds.
+    """
+    out = Path(out)
+    report_path = out / "report.json"
+    sweeps = _report_sweeps(report_path)
+    notes: list[str] = []
+    chosen = _choose_frame(sweeps, frame, report_path)
+    frame_view = None
+    if chosen is None:
+        notes.append(f"no labelled frame in {report_path}: only the clouds are shown")
+    else:
+        name, frame_id = chosen
+        try:
+            frame_view = frame_view_of(out, name, frame_id, Path(sweeps[name]["root"]), config)
+        except InputError as error:
+            notes.append(f"frame {name}/{frame_id} left out: {error}")
+    clouds, cloud_notes = read_clouds(out / "clouds", config)
+    notes += cloud_notes
+    if not clouds and not cloud_notes:
+        notes.append(f"no fused clouds in {out / 'clouds'} (fusion has not run): only the frame is shown")
+    frame_box = frame_view.bounds_base() if frame_view is not None else None
+    return Scene(layout_clouds(clouds, frame_box, config), frame_view, tuple(notes), config)
+
+
+def _report_sweeps(report_path: Path) -> dict[str, dict]:
+    report = read_json(report_path)
+    if not isinstance(report, dict):
+        raise InputError(report_path, None, "a JSON object (collect's report)", type(report).__name__)
+    fmt = report.get("format")
+    if not (isinstance(fmt, str) and fmt.startswith(REPORT_FORMAT_PREFIX)):
+        raise InputError(report_path, "format", f"'{REPORT_FORMAT_PREFIX}1' (a collect report)", fmt)
+    sweeps = report.get("sweeps")
+    if not isinstance(sweeps, dict):
+        raise InputError(report_path, "sweeps", "an object of sweeps by name", type(sweeps).__name__)
+    for name, entry in sweeps.items():
+        if not isinstance(entry, dict) or not isinstance(entry.get("root"), str) or not isinstance(entry.get("outcomes"), list):
+            raise InputError(report_path, f"sweeps.{name}", "an object with 'root' (the sweep folder) and 'outcomes'",
+                             entry if not isinstance(entry, dict) else sorted(entry))
+    return sweeps
+
+
+def labelled_frames(sweeps: Mapping[str, Mapping]) -> list[tuple[str, str]]:
+    """(sweep, id) of every labelled frame in report order, object sweeps first."""
+    ordered = sorted(sweeps, key=lambda name: sweeps[name].get("kind") != "object")  # stable: report order kept
+    return [(name, o["id"]) for name in ordered for o in sweeps[name]["outcomes"]
+            if isinstance(o, dict) and o.get("status") == "labelled" and isinstance(o.get("id"), str)]
+
+
+def _choose_frame(sweeps: Mapping[str, Mapping], frame: str | None, report_path: Path) -> tuple[str, str] | None:
+    valid = labelled_frames(sweeps)
+    if frame is None:
+        return valid[0] if valid else None
+    parts = frame.split("/")
+    if len(parts) != 2 or not all(parts):
+        raise InputError(None, "--frame", "SWEEP/ID, e.g. " + ("/".join(valid[0]) if valid else "object_mug/000000"), frame)
+    if tuple(parts) not in valid:
+        shown = ", ".join("/".join(v) for v in valid[:5]) + (f" (and {len(valid) - 5} more)" if len(valid) > 5 else "")
+        skipped = next((o for o in sweeps.get(parts[0], {}).get("outcomes", [])
+                        if isinstance(o, dict) and o.get("id") == parts[1]), None)
+        got = frame if skipped is None else f"{frame} (skipped: {skipped.get('reason')})"
+        raise InputError(report_path, "--frame", f"a labelled frame of the report: {shown or 'none is labelled'}", got)
+    return parts[0], parts[1]
+
+
+def frame_view_of(out: Path, sweep_name: str, frame_id: str, sweep_root: Path, config: ViewConfig = ViewConfig()) -> FrameView:
+    """The frame ``sweep_name/frame_id`` of collect output ``out`` in 3D (sweep read from ``sweep_root``).
+
+    Raises ``InputError`` when the sweep folder, its images or URDF, or the label file cannot be read.
+    """
+    from ..robot import RobotModel
+    from ..sweep import read_sweep
+
+    if not (sweep_root / "sweep.json").is_file():
+        raise InputError(sweep_root, None, "the sweep folder report.json names (moved or deleted?)", "no sweep.json")
+    sweep = read_sweep(sweep_root)
+    index = next((i for i, f in enumerate(sweep.frames) if f.id == frame_id), None)
+    if index is None:
+        raise InputError(sweep.json_path, "frames", f"a frame with id '{frame_id}' (the report's)", "none")
+    record = sweep.frames[index]
+    robot = RobotModel(sweep.robot.urdf)
+    q = robot.joint_vector(record.joints, sweep.json_path, f"frames[{index}].joints")
+    T_base_link = robot.forward_kinematics(q)
+    if sweep.robot.gripper_link not in T_base_link:
+        raise InputError(sweep.json_path, "robot.gripper_link", f"a link of {robot.urdf_path.name}", sweep.robot.gripper_link)
+    T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+    labels = read_label(out / "labels" / sweep_name / f"{frame_id}.png")
+    if labels.shape != (sweep.camera.height, sweep.camera.width):
+        raise InputError(out / "labels" / sweep_name / f"{frame_id}.png", None,
+                         f"{sweep.camera.width}x{sweep.camera.height} labels (the camera's size)", f"{labels.shape[1]}x{labels.shape[0]}")
+    robot_base, object_base = labelled_points_base(sweep.load_depth_m(record), labels, sweep.camera, T_base_camera)
+    pairs = tuple((parent, child) for parent, children in robot.children.items() for child in children
+                  if parent in T_base_link and child in T_base_link)
+    return FrameView(
+        sweep=sweep_name, id=frame_id, object=sweep.object,
+        T_base_link=MappingProxyType({k: _frozen(v) for k, v in T_base_link.items()}), link_pairs=pairs,
+        T_base_camera=_frozen(T_base_camera), gripper_link=sweep.robot.gripper_link,
+        frustum_base=_frozen(frustum_lines_base(sweep.camera, T_base_camera, config.frustum_depth_m)),
+        robot_points_base=_frozen(subsample(robot_base, _share(len(robot_base), len(object_base), config.max_frame_points))),
+        object_points_base=_frozen(subsample(object_base, _share(len(object_base), len(robot_base), config.max_frame_points))),
+        labelled_points=(len(robot_base), len(object_base)),
+    )
+
+
+def labelled_points_base(depth_m: np.ndarray, labels: np.ndarray, camera: Camera,
+                         T_base_camera: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Depth points labelled robot and object, in the base frame.
+
+    Args:
+        depth_m: (H, W) float z-depth, metres, NaN = no reading.
+        labels: (H, W) uint8 labels (1 robot, 2 object).
+        camera: the camera the depth is registered to.
+        T_base_camera: (4, 4) camera pose in the base frame.
+    Returns:
+        (robot (N, 3), object (M, 3)) float32 points in the base frame, metres, in pixel order.
+    """
+    points_camera = back_project(depth_m, camera)
+    valid = np.all(np.isfinite(points_camera), axis=-1)
+    return tuple(apply_T(T_base_camera, points_camera[valid & (labels == value)].astype(np.float64)).astype(np.float32)
+                 for value in (LABEL_ROBOT, LABEL_OBJECT))
+
+
+def frustum_lines_base(camera: Camera, T_base_camera: np.ndarray, depth_m: float) -> np.ndarray:
+    """The camera's viewing pyramid as (8, 2, 3) float64 line segments in the base frame, metres.
+
+    Four lines from the camera centre to the image corners (the outer pixel edges) at z =
+    ``depth_m``, then the four edges of that rectangle. Pinhole model: distortion is not drawn.
+    """
+    corners_px = np.array([[-0.5, -0.5], [camera.width - 0.5, -0.5], [camera.width - 0.5, camera.height - 0.5],
+                           [-0.5, camera.height - 0.5]])
+    rays = np.linalg.solve(camera.K, np.column_stack([corners_px, np.ones(4)]).T).T  # z = 1
+    corners_base = apply_T(T_base_camera, rays * depth_m)
+    centre_base = T_base_camera[:3, 3]
+    spokes = [(centre_base, c) for c in corners_base]
+    rim = [(corners_base[i], corners_base[(i + 1) % 4]) for i in range(4)]
+    return np.array(spokes + rim, dtype=np.float64)
+
+
+def subsample(points: np.ndarray, max_points: int) -> np.ndarray:
+    """At most ``max_points`` rows of ``points`` (N, ...), evenly spaced in order (deterministic)."""
+    if len(points) <= max_points:
+        return points
+    return points[np.linspace(0, len(points) - 1, max_points).round().astype(np.int64)]
+
+
+def _share(n: int, other: int, total: int) -> int:
+    """This set's part of ``total`` points when ``n`` and ``other`` points share it in proportion (>= 1 each)."""
+    if n + other <= total:
+        return max(n, 1)
+    return max(1, int(total * n / (n + other)))
+
+
+def read_clouds(folder: Path, config: ViewConfig = ViewConfig()) -> tuple[list[Cloud], list[str]]:
+    """The fused clouds (and meshes) of ``folder`` (``<object>.ply``, ``<object>_mesh.ply``), by name, unplaced.
+
+    Returns (clouds, notes): a file Open3D cannot read, or one with no points, is left out with a note.
+    """
+    import open3d as o3d
+
+    if not folder.is_dir():
+        return [], []
+    files = sorted(p for p in folder.glob("*.ply") if p.is_file())
+    names = sorted({p.stem.removesuffix(MESH_SUFFIX) for p in files})
+    clouds, notes = [], []
+    for name in names:
+        cloud_path, mesh_path = folder / f"{name}.ply", folder / f"{name}{MESH_SUFFIX}.ply"
+        points = np.zeros((0, 3), np.float32)
+        colors = np.zeros((0, 3), np.uint8)
+        if cloud_path.is_file():
+            cloud = o3d.io.read_point_cloud(str(cloud_path))
+            points = np.asarray(cloud.points, dtype=np.float32)
+            keep = np.all(np.isfinite(points), axis=1)
+            if cloud.has_colors():
+                colors = _to_uint8(np.asarray(cloud.colors)[keep])
+            else:
+                colors = np.tile(np.array(config.cloud_rgb, np.uint8), (int(keep.sum()), 1))
+            points = points[keep]
+            keep_sub = subsample(np.arange(len(points)), config.max_cloud_points)
+            points, colors = points[keep_sub], colors[keep_sub]
+            if not len(points):
+                notes.append(f"{cloud_path}: no points Open3D could read; cloud '{name}' not shown")
+        vertices = faces = mesh_colors = None
+        if mesh_path.is_file():
+            mesh = o3d.io.read_triangle_mesh(str(mesh_path))
+            if len(mesh.triangles) and np.all(np.isfinite(np.asarray(mesh.vertices))):
+                vertices = np.asarray(mesh.vertices, dtype=np.float32)
+                faces = np.asarray(mesh.triangles, dtype=np.int32)
+                mesh_colors = _to_uint8(np.asarray(mesh.vertex_colors)) if mesh.has_vertex_colors() else None
+            else:
+                notes.append(f"{mesh_path}: no triangles Open3D could read; mesh of '{name}' not shown")
+        if len(points) or vertices is not None:
+            source = cloud_path if len(points) else mesh_path
+            clouds.append(Cloud(name, _frozen(points), _frozen(colors), np.eye(4), _frozen(vertices), _frozen(faces),
+                                _frozen(mesh_colors), source))
+    return clouds, notes
+
+
+def layout_clouds(clouds: list[Cloud] | tuple[Cloud, ...], frame_box: tuple[np.ndarray, np.ndarray] | None,
+                  config: ViewConfig = ViewConfig()) -> tuple[Cloud, ...]:
+    """Places ``clouds`` side by side along the scene's +x, ``config.cloud_gap_m`` between bounding boxes.
+
+    The row starts at x = the frame's lowest x (0 without a frame), stands on z = 0 (the base
+    plane), and lies ``config.cloud_row_gap_m`` beyond the frame's smallest y, on the side the
+    initial view looks from (centred on y = 0 without a frame). Only ``T_scene_gripper`` (a
+    translation) changes.
+    """
+    if not clouds:
+        return ()
+    boxes = [c.bounds_gripper() for c in clouds]
+    depth_y = max(hi[1] - lo[1] for lo, hi in boxes)
+    x = frame_box[0][0] if frame_box is not None else 0.0
+    y_centre = frame_box[0][1] - config.cloud_row_gap_m - depth_y / 2 if frame_box is not None else 0.0
+    placed = []
+    for cloud, (lo, hi) in zip(clouds, boxes, strict=True):
+        t = np.array([x - lo[0], y_centre - (lo[1] + hi[1]) / 2, -lo[2]])
+        placed.append(Cloud(cloud.name, cloud.points_gripper, cloud.colors_rgb, _frozen(make_T(t=t)),
+                            cloud.mesh_vertices_gripper, cloud.mesh_faces, cloud.mesh_colors_rgb, cloud.source))
+        x += (hi[0] - lo[0]) + config.cloud_gap_m
+    return tuple(placed)
+
+
+def floor_grid_lines(bounds: tuple[np.ndarray, np.ndarray], step_m: float) -> np.ndarray:
+    """(S, 2, 3) float64 line segments of a square-celled grid on z = 0 covering ``bounds`` (lo, hi) in x and y,
+    widened to whole ``step_m`` cells with one cell of margin."""
+    lo = np.floor(np.asarray(bounds[0][:2]) / step_m - 1) * step_m
+    hi = np.ceil(np.asarray(bounds[1][:2]) / step_m + 1) * step_m
+    xs = np.arange(round((hi[0] - lo[0]) / step_m) + 1) * step_m + lo[0]
+    ys = np.arange(round((hi[1] - lo[1]) / step_m) + 1) * step_m + lo[1]
+    along_y = [((x, lo[1], 0.0), (x, hi[1], 0.0)) for x in xs]
+    along_x = [((lo[0], y, 0.0), (hi[0], y, 0.0)) for y in ys]
+    return np.array(along_y + along_x, dtype=np.float64)
+
+
+def _to_uint8(colors: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(np.asarray(colors, dtype=np.float64) * 255.0), 0, 255).astype(np.uint8)
+
+
+def _frozen(array: np.ndarray | None) -> np.ndarray | None:
+    if array is None:
+        return None
+    array = np.array(array)  # a copy the caller cannot change
+    array.setflags(write=False)
+    return array
+
+
+def _bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    return points.min(axis=0), points.max(axis=0)
+
+
+def _check_array(array: object, shape: tuple, name: str, source: object = None) -> None:
+    if not isinstance(array, np.ndarray) or array.ndim != len(shape) or any(
+            want is not None and got != want for want, got in zip(shape, array.shape, strict=True)):
+        described = f"an array of shape {array.shape}" if isinstance(array, np.ndarray) else type(array).__name__
+        raise InputError(source, name, f"an array of shape {tuple('N' if s is None else s for s in shape)}", described)
