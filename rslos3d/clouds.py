@@ -27,6 +27,7 @@ from .fusion import FusedObject, FusionConfig, View, fuse_views
 from .imageio import read_json, read_label, write_bytes_atomic, write_json_atomic
 from .metrics import surface_scores
 from .robot import RobotModel
+from .robot_render import render_robot, robot_mesh
 from .sweep import Sweep, finite_joints
 from .transforms import as_rigid_T, inv_T
 
@@ -48,11 +49,17 @@ def cloud_names(sweeps: Sequence[Sweep]) -> dict[str, str]:
             for s in sweeps if s.kind == "object"}
 
 
-def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "labels") -> Iterator[View | tuple[str, str]]:
-    """The sweep's frames as ``View``s (object mask from ``out/labels`` or ``gt/``), or (key, reason) when unusable."""
+def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "labels",
+                render_robot_model: bool = False) -> Iterator[View | tuple[str, str]]:
+    """The sweep's frames as ``View``s (object mask from ``out/labels`` or ``gt/``), or (key, reason) when unusable.
+
+    ``render_robot_model``: each view also carries the robot's visual meshes rendered at its FK
+    (``View.robot_depth_m``), when the URDF has any.
+    """
     if source not in MASK_SOURCES:
         raise ValueError(f"source: expected one of {MASK_SOURCES}, got {source!r}")
     gripper = sweep.robot.gripper_link
+    mesh = robot_mesh(robot) if render_robot_model else None
     for frame in sweep.frames:
         key = f"{sweep.name}/{frame.id}"
         path = out / "labels" / sweep.name / f"{frame.id}.png" if source == "labels" else sweep.gt_path(frame.id)
@@ -74,8 +81,9 @@ def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "label
             continue
         T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints, sweep.json_path))
         T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+        robot_depth_m = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m if mesh else None
         yield View(depth_m, rgb, labels == LABEL_OBJECT, inv_T(T_base_link[gripper]) @ T_base_camera,
-                   sweep.camera, key)
+                   sweep.camera, key, robot_depth_m)
 
 
 def true_surface(sweep: Sweep) -> tuple[np.ndarray, np.ndarray] | None:
@@ -112,7 +120,7 @@ def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig 
         skipped: dict[str, str] = {}
 
         def views():
-            for item in sweep_views(sweep, robot, out, source):
+            for item in sweep_views(sweep, robot, out, source, config.use_robot_model):
                 if isinstance(item, View):
                     yield item
                 else:

@@ -63,6 +63,12 @@ class FusionConfig:
     """Statistical outlier removal: neighbours per point (Open3D's remove_statistical_outlier)."""
     outlier_std_ratio: float = 2.0
     """... and points farther than mean + this many standard deviations of the neighbour distance are dropped."""
+    use_robot_model: bool = True
+    """Render the robot's visual meshes at each view's FK and keep its surface out (see ``robot_margin_m``)."""
+    robot_margin_m: float = 0.01
+    """A reading no nearer than the robot model's surface (rendered from the URDF at FK) less this is the
+    robot, never the object, whatever its label says: a fingertip labelled object would otherwise fuse
+    into every view of the gripper frame. Used where the ``View`` carries ``robot_depth_m``."""
     min_view_px: int = 100
     """A view needs this many object pixels with valid depth to be used (px at 640x480, scaled by image area)."""
     min_views: int = 3
@@ -95,6 +101,7 @@ class View:
         T_gripper_camera: (4, 4) float64, camera frame -> gripper frame.
         camera: the camera (intrinsics, distortion) of the frame.
         key: ``sweep/id``, for reports.
+        robot_depth_m: (H, W) float32 z-depth of the robot model rendered at FK (NaN where it is not hit), or None.
     """
 
     depth_m: np.ndarray
@@ -103,6 +110,7 @@ class View:
     T_gripper_camera: np.ndarray
     camera: Camera
     key: str = ""
+    robot_depth_m: np.ndarray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -134,6 +142,8 @@ def usable_mask(view: View, config: FusionConfig) -> np.ndarray:
     depth = np.nan_to_num(np.asarray(view.depth_m, dtype=np.float32), nan=0.0)
     valid = (depth > 0) & (depth < config.depth_max_m)
     mask = view.mask & valid
+    if view.robot_depth_m is not None:
+        mask &= ~(depth >= view.robot_depth_m - config.robot_margin_m)  # NaN (no robot there) compares False
     if config.mask_erode_px > 0:
         size = 2 * config.mask_erode_px + 1
         mask = cv2.erode(mask.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)

@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     for sweep in sweeps:
         robot = RobotModel(sweep.robot.urdf)
         for source in sources:
-            views = [v for v in sweep_views(sweep, robot, args.labels or Path(), source) if isinstance(v, View)]
+            views = [v for v in sweep_views(sweep, robot, args.labels or Path(), source, config.use_robot_model)
+                     if isinstance(v, View)]
             fused, _ = fuse_views(views, config)
             if fused is None:
                 rows.append({"object": sweep.object, "source": source, "method": "tsdf", "views": 0})
