@@ -12,6 +12,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from .coco import MASK_FORMATS, CocoConfig
 from .errors import InputError
 from .pipeline import ARM_MASKS, METHODS, CollectConfig, collect
 from .refine import REFINE_MODES
@@ -33,6 +34,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="3D region growing (default) or the paper's Felzenszwalb on depth")
     parser.add_argument("--refine", choices=REFINE_MODES, default=CollectConfig().refine.mode,
                         help="refinement of the foreground (default: %(default)s)")
+    parser.add_argument("--coco-masks", choices=MASK_FORMATS, default=CocoConfig().mask_format,
+                        help="COCO export masks as polygons (default) or RLE (python -m rslos3d.export_coco for more options)")
     parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
     add_training_arguments(parser)
     return parser
@@ -55,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     config = CollectConfig()
     config = replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args),
                      foreground=replace(config.foreground, segmenter=args.segmenter),
-                     refine=replace(config.refine, mode=args.refine))
+                     refine=replace(config.refine, mode=args.refine),
+                     coco=replace(config.coco, mask_format=args.coco_masks))
     try:
         inputs = args.inputs or [ensure_demo_dataset()]
         sweeps = find_sweeps(inputs)
@@ -74,6 +78,13 @@ def main(argv: list[str] | None = None) -> int:
               f"({summary.srn['minutes']:.1f} min) -> {args.out / summary.srn['checkpoint']}")
     if summary.metrics and summary.metrics.get("object_miou") is not None:  # also absent: {"error": ...}
         print(f"object mIoU {summary.metrics['object_miou']:.3f} (against gt/)")
+    if summary.clouds:
+        made = [name for name, entry in summary.clouds["objects"].items() if entry["cloud"]]
+        print(f"clouds: {len(made)} of {len(summary.clouds['objects'])} objects fused -> {args.out / 'clouds'}")
+    if summary.coco and "error" not in summary.coco:
+        print(f"coco: {summary.coco['annotations']} instances -> {args.out / 'coco'}")
+    if summary.view_page == "view.html":
+        print(f"3D view: {args.out / 'view.html'}")
     print(f"report: {args.out / 'report.md'}")
     return 0
 

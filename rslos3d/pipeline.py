@@ -7,6 +7,7 @@
     OUT/srn/srn.pt                the SRN trained on the arm sweeps (and srn.pt.resume, its training state)
     OUT/journal/<sweep>.jsonl     one line per finished frame (what makes a rerun resume)
     OUT/clouds/<object>.ply       each object fused over its sweep in the gripper frame (+ _mesh.ply, fusion.json)
+    OUT/coco/                     COCO instances of the object labels (train/val.json, images/, export.json)
     OUT/view.html                 the clouds and one frame in 3D (Meshcat, a self-contained page)
     OUT/report.json, report.md    per-frame status and reasons, per-stage timings
 
@@ -36,6 +37,7 @@ import numpy as np
 from .errors import InputError
 from .browatzki import BrowatzkiConfig, browatzki_mask
 from .clouds import fuse_outputs
+from .coco import CocoConfig, export_coco
 from .fusion import FusionConfig
 from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .imageio import (
@@ -62,7 +64,7 @@ METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
 SRN_FILE = Path("srn") / "srn.pt"
 VIEW_PAGE = "view.html"
-OUTPUT_ONLY_FIELDS = ("fusion", "view_page")
+OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page")
 """CollectConfig fields that shape what is made from the labels, not the labels: a resumed run may change them."""
 
 #: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
@@ -85,6 +87,8 @@ class CollectConfig:
     """How the SRN is trained when no checkpoint is given."""
     fusion: FusionConfig = field(default_factory=FusionConfig)
     """How each object sweep's labelled frames are fused into ``clouds/``."""
+    coco: CocoConfig | None = field(default_factory=CocoConfig)
+    """COCO export of the labels into ``OUT/coco`` (``rslos3d.coco``); None: no export."""
     view_page: bool = True
     """Write ``view.html``: the Meshcat scene of the clouds and one frame, a self-contained page."""
     overlays_per_sweep: int = 6
@@ -282,6 +286,8 @@ class CollectSummary:
     """``clouds/fusion.json``: per object the views fused or why there is no cloud."""
     cloud_scores: dict | None = None
     """``evaluate``'s cloud scores against the true meshes, where the sweeps name them."""
+    coco: dict | None = None
+    """``coco/export.json``'s counts once written, or ``{"error": why not}``."""
     view_page: str | None = None
     """``view.html`` once written (the Meshcat scene as a static page), or why it was not."""
 
@@ -417,7 +423,17 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
             metrics = {"error": str(error)}
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
                              clouds, cloud_scores)
-    write_reports(summary, sweeps, config)  # first: the viewer reads report.json
+    write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json
+    if config.coco is not None and any(s.kind == "object" for s in sweeps):
+        try:
+            export = export_coco(out, config.coco, sweeps)
+            summary = replace(summary, coco={
+                "folder": str(export.folder.relative_to(out)), "train_images": export.train_images,
+                "val_images": export.val_images, "annotations": export.annotations, "categories": list(export.categories),
+                "rle_for_holes": export.rle_for_holes, "dropped": dict(export.dropped),
+                "not_exported": dict(export.not_exported)})
+        except (InputError, OSError) as error:  # made from the labels, never worth them
+            summary = replace(summary, coco={"error": str(error)})
     if config.view_page:
         from .viewer.meshcat_scene import write_static_html
 
@@ -542,6 +558,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "srn": summary.srn,
         "metrics": summary.metrics,
         "clouds": summary.clouds,
+        "coco": summary.coco,
         "view_page": summary.view_page,
         "cloud_scores": summary.cloud_scores,
         "notes": notes,
@@ -586,6 +603,16 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             from .evaluate import clouds_markdown
 
             lines += [""] + clouds_markdown(summary.cloud_scores)[:-1]
+    if summary.coco:
+        c = summary.coco
+        lines += ["", "## COCO export (coco/)", ""]
+        if "error" in c:
+            lines.append(f"Not exported: {c['error']}")
+        else:
+            dropped = ", ".join(f"{n} {why}" for why, n in c["dropped"].items()) or "none"
+            lines.append(f"{c['annotations']} instances of {len(c['categories'])} categories in {c['train_images']} train + "
+                         f"{c['val_images']} val images ({c['rle_for_holes']} with holes written as RLE); dropped: {dropped}; "
+                         f"{sum(c['not_exported'].values())} frames not exported (coco/export.json says why).")
     if summary.view_page:
         lines += ["", "## 3D view", "", f"[{summary.view_page}]({summary.view_page}): the fused clouds, one frame's robot, "
                   "camera and labelled points in Meshcat (open it in a browser; `python -m rslos3d.view OUT` serves it live)."

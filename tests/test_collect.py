@@ -59,6 +59,7 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert report["metrics"]["object_miou"] is not None
     object_labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
     assert object_labels and all(set(np.unique(l)) <= {0, 1, 2} for l in object_labels)
+    assert report["coco"]["annotations"] > 0 and (out / "coco" / "train.json").is_file() and "## COCO export" in report_md
     assert report["view_page"] == "view.html" and "three" in (out / "view.html").read_text()[:200_000].lower()
     fusion = json.loads((out / "clouds" / "fusion.json").read_text())["objects"]["mug"]
     assert fusion["sweep"] == "object_mug" and fusion["frames"] == 3

@@ -239,6 +239,8 @@ def coco_crops(annotation_file: Path, image_root: Path | None = None, max_crops:
     import contextlib
     import io
 
+    from ..coco import annotation_mask
+
     annotation_file = Path(annotation_file)
     try:
         data = json.loads(annotation_file.read_text())
@@ -261,7 +263,8 @@ def coco_crops(annotation_file: Path, image_root: Path | None = None, max_crops:
         if info["id"] not in images:
             images[info["id"]] = read_rgb(root / info["file_name"])
         rgb = images[info["id"]]
-        mask = coco.annToMask(annotation).astype(np.float32)
+        # Not coco.annToMask: pycocotools' decoder emits a NumPy 2 DeprecationWarning on every call.
+        mask = annotation_mask(annotation, info["height"], info["width"]).astype(np.float32)
         if mask.shape != rgb.shape[:2]:
             raise InputError(annotation_file, f"annotations[id={annotation.get('id')}]",
                              f"a mask of the image's size {rgb.shape[1]}x{rgb.shape[0]}", f"{mask.shape[1]}x{mask.shape[0]}")

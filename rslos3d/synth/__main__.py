@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--positions-per-joint", type=int, default=3, help="grid positions per sweep joint")
     parser.add_argument("--size", type=parse_size, default=(640, 480), help="image size WIDTHxHEIGHT")
     parser.add_argument("--seed", type=int, default=0, help="random seed (scene, noise)")
+    parser.add_argument("--scenes", type=int, default=0,
+                        help="in-context scenes to render into DATASET/scenes/ (objects resting on the table among "
+                             "clutter, with scenes/coco.json: a test set for Mask R-CNN; default: none)")
     parser.add_argument("--package-path", type=Path, action="append", default=[],
                         help="folder to resolve package:// mesh paths in (repeatable)")
     return parser
@@ -47,13 +50,15 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.frames < 1:
         build_parser().error("--frames must be at least 1")
+    if args.scenes < 0:
+        build_parser().error("--scenes must be 0 or more")
     config = SynthConfig(
         robot_urdf=args.robot, profile_path=args.profile, camera_path=args.camera, objects=tuple(args.objects),
         frames_per_sweep=args.frames, arm_sweeps=args.arm_sweeps, background_frames=args.background_frames,
         positions_per_joint=args.positions_per_joint, size=args.size, seed=args.seed,
-        package_paths=tuple(args.package_path),
+        package_paths=tuple(args.package_path), scenes=args.scenes,
     )
-    total = args.frames * (args.arm_sweeps + len(args.objects)) + (args.background_frames or args.frames)
+    total = args.frames * (args.arm_sweeps + len(args.objects)) + (args.background_frames or args.frames) + args.scenes
     try:
         with tqdm(total=total, unit="frame", desc="synth", file=sys.stderr) as bar:
             summary = make_dataset(args.out, config, progress=bar.update)
@@ -62,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"wrote {summary.frames} frames in {len(summary.sweeps)} sweeps to {summary.root} "
           f"({summary.render_s / max(summary.frames, 1) * 1000:.0f} ms/frame)")
+    if summary.scenes:
+        print(f"{summary.scenes} in-context scenes: {summary.root / 'scenes'} (COCO: scenes/coco.json)")
     print(f"contact sheet: {summary.contact_sheet}")
     return 0
 

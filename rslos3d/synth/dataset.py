@@ -43,6 +43,7 @@ from .poses import (
 from .profile import SynthProfile, profile_for
 from .render import LightingConfig, Placed, render
 from .room import RoomConfig, build_room
+from .scenes import SceneConfig, make_scenes, relative
 from .surfaces import Surface, robot_surfaces
 
 
@@ -76,6 +77,9 @@ class SynthConfig:
     lighting: LightingConfig = field(default_factory=LightingConfig)
     room: RoomConfig = field(default_factory=RoomConfig)
     package_paths: tuple[Path, ...] = ()
+    scenes: int = 0
+    """In-context scenes (objects resting on the table among clutter) written to ``scenes/``; 0 = none."""
+    scene: SceneConfig = field(default_factory=SceneConfig)
 
 
 @dataclass(frozen=True)
@@ -92,6 +96,8 @@ class SynthSummary:
     """Seconds loading the robot, objects and room and planning poses."""
     stage_ms: dict[str, float]
     """Milliseconds per frame of each frame stage."""
+    scenes: int = 0
+    """In-context scenes written to ``scenes/`` (their COCO in ``scenes/coco.json``)."""
 
 
 class SceneRenderer:
@@ -212,14 +218,22 @@ def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
         write_sweep_json(Sweep(root.resolve(), plan.kind, plan.object_name, RobotRef(urdf_in_dataset, profile.gripper_link),
                                camera, tuple(frames), f"../../calib/{camera_file.name}", MappingProxyType(extra)))
     elapsed = time.perf_counter() - frame_start
-    write_json_atomic(out / "synth.json", {
+    synth_json = {
         "format": "rslos3d.synth/1", "seed": config.seed, "robot": str(urdf), "objects": list(config.objects),
         "frames_per_sweep": config.frames_per_sweep, "size": list(config.size),
         "sweeps": [plan.name for plan in plans],
-    })
+    }
+    if config.scenes > 0:  # after the sweeps and from its own seed: the sweeps are the same with or without
+        scenes_dir = out / "scenes"
+        make_scenes(scenes_dir, renderer, profile, objects, [object_name(n) for n in config.objects],
+                    relative(camera_file, scenes_dir), {"urdf": relative(urdf_in_dataset, scenes_dir),
+                                                        "gripper_link": profile.gripper_link},
+                    config.scenes, config.seed, config.scene, progress=progress)
+        synth_json["scenes"] = config.scenes
+    write_json_atomic(out / "synth.json", synth_json)
     sheet = write_contact_sheet(out, out / "contact_sheet.png")
     return SynthSummary(out, tuple(plan.name for plan in plans), total, elapsed, sheet, setup_s,
-                        timer.per_frame_ms(total))
+                        timer.per_frame_ms(total), config.scenes)
 
 
 def _place_robot(out: Path, urdf: Path) -> Path:

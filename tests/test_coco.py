@@ -1,0 +1,420 @@
+"""COCO export, its masks and splits, partial outputs, the synth in-context scenes and Mask R-CNN on them.
+
+Every test runs with warnings turned into errors (the issue: the export "loads in pycocotools and
+in torchvision's Mask R-CNN with no warnings"); only pytorch_kinematics' own DeprecationWarnings
+(raised while collect builds the robot, as pyproject.toml ignores them) are let through.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import torchvision
+from pycocotools import mask as mask_utils
+
+from rslos3d.coco import (
+    CocoConfig,
+    annotation_mask,
+    annotations_as_results,
+    coco_eval,
+    export_coco,
+    gt_coco,
+    load_coco,
+    mask_instance,
+    mask_polygons,
+    polygons_to_rle,
+    rle_decode,
+    rle_encode,
+    split_val,
+)
+from rslos3d.errors import InputError
+from rslos3d.export_coco import main as export_main
+from rslos3d.imageio import read_label, write_png
+from rslos3d.maskrcnn import CocoMaskDataset, FinetuneConfig, build_maskrcnn, collate
+
+pytestmark = [pytest.mark.filterwarnings("error"),
+              pytest.mark.filterwarnings("ignore::DeprecationWarning:pytorch_kinematics.*")]
+
+REPO = Path(__file__).resolve().parents[1]
+W, H = 128, 96
+#: Mask R-CNN small enough for a CPU test: tiny images, few sampled anchors and proposals.
+FAST = FinetuneConfig(min_size_px=96, max_size_px=128, rpn_batch_size_per_image=64, box_batch_size_per_image=64,
+                      rpn_proposals_train=100, rpn_proposals_test=100, device="cpu")
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def _shapes() -> dict[str, np.ndarray]:
+    yy, xx = np.mgrid[:H, :W]
+    triangle = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(triangle, [np.array([[10, 90], [60, 5], [120, 80]])], 1)
+    blobs = cv2.GaussianBlur(np.random.default_rng(3).random((H, W)), (0, 0), 5) > 0.52
+    line = np.zeros((H, W), bool)
+    line[40, 10:100] = True
+    return {"square": (xx >= 20) & (xx < 60) & (yy >= 10) & (yy < 50),
+            "disk": (xx - 60.3) ** 2 + (yy - 45.7) ** 2 < 25 ** 2,
+            "small disk": (xx - 30.5) ** 2 + (yy - 30.2) ** 2 < 5 ** 2,
+            "ellipse": ((xx - 64) / 50) ** 2 + ((yy - 48) / 15) ** 2 < 1,
+            "triangle": triangle.astype(bool), "blobs": blobs, "1-px line": line}
+
+
+@pytest.mark.parametrize("name", list(_shapes()))
+def test_polygon_and_rle_round_trips_match_the_mask(name):
+    mask = _shapes()[name]
+    polygons, _ = mask_polygons(mask)
+    assert polygons and all(len(p) >= 6 for p in polygons)
+    # Through pycocotools' own rasteriser (frPyObjects): exact, since vertices sit a quarter pixel inside.
+    back = rle_decode(polygons_to_rle(polygons, H, W))
+    assert _iou(back, mask) >= 0.99 and np.array_equal(back, mask)
+    rle = rle_encode(mask)
+    assert isinstance(rle["counts"], str) and np.array_equal(rle_decode(rle), mask)
+    with warnings.catch_warnings():  # pycocotools' decoder, only to compare against (it warns, see below)
+        warnings.simplefilter("ignore", DeprecationWarning)
+        theirs = mask_utils.decode({"size": rle["size"], "counts": rle["counts"].encode()})
+    assert np.array_equal(theirs.astype(bool), mask)
+    assert mask_utils.area(rle) == mask.sum()
+
+
+def test_pycocotools_decoder_warns_and_ours_is_used_instead():
+    """The known NumPy 2 DeprecationWarning: in pycocotools' ``_mask.decode`` (so ``COCO.annToMask``) on every call."""
+    mask = _shapes()["disk"]
+    rle = rle_encode(mask)
+    with pytest.warns(DeprecationWarning, match="copy keyword"):
+        mask_utils.decode(rle)
+    annotation = {"segmentation": mask_polygons(mask)[0]}
+    assert np.array_equal(annotation_mask(annotation, H, W), mask)  # under 'error': no warning
+    assert np.array_equal(annotation_mask({"segmentation": rle}, H, W), mask)
+    uncompressed = {"size": [H, W], "counts": [int(v) for v in np.diff(np.flatnonzero(np.diff(np.r_[
+        -1, mask.T.reshape(-1).astype(int), -1])))]}
+    if mask.T.reshape(-1)[0]:
+        uncompressed["counts"] = [0] + uncompressed["counts"]
+    assert np.array_equal(annotation_mask({"segmentation": uncompressed}, H, W), mask)
+    with pytest.raises(ValueError, match="add up"):
+        rle_decode({"size": [H, W], "counts": [5, 5]})
+
+
+def test_holes_become_rle_or_are_filled_and_tiny_or_empty_instances_are_dropped():
+    yy, xx = np.mgrid[:H, :W]
+    ring = ((xx - 64) ** 2 + (yy - 48) ** 2 < 30 ** 2) & ((xx - 64) ** 2 + (yy - 48) ** 2 >= 12 ** 2)
+    assert mask_polygons(ring)[1]
+    instance = mask_instance(ring, CocoConfig())
+    assert instance.rle_for_holes and isinstance(instance.segmentation, dict)
+    assert np.array_equal(rle_decode(instance.segmentation), ring) and instance.area_px == ring.sum()
+    filled = mask_instance(ring, CocoConfig(holes="fill"))
+    assert isinstance(filled.segmentation, list) and not filled.rle_for_holes
+    assert filled.area_px == ((xx - 64) ** 2 + (yy - 48) ** 2 < 30 ** 2).sum()  # the hole is filled: documented
+    rows, cols = np.nonzero(ring)  # |x - 64| <= 29: columns 35..93
+    assert instance.bbox == (35.0, 19.0, 59.0, 59.0) == (cols.min(), rows.min(), np.ptp(cols) + 1, np.ptp(rows) + 1)
+    pinhole = ((xx - 64) ** 2 + (yy - 48) ** 2 < 30 ** 2) & ~((xx == 50) & (yy == 40))  # one 1-px hole
+    small = mask_instance(pinhole, CocoConfig(fill_holes_below_px=100))  # 100 px at 640x480: 4 px here
+    assert isinstance(small.segmentation, list) and small.filled_hole_px == 1 and small.area_px == pinhole.sum() + 1
+    still = mask_instance(ring, CocoConfig(fill_holes_below_px=100))  # a 441-px hole stays a hole: RLE
+    assert still.rle_for_holes and still.filled_hole_px == 0
+    assert mask_instance(np.zeros((H, W), bool), CocoConfig()).dropped == "empty mask"
+    speck = np.zeros((H, W), bool)
+    speck[5, 5:7] = True  # 2 px; min_area_px 100 at 640x480 is 4 px at 128x96
+    assert mask_instance(speck, CocoConfig()).dropped.startswith("below min_area_px (2 < 4 px)")
+    assert mask_instance(speck, CocoConfig(min_area_px=0)).dropped is None
+
+
+def test_split_by_frame_and_by_sweep_is_seeded():
+    keys = [(f"object_{s}", f"{i:06d}") for s in "abcde" for i in range(10)]
+    val = split_val(keys, CocoConfig(val_fraction=0.2, seed=1))
+    assert len(val) == 10 and val == split_val(list(reversed(keys)), CocoConfig(val_fraction=0.2, seed=1))
+    assert val != split_val(keys, CocoConfig(val_fraction=0.2, seed=2))
+    by_sweep = split_val(keys, CocoConfig(val_fraction=0.4, split_by="sweep"))
+    sweeps = {k[0] for k in by_sweep}
+    assert len(sweeps) == 2 and by_sweep == {k for k in keys if k[0] in sweeps}  # whole sweeps
+    assert split_val(keys, CocoConfig(val_fraction=0.0)) == set()
+    assert split_val(keys[:10], CocoConfig(split_by="sweep")) == set()  # one sweep: all train
+
+
+# --- a hand-made output folder: known shapes as labels and gt ----------------------------------
+
+def _camera() -> dict:
+    return {"format": "rslos3d.camera/1", "width": W, "height": H, "K": [[100.0, 0, 63.5], [0, 100.0, 47.5], [0, 0, 1]],
+            "distortion": [0, 0, 0, 0, 0], "depth_unit_m": 0.001,
+            "mount": {"link": "base", "T_link_camera": np.eye(4).tolist()}}
+
+
+def _frame_labels(kind: str, index: int) -> np.ndarray:
+    yy, xx = np.mgrid[:H, :W]
+    labels = np.zeros((H, W), np.uint8)
+    labels[60:, 50:80] = 1  # the arm, from below
+    if kind == "cup":
+        labels[(xx - 40 - 8 * index) ** 2 + (yy - 35) ** 2 < 15 ** 2] = 2
+    elif kind == "box":
+        labels[20 + index:50 + index, 70:100] = 2
+        if index == 2:  # a hole (seen through a handle): RLE in polygon mode
+            labels[30:38, 80:88] = 0
+    return labels
+
+
+def _write_sweep(root: Path, kind: str, obj: str | None, frames: int) -> Path:
+    ids = [f"{i:06d}" for i in range(frames)]
+    for i, frame_id in enumerate(ids):
+        labels = _frame_labels(obj or kind, i)
+        rgb = np.full((H, W, 3), 90, np.uint8)
+        rgb[labels == 1] = (200, 200, 200)
+        rgb[labels == 2] = (200, 40, 40) if obj == "cup" else (40, 40, 200)
+        write_png(root / "rgb" / f"{frame_id}.png", rgb)
+        gt = labels.copy()
+        gt[0, :] = 255  # an ignore band: never part of an instance
+        write_png(root / "gt" / f"{frame_id}.png", gt)
+    data = {"format": "rslos3d.sweep/1", "kind": kind, "object": obj, "robot": {"urdf": "robot.urdf", "gripper_link": "tip"},
+            "camera": _camera(), "frames": [{"id": f, "stamp_s": 0.0, "joints": {}} for f in ids]}
+    (root / "sweep.json").write_text(json.dumps(data))
+    return root
+
+
+def _handmade(tmp_path: Path) -> tuple[Path, Path]:
+    """(dataset, out): sweeps object_cup (4 frames), object_box (4), arm_00 (2), background_00 (1) with labels = gt."""
+    dataset, out = tmp_path / "dataset", tmp_path / "out"
+    specs = {"object_cup": ("object", "cup", 4), "object_box": ("object", "box", 4), "arm_00": ("arm", None, 2),
+             "background_00": ("background", None, 1)}
+    report = {"format": "rslos3d.report/1", "sweeps": {}}
+    for name, (kind, obj, frames) in specs.items():
+        root = _write_sweep(dataset / "sweeps" / name, kind, obj, frames)
+        outcomes = []
+        for i in range(frames):
+            frame_id = f"{i:06d}"
+            if name == "object_cup" and i == 3:
+                outcomes.append({"sweep": name, "id": frame_id, "status": "skipped", "reason": "nothing seeded"})
+                continue
+            labels = _frame_labels(obj or kind, i) if kind != "background" else np.zeros((H, W), np.uint8)
+            if kind == "arm":
+                labels[labels == 2] = 0
+            write_png(out / "labels" / name / f"{frame_id}.png", labels)
+            outcomes.append({"sweep": name, "id": frame_id, "status": "labelled", "reason": None})
+        report["sweeps"][name] = {"root": str(root), "kind": kind, "object": obj, "frames": frames,
+                                  "outcomes": outcomes}
+    (out / "report.json").write_text(json.dumps(report))
+    return dataset, out
+
+
+def test_export_loads_in_pycocotools_and_the_gt_scores_ap_1_against_itself(tmp_path):
+    dataset, out = _handmade(tmp_path)
+    summary = export_coco(out, CocoConfig(val_fraction=0.25))
+    assert summary.categories == ("box", "cup")
+    assert summary.train_images + summary.val_images == 7 and summary.annotations == 7
+    assert dict(summary.not_exported) == {"skipped by collect": 1} and summary.rle_for_holes == 1
+    for path in (summary.train_json, summary.val_json):
+        coco = load_coco(path)  # pycocotools.COCO(path), warnings are errors here
+        for info in coco.imgs.values():
+            assert (path.parent / info["file_name"]).is_file() and info["file_name"].startswith("images/")
+    train = json.loads(summary.train_json.read_text())
+    assert {c["name"]: c["id"] for c in train["categories"]} == {"box": 1, "cup": 2}
+    report = json.loads(summary.export_json.read_text())
+    assert report["not_exported"] == [{"sweep": "object_cup", "id": "000003", "reason": "skipped by collect",
+                                       "detail": "nothing seeded"}]
+    assert report["rle_for_holes"] == [{"sweep": "object_box", "id": "000002", "category": "box"}]
+    assert report["sweeps"]["arm_00"]["exported"] is False  # no robot category unless asked
+
+    truth = gt_coco(out)  # the same frames (all 8: gt ignores collect's skips), ids and split, from gt/
+    assert truth.folder == out / "coco_gt" and truth.train_images + truth.val_images == 8
+    for split in ("train", "val"):
+        gt_doc = json.loads((truth.folder / f"{split}.json").read_text())
+        for iou_type in ("segm", "bbox"):
+            assert coco_eval(gt_doc, annotations_as_results(gt_doc), iou_type)["AP"] == pytest.approx(1.0)
+    # Labels identical to gt (the 255 band aside): the export scores AP 1 against the ground truth too.
+    gt_doc = json.loads(truth.train_json.read_text())
+    shared = [i["id"] for i in train["images"]]
+    assert coco_eval(gt_doc, annotations_as_results(train), "segm", image_ids=shared)["AP"] == pytest.approx(1.0)
+    with_robot = export_coco(out, CocoConfig(include_robot=True, folder="coco_robot"))
+    assert with_robot.categories == ("box", "cup", "robot") and with_robot.annotations == 7 + 7 + 2
+
+
+def test_partial_output_exports_the_rest_and_lists_it(tmp_path, capsys):
+    dataset, out = _handmade(tmp_path)
+    (out / "labels" / "object_box" / "000000.png").unlink()
+    (out / "labels" / "object_box" / "000001.png").write_bytes(b"not a png")
+    write_png(out / "labels" / "object_cup" / "000001.png", np.zeros((10, 10), np.uint8))
+    report = json.loads((out / "report.json").read_text())
+    del report["sweeps"]["object_cup"]["root"]  # an older collect
+    (out / "report.json").write_text(json.dumps(report))
+    summary = export_coco(out)
+    assert summary.annotations == 2  # object_box 000002, 000003
+    assert dict(summary.not_exported) == {"missing label file": 1, "unreadable label": 1, "sweep folder unknown": 4}
+    listed = {(d["sweep"], d["id"]): d for d in json.loads(summary.export_json.read_text())["not_exported"]}
+    assert "collect labelled it" in listed[("object_box", "000000")]["detail"]
+    assert "expected a readable PNG" in listed[("object_box", "000001")]["detail"]
+    assert "pass --sweeps" in listed[("object_cup", "000000")]["detail"]
+    # --sweeps finds the root-less sweep by name; its wrong-size label and collect's skip are listed.
+    summary = export_coco(out, CocoConfig(), [dataset])
+    assert dict(summary.not_exported) == {"missing label file": 1, "unreadable label": 1, "wrong-size label": 1,
+                                          "skipped by collect": 1}
+    assert summary.annotations == 4
+    # A sweep folder that moved: its frames are listed, the rest exported.
+    (tmp_path / "elsewhere").mkdir()
+    shutil.move(str(dataset / "sweeps" / "object_box"), str(tmp_path / "elsewhere" / "object_box"))
+    summary = export_coco(out, CocoConfig(), [dataset / "sweeps" / "object_cup"])
+    assert summary.not_exported["sweep folder missing"] == 4 and summary.annotations == 2
+    # No report.json: with --sweeps the frames with label files are exported; without, a clear error.
+    (out / "report.json").unlink()
+    assert export_main([str(out), "--sweeps", str(dataset), str(tmp_path / "elsewhere" / "object_box")]) == 0
+    assert json.loads((out / "coco" / "export.json").read_text())["counts"]["annotations"] == 4
+    assert export_main([str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "report.json: expected a collect report" in err and err.count("\n") == 1
+    with pytest.raises(InputError, match="report.json"):
+        export_coco(out)
+
+
+def test_cli_rle_sweep_split_and_relative_links(tmp_path, capsys):
+    dataset, out = _handmade(tmp_path / "a")
+    with pytest.raises(SystemExit) as exit_info:
+        export_main(["--help"])
+    assert exit_info.value.code == 0 and "--split-by" in capsys.readouterr().out
+    assert export_main([str(out), "--rle", "--split-by", "sweep", "--val-fraction", "0.5", "--images", "link",
+                        "--score-gt"]) == 0
+    assert "against gt/ (COCO AP, labels as detections of score 1): box AP 1.000" in capsys.readouterr().out
+    assert json.loads((out / "coco" / "export.json").read_text())["against_gt"]["segm"]["AP"] == pytest.approx(1.0)
+    train = json.loads((out / "coco" / "train.json").read_text())
+    val = json.loads((out / "coco" / "val.json").read_text())
+    assert {i["sweep"] for i in train["images"]}.isdisjoint({i["sweep"] for i in val["images"]})
+    assert all(isinstance(a["segmentation"], dict) for a in train["annotations"] + val["annotations"])
+    link = out / "coco" / train["images"][0]["file_name"]
+    assert link.is_symlink() and not os.path.isabs(os.readlink(link))
+    moved = tmp_path / "b"
+    shutil.move(str(tmp_path / "a"), str(moved))  # OUT and the dataset moved together: the links still resolve
+    assert (moved / "out" / "coco" / train["images"][0]["file_name"]).resolve().is_file()
+    assert export_main([str(moved / "out"), "--images", "copy", "--val-fraction", "0",
+                        "--sweeps", str(moved / "dataset")]) == 0
+    copied = moved / "out" / "coco" / train["images"][0]["file_name"]
+    assert copied.is_file() and not copied.is_symlink()
+    assert json.loads((moved / "out" / "coco" / "val.json").read_text())["images"] == []
+
+
+def test_dataset_class_maps_categories_by_name(tmp_path):
+    _, out = _handmade(tmp_path)
+    summary = export_coco(out, CocoConfig(val_fraction=0.0))
+    data = json.loads(summary.train_json.read_text())
+    for c in data["categories"]:  # the same names under other ids, as a file written apart may have them
+        c["id"] += 10
+    for a in data["annotations"]:
+        a["category_id"] += 10
+    (out / "coco" / "renumbered.json").write_text(json.dumps(data))
+    dataset = CocoMaskDataset(out / "coco" / "renumbered.json", categories=("cup", "box"))
+    image, target = dataset[0]
+    info = dataset.images[0]
+    assert image.shape == (3, H, W) and image.dtype == torch.float32 and 0 <= float(image.min()) <= float(image.max()) <= 1
+    expected = {"object_cup": 1, "object_box": 2}[info["sweep"]]
+    assert target["labels"].tolist() == [expected] and target["masks"].shape == (1, H, W)
+    labels = read_label(out / "labels" / info["sweep"] / f"{info['frame_id']}.png")
+    assert np.array_equal(target["masks"][0].numpy().astype(bool), labels == 2)
+    x0, y0, x1, y1 = target["boxes"][0].tolist()
+    rows, cols = np.nonzero(labels == 2)
+    assert (x0, y0, x1, y1) == (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
+    only_cup = CocoMaskDataset(out / "coco" / "renumbered.json", categories=("cup",))
+    assert only_cup.unmapped == sum(i["sweep"] == "object_box" for i in data["images"])
+
+
+# --- a real synth + collect run (with in-context scenes) ---------------------------------------
+
+@pytest.fixture(scope="module")
+def collected(tmp_path_factory):
+    """(dataset with 2 in-context scenes, collect output labelled with the URDF arm mask: no SRN to train).
+
+    collect runs as its own process, the CLI a user runs: what it does beyond the labels (the
+    viewer's page, fusion) is not under this module's warnings-as-errors.
+    """
+    from rslos3d.synth.__main__ import main as synth_main
+
+    root = tmp_path_factory.mktemp("coco_collect")
+    dataset, out = root / "data", root / "out"
+    assert synth_main(["--out", str(dataset), "--frames", "3", "--size", "320x240", "--objects", "mug", "banana",
+                       "--arm-sweeps", "1", "--background-frames", "1", "--scenes", "2"]) == 0
+    run = subprocess.run([sys.executable, "-m", "rslos3d.collect", str(dataset), "--out", str(out), "--arm-mask", "model"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return dataset, out
+
+
+def test_synth_scenes_write_coco_whose_masks_match_the_instance_gt(collected):
+    dataset, _ = collected
+    scenes = dataset / "scenes"
+    meta = json.loads((scenes / "scenes.json").read_text())
+    assert meta["format"] == "rslos3d.scenes/1" and len(meta["scenes"]) == 2
+    assert meta["categories"] == ["banana", "mug"]
+    coco = load_coco(scenes / "coco.json")  # warnings are errors
+    assert sorted(c["name"] for c in coco.cats.values()) == ["banana", "mug"]
+    assert not (dataset / "sweeps" / "scenes").exists()  # outside sweeps/: collect never sees them
+    matched = 0
+    for image_id, info in coco.imgs.items():
+        instances = cv2.imread(str(scenes / "gt_instances" / f"{info['scene']}.png"), cv2.IMREAD_UNCHANGED)
+        gt = read_label(scenes / "gt" / f"{info['scene']}.png")
+        assert instances.dtype == np.uint16 and (scenes / info["file_name"]).is_file()
+        record = next(s for s in meta["scenes"] if s["id"] == info["scene"])
+        assert np.array_equal(instances > 0, gt == 2)  # every object pixel is one of the instances
+        for annotation in coco.imgToAnns[image_id]:
+            name = coco.cats[annotation["category_id"]]["name"]
+            number = next(i["instance"] for i in record["instances"] if i["object"] == name)
+            truth = instances == number
+            mask = annotation_mask(annotation, info["height"], info["width"])
+            assert _iou(mask, truth) >= 0.99 and annotation["area"] == truth.sum()
+            matched += 1
+    assert matched >= 2
+
+
+def test_collect_export_gives_a_finite_maskrcnn_training_step(collected):
+    _, out = collected
+    summary = export_coco(out)
+    assert summary.categories == ("banana", "mug") and summary.annotations >= 4
+    coco = load_coco(summary.train_json)  # pycocotools.COCO, warnings are errors
+    assert len(coco.getAnnIds()) == len(json.loads(summary.train_json.read_text())["annotations"])
+    dataset = CocoMaskDataset(summary.train_json)
+    images, targets = collate([dataset[0], dataset[1]])
+    assert all(t["masks"].shape[0] == t["boxes"].shape[0] >= 1 for t in targets)
+    torch.manual_seed(0)
+    model = build_maskrcnn(len(dataset.categories) + 1, FAST).train()
+    losses = model(images, targets)
+    loss = sum(losses.values())
+    loss.backward()
+    assert set(losses) == {"loss_classifier", "loss_box_reg", "loss_mask", "loss_objectness", "loss_rpn_box_reg"}
+    assert np.isfinite(float(loss.detach()))
+
+
+def _finetune_script():
+    spec = importlib.util.spec_from_file_location("finetune_maskrcnn", REPO / "scripts" / "finetune_maskrcnn.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_finetune_script_trains_and_scores_the_scenes(collected, tmp_path, capsys):
+    dataset, out = collected
+    summary = export_coco(out)
+    # Starting weights from a file: a backbone block and a head of another class count (COCO's 91).
+    weights = {f"backbone.body.layer1.0.{k}": v for k, v in torchvision.models.resnet50().layer1[0].state_dict().items()}
+    weights["roi_heads.box_predictor.cls_score.weight"] = torch.zeros(91, 1024)
+    torch.save(weights, tmp_path / "start.pt")
+    result_dir = tmp_path / "finetune"
+    assert _finetune_script().main([
+        "--train", str(summary.train_json), "--test", str(dataset / "scenes" / "coco.json"), "--out", str(result_dir),
+        "--weights", str(tmp_path / "start.pt"), "--epochs", "1", "--max-iterations", "1", "--min-size", "96",
+        "--max-size", "128", "--fast", "--device", "cpu", "--no-save-weights"]) == 0
+    printed = capsys.readouterr().out
+    assert f"loaded {len(weights) - 1} of" in printed and "1 of another shape left fresh" in printed
+    assert "| fine-tuned | 2 |" in printed
+    result = json.loads((result_dir / "result.json").read_text())
+    assert result["iterations"] == 1 and result["stopped"] == "iteration limit (1)"
+    assert result["weights"]["shape_mismatch"] == ["roi_heads.box_predictor.cls_score.weight"]
+    evaluation = result["evaluation"]["fine-tuned"]
+    assert set(evaluation["bbox"]) >= {"AP", "AP50"} and 0.0 <= evaluation["segm"]["AP"] <= 1.0
+    assert evaluation["categories"] == ["banana", "mug"] and np.isfinite(result["history"][0]["loss"])
+    assert "| model | test images |" in (result_dir / "result.md").read_text()
+    assert not (result_dir / "maskrcnn.pt").exists()
+    assert _finetune_script().main(["--train", str(tmp_path / "none.json"), "--out", str(result_dir)]) == 2
