@@ -108,3 +108,16 @@ def test_one_view_observes_the_near_half_of_a_sphere():
     camera_dir = view.T_gripper_camera[:3, 3] / np.linalg.norm(view.T_gripper_camera[:3, 3])
     facing = samples @ camera_dir > 0.2 * RADIUS_M
     assert seen[facing].mean() > 0.9 and not seen[samples @ camera_dir < 0].any()
+
+
+def test_readings_on_the_robot_models_surface_are_not_object():
+    view = _views(1)[0]
+    config = FusionConfig()
+    left = np.zeros_like(view.mask)
+    left[:, : CAMERA.width // 2] = True
+    on_model = np.where(left, view.depth_m + 0.005, np.nan).astype(np.float32)  # the model 5 mm behind: within the margin
+    kept = usable_mask(View(view.depth_m, view.rgb, view.mask, view.T_gripper_camera, CAMERA, robot_depth_m=on_model), config)
+    assert not (kept & left).any() and (kept & ~left).sum() == (usable_mask(view, config) & ~left).sum()
+    behind = np.where(left, view.depth_m + 0.05, np.nan).astype(np.float32)  # the object held 5 cm before the fingers
+    assert np.array_equal(usable_mask(View(view.depth_m, view.rgb, view.mask, view.T_gripper_camera, CAMERA,
+                                           robot_depth_m=behind), config), usable_mask(view, config))
