@@ -24,8 +24,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..imageio import write_text_atomic
-from ..transforms import make_T
-from .scene import Cloud, Scene, ViewConfig, build_scene, floor_grid_lines
+from ..transforms import apply_T, make_T
+from .scene import Cloud, Scene, ViewConfig, _bounds, build_scene, floor_grid_lines
 
 #: How long to wait for the Meshcat server to print its URLs, and for each of its replies (s).
 SERVER_START_TIMEOUT_S = 30.0
@@ -50,7 +50,7 @@ def _meshcat():
 def show(scene: Scene, vis) -> None:
     """Draws ``scene`` into the Meshcat visualizer ``vis`` (replacing what is under its path).
 
-    Paths, under ``vis`` (``/meshcat``): ``clouds/<object>/points`` (+ ``mesh``, ``label``),
+    Paths, under ``vis`` (``/meshcat``): ``clouds/<object>/points`` (+ ``mesh``), ``cloud_labels/<object>``,
     ``frame/links/<link>`` (triads), ``frame/skeleton``, ``frame/camera/frustum`` (+ ``label``),
     ``frame/points/robot``, ``frame/points/object`` and ``frame/held/<object>`` (the held object's
     fused cloud at the gripper pose) and ``floor`` (a grid on the base plane). The whole scene is
@@ -61,13 +61,15 @@ def show(scene: Scene, vis) -> None:
     vis.delete()
     for path, rgb in (("top_color", config.background_top_rgb), ("bottom_color", config.background_bottom_rgb)):
         vis["/Background"].set_property(path, [c / 255.0 for c in rgb])  # the viewer takes 0-1
-    for cloud in scene.clouds:
+    for index, cloud in enumerate(scene.clouds):
         node = vis["clouds"][cloud.name]
         node.set_transform(np.asarray(cloud.T_scene_gripper, dtype=np.float64))
         _draw_cloud(node, cloud, config, mg)
-        lo, hi = cloud.bounds_gripper()
-        _draw_label(node["label"], cloud.name, np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] + config.label_size_m / 4]),
-                    config, mg)
+        # The label in the scene frame, above the cloud; every other one higher, so neighbours' names never overlap.
+        lo, hi = _bounds(apply_T(np.asarray(cloud.T_scene_gripper, dtype=np.float64), cloud.points_gripper))
+        lift = config.label_size_m / 4 * (1 + index % 2)
+        _draw_label(vis["cloud_labels"][cloud.name], cloud.name,
+                    np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] + lift]), config, mg)
     frame = scene.frame
     if frame is not None:
         node = vis["frame"]
