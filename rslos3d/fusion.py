@@ -36,14 +36,16 @@ REFERENCE_AREA_PX = 640 * 480
 class FusionConfig:
     """How views are cleaned and fused (lengths in metres)."""
 
-    voxel_size_m: float = 0.0015
-    """TSDF voxel edge; 1.5 mm resolves YCB objects (the smallest, the marker, is 18 mm across) at 20 ms a view."""
-    trunc_voxels: float = 4.0
-    """TSDF truncation in voxels (6 mm): above the synthetic structured-light noise at 0.6 m, below object thickness."""
+    voxel_size_m: float = 0.001
+    """TSDF voxel edge. 1 mm against 1.5 mm on the 20-view YCB sweeps: mean Chamfer 2.54 vs 2.68 mm, precision at
+    5 mm 0.995 vs 0.994 with ground-truth masks, integration 3.7 vs 3.2 ms a view (scripts/bench_fusion.py)."""
+    trunc_voxels: float = 6.0
+    """TSDF truncation in voxels (6 mm): above the synthetic structured-light noise at 0.6 m (about 1.5 mm),
+    below the thickness of the objects' walls seen from both sides."""
     block_resolution: int = 8
     """Voxels per block edge of the VoxelBlockGrid (Open3D's default is 16; 8 wastes less on a small object)."""
     block_count: int = 40_000
-    """Blocks the VoxelBlockGrid preallocates (a 30 cm object at 1.5 mm needs about 10k); it grows when full."""
+    """Blocks the VoxelBlockGrid preallocates (8 mm blocks: a 30 cm object's surface band needs about 20k); it grows when full."""
     depth_max_m: float = 3.0
     """Readings farther than this are not integrated (beyond an arm's reach of the head camera)."""
     weight_threshold: float = 0.5

@@ -121,3 +121,10 @@ def test_readings_on_the_robot_models_surface_are_not_object():
     behind = np.where(left, view.depth_m + 0.05, np.nan).astype(np.float32)  # the object held 5 cm before the fingers
     assert np.array_equal(usable_mask(View(view.depth_m, view.rgb, view.mask, view.T_gripper_camera, CAMERA,
                                            robot_depth_m=behind), config), usable_mask(view, config))
+
+
+def test_a_full_voxel_block_grid_grows_instead_of_dropping_surface():
+    views = _views(8)
+    small, _ = fuse_views(views, FusionConfig(block_count=100))
+    default, _ = fuse_views(views)
+    assert len(small.points_m) == len(default.points_m) > 10_000
