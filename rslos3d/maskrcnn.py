@@ -24,6 +24,7 @@ import torch
 from .coco import annotation_mask, coco_eval, load_coco, rle_encode
 from .errors import InputError
 from .imageio import read_json, read_rgb
+from .srn.train import resolve_device
 
 
 class CocoMaskDataset(torch.utils.data.Dataset):
@@ -173,13 +174,6 @@ class FinetuneConfig:
                 raise ValueError(f"{name}: expected at least 1, got {getattr(self, name)!r}")
         if self.lr <= 0:
             raise ValueError(f"lr: expected > 0, got {self.lr!r}")
-
-
-def resolve_device(name: str) -> torch.device:
-    """``auto`` -> cuda when available, else cpu; otherwise the named device."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(name)
 
 
 def build_maskrcnn(num_classes: int, config: FinetuneConfig = FinetuneConfig()) -> torch.nn.Module:

@@ -169,6 +169,7 @@ def input_size(width_px: int, image_size: tuple[int, int]) -> tuple[int, int]:
 
 
 def resolve_device(name: str) -> torch.device:
+    """``auto`` -> cuda when available, else cpu; otherwise the named device."""
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
