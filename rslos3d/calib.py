@@ -1,0 +1,188 @@
+"""``python -m rslos3d.calib check DATASET_OR_SWEEP ... [--write PATH]``: do camera and robot agree?
+
+Takes up to ``--frames`` frames (evenly over the arm and object sweeps, robot in view) of each
+camera file, and reports (``--out``: calib.json, calib.md):
+
+- model-free, always: the measured depth at the projected link origins (a calibrated camera
+  reads about a link radius nearer than the origin) and the share of links that seed;
+- model-based, when the URDF has visual meshes: the correction of the camera mount
+  ``T_link_camera`` by robust point-to-plane ICP of the readings against the posed model over
+  all frames jointly (``rslos3d.calibration``), its size in mm and degrees with the spread over
+  frames, and per frame before / after: depth residual in the model silhouette, silhouette IoU,
+  boundary distance.
+
+Exit status 0 when the check passes (the correction is within ``--max-translation-mm`` and
+``--max-rotation-deg``), 1 when it fails, 2 on bad input. ``--write PATH`` saves the corrected
+camera file (same schema); the original is never overwritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import asdict, replace
+from pathlib import Path
+
+import numpy as np
+
+from .calibration import CalibConfig, CalibFrame, estimate_correction, frame_residuals, link_origin_residuals
+from .camera import write_camera
+from .errors import InputError
+from .foreground import ForegroundConfig, seed_links
+from .imageio import write_json_atomic, write_text_atomic
+from .robot import RobotModel
+from .robot_render import robot_mesh
+from .sweep import Sweep, find_sweeps, finite_joints
+from .transforms import inv_T
+
+MIN_MODEL_PX = 500
+"""A frame whose rendered robot covers fewer pixels than this (at 640x480, scaled by area) has the robot out of view."""
+
+
+def check(sweeps: list[Sweep], config: CalibConfig = CalibConfig(), max_frames: int = 10) -> list[dict]:
+    """One result per camera file of ``sweeps``: frames used / left out, model-free and model-based figures, verdict."""
+    by_camera: dict[str, list[Sweep]] = {}
+    for sweep in sweeps:
+        if sweep.kind != "background":
+            by_camera.setdefault(str(sweep.camera.source or sweep.json_path), []).append(sweep)
+    if not by_camera:
+        raise InputError(sweeps[0].json_path if sweeps else None, "kind", "arm or object sweeps (the robot in view)",
+                         "only background sweeps")
+    return [_check_camera(source, group, config, max_frames) for source, group in by_camera.items()]
+
+
+def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_frames: int) -> dict:
+    robot = RobotModel(sweeps[0].robot.urdf)
+    mesh = robot_mesh(robot)
+    camera = sweeps[0].camera
+    candidates = [(s, f) for s in sweeps for f in s.frames]
+    picked = [candidates[i] for i in np.unique(np.linspace(0, len(candidates) - 1, min(max_frames, len(candidates))).astype(int))]
+    frames, left_out, model_free = [], {}, {}
+    min_px = MIN_MODEL_PX * camera.width * camera.height / (640 * 480)
+    for sweep, record in picked:
+        key = f"{sweep.name}/{record.id}"
+        if not finite_joints(record):
+            left_out[key] = "joint readings not finite"
+            continue
+        try:
+            depth_m = sweep.load_depth_m(record)
+        except InputError as error:
+            left_out[key] = str(error)
+            continue
+        T_base_link = robot.forward_kinematics(robot.joint_vector(record.joints, sweep.json_path))
+        T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+        T_camera_base = inv_T(T_base_camera)
+        origins = robot.link_origins_camera(T_base_link, T_base_camera, robot.link_names)
+        tested, seeded, _ = seed_links(depth_m, origins, sweep.camera, ForegroundConfig())
+        residuals = link_origin_residuals(depth_m, origins, sweep.camera)
+        frame = CalibFrame(key, depth_m, sweep.camera, {link: T_camera_base @ T_base_link[link] for link in robot.link_names})
+        if mesh is not None and frame_residuals(mesh, frame, np.eye(4), None, config).model_px < min_px:
+            left_out[key] = "robot not in view (model silhouette below the pixel floor)"
+            continue
+        if not tested.any():
+            left_out[key] = "no link origin projects into the image"
+            continue
+        model_free[key] = {"links_tested": int(tested.sum()), "links_seeded": int(seeded.sum()),
+                           "origin_depth_residual_mm_median": _median_mm(residuals)}
+        frames.append(frame)
+    result = {"camera": source, "mount_link": camera.mount_link, "frames_used": [f.key for f in frames],
+              "frames_left_out": left_out, "model_free": model_free, "thresholds": asdict(config)}
+    seeded = [v["links_seeded"] / v["links_tested"] for v in model_free.values()]
+    result["seeded_fraction"] = float(np.mean(seeded)) if seeded else None
+    if not frames:
+        result.update(verdict="fail", reason="no usable frame with the robot in view")
+        return result
+    if mesh is None:
+        result.update(model_based=None, verdict="unknown",
+                      reason=f"{robot.urdf_path} has no visual meshes: the model-based check and the correction were skipped")
+        return result
+    correction = estimate_correction(frames, mesh, config)
+    spread_mm, spread_deg = correction.spread()
+    per_frame = {}
+    for frame in frames:
+        before = frame_residuals(mesh, frame, np.eye(4), None, config)
+        after = frame_residuals(mesh, frame, correction.T_nominal_true, None, config)
+        per_frame[frame.key] = {"before": asdict(before), "after": asdict(after)}
+    mean = lambda when, key: float(np.nanmean([v[when][key] for v in per_frame.values()]))  # noqa: E731
+    passed = (correction.translation_mm <= config.max_translation_mm and correction.rotation_deg <= config.max_rotation_deg
+              and mean("before", "silhouette_iou") >= config.min_silhouette_iou)
+    result["model_based"] = {
+        "T_nominal_true": correction.T_nominal_true.tolist(), "translation_mm": correction.translation_mm,
+        "rotation_deg": correction.rotation_deg, "translation_spread_mm": spread_mm, "rotation_spread_deg": spread_deg,
+        "depth_scale": correction.depth_scale, "icp_points": correction.points, "icp_iterations": correction.iterations,
+        "T_link_camera_corrected": (camera.T_link_camera @ correction.T_nominal_true).tolist(),
+        "per_frame": per_frame,
+        "mean": {when: {key: mean(when, key) for key in ("depth_residual_mm", "silhouette_iou", "boundary_px")}
+                 for when in ("before", "after")}}
+    result["verdict"] = "pass" if passed else "fail"
+    return result
+
+
+def _median_mm(values: np.ndarray) -> float | None:
+    finite = values[np.isfinite(values)]
+    return float(1000 * np.median(finite)) if len(finite) else None
+
+
+def markdown(results: list[dict]) -> str:
+    lines = ["# rslos3d calibration check", ""]
+    for r in results:
+        lines += [f"## {r['camera']} (mount {r['mount_link']}): **{r['verdict']}**", ""]
+        if r.get("reason"):
+            lines += [r["reason"], ""]
+        seeded = "–" if r["seeded_fraction"] is None else f"{100 * r['seeded_fraction']:.0f} %"
+        lines.append(f"{len(r['frames_used'])} frames used; link origins seeded: {seeded}.")
+        m = r.get("model_based")
+        if m:
+            t = r["thresholds"]
+            lines += ["", f"Estimated correction of T_link_camera: {m['translation_mm']:.1f} mm "
+                      f"(± {m['translation_spread_mm']:.1f}), {m['rotation_deg']:.2f} deg (± {m['rotation_spread_deg']:.2f}); "
+                      f"thresholds {t['max_translation_mm']:g} mm, {t['max_rotation_deg']:g} deg; depth scale {m['depth_scale']:.4f}.",
+                      "", "| frame | depth residual mm before | after | silhouette IoU before | after | boundary px before | after |",
+                      "|---|---|---|---|---|---|---|"]
+            for key, v in m["per_frame"].items():
+                b, a = v["before"], v["after"]
+                lines.append(f"| {key} | {b['depth_residual_mm']:.1f} | {a['depth_residual_mm']:.1f} | {b['silhouette_iou']:.3f} | "
+                             f"{a['silhouette_iou']:.3f} | {b['boundary_px']:.1f} | {a['boundary_px']:.1f} |")
+        if r["frames_left_out"]:
+            lines += ["", "Left out: " + "; ".join(f"{k}: {v}" for k, v in r["frames_left_out"].items())]
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m rslos3d.calib", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("check", help="check camera-to-robot alignment")
+    p.add_argument("inputs", nargs="+", type=Path, help="dataset or sweep folders")
+    p.add_argument("--write", type=Path, help="save the corrected camera file here (never over the original)")
+    p.add_argument("--out", type=Path, default=Path("calib_check"), help="folder for calib.json and calib.md")
+    p.add_argument("--frames", type=int, default=10, help="frames per camera (default %(default)s)")
+    p.add_argument("--max-translation-mm", type=float, default=CalibConfig().max_translation_mm)
+    p.add_argument("--max-rotation-deg", type=float, default=CalibConfig().max_rotation_deg)
+    args = parser.parse_args(argv)
+    config = replace(CalibConfig(), max_translation_mm=args.max_translation_mm, max_rotation_deg=args.max_rotation_deg)
+    try:
+        sweeps = list(find_sweeps(args.inputs))
+        results = check(sweeps, config, args.frames)
+        if args.write is not None:
+            if len(results) != 1 or not results[0].get("model_based"):
+                raise InputError(args.write, "--write", "one camera with a model-based correction", f"{len(results)} cameras")
+            original = sweeps[0].camera
+            if original.source and Path(original.source).resolve() == args.write.resolve():
+                raise InputError(args.write, "--write", "a new path (the original camera file is never overwritten)",
+                                 "the camera file itself")
+            corrected = replace(original, T_link_camera=np.array(results[0]["model_based"]["T_link_camera_corrected"]))
+            write_camera(args.write, corrected)
+    except InputError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    write_json_atomic(args.out / "calib.json", {"format": "rslos3d.calib/1", "cameras": results})
+    text = markdown(results)
+    write_text_atomic(args.out / "calib.md", text)
+    print(text)
+    return 0 if all(r["verdict"] == "pass" for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

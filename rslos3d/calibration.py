@@ -1,0 +1,277 @@
+"""Stage: does the camera agree with the robot? Model residuals, and the camera-mount correction by ICP.
+
+For each frame the robot's visual meshes, posed by FK, are put into the frame's *nominal*
+camera frame (the one the camera file's ``T_link_camera`` gives). A miscalibration is one rigid
+``T_nominal_true`` (written ``C``) shared by every frame: a measured point ``p`` (true camera
+frame) lies on the model at ``C @ p``. ``estimate_correction`` finds ``C`` by point-to-plane ICP
+over all frames at once (closest points on each frame's posed mesh, Open3D RaycastingScene),
+with a shrinking gate and Tukey weights, so the table, the held object and depth noise near the
+arm do not pull it. The corrected mount is ``T_link_camera @ C``.
+
+``frame_residuals`` measures one frame under a given correction: the model's rendered depth
+against the measured depth inside the model silhouette, the silhouette's IoU with the measured
+robot pixels, and the boundary distance between them. ``link_origin_residuals`` is the
+model-free check (depth at projected link origins), usable without meshes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .geometry import back_project, in_image, project
+from .robot_render import RobotMesh, render_robot
+from .transforms import inv_T, make_T
+
+
+@dataclass(frozen=True)
+class CalibConfig:
+    """Thresholds and ICP settings of the calibration check (lengths in metres, angles in degrees)."""
+
+    max_translation_mm: float = 5.0
+    """The check fails when the estimated correction moves the camera more than this."""
+    max_rotation_deg: float = 0.5
+    """... or turns it more than this (at 1 m, 0.5 deg moves a point 8.7 mm)."""
+    min_silhouette_iou: float = 0.7
+    """... or the model's silhouette overlaps the measured robot pixels less than this (mean over frames)."""
+    icp_iterations: int = 30
+    """Gauss-Newton iterations of the joint ICP."""
+    gate_start_m: float = 0.06
+    """Measured points farther than this from the posed model are not matched in the first iteration
+    (above the 2-3 cm / 2-3 deg errors the check must recover)..."""
+    gate_end_m: float = 0.015
+    """... shrinking geometrically to this in the last one (a few times the depth noise at 1 m)."""
+    tukey_c: float = 4.685
+    """Tukey biweight constant, in units of the residuals' robust scale (1.4826 x MAD): 95 % efficiency."""
+    max_points_per_frame: int = 3000
+    """Measured points per frame used by the ICP (evenly subsampled)."""
+    residual_band_m: float = 0.05
+    """A measured depth within this of the model's rendered depth counts in the depth residual
+    (farther: something else in front of or behind the robot)."""
+    robot_match_m: float = 0.02
+    """A measured pixel is a robot pixel (for the silhouette IoU) when its depth is within this of the model's."""
+    fit_depth_scale: bool = True
+    """Fit a depth scale with the pose: a stereo camera's depth is often off by a percent, which a pose
+    alone would absorb as centimetres of translation along the view."""
+    convergence_step_mm: float = 0.01
+    """The ICP stops once an iteration moves the camera less than this (and turns it less than 1e-4 rad)."""
+
+
+@dataclass(frozen=True, eq=False)
+class CalibFrame:
+    """One frame for the check.
+
+    Attributes:
+        key: ``sweep/id``; depth_m: (H, W) float32 z-depth, NaN = no reading; camera: its camera.
+        T_camera_link: link -> nominal camera frame, (4, 4) per link of ``RobotMesh.links`` (FK and the camera file).
+    """
+
+    key: str
+    depth_m: np.ndarray
+    camera: Camera
+    T_camera_link: dict[str, np.ndarray]
+    foreground: np.ndarray | None = None
+    """(H, W) bool measured robot pixels (the kinematic foreground) the ICP is limited to; None: every reading."""
+
+
+@dataclass(frozen=True)
+class Correction:
+    """``T_nominal_true`` (4, 4): maps true camera-frame points into the nominal camera frame.
+
+    translation_mm / rotation_deg: its size; per_frame: each frame's own estimate (for the spread);
+    points: measured points matched in the last iteration; iterations: run.
+    """
+
+    T_nominal_true: np.ndarray
+    translation_mm: float
+    rotation_deg: float
+    per_frame: tuple[np.ndarray, ...]
+    points: int
+    iterations: int
+    depth_scale: float = 1.0
+    """The depth scale fitted with it (``fit_depth_scale``): measured depth x this matches the model."""
+
+    def spread(self) -> tuple[float, float]:
+        """(translation mm, rotation deg): the standard deviation over frames of each frame's own estimate
+        about the joint one, divided by sqrt(frames) — the uncertainty of the joint estimate."""
+        if len(self.per_frame) < 2:
+            return float("nan"), float("nan")
+        offsets = [inv_T(self.T_nominal_true) @ T for T in self.per_frame]
+        t = np.array([1000 * np.linalg.norm(T[:3, 3]) for T in offsets])
+        r = np.array([rotation_angle_deg(T) for T in offsets])
+        n = np.sqrt(len(offsets))
+        return float(np.sqrt(np.mean(t ** 2)) / n), float(np.sqrt(np.mean(r ** 2)) / n)
+
+
+def rotation_angle_deg(T: np.ndarray) -> float:
+    """The rotation angle of rigid transform ``T`` (4, 4), degrees."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
+
+
+def twist_to_T(xi: np.ndarray) -> np.ndarray:
+    """exp of a twist (rx, ry, rz, tx, ty, tz) (rotation as a rotation vector, rad; translation m) -> (4, 4)."""
+    R, _ = cv2.Rodrigues(np.asarray(xi[:3], dtype=np.float64))
+    return make_T(R, np.asarray(xi[3:], dtype=np.float64))
+
+
+def posed_mesh_camera(mesh: RobotMesh, frame: CalibFrame) -> np.ndarray:
+    """(V, 3) float32: the mesh's vertices in the frame's nominal camera frame."""
+    T = np.stack([frame.T_camera_link[link] for link in mesh.links]).astype(np.float32)
+    R = T[mesh.vertex_link, :3, :3]
+    return np.einsum("vij,vj->vi", R, mesh.vertices_link) + T[mesh.vertex_link, :3, 3]
+
+
+def _scene(vertices: np.ndarray, mesh: RobotMesh):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(mesh.triangles)))
+    return scene
+
+
+THIN_FACTOR = 3
+"""Each frame's valid readings are thinned evenly to this many times ``max_points_per_frame`` before the ICP
+(the robot is a part of the image: the gate then keeps about the limit)."""
+
+
+def _measured_points(frame: CalibFrame, limit: int) -> np.ndarray:
+    points = back_project(frame.depth_m, frame.camera)
+    points = points[frame.foreground] if frame.foreground is not None else points.reshape(-1, 3)
+    points = points[np.all(np.isfinite(points), axis=1)]
+    step = max(1, len(points) // (THIN_FACTOR * limit))  # thin first; the gate picks the points near the robot later
+    return points[::step].astype(np.float64)
+
+
+def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: CalibConfig = CalibConfig()) -> Correction:
+    """The joint ``T_nominal_true`` of ``frames`` by robust point-to-plane ICP, and each frame's own estimate."""
+    scenes = [_scene(posed_mesh_camera(mesh, f), mesh) for f in frames]
+    clouds = [_measured_points(f, config.max_points_per_frame) for f in frames]
+    C, used, run, scale = np.eye(4), 0, 0, 1.0
+    for it in range(config.icp_iterations):
+        run = it + 1
+        gate = config.gate_start_m * (config.gate_end_m / config.gate_start_m) ** (it / max(config.icp_iterations - 1, 1))
+        xi, used = _icp_step(range(len(frames)), C, scenes, clouds, gate, config, scale)
+        if xi is None:
+            break
+        C = twist_to_T(xi[:6]) @ C
+        if config.fit_depth_scale:
+            scale *= float(np.exp(xi[6]))
+        if gate <= config.gate_end_m * 1.01 and 1000 * np.linalg.norm(xi[3:]) < config.convergence_step_mm \
+                and np.linalg.norm(xi[:3]) < 1e-4:
+            break
+    # Each frame alone, from the joint estimate, at the final gate: their spread is the uncertainty.
+    per_frame = []
+    for i in range(len(frames)):
+        C_i = C
+        for _ in range(PER_FRAME_ITERATIONS):
+            xi, _ = _icp_step([i], C_i, scenes, clouds, config.gate_end_m, replace(config, fit_depth_scale=False), scale)
+            if xi is None:
+                break
+            C_i = twist_to_T(xi[:6]) @ C_i
+        per_frame.append(C_i)
+    return Correction(C, 1000 * float(np.linalg.norm(C[:3, 3])), rotation_angle_deg(C), tuple(per_frame), used, run, scale)
+
+
+PER_FRAME_ITERATIONS = 10
+"""Gauss-Newton iterations of each frame's own estimate (started at the joint one, so few are needed)."""
+
+
+def _icp_step(indices, C: np.ndarray, scenes, clouds, gate_m: float, config: CalibConfig,
+              scale: float = 1.0) -> tuple[np.ndarray | None, int]:
+    """One robust point-to-plane Gauss-Newton step over the frames ``indices``: the twist to apply on the left of ``C``.
+
+    Linearised residual of a point q = C p with closest model point c and normal n:
+    n . (q - c) + (q x n) . omega + n . t; Tukey weights on the residuals' robust scale.
+    """
+    import open3d as o3d
+
+    rows, rhs = [], []
+    for i in indices:
+        q = scale * clouds[i] @ C[:3, :3].T + C[:3, 3]
+        closest = scenes[i].compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
+        c = closest["points"].numpy().astype(np.float64)
+        n = closest["primitive_normals"].numpy().astype(np.float64)
+        near = np.flatnonzero(np.linalg.norm(q - c, axis=1) < gate_m)
+        near = near[np.linspace(0, len(near) - 1, min(len(near), config.max_points_per_frame)).astype(int)] if len(near) else near
+        q, c, n = q[near], c[near], n[near]
+        row = [np.cross(q, n), n]
+        if config.fit_depth_scale:  # d q / d log(scale) = q - t: the measured ray, scaled
+            row.append(np.einsum("ij,ij->i", n, q - C[:3, 3])[:, None])
+        rows.append(np.hstack(row))
+        rhs.append(-np.einsum("ij,ij->i", n, q - c))
+    A, b = np.concatenate(rows), np.concatenate(rhs)
+    if len(b) < 7:
+        return None, len(b)
+    scale = max(1.4826 * np.median(np.abs(b - np.median(b))), 1e-4)
+    u = b / (config.tukey_c * scale)
+    w = np.sqrt(np.where(np.abs(u) < 1, (1 - u ** 2) ** 2, 0.0))
+    xi = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)[0]
+    return xi, len(b)
+
+
+@dataclass(frozen=True)
+class FrameResiduals:
+    """One frame measured against the model under a correction.
+
+    depth_residual_mm: median |measured - rendered| z-depth inside the model silhouette where they
+    are within ``residual_band_m``; silhouette_iou: model silhouette vs measured robot pixels
+    (model pixels whose reading is within ``robot_match_m``, grown over the measured robot's
+    connected surface is not attempted: pixels only); boundary_px: mean distance from the
+    model silhouette's outline to the nearest outline of the matched pixels; model_px: silhouette size.
+    """
+
+    depth_residual_mm: float
+    silhouette_iou: float
+    boundary_px: float
+    model_px: int
+
+
+def render_in_nominal(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.ndarray):
+    """The robot rendered into the frame's *true* camera when the nominal one is corrected by ``T_nominal_true``."""
+    # The nominal camera frame plays the base; the true camera sits at T_nominal_true in it.
+    return render_robot(mesh, frame.T_camera_link, T_nominal_true, frame.camera)
+
+
+def frame_residuals(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.ndarray, foreground: np.ndarray | None,
+                    config: CalibConfig = CalibConfig()) -> FrameResiduals:
+    """Residuals of ``frame`` with the camera corrected by ``T_nominal_true``; ``foreground`` (H, W) bool, the
+    measured robot pixels (the kinematic foreground), or None to use the readings near the model."""
+    render = render_in_nominal(mesh, frame, T_nominal_true)
+    model = render.mask
+    depth = frame.depth_m
+    diff = depth - render.depth_m
+    close = model & np.isfinite(diff) & (np.abs(diff) < config.residual_band_m)
+    residual = float(1000 * np.median(np.abs(diff[close]))) if close.any() else float("nan")
+    measured = foreground if foreground is not None else (model & (np.abs(np.nan_to_num(diff, nan=1.0)) < config.robot_match_m))
+    union = (model | measured).sum()
+    iou = float((model & measured).sum() / union) if union else float("nan")
+    return FrameResiduals(residual, iou, _boundary_distance_px(model, measured), int(model.sum()))
+
+
+def _boundary_distance_px(a: np.ndarray, b: np.ndarray) -> float:
+    """Mean distance (px) from the outline of mask ``a`` to the outline of mask ``b``."""
+    if not a.any() or not b.any():
+        return float("nan")
+    kernel = np.ones((3, 3), np.uint8)
+    outline_a = a & ~cv2.erode(a.astype(np.uint8), kernel).astype(bool)
+    outline_b = b & ~cv2.erode(b.astype(np.uint8), kernel).astype(bool)
+    distance = cv2.distanceTransform((~outline_b).astype(np.uint8), cv2.DIST_L2, 3)
+    return float(distance[outline_a].mean())
+
+
+def link_origin_residuals(depth_m: np.ndarray, origins_camera: np.ndarray, camera: Camera) -> np.ndarray:
+    """(L,) measured depth minus each link origin's z (m), NaN where it projects outside or has no reading.
+
+    A link origin lies inside the link, so a calibrated camera reads a little *nearer* (negative,
+    about a link radius); a positive residual of centimetres means the camera sees past the link.
+    """
+    uv, z = project(np.asarray(origins_camera, dtype=np.float64), camera)
+    inside = in_image(uv, camera) & (z > 0)
+    out = np.full(len(z), np.nan)
+    u, v = np.rint(uv[inside]).astype(int).T
+    out[inside] = depth_m[v, u] - z[inside]
+    return out
