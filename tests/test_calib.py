@@ -71,7 +71,7 @@ def test_real_med7_an_injected_2cm_2deg_error_fails_and_the_correction_brings_th
     assert calib_main(["check", str(sweep), "--out", str(tmp_path / "r")]) == 1
     model = json.loads((tmp_path / "r" / "calib.json").read_text())["cameras"][0]["model_based"]
     assert model["mean"]["before"]["silhouette_iou"] < 0.6 and model["mean"]["after"]["silhouette_iou"] > 0.75
-    # Measured: the correction lands 15.4 mm / 0.89 deg from the provided calibration (the issue asks 5 mm /
+    # Measured: the correction lands 12.5 mm / 0.92 deg from the provided calibration (the issue asks 5 mm /
     # 0.5 deg: not met; the stereo depth and the model silhouette disagree by about that much).
     left = error @ np.array(model["T_nominal_true"])
     assert 1000 * np.linalg.norm(left[:3, 3]) < 20 and rotation_angle_deg(left) < 1.2
