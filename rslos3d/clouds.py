@@ -26,12 +26,12 @@ from .errors import InputError
 from .fusion import FusedObject, FusionConfig, View, fuse_views
 from .imageio import read_json, read_label, write_bytes_atomic, write_json_atomic
 from .metrics import surface_scores
+from .objectmask import LABEL_OBJECT
 from .robot import RobotModel
 from .robot_render import render_robot, robot_mesh
 from .sweep import Sweep, finite_joints
 from .transforms import as_rigid_T, inv_T
 
-LABEL_OBJECT = 2
 MASK_SOURCES = ("labels", "gt")
 FUSION_FORMAT = "rslos3d.fusion/1"
 SCORE_THRESHOLDS_M = (0.002, 0.005, 0.010)

@@ -20,15 +20,13 @@ from ..camera import Camera
 from ..errors import InputError
 from ..geometry import back_project
 from ..imageio import read_json, read_label
+from ..objectmask import LABEL_OBJECT, LABEL_ROBOT
 from ..transforms import apply_T, make_T
 
 #: report.json's format string starts with this (``rslos3d.report/1`` today).
 REPORT_FORMAT_PREFIX = "rslos3d.report/"
 #: Suffix of a fused object's triangle mesh beside its cloud: ``clouds/<object>_mesh.ply``.
 MESH_SUFFIX = "_mesh"
-#: Label values (DESIGN.md: 0 background, 1 robot, 2 object, 255 ignore).
-LABEL_ROBOT = 1
-LABEL_OBJECT = 2
 
 
 @dataclass(frozen=True)
