@@ -58,7 +58,7 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
     candidates = [(s, f) for s in sweeps for f in s.frames]
     picked = [candidates[i] for i in np.unique(np.linspace(0, len(candidates) - 1, min(max_frames, len(candidates))).astype(int))]
     frames, left_out, model_free = [], {}, {}
-    min_px = MIN_MODEL_PX * camera.width * camera.height / (640 * 480)
+    min_px = MIN_MODEL_PX * camera.area_scale
     for sweep, record in picked:
         key = f"{sweep.name}/{record.id}"
         if not finite_joints(record):

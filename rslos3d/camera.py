@@ -15,6 +15,9 @@ from .transforms import as_rigid_T
 
 CAMERA_FORMAT = "rslos3d.camera/1"
 
+REFERENCE_AREA_PX = 640 * 480
+"""Pixel counts in configs are given for 640x480 images (the paper's) and scale with the image area."""
+
 #: Lengths OpenCV accepts for a distortion vector (plumb_bob is 5, rational_polynomial 8).
 DISTORTION_LENGTHS = (4, 5, 8, 12, 14)
 
@@ -83,6 +86,11 @@ class Camera:
     def size(self) -> tuple[int, int]:
         """(width, height) in pixels."""
         return self.width, self.height
+
+    @property
+    def area_scale(self) -> float:
+        """The image area over 640x480: what pixel counts given at 640x480 are multiplied by for this camera."""
+        return self.width * self.height / REFERENCE_AREA_PX
 
     @property
     def has_distortion(self) -> bool:

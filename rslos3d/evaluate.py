@@ -21,7 +21,6 @@ from .metrics import image_scores, mean_scores
 from .sweep import Sweep, find_sweeps
 
 EVALUATION_FORMAT = "rslos3d.evaluation/1"
-REFERENCE_AREA_PX = 640 * 480
 MIN_OBJECT_PX = 100
 """A ground-truth object smaller than this (px at 640x480, scaled by area) is all but hidden behind the
 arm: its pixels are ignored (255) instead of scored, and the frames are counted in ``tiny_objects``."""
@@ -37,7 +36,7 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
     sweeps = [s for s in gt_inputs if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
     for sweep in sweeps:
         images, labelled, with_gt, tiny = [], 0, 0, 0
-        min_object_px = MIN_OBJECT_PX * sweep.camera.width * sweep.camera.height / REFERENCE_AREA_PX
+        min_object_px = MIN_OBJECT_PX * sweep.camera.area_scale
         for frame in sweep.frames:
             gt = sweep.load_gt(frame)
             if gt is None:

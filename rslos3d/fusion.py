@@ -28,8 +28,6 @@ from .geometry import back_project
 from .transforms import inv_T
 
 CLOUD_SOURCES = ("tsdf", "points")
-REFERENCE_AREA_PX = 640 * 480
-"""Pixel counts in the config are for 640x480 images and scale with the image area."""
 
 
 @dataclass(frozen=True)
@@ -257,7 +255,7 @@ def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> t
         if progress:
             progress(1)
         count = int(mask.sum())
-        min_px = round(config.min_view_px * mask.size / REFERENCE_AREA_PX)
+        min_px = round(config.min_view_px * view.camera.area_scale)
         if count < min_px:
             skipped[view.key] = f"{count} usable object pixels (< {min_px})"
             continue

@@ -57,8 +57,6 @@ from .sweep import FrameData, FrameRecord, Sweep
 from .timing import StageTimer
 from .visualize import overlay_labels
 
-REFERENCE_AREA_PX = 640 * 480
-"""Pixel counts in the configs are for 640x480 images (the paper's) and scale with the image area."""
 REPORT_FORMAT = "rslos3d.report/1"
 METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
@@ -189,7 +187,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("nothing seeded: no link passed the depth test D <= z + lambda")
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
-    area_scale = sweep.camera.width * sweep.camera.height / REFERENCE_AREA_PX
+    area_scale = sweep.camera.area_scale
     pixels = int(mask.sum())
     if pixels < config.min_foreground_px * area_scale:
         return skip(f"empty foreground ({pixels} px)")
