@@ -17,7 +17,7 @@ An object with fewer than ``min_views`` usable views writes no cloud and says wh
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -116,7 +116,7 @@ def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig 
     for sweep in sweeps:
         if sweep.kind != "object":
             continue
-        robot = models.setdefault(sweep.robot.urdf, RobotModel(sweep.robot.urdf))
+        robot = _robot(models, sweep)
         skipped: dict[str, str] = {}
 
         def views():
@@ -165,12 +165,26 @@ def observed_surface(samples_gripper_m: np.ndarray, views) -> np.ndarray:
     return seen
 
 
-def cloud_scores(points_gripper_m: np.ndarray, sweep: Sweep, robot: RobotModel) -> dict | None:
-    """A fused cloud (N, 3), gripper frame, against the sweep's true mesh: on the whole surface and on its observed part.
+@dataclass(frozen=True, eq=False)
+class SurfaceTruth:
+    """A sweep's true object surface in the gripper frame, prepared once to score clouds against.
 
-    None when the sweep names no true mesh (recorded data). ``observed`` scores recall only on
-    the surface some view saw (``observed_surface`` with the sweep's ground truth masks).
+    vertices_m (V, 3), faces (F, 3): the mesh; samples_m (M, 3): points spread over it;
+    observed_m: those some view saw (``observed_surface`` with the sweep's ground-truth masks).
     """
+
+    vertices_m: np.ndarray
+    faces: np.ndarray
+    samples_m: np.ndarray
+    observed_m: np.ndarray
+
+    @property
+    def observed_fraction(self) -> float:
+        return float(len(self.observed_m) / len(self.samples_m))
+
+
+def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
+    """The sweep's ``SurfaceTruth``, or None when it names no true mesh (recorded data)."""
     import trimesh
 
     truth = true_surface(sweep)
@@ -178,10 +192,16 @@ def cloud_scores(points_gripper_m: np.ndarray, sweep: Sweep, robot: RobotModel) 
         return None
     samples = np.asarray(trimesh.Trimesh(*truth, process=False).sample(SURFACE_SAMPLES, seed=0))
     gt_views = [v for v in sweep_views(sweep, robot, Path(), "gt") if isinstance(v, View)]
-    observed = samples[observed_surface(samples, gt_views)]
-    return {"surface": surface_scores(points_gripper_m, *truth, SCORE_THRESHOLDS_M, surface_samples_m=samples),
-            "observed": surface_scores(points_gripper_m, *truth, SCORE_THRESHOLDS_M, surface_samples_m=observed),
-            "observed_fraction": float(len(observed) / len(samples))}
+    return SurfaceTruth(*truth, samples, samples[observed_surface(samples, gt_views)])
+
+
+def cloud_scores(points_gripper_m: np.ndarray, truth: SurfaceTruth) -> dict:
+    """A fused cloud (N, 3), gripper frame, against the true surface: on the whole of it and on its observed part."""
+    return {"surface": surface_scores(points_gripper_m, truth.vertices_m, truth.faces, SCORE_THRESHOLDS_M,
+                                      surface_samples_m=truth.samples_m),
+            "observed": surface_scores(points_gripper_m, truth.vertices_m, truth.faces, SCORE_THRESHOLDS_M,
+                                       surface_samples_m=truth.observed_m),
+            "observed_fraction": truth.observed_fraction}
 
 
 def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds") -> dict[str, dict]:
@@ -200,17 +220,24 @@ def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds
     names = cloud_names(sweeps)
     results = {}
     for sweep in sweeps:
-        if sweep.name not in names or true_surface(sweep) is None:
+        if sweep.name not in names:
             continue
         name = names[sweep.name]
         path = out / folder / f"{name}.ply"
-        if not path.exists():
+        if path.exists():
+            truth = surface_truth(sweep, _robot(models, sweep))
+            if truth is not None:
+                results[name] = cloud_scores(np.asarray(o3d.io.read_point_cloud(str(path)).points), truth)
+        elif true_surface(sweep) is not None:
             results[name] = {"reason": reasons.get(name) or f"no {path.name} (fusion not run)"}
-            continue
-        points = np.asarray(o3d.io.read_point_cloud(str(path)).points)
-        robot = models.setdefault(sweep.robot.urdf, RobotModel(sweep.robot.urdf))
-        results[name] = cloud_scores(points, sweep, robot)
     return results
+
+
+def _robot(models: dict[Path, RobotModel], sweep: Sweep) -> RobotModel:
+    """The sweep's robot model, built once per URDF."""
+    if sweep.robot.urdf not in models:
+        models[sweep.robot.urdf] = RobotModel(sweep.robot.urdf)
+    return models[sweep.robot.urdf]
 
 
 def _write_fused(folder: Path, stem: str, fused: FusedObject) -> dict:

@@ -24,7 +24,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 YCB = REPO.parent / "shared" / "assets" / "ycb"
 
-from rslos3d.clouds import cloud_scores, sweep_views  # noqa: E402
+from rslos3d.clouds import cloud_scores, surface_truth, sweep_views  # noqa: E402
 from rslos3d.fusion import FusionConfig, View, fuse_views, usable_mask, view_points  # noqa: E402
 from rslos3d.imageio import write_json_atomic, write_text_atomic  # noqa: E402
 from rslos3d.robot import RobotModel  # noqa: E402
@@ -79,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     rows, stage_ms, reference_ms = [], [], []
     for sweep in sweeps:
         robot = RobotModel(sweep.robot.urdf)
+        truth = surface_truth(sweep, robot)
         for source in sources:
             views = [v for v in sweep_views(sweep, robot, args.labels or Path(), source, config.use_robot_model)
                      if isinstance(v, View)]
@@ -93,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             clouds["reference"], ms = reference_fusion(views, masks, config)
             reference_ms.append(ms)
             for method, points in clouds.items():
-                scores = cloud_scores(points, sweep, robot)
+                scores = cloud_scores(points, truth)
                 rows.append({"object": sweep.object, "source": source, "method": method, "views": len(views),
                              **{f"{k}": scores["surface"][k] for k in ("precision@5mm", "recall@5mm", "fscore@5mm", "chamfer_mm")},
                              "recall@5mm_observed": scores["observed"]["recall@5mm"],
