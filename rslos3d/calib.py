@@ -57,7 +57,7 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
     camera = sweeps[0].camera
     candidates = [(s, f) for s in sweeps for f in s.frames]
     picked = [candidates[i] for i in np.unique(np.linspace(0, len(candidates) - 1, min(max_frames, len(candidates))).astype(int))]
-    frames, left_out, model_free = [], {}, {}
+    frames, left_out, model_free, before = [], {}, {}, {}
     min_px = MIN_MODEL_PX * camera.area_scale
     for sweep, record in picked:
         key = f"{sweep.name}/{record.id}"
@@ -76,9 +76,11 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
         tested, seeded, _ = seed_links(depth_m, origins, sweep.camera, ForegroundConfig())
         residuals = link_origin_residuals(depth_m, origins, sweep.camera)
         frame = CalibFrame(key, depth_m, sweep.camera, {link: T_camera_base @ T_base_link[link] for link in robot.link_names})
-        if mesh is not None and frame_residuals(mesh, frame, np.eye(4), None, config).model_px < min_px:
-            left_out[key] = "robot not in view (model silhouette below the pixel floor)"
-            continue
+        if mesh is not None:
+            before[key] = frame_residuals(mesh, frame, np.eye(4), None, config)
+            if before[key].model_px < min_px:
+                left_out[key] = "robot not in view (model silhouette below the pixel floor)"
+                continue
         if not tested.any():
             left_out[key] = "no link origin projects into the image"
             continue
@@ -100,9 +102,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
     spread_mm, spread_deg = correction.spread()
     per_frame = {}
     for frame in frames:
-        before = frame_residuals(mesh, frame, np.eye(4), None, config)
         after = frame_residuals(mesh, frame, correction.T_nominal_true, None, config)
-        per_frame[frame.key] = {"before": asdict(before), "after": asdict(after)}
+        per_frame[frame.key] = {"before": asdict(before[frame.key]), "after": asdict(after)}
     mean = lambda when, key: float(np.nanmean([v[when][key] for v in per_frame.values()]))  # noqa: E731
     passed = (correction.translation_mm <= config.max_translation_mm and correction.rotation_deg <= config.max_rotation_deg
               and mean("before", "silhouette_iou") >= config.min_silhouette_iou)

@@ -146,6 +146,10 @@ def _measured_points(frame: CalibFrame, limit: int) -> np.ndarray:
     return points[::step].astype(np.float64)
 
 
+PER_FRAME_ITERATIONS = 10
+"""Gauss-Newton iterations of each frame's own estimate (started at the joint one, so few are needed)."""
+
+
 def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: CalibConfig = CalibConfig()) -> Correction:
     """The joint ``T_nominal_true`` of ``frames`` by robust point-to-plane ICP, and each frame's own estimate."""
     scenes = [_scene(posed_mesh_camera(mesh, f), mesh) for f in frames]
@@ -174,10 +178,6 @@ def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: Calib
             C_i = twist_to_T(xi[:6]) @ C_i
         per_frame.append(C_i)
     return Correction(C, 1000 * float(np.linalg.norm(C[:3, 3])), rotation_angle_deg(C), tuple(per_frame), used, run, scale)
-
-
-PER_FRAME_ITERATIONS = 10
-"""Gauss-Newton iterations of each frame's own estimate (started at the joint one, so few are needed)."""
 
 
 def _icp_step(indices, C: np.ndarray, scenes, clouds, gate_m: float, config: CalibConfig,
