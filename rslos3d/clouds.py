@@ -34,6 +34,8 @@ from .transforms import as_rigid_T, inv_T
 
 MASK_SOURCES = ("labels", "gt")
 FUSION_FORMAT = "rslos3d.fusion/1"
+MESH_SUFFIX = "_mesh"
+"""A fused object's triangle mesh is ``clouds/<object>_mesh.ply``, beside its cloud."""
 SCORE_THRESHOLDS_M = (0.002, 0.005, 0.010)
 """Distances the fused clouds are scored at (the issue's target is at 5 mm)."""
 SURFACE_SAMPLES = 100_000
@@ -136,8 +138,8 @@ def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig 
         if fused is not None:
             entry.update(_write_fused(out / folder, names[sweep.name], fused))
         else:  # a cloud from an earlier run must not outlive the views it was fused from
-            for suffix in (".ply", "_mesh.ply"):
-                (out / folder / f"{names[sweep.name]}{suffix}").unlink(missing_ok=True)
+            for suffix in ("", MESH_SUFFIX):
+                (out / folder / f"{names[sweep.name]}{suffix}.ply").unlink(missing_ok=True)
         report["objects"][names[sweep.name]] = entry
     write_json_atomic(out / folder / "fusion.json", report)
     return report
@@ -250,6 +252,6 @@ def _write_fused(folder: Path, stem: str, fused: FusedObject) -> dict:
     if len(fused.mesh_faces):
         mesh = trimesh.Trimesh(fused.mesh_vertices_m, fused.mesh_faces,
                                vertex_colors=np.round(255 * fused.mesh_colors).astype(np.uint8), process=False)
-        write_bytes_atomic(folder / f"{stem}_mesh.ply", mesh.export(file_type="ply"))
-        entry.update(mesh=f"{stem}_mesh.ply", mesh_triangles=int(len(fused.mesh_faces)))
+        write_bytes_atomic(folder / f"{stem}{MESH_SUFFIX}.ply", mesh.export(file_type="ply"))
+        entry.update(mesh=f"{stem}{MESH_SUFFIX}.ply", mesh_triangles=int(len(fused.mesh_faces)))
     return entry

@@ -17,6 +17,7 @@ from types import MappingProxyType
 import numpy as np
 
 from ..camera import Camera
+from ..clouds import MESH_SUFFIX
 from ..errors import InputError
 from ..geometry import back_project
 from ..imageio import read_json, read_label
@@ -25,8 +26,6 @@ from ..transforms import apply_T, make_T
 
 #: report.json's format string starts with this (``rslos3d.report/1`` today).
 REPORT_FORMAT_PREFIX = "rslos3d.report/"
-#: Suffix of a fused object's triangle mesh beside its cloud: ``clouds/<object>_mesh.ply``.
-MESH_SUFFIX = "_mesh"
 
 
 @dataclass(frozen=True)
