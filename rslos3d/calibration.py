@@ -22,8 +22,8 @@ import cv2
 import numpy as np
 
 from .camera import Camera
-from .geometry import back_project, in_image, project
-from .robot_render import RobotMesh, render_robot
+from .geometry import back_project, in_image, pixel_rays, project
+from .robot_render import RobotMesh, RobotRender, render_robot
 from .transforms import inv_T, make_T
 
 
@@ -56,6 +56,14 @@ class CalibConfig:
     fit_depth_scale: bool = True
     """Fit a depth scale with the pose: a stereo camera's depth is often off by a percent, which a pose
     alone would absorb as centimetres of translation along the view."""
+    silhouette_weight: float = 1.0
+    """Weight of the silhouette term against the depth term, each whitened by its own robust scale; 0: depth only.
+    The term pulls the model's outline onto the outline of the frame's measured robot pixels
+    (``CalibFrame.foreground``): it sees lateral errors the depth alone confuses with stereo depth bias."""
+    outline_rounds: int = 2
+    """Rounds of (segment the measured robot, estimate): later rounds segment where the corrected camera puts the arm."""
+    border_px: int = 2
+    """Model outline pixels this close to the image border are not matched (the measured outline is cut there)."""
     convergence_step_mm: float = 0.01
     """The ICP stops once an iteration moves the camera less than this (and turns it less than 1e-4 rad)."""
 
@@ -74,7 +82,8 @@ class CalibFrame:
     camera: Camera
     T_camera_link: dict[str, np.ndarray]
     foreground: np.ndarray | None = None
-    """(H, W) bool measured robot pixels (the kinematic foreground) the ICP is limited to; None: every reading."""
+    """(H, W) bool measured robot pixels (the kinematic foreground), whose outline the silhouette term matches;
+    None: the depth term alone."""
 
 
 @dataclass(frozen=True)
@@ -133,84 +142,172 @@ def _scene(vertices: np.ndarray, mesh: RobotMesh):
     return scene
 
 
-THIN_FACTOR = 3
-"""Each frame's valid readings are thinned evenly to this many times ``max_points_per_frame`` before the ICP
-(the robot is a part of the image: the gate then keeps about the limit)."""
+THIN_FACTOR = 2
+"""Readings near the posed model are thinned evenly to this many times ``max_points_per_frame`` before their
+closest model points are looked up (the gate then keeps about the limit)."""
 
-
-def _measured_points(frame: CalibFrame, limit: int) -> np.ndarray:
-    points = back_project(frame.depth_m, frame.camera)
-    points = points[frame.foreground] if frame.foreground is not None else points.reshape(-1, 3)
-    points = points[np.all(np.isfinite(points), axis=1)]
-    step = max(1, len(points) // (THIN_FACTOR * limit))  # thin first; the gate picks the points near the robot later
-    return points[::step].astype(np.float64)
+MAX_NEAR_PX = 100
+"""Cap of the band (px) around the model's silhouette whose readings are matched (the gate at the model's nearest depth)."""
 
 
 PER_FRAME_ITERATIONS = 10
 """Gauss-Newton iterations of each frame's own estimate (started at the joint one, so few are needed)."""
 
 
-def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: CalibConfig = CalibConfig()) -> Correction:
-    """The joint ``T_nominal_true`` of ``frames`` by robust point-to-plane ICP, and each frame's own estimate."""
-    scenes = [_scene(posed_mesh_camera(mesh, f), mesh) for f in frames]
-    clouds = [_measured_points(f, config.max_points_per_frame) for f in frames]
-    C, used, run, scale = np.eye(4), 0, 0, 1.0
+@dataclass(frozen=True, eq=False)
+class _FrameData:
+    """What the ICP holds per frame: the posed model to match points on, the thinned readings, and the
+    measured outline's signed distance (px, + outside the measured robot; its (H, W, 2) gradient d/du, d/dv)."""
+
+    frame: CalibFrame
+    scene: object
+    pixels: np.ndarray
+    """(N,) flat pixel index of every valid reading."""
+    points: np.ndarray
+    """(N, 3) float64 m: their back-projected points (true camera frame, unscaled)."""
+    outline_sdf_px: np.ndarray | None
+    outline_grad: np.ndarray | None
+
+
+def _signed_distance_px(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 signed distance (px) of each pixel centre to the outline of ``mask``: + outside, - inside."""
+    inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.where(mask, 0.5 - inside, outside - 0.5).astype(np.float32)
+
+
+def _frame_data(frame: CalibFrame, mesh: RobotMesh, config: CalibConfig) -> _FrameData:
+    sdf = grad = None
+    if frame.foreground is not None and frame.foreground.any() and config.silhouette_weight > 0:
+        sdf = _signed_distance_px(frame.foreground)
+        grad = np.stack(np.gradient(sdf)[::-1], axis=-1)  # (d/du, d/dv)
+    points = back_project(frame.depth_m, frame.camera).reshape(-1, 3)
+    pixels = np.flatnonzero(np.all(np.isfinite(points), axis=1))
+    return _FrameData(frame, _scene(posed_mesh_camera(mesh, frame), mesh), pixels, points[pixels].astype(np.float64),
+                      sdf, grad)
+
+
+def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: CalibConfig = CalibConfig(),
+                        initial: Correction | None = None, per_frame: bool = True) -> Correction:
+    """The joint ``T_nominal_true`` of ``frames`` by robust point-to-plane ICP (plus the silhouette term where a
+    frame has its measured robot pixels), and (``per_frame``) each frame's own estimate.
+
+    From the nominal camera with the gate shrinking from ``gate_start_m``; from ``initial`` (and its depth
+    scale), when given, at the final gate ``gate_end_m``.
+    """
+    data = [_frame_data(f, mesh, config) for f in frames]
+    C, used, run, scale, gate_start = np.eye(4), 0, 0, 1.0, config.gate_start_m
+    if initial is not None:
+        C, scale, gate_start = initial.T_nominal_true.copy(), initial.depth_scale, config.gate_end_m
     for it in range(config.icp_iterations):
         run = it + 1
-        gate = config.gate_start_m * (config.gate_end_m / config.gate_start_m) ** (it / max(config.icp_iterations - 1, 1))
-        xi, used = _icp_step(range(len(frames)), C, scenes, clouds, gate, config, scale)
+        gate = gate_start * (config.gate_end_m / gate_start) ** (it / max(config.icp_iterations - 1, 1))
+        xi, used = _icp_step(data, mesh, C, gate, config, scale)
         if xi is None:
             break
         C = twist_to_T(xi[:6]) @ C
         if config.fit_depth_scale:
             scale *= float(np.exp(xi[6]))
-        if gate <= config.gate_end_m * 1.01 and 1000 * np.linalg.norm(xi[3:]) < config.convergence_step_mm \
+        if gate <= config.gate_end_m * 1.01 and 1000 * np.linalg.norm(xi[3:6]) < config.convergence_step_mm \
                 and np.linalg.norm(xi[:3]) < 1e-4:
             break
     # Each frame alone, from the joint estimate, at the final gate: their spread is the uncertainty.
-    per_frame = []
-    for i in range(len(frames)):
+    estimates = []
+    alone = replace(config, fit_depth_scale=False)
+    for one in data if per_frame else []:
         C_i = C
         for _ in range(PER_FRAME_ITERATIONS):
-            xi, _ = _icp_step([i], C_i, scenes, clouds, config.gate_end_m, replace(config, fit_depth_scale=False), scale)
+            xi, _ = _icp_step([one], mesh, C_i, config.gate_end_m, alone, scale)
             if xi is None:
                 break
             C_i = twist_to_T(xi[:6]) @ C_i
-        per_frame.append(C_i)
-    return Correction(C, 1000 * float(np.linalg.norm(C[:3, 3])), rotation_angle_deg(C), tuple(per_frame), used, run, scale)
+        estimates.append(C_i)
+    return Correction(C, 1000 * float(np.linalg.norm(C[:3, 3])), rotation_angle_deg(C), tuple(estimates), used, run, scale)
 
 
-def _icp_step(indices, C: np.ndarray, scenes, clouds, gate_m: float, config: CalibConfig,
-              scale: float = 1.0) -> tuple[np.ndarray | None, int]:
-    """One robust point-to-plane Gauss-Newton step over the frames ``indices``: the twist to apply on the left of ``C``.
-
-    Linearised residual of a point q = C p with closest model point c and normal n:
-    n . (q - c) + (q x n) . omega + n . t; Tukey weights on the residuals' robust scale.
-    """
+def _depth_rows(one: _FrameData, render: RobotRender, C: np.ndarray, gate_m: float, config: CalibConfig, scale: float):
+    """Point-to-plane rows of one frame: for a reading q = C (scale p) with closest model point c and normal n,
+    the residual n . (q - c) changes by (q x n) . omega + n . t (+ n . (q - t) d log scale). Only readings in
+    a band of the gate's size around the model's silhouette (``render``, where ``C`` puts it) are looked up."""
     import open3d as o3d
 
-    rows, rhs = [], []
-    for i in indices:
-        q = scale * clouds[i] @ C[:3, :3].T + C[:3, 3]
-        closest = scenes[i].compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
-        c = closest["points"].numpy().astype(np.float64)
-        n = closest["primitive_normals"].numpy().astype(np.float64)
-        near = np.flatnonzero(np.linalg.norm(q - c, axis=1) < gate_m)
-        near = near[np.linspace(0, len(near) - 1, min(len(near), config.max_points_per_frame)).astype(int)] if len(near) else near
-        q, c, n = q[near], c[near], n[near]
-        row = [np.cross(q, n), n]
-        if config.fit_depth_scale:  # d q / d log(scale) = q - t: the measured ray, scaled
-            row.append(np.einsum("ij,ij->i", n, q - C[:3, 3])[:, None])
-        rows.append(np.hstack(row))
-        rhs.append(-np.einsum("ij,ij->i", n, q - c))
-    A, b = np.concatenate(rows), np.concatenate(rhs)
+    if not render.mask.any():
+        return np.zeros((0, 7)), np.zeros(0)
+    camera = one.frame.camera
+    band_px = int(min(MAX_NEAR_PX, np.ceil(gate_m * max(camera.fx, camera.fy) / np.nanmin(render.depth_m))))
+    near_model = cv2.dilate(render.mask.astype(np.uint8), np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8))
+    chosen = np.flatnonzero(near_model.ravel()[one.pixels])
+    chosen = chosen[::max(1, len(chosen) // (THIN_FACTOR * config.max_points_per_frame))]
+    if len(chosen) == 0:
+        return np.zeros((0, 7)), np.zeros(0)
+    q = scale * one.points[chosen] @ C[:3, :3].T + C[:3, 3]
+    closest = one.scene.compute_closest_points(o3d.core.Tensor(q.astype(np.float32)))
+    c = closest["points"].numpy().astype(np.float64)
+    n = closest["primitive_normals"].numpy().astype(np.float64)
+    near = np.flatnonzero(np.linalg.norm(q - c, axis=1) < gate_m)
+    near = near[np.linspace(0, len(near) - 1, min(len(near), config.max_points_per_frame)).astype(int)] if len(near) else near
+    q, c, n = q[near], c[near], n[near]
+    row = [np.cross(q, n), n, np.einsum("ij,ij->i", n, q - C[:3, 3])[:, None]]
+    return np.hstack(row), -np.einsum("ij,ij->i", n, q - c)
+
+
+def _silhouette_rows(one: _FrameData, render: RobotRender, C: np.ndarray, gate_m: float, config: CalibConfig):
+    """Outline rows of one frame, in metres at the outline's depth: the model (``render``, where the camera ``C``
+    puts it) has outline pixels u whose measured signed distance should be zero; moving the camera by the
+    twist moves each outline point p = C^-1 X by -R^T (omega x X + t), and u with it.
+    """
+    frame, camera = one.frame, one.frame.camera
+    model = render.mask
+    outline = model & ~cv2.erode(model.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    b = config.border_px
+    outline[:b], outline[-b:], outline[:, :b], outline[:, -b:] = False, False, False, False
+    outline &= ~(frame.depth_m < render.depth_m - config.residual_band_m)  # hidden behind something measured
+    v, u = np.nonzero(outline)
+    if len(v) == 0:
+        return np.zeros((0, 7)), np.zeros(0)
+    z = render.depth_m[v, u].astype(np.float64)
+    p = z[:, None] * pixel_rays(camera)[v, u].astype(np.float64)
+    f_m = z / (0.5 * (camera.fx + camera.fy))  # metres per pixel at the outline
+    r = (one.outline_sdf_px[v, u] + 0.5) * f_m  # an outline pixel lies half a pixel inside the edge: sdf -0.5
+    keep = np.abs(r) < gate_m
+    p, z, f_m, r, g = p[keep], z[keep], f_m[keep], r[keep], one.outline_grad[v[keep], u[keep]]
+    X = p @ C[:3, :3].T + C[:3, 3]
+    # d u / d p (pinhole) and d p / d (omega, t).
+    du = np.stack([g[:, 0] * camera.fx / z, g[:, 1] * camera.fy / z,
+                   -(g[:, 0] * camera.fx * p[:, 0] + g[:, 1] * camera.fy * p[:, 1]) / z ** 2], axis=1)
+    w = du @ C[:3, :3].T  # R du: dr = -w . (omega x X + t) = -(X x w) . omega - w . t
+    rows = np.hstack([-np.cross(X, w), -w, np.zeros((len(r), 1))]) * f_m[:, None]
+    return rows, -r
+
+
+def _tukey_whitened(A: np.ndarray, b: np.ndarray, config: CalibConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Rows and right-hand side weighted by the Tukey biweight and divided by the residuals' robust scale."""
+    sigma = max(1.4826 * np.median(np.abs(b - np.median(b))), 1e-4)
+    u = b / (config.tukey_c * sigma)
+    w = np.sqrt(np.where(np.abs(u) < 1, (1 - u ** 2) ** 2, 0.0)) / sigma
+    return A * w[:, None], b * w
+
+
+def _icp_step(data: list[_FrameData], mesh: RobotMesh, C: np.ndarray, gate_m: float, config: CalibConfig,
+              scale: float = 1.0) -> tuple[np.ndarray | None, int]:
+    """One robust Gauss-Newton step over ``data``: the twist (rx, ry, rz, tx, ty, tz[, d log scale]) to apply
+    on the left of ``C``; the depth and silhouette terms each whitened by their own robust scale."""
+    renders = [render_in_nominal(mesh, one.frame, C) for one in data]
+    depth = [_depth_rows(one, render, C, gate_m, config, scale) for one, render in zip(data, renders)]
+    A, b = np.concatenate([a for a, _ in depth]), np.concatenate([r for _, r in depth])
     if len(b) < 7:
         return None, len(b)
-    scale = max(1.4826 * np.median(np.abs(b - np.median(b))), 1e-4)
-    u = b / (config.tukey_c * scale)
-    w = np.sqrt(np.where(np.abs(u) < 1, (1 - u ** 2) ** 2, 0.0))
-    xi = np.linalg.lstsq(A * w[:, None], b * w, rcond=None)[0]
-    return xi, len(b)
+    A, b = _tukey_whitened(A, b, config)
+    outlines = [_silhouette_rows(one, render, C, gate_m, config) for one, render in zip(data, renders)
+                if one.outline_sdf_px is not None]
+    if outlines and sum(len(r) for _, r in outlines) >= 7:
+        A_s, b_s = _tukey_whitened(np.concatenate([a for a, _ in outlines]), np.concatenate([r for _, r in outlines]), config)
+        weight = np.sqrt(config.silhouette_weight)
+        A, b = np.vstack([A, weight * A_s]), np.concatenate([b, weight * b_s])
+    if not config.fit_depth_scale:
+        A = A[:, :6]
+    xi = np.linalg.lstsq(A, b, rcond=None)[0]
+    return xi, sum(len(r) for _, r in depth)
 
 
 @dataclass(frozen=True)
@@ -237,10 +334,11 @@ def render_in_nominal(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.nda
 
 
 def frame_residuals(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.ndarray, foreground: np.ndarray | None,
-                    config: CalibConfig = CalibConfig()) -> FrameResiduals:
+                    config: CalibConfig = CalibConfig(), render: RobotRender | None = None) -> FrameResiduals:
     """Residuals of ``frame`` with the camera corrected by ``T_nominal_true``; ``foreground`` (H, W) bool, the
-    measured robot pixels (the kinematic foreground), or None to use the readings near the model."""
-    render = render_in_nominal(mesh, frame, T_nominal_true)
+    measured robot pixels (the kinematic foreground), or None to use the readings near the model; ``render``:
+    ``render_in_nominal`` of the same, when already made."""
+    render = render if render is not None else render_in_nominal(mesh, frame, T_nominal_true)
     model = render.mask
     depth = frame.depth_m
     diff = depth - render.depth_m

@@ -15,7 +15,7 @@ import numpy as np
 import open3d as o3d
 
 from .camera import Camera
-from .geometry import pixel_rays
+from .geometry import pixel_rays, project
 from .robot import RobotModel
 from .transforms import inv_T
 
@@ -76,14 +76,42 @@ def render_robot(mesh: RobotMesh, T_base_link: dict[str, np.ndarray], T_base_cam
     scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
     scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, np.float32)),
                         o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.triangles)))
-    directions = pixel_rays(camera)
+    v0, v1, u0, u1 = _image_box(vertices, camera)  # rays only where the model can be
+    directions = pixel_rays(camera)[v0:v1, u0:u1]
+    depth = np.full((camera.height, camera.width), np.nan, np.float32)
+    link = np.full((camera.height, camera.width), -1, np.int32)
+    if directions.size == 0:
+        return RobotRender(depth, link)
     rays = np.concatenate([np.zeros_like(directions), directions], axis=-1)
     result = scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=threads)
     t_hit = result["t_hit"].numpy()  # rays have z = 1, so t is z-depth
     hit = np.isfinite(t_hit)
-    link = np.full(t_hit.shape, -1, np.int32)
-    link[hit] = mesh.triangle_link[result["primitive_ids"].numpy()[hit]]
-    return RobotRender(np.where(hit, t_hit, np.nan).astype(np.float32), link)
+    box_link = np.full(t_hit.shape, -1, np.int32)
+    box_link[hit] = mesh.triangle_link[result["primitive_ids"].numpy()[hit]]
+    depth[v0:v1, u0:u1] = np.where(hit, t_hit, np.nan)
+    link[v0:v1, u0:u1] = box_link
+    return RobotRender(depth, link)
+
+
+BOX_MARGIN_PX = 2
+"""The image box rays are cast in is the projected vertices' bounding box grown by this (rounding, distortion)."""
+
+
+def _image_box(vertices_camera: np.ndarray, camera: Camera) -> tuple[int, int, int, int]:
+    """(v0, v1, u0, u1): the pixel rows and columns the posed mesh (V, 3) can cover; the whole image when a
+    vertex is at or behind the camera plane (its projection bounds nothing)."""
+    full = (0, camera.height, 0, camera.width)
+    if len(vertices_camera) == 0:
+        return (0, 0, 0, 0)
+    if vertices_camera[:, 2].min() <= 0.01:
+        return full
+    uv, _ = project(vertices_camera, camera)
+    lo, hi = np.floor(uv.min(axis=0)) - BOX_MARGIN_PX, np.ceil(uv.max(axis=0)) + BOX_MARGIN_PX + 1
+    if camera.has_distortion and (np.any(lo < -camera.width) or np.any(hi > 2 * camera.width)):
+        return full  # far outside the view a distortion model folds back: no bound
+    u0, v0 = np.clip(lo, 0, [camera.width, camera.height]).astype(int)
+    u1, v1 = np.clip(hi, 0, [camera.width, camera.height]).astype(int)
+    return int(v0), int(v1), int(u0), int(u1)
 
 
 def visible_robot_mask(render: RobotRender, depth_m: np.ndarray, occluder_margin_m: float) -> np.ndarray:

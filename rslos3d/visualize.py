@@ -27,3 +27,58 @@ def overlay_labels(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> 
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
         cv2.drawContours(out, contours, -1, color, thickness)
     return np.clip(out, 0, 255).astype(np.uint8)
+
+
+#: Colours (RGB) of the calibration overlay: model outline, measured robot outline, link axes x, y, z.
+MODEL_COLOR, MEASURED_COLOR = (255, 60, 60), (60, 255, 255)
+AXIS_COLORS = ((255, 0, 0), (0, 220, 0), (40, 90, 255))
+
+
+def draw_outline(image: np.ndarray, mask: np.ndarray, color: tuple[int, int, int], thickness: int) -> None:
+    """Draws the outline of ``mask`` (H, W) bool onto ``image`` (H, W, 3) uint8 in place."""
+    contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(image, contours, -1, color, thickness, cv2.LINE_8)
+
+
+def draw_link_frames(image: np.ndarray, T_camera_link: dict[str, np.ndarray], camera, axis_m: float,
+                     thickness: int) -> None:
+    """Draws each link frame's x, y, z axes (``axis_m`` long, red, green, blue) projected into ``camera``, in place.
+
+    T_camera_link: (4, 4) per link, link -> camera optical frame (m). Axes behind the camera are not drawn.
+    """
+    from .geometry import project
+
+    T = np.stack(list(T_camera_link.values()))
+    ends = np.concatenate([T[:, None, :3, 3], T[:, :3, 3][:, None] + axis_m * np.swapaxes(T[:, :3, :3], 1, 2)], axis=1)
+    uv, z = project(ends.reshape(-1, 3), camera)
+    uv, z = uv.reshape(len(T), 4, 2), z.reshape(len(T), 4)
+    for points, depth in zip(uv, z):
+        if np.any(depth <= 0.05) or not np.all(np.isfinite(points)):
+            continue
+        origin = tuple(int(round(c)) for c in points[0])
+        for axis in range(3):
+            end = tuple(int(round(c)) for c in points[axis + 1])
+            cv2.line(image, origin, end, AXIS_COLORS[axis], thickness, cv2.LINE_AA)
+
+
+def calibration_overlay(rgb: np.ndarray, camera, panels: list[tuple[str, np.ndarray, np.ndarray | None, dict]],
+                        axis_m: float = 0.08) -> np.ndarray:
+    """Panels side by side, (H, W x len(panels), 3) uint8: each ``(title, model mask, measured mask or None,
+    T_camera_link)`` drawn over ``rgb``: the model's outline (red), the measured robot's outline (cyan), the
+    link frames' axes (T_camera_link: (4, 4) per link, link -> camera)."""
+    thickness = max(1, rgb.shape[1] // 480)
+    out = []
+    for title, model, measured, T_camera_link in panels:
+        image = np.ascontiguousarray(rgb.copy())
+        if measured is not None:
+            draw_outline(image, measured, MEASURED_COLOR, thickness)
+        draw_outline(image, model, MODEL_COLOR, thickness)
+        draw_link_frames(image, T_camera_link, camera, axis_m, thickness + 1)
+        scale, weight = rgb.shape[1] / 640, max(1, int(rgb.shape[1] / 320))
+        (w, h), base = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, weight)
+        pad = int(6 * scale)
+        cv2.rectangle(image, (0, 0), (w + 2 * pad, h + base + 2 * pad), (0, 0, 0), cv2.FILLED)
+        cv2.putText(image, title, (pad, pad + h), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, (255, 255, 255), weight,
+                    cv2.LINE_AA)
+        out.append(image)
+    return np.hstack(out)

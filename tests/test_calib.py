@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +13,9 @@ import pytest
 from rslos3d.calib import main as calib_main
 from rslos3d.calibration import rotation_angle_deg, twist_to_T
 from rslos3d.camera import read_camera, write_camera
+from rslos3d.imageio import read_rgb
 from rslos3d.synth.__main__ import main as synth_main
+from rslos3d.visualize import MODEL_COLOR
 
 #: 2 cm and 2 deg, spread over every axis.
 INJECTED = twist_to_T(np.array([np.radians(1.2), -np.radians(1.2), np.radians(1.0), 0.012, -0.011, 0.011]))
@@ -47,6 +51,7 @@ def test_an_injected_error_fails_and_the_written_correction_recovers_it(arm_swee
     model = report["model_based"]
     assert report["verdict"] == "fail" and model["translation_mm"] > 15 and model["rotation_deg"] > 1.5
     assert model["mean"]["after"]["silhouette_iou"] > model["mean"]["before"]["silhouette_iou"] + 0.2
+    _assert_overlays(report, tmp_path / "report")
     left = np.linalg.inv(T_link_camera_true) @ read_camera(corrected_path).T_link_camera
     assert 1000 * np.linalg.norm(left[:3, 3]) < 3.0 and rotation_angle_deg(left) < 0.3
     # The corrected camera passes.
@@ -56,22 +61,77 @@ def test_an_injected_error_fails_and_the_written_correction_recovers_it(arm_swee
     assert "**pass**" in (tmp_path / "again" / "calib.md").read_text()
 
 
+def _assert_overlays(report, out):
+    """Every used frame has a before | after picture: twice the image width, the model outline drawn in red."""
+    for key in report["frames_used"]:
+        path = Path(report["model_based"]["per_frame"][key]["overlay"])
+        assert path.parent.parent == out / "overlays"
+        image = read_rgb(path)
+        assert image.shape == (240, 640, 3)
+        for half in (image[:, :320], image[:, 320:]):
+            assert np.all(half == MODEL_COLOR, axis=-1).sum() > 50
+
+
 def test_the_true_camera_passes_and_the_original_is_never_overwritten(arm_sweep, tmp_path):
     sweep, _, camera_path = _with_camera(arm_sweep, tmp_path, np.eye(4))
     assert calib_main(["check", str(sweep), "--out", str(tmp_path / "r")]) == 0
     assert calib_main(["check", str(sweep), "--out", str(tmp_path / "r"), "--write", str(camera_path)]) == 2
 
 
-def test_real_med7_an_injected_2cm_2deg_error_fails_and_the_correction_brings_the_arm_back(shared_assets, tmp_path):
+def test_a_frame_without_the_robot_in_view_is_listed_not_counted(arm_sweep, tmp_path):
+    sweep, _, _ = _with_camera(arm_sweep, tmp_path, np.eye(4))
+    background = sweep.parent / "background_00"
+    data = json.loads((sweep / "sweep.json").read_text())
+    frame = json.loads((background / "sweep.json").read_text())["frames"][0]  # head turned away from the arm
+    for folder in ("rgb", "depth"):
+        shutil.copyfile(background / folder / f"{frame['id']}.png", sweep / folder / "away.png")
+    data["frames"].append({**frame, "id": "away"})
+    (sweep / "sweep.json").write_text(json.dumps(data))
+    assert calib_main(["check", str(sweep), "--out", str(tmp_path / "r")]) == 0
+    report = json.loads((tmp_path / "r" / "calib.json").read_text())["cameras"][0]
+    assert "robot not in view" in report["frames_left_out"]["arm_00/away"]
+    assert "arm_00/away" not in report["frames_used"] and len(report["frames_used"]) == 6
+    assert "arm_00/away" not in report["model_based"]["per_frame"]
+
+
+def test_a_urdf_without_visual_meshes_runs_the_model_free_part_and_says_what_was_skipped(arm_sweep, tmp_path):
+    sweep, _, _ = _with_camera(arm_sweep, tmp_path, INJECTED)
+    data = json.loads((sweep / "sweep.json").read_text())
+    urdf = (sweep / data["robot"]["urdf"]).resolve()
+    urdf.write_text(re.sub(r"<visual>.*?</visual>", "", urdf.read_text(), flags=re.S))
+    assert calib_main(["check", str(sweep), "--out", str(tmp_path / "r"), "--write", str(tmp_path / "c.json")]) == 2
+    assert calib_main(["check", str(sweep), "--out", str(tmp_path / "r")]) == 1  # not known to pass
+    report = json.loads((tmp_path / "r" / "calib.json").read_text())["cameras"][0]
+    assert report["verdict"] == "unknown" and report["model_based"] is None
+    assert report["skipped"] == ["model residuals", "silhouette IoU", "correction"]
+    assert "no visual meshes" in report["reason"] and "no visual meshes" in (tmp_path / "r" / "calib.md").read_text()
+    assert len(report["model_free"]) == 6 and 0 < report["seeded_fraction"] <= 1
+    for figures in report["model_free"].values():
+        assert figures["links_tested"] > 0 and figures["origin_depth_residual_mm_median"] is not None
+
+
+def _med7_check(shared_assets, out, error):
     from real_med7 import write_med7_sweep
 
+    sweep = write_med7_sweep(shared_assets, out / "data", T_correction=error)
+    status = calib_main(["check", str(sweep), "--out", str(out / "report")])
+    return status, json.loads((out / "report" / "calib.json").read_text())["cameras"][0]
+
+
+def test_real_med7_the_provided_calibration_and_an_injected_2cm_2deg_error_land_on_one_camera(shared_assets, tmp_path):
     error = twist_to_T(np.array([np.radians(2) / np.sqrt(2), np.radians(2) / np.sqrt(2), 0,
                                  0.02 / np.sqrt(3), 0.02 / np.sqrt(3), -0.02 / np.sqrt(3)]))
-    sweep = write_med7_sweep(shared_assets, tmp_path / "shifted", T_correction=error)
-    assert calib_main(["check", str(sweep), "--out", str(tmp_path / "r")]) == 1
-    model = json.loads((tmp_path / "r" / "calib.json").read_text())["cameras"][0]["model_based"]
-    assert model["mean"]["before"]["silhouette_iou"] < 0.6 and model["mean"]["after"]["silhouette_iou"] > 0.75
-    # Measured: the correction lands 12.5 mm / 0.92 deg from the provided calibration (the issue asks 5 mm /
-    # 0.5 deg: not met; the stereo depth and the model silhouette disagree by about that much).
-    left = error @ np.array(model["T_nominal_true"])
-    assert 1000 * np.linalg.norm(left[:3, 3]) < 20 and rotation_angle_deg(left) < 1.2
+    _, provided = _med7_check(shared_assets, tmp_path / "provided", None)
+    status, shifted = _med7_check(shared_assets, tmp_path / "shifted", error)
+    assert status == 1 and shifted["verdict"] == "fail"
+    before, after = shifted["model_based"]["mean"]["before"], shifted["model_based"]["mean"]["after"]
+    assert before["silhouette_iou"] < 0.7 and after["silhouette_iou"] > 0.9 and after["boundary_px"] < 2.5
+    # Measured: the provided calibration gets a 6.4 mm / 0.29 deg correction (the issue's 5 mm / 0.5 deg: rotation
+    # met, translation not), the injected error is brought back to 6.9 mm / 0.32 deg of the provided calibration.
+    C_provided = np.array(provided["model_based"]["T_nominal_true"])
+    assert provided["model_based"]["translation_mm"] < 10 and provided["model_based"]["rotation_deg"] < 0.5
+    left = error @ np.array(shifted["model_based"]["T_nominal_true"])
+    assert 1000 * np.linalg.norm(left[:3, 3]) < 10 and rotation_angle_deg(left) < 0.5
+    # Both land on the same camera: the check's answer does not depend on where it starts.
+    apart = np.linalg.inv(C_provided) @ left
+    assert 1000 * np.linalg.norm(apart[:3, 3]) < 3 and rotation_angle_deg(apart) < 0.1
