@@ -35,6 +35,7 @@ from .imageio import write_json_atomic, write_png, write_text_atomic
 from .robot import RobotModel
 from .robot_render import robot_mesh
 from .sweep import Sweep, find_sweeps, finite_joints
+from .timing import StageTimer
 from .transforms import inv_T
 from .visualize import calibration_overlay
 
@@ -66,24 +67,27 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
     picked = [candidates[i] for i in np.unique(np.linspace(0, len(candidates) - 1, min(max_frames, len(candidates))).astype(int))]
     frames, left_out, model_free, inputs, renders = [], {}, {}, {}, {}
     min_px = MIN_MODEL_PX * camera.area_scale
+    timer = StageTimer()
     for sweep, record in picked:
         key = f"{sweep.name}/{record.id}"
         if not finite_joints(record):
             left_out[key] = "joint readings not finite"
             continue
         try:
-            depth_m = sweep.load_depth_m(record)
+            with timer("read, FK"):
+                depth_m = sweep.load_depth_m(record)
+                T_base_link = robot.forward_kinematics(robot.joint_vector(record.joints, sweep.json_path))
         except InputError as error:
             left_out[key] = str(error)
             continue
-        T_base_link = robot.forward_kinematics(robot.joint_vector(record.joints, sweep.json_path))
         T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
         T_camera_base = inv_T(T_base_camera)
         origins = robot.link_origins_camera(T_base_link, T_base_camera, robot.link_names)
         tested, seeded, _ = seed_links(depth_m, origins, sweep.camera, ForegroundConfig())
         frame = CalibFrame(key, depth_m, sweep.camera, {link: T_camera_base @ T_base_link[link] for link in robot.link_names})
         if mesh is not None:
-            renders[key] = render_in_nominal(mesh, frame, np.eye(4))
+            with timer("render"):
+                renders[key] = render_in_nominal(mesh, frame, np.eye(4))
             if renders[key].mask.sum() < min_px:
                 left_out[key] = "robot not in view (model silhouette below the pixel floor)"
                 continue
@@ -96,7 +100,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
         inputs[key] = (sweep, record, T_base_link, T_base_camera)
         frames.append(frame)
     result = {"camera": source, "mount_link": camera.mount_link, "frames_used": [f.key for f in frames],
-              "frames_left_out": left_out, "model_free": model_free, "thresholds": asdict(config)}
+              "frames_left_out": left_out, "model_free": model_free, "thresholds": asdict(config),
+              "stage_s": timer.seconds}
     seeded = [v["links_seeded"] / v["links_tested"] for v in model_free.values()]
     result["seeded_fraction"] = float(np.mean(seeded)) if seeded else None
     if not frames:
@@ -109,21 +114,25 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
     volumes = link_volumes(robot)
 
     def measured(C: np.ndarray) -> list[CalibFrame]:
-        return [replace(f, foreground=measured_robot(*inputs[f.key], f.depth_m, C, robot, volumes)) for f in frames]
+        with timer("segment robot"):
+            return [replace(f, foreground=measured_robot(*inputs[f.key], f.depth_m, C, robot, volumes)) for f in frames]
 
     nominal = corrected = measured(np.eye(4))
-    correction = estimate_correction(nominal, mesh, config, per_frame=config.outline_rounds == 1)
+    with timer("ICP"):
+        correction = estimate_correction(nominal, mesh, config, per_frame=config.outline_rounds == 1)
     for round in range(1, config.outline_rounds):  # the robot segmented again where the corrected camera puts it
         corrected = measured(correction.T_nominal_true)
-        correction = estimate_correction(corrected, mesh, config, correction, per_frame=round == config.outline_rounds - 1)
+        with timer("ICP"):
+            correction = estimate_correction(corrected, mesh, config, correction, per_frame=round == config.outline_rounds - 1)
     C = correction.T_nominal_true
     spread_mm, spread_deg = correction.spread()
     per_frame = {}
     for before, after in zip(nominal, corrected):
-        render_after = render_in_nominal(mesh, after, C)
-        per_frame[before.key] = {
-            "before": asdict(frame_residuals(mesh, before, np.eye(4), before.foreground, config, renders[before.key])),
-            "after": asdict(frame_residuals(mesh, after, C, after.foreground, config, render_after))}
+        with timer("residuals"):
+            render_after = render_in_nominal(mesh, after, C)
+            per_frame[before.key] = {
+                "before": asdict(frame_residuals(mesh, before, np.eye(4), before.foreground, config, renders[before.key])),
+                "after": asdict(frame_residuals(mesh, after, C, after.foreground, config, render_after))}
         if overlays is not None:
             sweep, record = inputs[before.key][:2]
             try:
@@ -136,7 +145,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
             panels = [("before (nominal camera)", renders[before.key].mask, before.foreground, before.T_camera_link),
                       (f"after ({correction.translation_mm:.1f} mm, {correction.rotation_deg:.2f} deg)",
                        render_after.mask, after.foreground, T_true_link)]
-            write_png(path, calibration_overlay(rgb, before.camera, panels))
+            with timer("overlays"):
+                write_png(path, calibration_overlay(rgb, before.camera, panels))
             per_frame[before.key]["overlay"] = str(path)
     mean = lambda when, key: float(np.nanmean([v[when][key] for v in per_frame.values()]))  # noqa: E731
     passed = (correction.translation_mm <= config.max_translation_mm and correction.rotation_deg <= config.max_rotation_deg
@@ -191,6 +201,8 @@ def markdown(results: list[dict]) -> str:
                 b, a = v["before"], v["after"]
                 lines.append(f"| {key} | {b['depth_residual_mm']:.1f} | {a['depth_residual_mm']:.1f} | {b['silhouette_iou']:.3f} | "
                              f"{a['silhouette_iou']:.3f} | {b['boundary_px']:.1f} | {a['boundary_px']:.1f} |")
+        if r.get("stage_s"):
+            lines += ["", "Time: " + ", ".join(f"{stage} {seconds:.1f} s" for stage, seconds in r["stage_s"].items()) + "."]
         if r["frames_left_out"]:
             lines += ["", "Left out: " + "; ".join(f"{k}: {v}" for k, v in r["frames_left_out"].items())]
         lines.append("")

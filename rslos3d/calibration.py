@@ -38,7 +38,9 @@ class CalibConfig:
     min_silhouette_iou: float = 0.7
     """... or the model's silhouette overlaps the measured robot pixels less than this (mean over frames)."""
     icp_iterations: int = 30
-    """Gauss-Newton iterations of the joint ICP."""
+    """Gauss-Newton iterations of the joint ICP from the nominal camera."""
+    refine_iterations: int = 10
+    """... and at most this many in each later round (from the previous round's estimate, at the final gate)."""
     gate_start_m: float = 0.06
     """Measured points farther than this from the posed model are not matched in the first iteration
     (above the 2-3 cm / 2-3 deg errors the check must recover)..."""
@@ -150,7 +152,7 @@ MAX_NEAR_PX = 100
 """Cap of the band (px) around the model's silhouette whose readings are matched (the gate at the model's nearest depth)."""
 
 
-PER_FRAME_ITERATIONS = 10
+PER_FRAME_ITERATIONS = 5
 """Gauss-Newton iterations of each frame's own estimate (started at the joint one, so few are needed)."""
 
 
@@ -199,9 +201,10 @@ def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: Calib
     C, used, run, scale, gate_start = np.eye(4), 0, 0, 1.0, config.gate_start_m
     if initial is not None:
         C, scale, gate_start = initial.T_nominal_true.copy(), initial.depth_scale, config.gate_end_m
-    for it in range(config.icp_iterations):
+    iterations = config.icp_iterations if initial is None else config.refine_iterations
+    for it in range(iterations):
         run = it + 1
-        gate = gate_start * (config.gate_end_m / gate_start) ** (it / max(config.icp_iterations - 1, 1))
+        gate = gate_start * (config.gate_end_m / gate_start) ** (it / max(iterations - 1, 1))
         xi, used = _icp_step(data, mesh, C, gate, config, scale)
         if xi is None:
             break
