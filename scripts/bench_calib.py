@@ -95,7 +95,7 @@ def _run(name: str, sweep_dir: Path, T_error: np.ndarray, max_frames: int, out: 
     """Our check and the reference on one sweep whose nominal camera is the truth @ T_error."""
     config = CalibConfig()
     start = time.perf_counter()
-    result = check(list(find_sweeps([sweep_dir])), config, max_frames, out / name / "overlays")[0]
+    result = check(list(find_sweeps([sweep_dir])), config, max_frames, out / _slug(name) / "overlays")[0]
     seconds = time.perf_counter() - start
     ours = _apart(T_error @ np.array(result["model_based"]["T_nominal_true"]))
     C_ref, ref_seconds = reference_icp(sweep_dir, config, max_frames)
@@ -103,6 +103,10 @@ def _run(name: str, sweep_dir: Path, T_error: np.ndarray, max_frames: int, out: 
     return {"name": name, "injected": _apart(T_error), "ours": ours, "reference": reference, "verdict": result["verdict"],
             "seconds": seconds, "reference_seconds": ref_seconds, "frames": len(result["frames_used"]),
             "stage_s": dict(result["stage_s"])}
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in name)
 
 
 def _camera_copy(dataset: Path, work: Path, T_error: np.ndarray) -> Path:
@@ -143,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         shifted = twist_to_T(np.array([np.radians(2) / np.sqrt(2), np.radians(2) / np.sqrt(2), 0,
                                        0.02 / np.sqrt(3), 0.02 / np.sqrt(3), -0.02 / np.sqrt(3)]))
         for name, T_error in (("Med7 provided", np.eye(4)), ("Med7 provided + 2 cm / 2 deg", shifted)):
-            sweep = write_med7_sweep(SHARED, args.work / name.replace(" ", "_").replace("/", ""), T_correction=T_error)
+            sweep = write_med7_sweep(SHARED, args.work / _slug(name), T_correction=T_error)
             rows.append(_run(name, sweep, T_error, args.frames, args.work / "report"))
             print(_row(rows[-1]), flush=True)
     lines = ["| case | frames | injected mm / deg | ours: left mm / deg | reference: left mm / deg | verdict | ours s | reference s |",
