@@ -3,7 +3,8 @@
 #   - the system library open3d loads (libusb-1.0-0) and Chromium (headless, for the viewer's
 #     screenshot and its browser test), through apt-get;
 #   - a virtual environment in .venv with the exact versions of requirements.lock;
-#   - rslos3d itself, editable.
+#   - rslos3d itself, editable;
+#   - with RSLOS3D_EXTRAS=ray (scripts/test.sh sets it), the optional Ray engine from requirements-ray.lock.
 # Re-running is cheap: the pip step is skipped while requirements.lock is unchanged.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,13 +35,21 @@ if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
 stamp=.venv/.rslos3d-lock.sha256
-want=$(sha256sum requirements.lock pyproject.toml | sha256sum | cut -d' ' -f1)
+extras=${RSLOS3D_EXTRAS:-}
+locks=(requirements.lock)
+[[ " $extras " == *" ray "* ]] && locks+=(requirements-ray.lock)
+want=$( (sha256sum "${locks[@]}" pyproject.toml; echo "$extras") | sha256sum | cut -d' ' -f1)
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     echo "installing Python packages from requirements.lock (first time: a few minutes)"
     .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
-    .venv/bin/python -m pip install -q --disable-pip-version-check -r requirements.lock 2>&1 | grep -v '^WARNING: Location' || true
+    for lock in "${locks[@]}"; do
+        .venv/bin/python -m pip install -q --disable-pip-version-check -r "$lock" 2>&1 | grep -v '^WARNING: Location' || true
+    done
     .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e . 2>&1 | grep -v '^WARNING: Location' || true
-    .venv/bin/python -c 'import open3d, cv2, torch, torchvision, pytorch_kinematics, trimesh, meshcat, pycocotools, rslos3d' \
+    .venv/bin/python -c 'import open3d, cv2, torch, torchvision, pytorch_kinematics, trimesh, meshcat, pycocotools, rosbags, rslos3d' \
         || { echo "set-up failed: a package does not import (see above)" >&2; exit 1; }
+    if [[ " $extras " == *" ray "* ]]; then
+        .venv/bin/python -c 'import ray' || { echo "set-up failed: ray does not import (see above)" >&2; exit 1; }
+    fi
     echo "$want" > "$stamp"
 fi

@@ -2,7 +2,7 @@
 # Set up, then run the test suite. pytest's "no tests collected" (exit 5) is a failure here.
 set -uo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh || exit 1
+RSLOS3D_EXTRAS="${RSLOS3D_EXTRAS:-} ray" bash scripts/setup.sh || exit 1
 .venv/bin/python -m pytest "$@"
 status=$?
 if [ "$status" -eq 5 ]; then
