@@ -13,6 +13,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from .coco import MASK_FORMATS, CocoConfig
+from .engines import ENGINES, EngineConfig, EngineUnavailable
 from .errors import InputError
 from .pipeline import ARM_MASKS, METHODS, CollectConfig, collect
 from .refine import REFINE_MODES
@@ -37,6 +38,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--coco-masks", choices=MASK_FORMATS, default=CocoConfig().mask_format,
                         help="COCO export masks as polygons (default) or RLE (python -m rslos3d.export_coco for more options)")
     parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="label frames in N worker processes (local) or N Ray actors (default: 1, this process)")
+    parser.add_argument("--engine", choices=ENGINES, default="local",
+                        help="where the per-frame stages run: local processes (default) or Ray (needs the ray extra)")
+    parser.add_argument("--address", help="with --engine ray: the Ray cluster to join (default: a local one for this run)")
+    parser.add_argument("--threads-per-worker", type=int,
+                        help="threads each worker's libraries may use (default: the cores divided by the workers)")
     add_training_arguments(parser)
     return parser
 
@@ -61,6 +69,11 @@ def main(argv: list[str] | None = None) -> int:
                      refine=replace(config.refine, mode=args.refine),
                      coco=replace(config.coco, mask_format=args.coco_masks))
     try:
+        config = replace(config, engine=EngineConfig(args.engine, args.workers, args.threads_per_worker, args.address))
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    try:
         inputs = args.inputs or [ensure_demo_dataset()]
         sweeps = find_sweeps(inputs)
         total = sum(len(s.frames) for s in sweeps)
@@ -69,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
             summary = collect(sweeps, args.out, config, progress=bar.update, force=args.force, srn_checkpoint=args.srn,
                               train_progress=train_progress)
         close()
-    except InputError as error:
+    except (InputError, EngineUnavailable) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"{summary.labelled} frames labelled, {summary.skipped} skipped ({summary.resumed} resumed) -> {args.out}")

@@ -238,6 +238,19 @@ def remove_outliers(points_m: np.ndarray, colors: np.ndarray, config: FusionConf
     return np.asarray(cloud.points), np.asarray(cloud.colors)
 
 
+def _canonical(points: np.ndarray, colors: np.ndarray, vertices: np.ndarray, faces: np.ndarray,
+               vertex_colors: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The TSDF's points and mesh in a fixed order (sorted by x, y, z; faces re-indexed and sorted): its hash map
+    hands blocks out in an order that varies from run to run, which would make equal clouds differ as files."""
+    order = np.lexsort(points.T[::-1])
+    vertex_order = np.lexsort(vertices.T[::-1])
+    new_index = np.empty(len(vertex_order), np.int64)
+    new_index[vertex_order] = np.arange(len(vertex_order))
+    faces = new_index[faces] if len(faces) else faces
+    faces = faces[np.lexsort(faces.T[::-1])] if len(faces) else faces
+    return points[order], colors[order], vertices[vertex_order], faces, vertex_colors[vertex_order]
+
+
 def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> tuple[FusedObject | None, dict[str, str]]:
     """Fuses ``views`` (an iterable of ``View``); returns (the fused object or None, skipped view key -> reason).
 
@@ -275,6 +288,8 @@ def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> t
         return None, skipped
     with timer("extract"):
         tsdf_points, tsdf_colors, vertices, faces, vertex_colors = tsdf.extract()
+        tsdf_points, tsdf_colors, vertices, faces, vertex_colors = _canonical(tsdf_points, tsdf_colors, vertices,
+                                                                              faces, vertex_colors)
         if config.tsdf_outlier_removal:
             tsdf_points, tsdf_colors = remove_outliers(tsdf_points, tsdf_colors, config)
     with timer("point_fusion"):

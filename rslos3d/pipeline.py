@@ -38,6 +38,7 @@ from .errors import InputError
 from .browatzki import BrowatzkiConfig, browatzki_mask
 from .clouds import fuse_outputs
 from .coco import CocoConfig, export_coco
+from .engines import EngineConfig, make_engine
 from .fusion import FusionConfig
 from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .imageio import (
@@ -62,8 +63,9 @@ METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
 SRN_FILE = Path("srn") / "srn.pt"
 VIEW_PAGE = "view.html"
-OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page")
-"""CollectConfig fields that shape what is made from the labels, not the labels: a resumed run may change them."""
+OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
+"""CollectConfig fields that shape what is made from the labels (or where the work runs), not the labels: a
+resumed run may change them."""
 
 #: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
 ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
@@ -89,6 +91,8 @@ class CollectConfig:
     """COCO export of the labels into ``OUT/coco`` (``rslos3d.coco``); None: no export."""
     view_page: bool = True
     """Write ``view.html``: the Meshcat scene of the clouds and one frame, a self-contained page."""
+    engine: EngineConfig = field(default_factory=EngineConfig)
+    """Where the per-frame stages run (this process, local workers, Ray actors): never changes the outputs."""
     overlays_per_sweep: int = 6
     """Frames per sweep drawn as overlays (evenly spaced)."""
     joint_limit_tolerance: float = 1e-3
@@ -327,12 +331,10 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if needs_srn and srn_checkpoint is None and not any(s.kind == "arm" for s in sweeps):
         raise InputError(object_sweeps[0].json_path, "kind", "arm sweeps among the inputs to train the SRN on, "
                          "or a trained SRN (--srn CKPT)", f"only object/background sweeps ({len(object_sweeps)} object)")
-    segmenter = None
     if needs_srn and srn_checkpoint is not None:
         checkpoint, _ = read_checkpoint(srn_checkpoint)
         for sweep in object_sweeps:
             check_compatible(checkpoint, sweep.camera.size, sweep.json_path)
-        segmenter = ArmSegmenter(checkpoint, str(resolve_device(config.srn.device)))
     elif needs_srn:
         arm_sizes = {s.camera.size for s in sweeps if s.kind == "arm"}
         for sweep in object_sweeps:
@@ -364,48 +366,12 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
 
     timer = StageTimer()
     outcomes: list[FrameOutcome] = []
-    resumed = 0
-    first = [c for c in contexts if c.sweep.kind != "object"]
-    later = [c for c in contexts if c.sweep.kind == "object"]
-    for context in first:
-        resumed += _label_sweep(context, out, journal, config, timer, outcomes, progress)
-    srn_report = None
-    if later:
-        no_srn = None
-        pending = any(_pending_frames(c, out, journal) for c in later)
-        if needs_srn and checkpoint is None and not pending and (out / SRN_FILE).exists():
-            # A resumed run whose object frames are all done: the trained SRN is reported, not retrained.
-            checkpoint, _ = read_checkpoint(out / SRN_FILE)
-            srn_report = _trained_report(out, checkpoint)
-        elif needs_srn and checkpoint is None:
-            try:
-                training = train_from_sweeps([c.sweep for c in first], out / "labels", out / SRN_FILE, config.srn,
-                                             train_progress, config.foreground.grasp_offset_m)
-            except InputError as error:  # e.g. every arm frame was skipped: the object frames say so, the run ends
-                no_srn = f"no SRN to subtract the arm: {error}"
-            else:
-                srn_report = _training_report(training, out)
-                checkpoint, _ = read_checkpoint(out / SRN_FILE)
-                segmenter = ArmSegmenter(checkpoint, str(resolve_device(config.srn.device)))
-        elif checkpoint is not None:
-            srn_report = {"checkpoint": str(srn_checkpoint), "given": True, "val_iou": checkpoint.val_iou,
-                          "epoch": checkpoint.epoch, "kind": checkpoint.kind}
-        for context in later:
-            if no_srn:
-                for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
-                    outcomes.append(FrameOutcome(context.sweep.name, frame.id, "skipped", no_srn))
-                    if progress:
-                        progress(1)
-                continue
-            if config.method == "rslos":
-                if config.arm_mask == "srn" and segmenter is None and pending:
-                    segmenter = ArmSegmenter(checkpoint, str(resolve_device(config.srn.device)))
-                arm = (srn_arm_mask(segmenter) if config.arm_mask == "srn"
-                       else model_arm_mask(context.robot, context.sweep.camera, config.objects))
-                context = SweepContext(context.sweep, context.robot, context.volumes, arm)
-            resumed += _label_sweep(context, out, journal, config, timer, outcomes, progress)
+    with make_engine(config.engine) as engine:
+        resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
+                                         needs_srn, checkpoint, srn_checkpoint, train_progress)
     processed = len(outcomes) - resumed
     clouds = None
+    later = [c for c in contexts if c.sweep.kind == "object"]
     if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
         with timer("fusion"):
             clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion)
@@ -444,41 +410,143 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     return summary
 
 
-def _label_sweep(context: SweepContext, out: Path, journal: Journal, config: CollectConfig, timer: StageTimer,
-                 outcomes: list[FrameOutcome], progress: Callable[[int], None] | None) -> int:
-    """Labels one sweep's frames not yet in the journal; appends every outcome; returns how many were resumed."""
-    sweep = context.sweep
-    done = journal.read(sweep.name)
+def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine, journal: Journal,
+               timer: StageTimer, outcomes: list[FrameOutcome], progress, needs_srn: bool, checkpoint,
+               srn_checkpoint: Path | None, train_progress) -> tuple[int, dict | None]:
+    """Arm and background sweeps, the SRN (trained here unless given), then object sweeps: (resumed, SRN report)."""
     resumed = 0
-    overlay_ids = {sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
-                                                              min(config.overlays_per_sweep, len(sweep.frames))).astype(int)} if sweep.frames else set()
-    for frame in sweep.frames:
-        label_path = out / "labels" / sweep.name / f"{frame.id}.png"
-        record = done.get(frame.id)
-        if _finished(record, label_path):
-            outcomes.append(FrameOutcome(**{**record, "seeded_links": tuple(record["seeded_links"])}))
-            resumed += 1
-            if progress:
-                progress(1)
-            continue
-        start = time.perf_counter()
-        try:
-            outcome, labels, rgb = label_frame(context, frame, config, timer)
-        except Exception as error:  # one bad frame never stops a sweep: it is reported instead
-            outcome, labels, rgb = FrameOutcome(sweep.name, frame.id, "skipped",
-                                                f"failed: {type(error).__name__}: {error}"), None, None
-        if labels is not None:
-            with timer("write"):
-                write_png(label_path, labels, PNG_STRATEGY_LABELS)
-                if frame.id in overlay_ids:
-                    write_png(out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
-        outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
-        if not (outcome.reason or "").startswith("failed:"):  # an unexpected error may pass: a rerun retries it
-            journal.append(outcome)  # after the label file: a journal line means the frame is finished
+    first = [c for c in contexts if c.sweep.kind != "object"]
+    later = [c for c in contexts if c.sweep.kind == "object"]
+    for context in first:
+        resumed += _label_sweep(_sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
+                                context.sweep.frames)
+    srn_report = None
+    if later:
+        no_srn = None
+        pending = any(_pending_frames(c, out, journal) for c in later)
+        if needs_srn and checkpoint is None and not pending and (out / SRN_FILE).exists():
+            # A resumed run whose object frames are all done: the trained SRN is reported, not retrained.
+            checkpoint, _ = read_checkpoint(out / SRN_FILE)
+            srn_report = _trained_report(out, checkpoint)
+        elif needs_srn and checkpoint is None:
+            try:
+                training = train_from_sweeps([c.sweep for c in first], out / "labels", out / SRN_FILE, config.srn,
+                                             train_progress, config.foreground.grasp_offset_m)
+            except InputError as error:  # e.g. every arm frame was skipped: the object frames say so, the run ends
+                no_srn = f"no SRN to subtract the arm: {error}"
+            else:
+                srn_report = _training_report(training, out)
+        elif checkpoint is not None:
+            srn_report = {"checkpoint": str(srn_checkpoint), "given": True, "val_iou": checkpoint.val_iou,
+                          "epoch": checkpoint.epoch, "kind": checkpoint.kind}
+        for context in later:
+            if no_srn:
+                for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
+                    outcomes.append(FrameOutcome(context.sweep.name, frame.id, "skipped", no_srn))
+                    if progress:
+                        progress(1)
+                continue
+            arm = config.arm_mask if config.method == "rslos" else "none"
+            job = _sweep_job(context, out, config, arm, (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None)
+            resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames)
+    return resumed, srn_report
+
+
+@dataclass(frozen=True)
+class SweepJob:
+    """What a worker needs to label frames of one sweep (picklable: sent to worker processes and Ray actors).
+
+    sweep: the sweep without its frame list (frames travel one by one); arm: how object frames subtract
+    the arm, ``none`` (arm / background sweeps, the baseline), ``srn`` (the checkpoint at ``srn_checkpoint``)
+    or ``model``; overlay_ids: frames also drawn as overlays.
+    """
+
+    sweep: Sweep
+    config: CollectConfig
+    out: Path
+    arm: str = "none"
+    srn_checkpoint: Path | None = None
+    device: str = "cpu"
+    overlay_ids: frozenset[str] = frozenset()
+
+
+_WORKER_CONTEXTS: dict[tuple, SweepContext] = {}
+"""A worker's sweep contexts (robot model, link volumes, the SRN), built on its first frame of a sweep."""
+
+
+def _worker_context(job: SweepJob) -> SweepContext:
+    checkpoint = job.srn_checkpoint
+    stamp = (checkpoint.stat().st_mtime_ns, checkpoint.stat().st_size) if checkpoint else None  # a retrained SRN: anew
+    key = (job.sweep.json_path, job.sweep.robot.urdf, job.arm, checkpoint, stamp, job.config.foreground)
+    if key not in _WORKER_CONTEXTS:
+        robot = RobotModel(job.sweep.robot.urdf)
+        arm = None
+        if job.arm == "srn":
+            arm = srn_arm_mask(ArmSegmenter(read_checkpoint(checkpoint)[0], job.device))
+        elif job.arm == "model":
+            arm = model_arm_mask(robot, job.sweep.camera, job.config.objects)
+        if len(_WORKER_CONTEXTS) >= 8:  # a long run over many sweeps keeps the recent ones
+            _WORKER_CONTEXTS.pop(next(iter(_WORKER_CONTEXTS)))
+        _WORKER_CONTEXTS[key] = SweepContext(job.sweep, robot, link_volumes(robot, job.config.foreground), arm)
+    return _WORKER_CONTEXTS[key]
+
+
+def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, dict[str, float]]:
+    """Labels one frame and writes its label (and overlay) file atomically: (outcome, seconds per stage).
+
+    The unit of work every engine runs; it depends on nothing but its inputs (no state carried from the
+    frames a worker labelled before), so every engine writes the same files.
+    """
+    timer = StageTimer()
+    start = time.perf_counter()
+    sweep = job.sweep
+    try:
+        outcome, labels, rgb = label_frame(_worker_context(job), frame, job.config, timer)
+    except Exception as error:  # one bad frame never stops a sweep: it is reported instead
+        outcome, labels, rgb = FrameOutcome(sweep.name, frame.id, "skipped",
+                                            f"failed: {type(error).__name__}: {error}"), None, None
+    if labels is not None:
+        with timer("write"):
+            write_png(job.out / "labels" / sweep.name / f"{frame.id}.png", labels, PNG_STRATEGY_LABELS)
+            if frame.id in job.overlay_ids:
+                write_png(job.out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
+    outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
+    return outcome, dict(timer.seconds)
+
+
+def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, outcomes: list[FrameOutcome],
+                 progress: Callable[[int], None] | None, frames: Sequence[FrameRecord]) -> int:
+    """Labels the sweep's ``frames`` not yet in the journal on ``engine``; appends every outcome in frame order;
+    returns how many were resumed. Workers write the label files; only this process writes the journal."""
+    sweep = job.sweep
+    done = journal.read(sweep.name)
+    finished = {f.id for f in frames if _finished(done.get(f.id), job.out / "labels" / sweep.name / f"{f.id}.png")}
+    # Frames travel with plain dicts (a FrameRecord's read-only mappings do not pickle).
+    results = engine.map(label_and_write, job, (replace(f, joints=dict(f.joints), extra=dict(f.extra))
+                                                for f in frames if f.id not in finished))
+    for frame in frames:
+        if frame.id in finished:
+            record = done[frame.id]
+            outcome = FrameOutcome(**{**record, "seeded_links": tuple(record["seeded_links"])})
+        else:
+            outcome, seconds = next(results)
+            for stage, value in seconds.items():
+                timer.seconds[stage] += value
+            if not (outcome.reason or "").startswith("failed:"):  # an unexpected error may pass: a rerun retries it
+                journal.append(outcome)  # after the label file: a journal line means the frame is finished
         outcomes.append(outcome)
         if progress:
             progress(1)
-    return resumed
+    return len(finished)
+
+
+def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str = "none",
+               srn_checkpoint: Path | None = None) -> SweepJob:
+    sweep = context.sweep
+    ids = [sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
+                                                   min(config.overlays_per_sweep, len(sweep.frames))).astype(int)] if sweep.frames else []
+    return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
+                    str(resolve_device(config.srn.device)), frozenset(ids))
 
 
 def _pending_frames(context: SweepContext, out: Path, journal: Journal) -> list[FrameRecord]:

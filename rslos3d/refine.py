@@ -82,6 +82,11 @@ def fill_holes(mask: np.ndarray) -> np.ndarray:
     return (padded.astype(bool) | holes)[1:-1, 1:-1]
 
 
+GRABCUT_SEED = 0
+"""OpenCV's GrabCut seeds its colour models by k-means on the process-wide RNG: reseeded before every call, a
+frame's mask does not depend on which frames ran before it in the process (a resumed run, a worker)."""
+
+
 def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineConfig = RefineConfig(),
            held_region: np.ndarray | None = None) -> np.ndarray:
     """Mfg (H, W) bool from M0 (H, W) bool, the RGB image (H, W, 3) uint8 and depth (H, W) metres.
@@ -159,6 +164,7 @@ def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: Ref
         foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
     else:
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+        cv2.setRNGSeed(GRABCUT_SEED)
         cv2.grabCut(image, crop, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
         foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
     if scale != 1.0:

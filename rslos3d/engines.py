@@ -1,0 +1,192 @@
+"""Where per-frame work runs: in this process, in local worker processes, or in Ray actors.
+
+An engine maps a picklable function ``fn(job, item)`` over items and yields the results **in
+input order**, with at most ``in_flight`` items submitted ahead of the one being consumed, so a
+sweep of any length is streamed (memory stays flat) and the caller journals frames in order.
+Workers keep whatever ``fn`` caches in its module (the robot model, the SRN) between items: a
+Ray actor, or a worker process, holds the SRN once and labels many frames with it.
+
+Every engine runs the very same ``fn`` on the very same inputs, so 1 worker, N workers and
+Ray give identical outputs as long as ``fn`` is deterministic per item (it does not depend on
+which items ran before it in the same process).
+"""
+
+from __future__ import annotations
+
+import os
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from typing import Any
+
+ENGINES = ("local", "ray")
+
+
+class EngineUnavailable(RuntimeError):
+    """The engine asked for cannot run here (Ray not installed, no cluster at the address)."""
+
+IN_FLIGHT_PER_WORKER = 2
+"""Items submitted per worker ahead of the one being consumed: enough to keep every worker busy while the
+caller writes results, few enough that a long sweep is never held in memory."""
+
+
+@dataclass(frozen=True)
+class EngineConfig:
+    """How per-frame work is spread; none of it changes the outputs."""
+
+    engine: str = "local"
+    """``local`` (this process for 1 worker, else local processes) or ``ray``."""
+    workers: int = 1
+    """Worker processes (``local``) or Ray actors (``ray``); 1 with ``local`` runs in this process."""
+    threads_per_worker: int | None = None
+    """Threads each worker's libraries (torch, OpenCV, Open3D, BLAS) may use; None: the cores divided by the
+    workers (at least 1), so N workers do not oversubscribe the machine."""
+    ray_address: str | None = None
+    """A running Ray cluster to join (``ray.init(address=...)``); None starts a local one for the run."""
+
+    def __post_init__(self) -> None:
+        if self.engine not in ENGINES:
+            raise ValueError(f"engine: expected one of {ENGINES}, got {self.engine!r}")
+        if self.workers < 1:
+            raise ValueError(f"workers: expected >= 1, got {self.workers}")
+
+    @property
+    def threads(self) -> int:
+        return self.threads_per_worker or max(1, (os.cpu_count() or 1) // self.workers)
+
+
+def limit_threads(threads: int) -> None:
+    """Caps the threads of torch, OpenCV and the BLAS / OpenMP pools of this process (a worker's start)."""
+    for variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[variable] = str(threads)
+    import cv2
+    import torch
+
+    torch.set_num_threads(threads)
+    cv2.setNumThreads(threads)
+
+
+class Engine:
+    """``map(fn, job, items)`` -> results in order; ``close()`` stops the workers (also on ``with``)."""
+
+    def map(self, fn: Callable[[Any, Any], Any], job: Any, items: Iterable[Any]) -> Iterator[Any]:
+        raise NotImplementedError
+
+    def close(self, abort: bool = False) -> None:
+        """Stops the workers: after the work is done, or (``abort``) at once, on an error or Ctrl-C."""
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(self, exc_type, exc, traceback) -> None:
+        self.close(abort=exc_type is not None)
+
+
+class InProcess(Engine):
+    """One worker: this process."""
+
+    def map(self, fn, job, items):
+        for item in items:
+            yield fn(job, item)
+
+
+class LocalProcesses(Engine):
+    """``workers`` spawned processes (spawn, not fork: torch and Open3D hold threads), started on first use."""
+
+    def __init__(self, workers: int, threads: int):
+        self.workers, self.threads, self._pool = workers, threads, None
+
+    def map(self, fn, job, items):
+        if self._pool is None:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+
+            self._pool = ProcessPoolExecutor(self.workers, multiprocessing.get_context("spawn"),
+                                             initializer=limit_threads, initargs=(self.threads,))
+        return _ordered(lambda item: self._pool.submit(fn, job, item), lambda future: future.result(), items,
+                        self.workers * IN_FLIGHT_PER_WORKER)
+
+    def close(self, abort: bool = False) -> None:
+        if self._pool is not None:
+            if abort:  # a worker mid-frame is killed: its files are written atomically, its frame not journaled
+                for process in list(getattr(self._pool, "_processes", {}).values()):
+                    process.terminate()
+            self._pool.shutdown(wait=not abort, cancel_futures=True)
+            self._pool = None
+
+
+class RayActors(Engine):
+    """``workers`` Ray actors (one CPU each) on a local Ray instance or the cluster at ``address``; items go to
+    the actors in turn, each actor keeping ``fn``'s module caches (its SRN) for the whole run."""
+
+    def __init__(self, workers: int, threads: int, address: str | None):
+        try:
+            import ray
+        except ImportError as error:
+            raise EngineUnavailable("collect --engine ray needs Ray: RSLOS3D_EXTRAS=ray scripts/setup.sh "
+                               "(or pip install -r requirements-ray.lock)") from error
+        self._ray = ray
+        self._started = not ray.is_initialized()
+        if self._started:
+            kwargs = {"address": address} if address else {"num_cpus": workers * threads, "include_dashboard": False}
+            ray.init(**kwargs, logging_level="ERROR", log_to_driver=False,
+                     runtime_env={"env_vars": {v: str(threads) for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}})
+        actor = ray.remote(num_cpus=threads)(_Actor)
+        self._actors = [actor.remote(threads) for _ in range(workers)]
+        self._turn = 0
+
+    def map(self, fn, job, items):
+        ray = self._ray
+        job_ref = ray.put(job)
+
+        def submit(item):
+            actor = self._actors[self._turn % len(self._actors)]
+            self._turn += 1
+            return actor.run.remote(fn, job_ref, item)
+        return _ordered(submit, ray.get, items, len(self._actors) * IN_FLIGHT_PER_WORKER)
+
+    def close(self, abort: bool = False) -> None:
+        for actor in self._actors:
+            self._ray.kill(actor)
+        self._actors = []
+        if self._started:
+            self._ray.shutdown()
+            self._started = False
+
+
+class _Actor:
+    """A Ray actor: a long-lived worker process with capped threads."""
+
+    def __init__(self, threads: int):
+        limit_threads(threads)
+
+    def run(self, fn, job, item):
+        return fn(job, item)
+
+
+def _ordered(submit: Callable[[Any], Any], result: Callable[[Any], Any], items: Iterable[Any],
+             in_flight: int) -> Iterator[Any]:
+    """Results of ``submit``-ted items in input order, at most ``in_flight`` submitted and not yet consumed."""
+    pending: deque = deque()
+    iterator = iter(items)
+    try:
+        for item in iterator:
+            pending.append(submit(item))
+            if len(pending) >= in_flight:
+                yield result(pending.popleft())
+        while pending:
+            yield result(pending.popleft())
+    finally:
+        for handle in pending:  # the consumer stopped early (an error, Ctrl-C): drop what was not started
+            cancel = getattr(handle, "cancel", None)
+            if cancel:
+                cancel()
+
+
+def make_engine(config: EngineConfig) -> Engine:
+    """The engine ``config`` names (workers not started until the first ``map``)."""
+    if config.engine == "ray":
+        return RayActors(config.workers, config.threads, config.ray_address)
+    if config.workers == 1:
+        return InProcess()
+    return LocalProcesses(config.workers, config.threads)
