@@ -47,7 +47,8 @@ class Camera:
 
     def __post_init__(self) -> None:
         src = self.source
-        if not (isinstance(self.width, int) and isinstance(self.height, int)) or self.width <= 0 or self.height <= 0:
+        sizes = (self.width, self.height)
+        if any(isinstance(v, bool) or not isinstance(v, int) for v in sizes) or self.width <= 0 or self.height <= 0:
             raise InputError(src, "width/height", "positive integers", (self.width, self.height))
         K = np.asarray(self.K, dtype=float)
         if K.shape != (3, 3) or not np.all(np.isfinite(K)):
@@ -173,36 +174,53 @@ def read_ros_camera_info(
     """
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(path, None, "an existing CameraInfo YAML file", "no such file") from None
+    except UnicodeDecodeError as error:
+        raise InputError(path, None, "a UTF-8 CameraInfo YAML file", f"byte {error.object[error.start]:#04x} at offset "
+                         f"{error.start} is not UTF-8") from None
+    except (OSError, ValueError) as error:  # a folder, permissions, a name too long
+        raise InputError(path, None, "a readable CameraInfo YAML file", getattr(error, "strerror", None) or str(error)) from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as error:
         raise InputError(path, None, "valid YAML", str(error).splitlines()[0]) from None
+    except RecursionError:
+        raise InputError(path, None, "YAML nested less deeply than Python's recursion limit", "deeper nesting") from None
     if not isinstance(data, dict):
         raise InputError(path, None, "a YAML mapping of CameraInfo fields", type(data).__name__)
-    if "camera_matrix" in data:
+    if "camera_matrix" in data:  # ROS 1 camera_calibration file
+        fields = {"width/height": "image_width/image_height", "K": "camera_matrix.data",
+                  "distortion": "distortion_coefficients.data"}
         width, height = data.get("image_width"), data.get("image_height")
         K = _ros_matrix(data["camera_matrix"], path, "camera_matrix")
         distortion = _ros_matrix(data.get("distortion_coefficients", {"data": [0] * 5}), path, "distortion_coefficients")
-    elif "k" in data or "K" in data:
+    elif "k" in data or "K" in data:  # ROS 2 sensor_msgs/CameraInfo dump
+        k_key, d_key = ("k" if "k" in data else "K"), ("d" if "d" in data else "D")
+        fields = {"width/height": "width/height", "K": k_key, "distortion": d_key}
         width, height = data.get("width"), data.get("height")
-        K = _numbers(data.get("k", data.get("K")), path, "k")
-        distortion = _numbers(data.get("d", data.get("D")) or [0] * 5, path, "d")
+        K = _numbers(data[k_key], path, k_key)
+        distortion = _numbers(data.get(d_key) or [0] * 5, path, d_key)
     else:
         raise InputError(path, "camera_matrix / k", "a CameraInfo intrinsic matrix", "neither key")
-    K = np.asarray(K, dtype=float)
     if K.size != 9:
-        raise InputError(path, "k", "9 numbers (row-major 3x3)", K.size)
-    return Camera(
-        width=width,
-        height=height,
-        K=K.reshape(3, 3),
-        distortion=np.asarray(distortion, dtype=float).ravel(),
-        depth_unit_m=depth_unit_m,
-        mount_link=mount_link,
-        T_link_camera=np.eye(4) if T_link_camera is None else T_link_camera,
-        source=str(path),
-    )
+        raise InputError(path, fields["K"], "9 numbers (row-major 3x3)", f"{K.size} numbers")
+    try:
+        return Camera(
+            width=width,
+            height=height,
+            K=K.reshape(3, 3),
+            distortion=distortion.ravel(),
+            depth_unit_m=depth_unit_m,
+            mount_link=mount_link,
+            T_link_camera=np.eye(4) if T_link_camera is None else T_link_camera,
+            source=str(path),
+        )
+    except InputError as error:  # the Camera's field names -> the ones this file uses
+        if error.field not in fields:
+            raise
+        raise InputError(path, fields[error.field], error.expected, error.got) from None
 
 
 def _numbers(value: object, source: str | Path | None, field_name: str) -> np.ndarray:
@@ -210,6 +228,8 @@ def _numbers(value: object, source: str | Path | None, field_name: str) -> np.nd
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         raise InputError(source, field_name, "an array of numbers", value) from None
+    except OverflowError:  # an integer beyond float range (JSON and YAML integers are unbounded)
+        raise InputError(source, field_name, "an array of numbers within float range (|x| < 1.8e308)", value) from None
     if array.dtype == object:
         raise InputError(source, field_name, "an array of numbers", value)
     return array
@@ -218,7 +238,10 @@ def _numbers(value: object, source: str | Path | None, field_name: str) -> np.nd
 def _number(value: object, source: str | Path | None, field_name: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise InputError(source, field_name, "a number", value)
-    return float(value)
+    try:
+        return float(value)
+    except OverflowError:  # an integer beyond float range
+        raise InputError(source, field_name, "a number within float range (|x| < 1.8e308)", value) from None
 
 
 def _ros_matrix(value: object, source: Path, field_name: str) -> np.ndarray:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -60,11 +61,22 @@ _UMASK = os.umask(0o022)
 os.umask(_UMASK)
 
 
+TEMP_PREFIX = "."
+TEMP_SUFFIX = ".tmp"
+#: Names ``write_bytes_atomic`` gives its temporaries: ``.<name>.<8 random chars of mkstemp>.tmp`` beside the target.
+TEMP_NAME_PATTERN = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")
+
+
 def write_bytes_atomic(path: str | Path, data: bytes) -> None:
-    """Writes ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part."""
+    """Writes ``data`` to ``path`` so that a reader sees the old file or the whole new one, never a part.
+
+    The data goes to a temporary beside ``path`` (``TEMP_NAME_PATTERN``), renamed over ``path`` once whole.
+    A process killed (SIGKILL, power loss) between the two leaves that temporary behind, never a part of
+    ``path``; ``remove_temporaries`` clears such leftovers when the folder is next written.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TEMP_PREFIX}{path.name}.", suffix=TEMP_SUFFIX)
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
@@ -73,6 +85,26 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def temporaries(folder: str | Path) -> list[Path]:
+    """Temporaries of ``write_bytes_atomic`` left under ``folder`` (recursively), sorted; [] when it does not exist."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    return sorted(p for p in folder.rglob(f"{TEMP_PREFIX}*{TEMP_SUFFIX}") if p.is_file() and TEMP_NAME_PATTERN.match(p.name))
+
+
+def remove_temporaries(folder: str | Path) -> list[Path]:
+    """Deletes the temporaries a killed writer left under ``folder``; returns them.
+
+    Call it only while no other process writes into ``folder`` (e.g. when a run that owns an output
+    folder starts): a live writer's temporary would be deleted under it.
+    """
+    removed = temporaries(folder)
+    for path in removed:
+        path.unlink(missing_ok=True)
+    return removed
 
 
 def write_figure(path: str | Path, figure) -> None:
@@ -98,28 +130,79 @@ def write_json_atomic(path: str | Path, data: object) -> None:
 
 
 def read_json(path: str | Path) -> object:
-    """Parses a JSON file, turning a missing file or a syntax error into an ``InputError``."""
+    """Parses a UTF-8 JSON file; a missing or unreadable file or a syntax error becomes an ``InputError``.
+
+    Python's extensions ``NaN`` / ``Infinity`` are accepted (they parse to floats); the readers of each
+    format decide what a non-finite number means in a field.
+    """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise InputError(path, None, "an existing file", "no such file") from None
-    except (IsADirectoryError, UnicodeDecodeError) as error:
-        raise InputError(path, None, "a UTF-8 JSON file", type(error).__name__) from None
+    except IsADirectoryError:
+        raise InputError(path, None, "a UTF-8 JSON file", "a folder") from None
+    except UnicodeDecodeError as error:
+        raise InputError(path, None, "a UTF-8 JSON file", f"byte {error.object[error.start]:#04x} at offset {error.start}"
+                         " is not UTF-8") from None
+    except (OSError, ValueError) as error:  # permissions, a name too long, an embedded NUL
+        raise InputError(path, None, "a readable file", getattr(error, "strerror", None) or str(error)) from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as error:
         raise InputError(path, None, "valid JSON", f"{error.msg} at line {error.lineno} column {error.colno}") from None
+    except ValueError as error:  # e.g. an integer of more than sys.get_int_max_str_digits() digits
+        raise InputError(path, None, "valid JSON", str(error).split(";")[0]) from None
+    except RecursionError:
+        raise InputError(path, None, "JSON nested less deeply than Python's recursion limit",
+                         "arrays or objects nested deeper") from None
+
+
+def _opencv_max_image_pixels(default: int = 1 << 30) -> int:
+    try:
+        return int(os.environ.get("OPENCV_IO_MAX_IMAGE_PIXELS", default))
+    except ValueError:
+        return default
+
+
+MAX_IMAGE_PIXELS = _opencv_max_image_pixels()
+"""OpenCV's limit on decoded pixels (its ``CV_IO_MAX_IMAGE_PIXELS``: 2^30 unless that environment variable is set)."""
+
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
 
 def _imread(path: str | Path) -> np.ndarray:
     path = Path(path)
-    if not path.is_file():
+    try:
+        is_file = path.is_file()
+    except OSError as error:  # pathlib lets some errors through, e.g. a name too long
+        raise InputError(path, None, "an existing image file", error.strerror or type(error).__name__) from None
+    if not is_file:
         raise InputError(path, None, "an existing image file", "no such file")
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    _check_png_header(path)
+    try:
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    except cv2.error as error:  # some headers make OpenCV raise instead of returning None
+        detail = str(error).strip().splitlines()[-1].split("error: ")[-1]
+        raise InputError(path, None, "a readable PNG image", f"a file OpenCV rejects: {detail}") from None
     if image is None:
         raise InputError(path, None, "a readable PNG image", "a file OpenCV cannot decode (corrupt or truncated?)")
     return image
+
+
+def _check_png_header(path: Path) -> None:
+    """A PNG's IHDR size checked before decoding: a corrupted header can claim more pixels than OpenCV allows."""
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(24)
+    except OSError as error:
+        raise InputError(path, None, "a readable image file", error.strerror or type(error).__name__) from None
+    if len(head) < 24 or not head.startswith(_PNG_SIGNATURE) or head[12:16] != b"IHDR":
+        return  # not a PNG, or a truncated one: OpenCV decides (and returns None)
+    width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if width * height > MAX_IMAGE_PIXELS:
+        raise InputError(path, "IHDR", f"an image of at most {MAX_IMAGE_PIXELS} pixels (OpenCV's limit)",
+                         f"{width}x{height} (a corrupted header?)")
 
 
 def _describe(image: np.ndarray) -> str:

@@ -44,6 +44,7 @@ from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
+    remove_temporaries,
     write_json_atomic,
     write_png,
     write_text_atomic,
@@ -167,8 +168,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     if outside:
         return skip(f"joints outside their URDF limits: {', '.join(outside)}")
     with timer("read"):
-        try:
-            data = sweep.load(frame)
+        try:  # rgb and depth only: an unreadable optional gt/ file costs the metrics, never the label
+            data = FrameData(frame, sweep.load_rgb(frame), sweep.load_depth_m(frame), None)
         except InputError as error:
             return skip(f"unreadable input: {error}")
     if not np.isfinite(data.depth_m).any():
@@ -349,6 +350,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                 raise InputError(context.robot.urdf_path, "visual", "visual meshes (needed by --arm-mask model)", "none")
 
     out.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(out)  # what a killed run's writer left half-way (before any worker of this run starts)
     labelling = {k: v for k, v in asdict(config).items() if k not in OUTPUT_ONLY_FIELDS}
     settings = {"format": REPORT_FORMAT, "config": _jsonable(labelling),
                 "srn_checkpoint": _file_digest(srn_checkpoint) if srn_checkpoint else None}

@@ -7,6 +7,7 @@ metres exactly once, in ``Sweep.load_depth_m``.
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import re
@@ -24,8 +25,10 @@ from .imageio import read_depth_raw, read_json, read_label, read_rgb, write_json
 
 SWEEP_FORMAT = "rslos3d.sweep/1"
 SWEEP_KINDS = ("arm", "object", "background")
-#: Frame ids become file names: letters, digits, '_', '-', '.' (no path separators).
-FRAME_ID_PATTERN = re.compile(r"^[A-Za-z0-9_.-]+$")
+#: Frame ids become file names: letters, digits, '_', '-', '.' (no path separators); matched whole (``fullmatch``).
+FRAME_ID_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
+#: Longest frame id: ``<id>.png`` must fit the 255-byte file name limit of common file systems.
+MAX_FRAME_ID_LENGTH = 255 - len(".png")
 
 
 @dataclass(frozen=True)
@@ -119,8 +122,11 @@ class Sweep:
     def load_gt(self, frame: FrameRecord) -> np.ndarray | None:
         """(H, W) uint8 ground truth of ``frame``, or None when the sweep has none for it."""
         path = self.gt_path(frame.id)
-        if not path.exists():
-            return None
+        try:
+            if not path.exists():
+                return None
+        except OSError:  # a path too long for the system: read_label names it
+            pass
         gt = read_label(path)
         self._check_size(gt, path)
         return gt
@@ -166,11 +172,17 @@ def read_sweep(folder: str | Path) -> Sweep:
         robot.get("gripper_link"), str
     ):
         raise InputError(path, "robot", "an object with strings 'urdf' and 'gripper_link'", robot)
-    robot_ref = RobotRef(_resolve(root, robot["urdf"]), robot["gripper_link"])
+    robot_ref = RobotRef(_resolve(root, robot["urdf"], path, "robot.urdf"), robot["gripper_link"])
+    if _is_dir(robot_ref.urdf):
+        raise InputError(path, "robot.urdf", "the path of a URDF file (relative to sweep.json)", f"{robot['urdf']!r}, a folder")
 
     camera_field = data.get("camera")
     if isinstance(camera_field, str):
-        camera = read_camera(_resolve(root, camera_field))
+        camera_path = _resolve(root, camera_field, path, "camera")
+        if not _is_file(camera_path):  # named here: the camera file's own errors would not say who points to it
+            raise InputError(path, "camera", "the path of an existing camera file (relative to sweep.json)",
+                             f"{camera_field!r} ({camera_path}: no such file)")
+        camera = read_camera(camera_path)
         camera_ref = camera_field
     elif isinstance(camera_field, dict):
         camera = camera_from_dict(camera_field, f"{path} (field 'camera')")
@@ -198,24 +210,63 @@ def _frame_record(item: object, path: Path, index: int) -> FrameRecord:
     if not isinstance(item, dict):
         raise InputError(path, where, "a frame object", item)
     frame_id = item.get("id")
-    if not isinstance(frame_id, str) or not FRAME_ID_PATTERN.match(frame_id):
+    if not isinstance(frame_id, str) or not FRAME_ID_PATTERN.fullmatch(frame_id):
         raise InputError(path, f"{where}.id", "a string of letters, digits, '_', '-', '.'", frame_id)
-    stamp = item.get("stamp_s", 0.0)
-    if isinstance(stamp, bool) or not isinstance(stamp, (int, float)):
-        raise InputError(path, f"{where}.stamp_s", "a number of seconds", stamp)
+    if len(frame_id) > MAX_FRAME_ID_LENGTH:
+        raise InputError(path, f"{where}.id", f"at most {MAX_FRAME_ID_LENGTH} characters (it names files)",
+                         f"{len(frame_id)} characters")
+    stamp = _float(item.get("stamp_s", 0.0), path, f"{where}.stamp_s", "a number of seconds")
     joints = item.get("joints", {})
     if not isinstance(joints, dict):
         raise InputError(path, f"{where}.joints", "an object mapping joint names to numbers", joints)
-    for name, value in joints.items():
-        # NaN is accepted here (Python's JSON reads it); a frame with a NaN joint is skipped later with a reason.
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise InputError(path, f"{where}.joints.{name}", "a number (radians or metres)", value)
+    # NaN / Infinity are accepted here (Python's JSON reads them); a frame with one is skipped later with a reason.
+    values = {name: _float(value, path, f"{where}.joints.{name}", "a number (radians or metres)")
+              for name, value in joints.items()}
     extra = {k: v for k, v in item.items() if k not in ("id", "stamp_s", "joints")}
-    return FrameRecord(frame_id, float(stamp), MappingProxyType({k: float(v) for k, v in joints.items()}), MappingProxyType(extra))
+    return FrameRecord(frame_id, stamp, MappingProxyType(values), MappingProxyType(extra))
 
 
-def _resolve(root: Path, reference: str) -> Path:
-    return (root / reference).resolve() if not os.path.isabs(reference) else Path(reference)
+def _float(value: object, path: Path, field_name: str, expected: str) -> float:
+    """``value`` as a float; a bool, a non-number or an integer beyond float range is an ``InputError``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise InputError(path, field_name, expected, _json_spelling(value))
+    try:
+        return float(value)
+    except OverflowError:  # JSON integers are unbounded: 1 followed by 400 zeros parses, but is no float
+        raise InputError(path, field_name, f"{expected} within float range (|x| < 1.8e308)",
+                         f"an integer of {len(str(abs(value)))} digits") from None
+
+
+def _is_file(path: Path) -> bool:
+    try:  # pathlib lets some errors through (a name too long): such a path names no file
+        return path.is_file()
+    except OSError:
+        return False
+
+
+def _is_dir(path: Path) -> bool:
+    try:
+        return path.is_dir()
+    except OSError:
+        return False
+
+
+def _json_spelling(value: object) -> str:
+    """``value`` as the file spells it (``null``, ``"1.2"``, ``true``): a string and a number look different."""
+    try:
+        return json.dumps(value, ensure_ascii=False)
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+def _resolve(root: Path, reference: str, path: Path, field_name: str) -> Path:
+    """``reference`` (relative to ``root`` unless absolute) as an absolute path; a malformed one is an ``InputError``."""
+    if not reference or "\x00" in reference:
+        raise InputError(path, field_name, "a non-empty file path without NUL characters", reference)
+    try:
+        return (root / reference).resolve() if not os.path.isabs(reference) else Path(reference)
+    except (OSError, ValueError, RuntimeError) as error:  # a name too long, a symlink loop
+        raise InputError(path, field_name, "a file path the system can resolve", f"{reference!r}: {error}") from None
 
 
 def sweep_to_dict(sweep: Sweep) -> dict:

@@ -1,0 +1,724 @@
+"""Robustness of collect and its readers: a bad frame is skipped with its reason while the others come out
+as in a clean run; a killed run resumes to the same outputs; a bounded fuzz of the sweep, camera and image
+readers lets nothing but ``InputError`` (naming the file and the field) out.
+
+Each collect run here labels a 160x120 synthetic sweep and trains no SRN, so the file runs in about half a
+minute on two cores; the fuzz is derandomized (the same examples on every run) and bounded by ``FUZZ``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import time
+import zlib
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rslos3d.camera import DISTORTION_LENGTHS, Camera, read_camera, read_ros_camera_info
+from rslos3d.collect import main as collect_main
+from rslos3d.errors import InputError
+from rslos3d.imageio import (
+    MAX_IMAGE_PIXELS,
+    TEMP_NAME_PATTERN,
+    read_depth_raw,
+    read_json,
+    read_label,
+    read_rgb,
+    remove_temporaries,
+    temporaries,
+    write_bytes_atomic,
+)
+from rslos3d.sweep import FRAME_ID_PATTERN, SWEEP_KINDS, Sweep, read_sweep
+from rslos3d.synth.__main__ import main as synth_main
+
+FAULTY = "000001"
+"""The frame each fault case breaks; frames 000000, 000002 and 000003 must come out as in the clean run."""
+
+FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,
+                suppress_health_check=[HealthCheck.too_slow])
+"""The bounded fuzz run: the same 150 examples per reader on every machine (derandomized, no example database)."""
+
+#: Report fields that time the run (they differ between any two runs) and how many frames a run took over.
+RUN_DEPENDENT_KEYS = ("timings_ms", "stage_ms_per_frame", "stage_ms_per_view", "resumed_frames")
+
+
+# ----------------------------------------------------------------------------------------------- helpers
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    """A synthetic dataset: arm_00 (4 frames), background_00 (1 frame), object_mug (4 frames), 160x120."""
+    out = tmp_path_factory.mktemp("robust_data")
+    assert synth_main(["--out", str(out), "--frames", "4", "--size", "160x120", "--objects", "mug",
+                       "--arm-sweeps", "1", "--background-frames", "1"]) == 0
+    return out
+
+
+def _copy_arm_sweep(dataset: Path, tmp_path: Path) -> Path:
+    """A copy of the dataset (its sweep.json files point to ../../calib and ../../robots); returns its arm sweep."""
+    shutil.copytree(dataset, tmp_path / "data")
+    return (tmp_path / "data" / "sweeps" / "arm_00").resolve()
+
+
+def _edit_sweep_json(sweep: Path, edit) -> None:
+    data = json.loads((sweep / "sweep.json").read_text())
+    edit(data)
+    (sweep / "sweep.json").write_text(json.dumps(data))  # NaN / Infinity written as Python's JSON does
+
+
+def _strip(value):
+    """``value`` without the fields that time a run (RUN_DEPENDENT_KEYS), recursively."""
+    if isinstance(value, dict):
+        return {k: _strip(v) for k, v in value.items() if k not in RUN_DEPENDENT_KEYS}
+    if isinstance(value, list):
+        return [_strip(v) for v in value]
+    return value
+
+
+def _outcomes(out: Path) -> dict[tuple[str, str], dict]:
+    """report.json's per-frame outcomes by (sweep, frame id), timings left out."""
+    report = json.loads((out / "report.json").read_text())
+    return {(o["sweep"], o["id"]): _strip(o) for entry in report["sweeps"].values() for o in entry["outcomes"]}
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    """Every file under ``folder`` by its path relative to it, with its bytes."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _collect(inputs, out: Path, *options: str) -> tuple[int, dict, dict]:
+    """Runs the collect CLI: (exit code, outcomes as ``_outcomes``, label files as ``_files``)."""
+    rc = collect_main([*map(str, inputs), "--out", str(out), *options])
+    if not (out / "report.json").exists():
+        return rc, {}, {}
+    return rc, _outcomes(out), _files(out / "labels")
+
+
+@pytest.fixture(scope="module")
+def clean_run(dataset, tmp_path_factory) -> tuple[dict, dict]:
+    """Outcomes and label bytes of the untouched arm sweep: what every fault case is compared with."""
+    rc, outcomes, labels = _collect([dataset / "sweeps" / "arm_00"], tmp_path_factory.mktemp("clean") / "out")
+    assert rc == 0
+    assert [o["status"] for o in outcomes.values()] == ["labelled"] * 4 and len(labels) == 4
+    return outcomes, labels
+
+
+# ------------------------------------------------------------------- 1. faults in a sweep given to collect
+def _corrupt(path: Path) -> None:
+    """Overwrites ``path`` with as many random bytes (a fixed seed)."""
+    path.write_bytes(np.random.default_rng(0).bytes(path.stat().st_size))
+
+
+def _truncate(path: Path) -> None:
+    """Keeps the first half of ``path`` (a copy cut short)."""
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+
+
+UNDECODABLE = "expected a readable PNG image, got a file OpenCV cannot decode (corrupt or truncated?)"
+
+
+def _fault_rgb_corrupted(sweep: Path) -> str:
+    _corrupt(sweep / "rgb" / f"{FAULTY}.png")
+    return f"unreadable input: {sweep / 'rgb' / f'{FAULTY}.png'}: {UNDECODABLE}"
+
+
+def _fault_rgb_truncated(sweep: Path) -> str:
+    _truncate(sweep / "rgb" / f"{FAULTY}.png")
+    return f"unreadable input: {sweep / 'rgb' / f'{FAULTY}.png'}: {UNDECODABLE}"
+
+
+def _fault_depth_corrupted(sweep: Path) -> str:
+    _corrupt(sweep / "depth" / f"{FAULTY}.png")
+    return f"unreadable input: {sweep / 'depth' / f'{FAULTY}.png'}: {UNDECODABLE}"
+
+
+def _fault_depth_truncated(sweep: Path) -> str:
+    _truncate(sweep / "depth" / f"{FAULTY}.png")
+    return f"unreadable input: {sweep / 'depth' / f'{FAULTY}.png'}: {UNDECODABLE}"
+
+
+def _fault_depth_missing(sweep: Path) -> str:
+    (sweep / "depth" / f"{FAULTY}.png").unlink()
+    return f"unreadable input: {sweep / 'depth' / f'{FAULTY}.png'}: expected an existing image file, got no such file"
+
+
+def _fault_joint_nan(sweep: Path) -> str:
+    _edit_sweep_json(sweep, lambda d: d["frames"][1]["joints"].update(wrist_roll_joint=float("nan")))
+    return "non-finite joint reading: wrist_roll_joint"
+
+
+def _fault_joints_infinite(sweep: Path) -> str:
+    _edit_sweep_json(sweep, lambda d: d["frames"][1]["joints"].update(arm_flex_joint=float("inf"),
+                                                                      arm_lift_joint=float("-inf")))
+    return "non-finite joint reading: arm_flex_joint, arm_lift_joint"
+
+
+@pytest.mark.parametrize("fault", [_fault_rgb_corrupted, _fault_rgb_truncated, _fault_depth_corrupted,
+                                   _fault_depth_truncated, _fault_depth_missing, _fault_joint_nan,
+                                   _fault_joints_infinite], ids=lambda f: f.__name__[len("_fault_"):])
+def test_a_bad_frame_is_skipped_and_the_others_come_out_as_in_a_clean_run(dataset, clean_run, tmp_path, fault):
+    sweep = _copy_arm_sweep(dataset, tmp_path)
+    reason = fault(sweep)
+    rc, outcomes, labels = _collect([sweep], tmp_path / "out")
+    assert rc == 0
+    clean_outcomes, clean_labels = clean_run
+    bad = outcomes.pop(("arm_00", FAULTY))
+    assert (bad["status"], bad["reason"]) == ("skipped", reason)
+    assert outcomes == {k: v for k, v in clean_outcomes.items() if k != ("arm_00", FAULTY)}
+    assert labels == {k: v for k, v in clean_labels.items() if k != f"arm_00/{FAULTY}.png"}  # the same bytes
+    assert f"| arm_00 | {FAULTY} | {reason} |" in (tmp_path / "out" / "report.md").read_text()
+    assert temporaries(tmp_path / "out") == []
+
+
+def test_a_broken_ground_truth_file_costs_the_metrics_not_the_label(dataset, clean_run, tmp_path):
+    sweep = _copy_arm_sweep(dataset, tmp_path)
+    _corrupt(sweep / "gt" / f"{FAULTY}.png")
+    rc, outcomes, labels = _collect([sweep], tmp_path / "out")
+    assert rc == 0
+    assert (outcomes, labels) == clean_run
+    metrics = json.loads((tmp_path / "out" / "report.json").read_text())["metrics"]
+    assert metrics == {"error": f"{sweep / 'gt' / f'{FAULTY}.png'}: {UNDECODABLE}"}
+
+
+@pytest.mark.parametrize("edit, field, message", [
+    (lambda d: d["frames"][2].update(id=FAULTY), "frames[2].id",
+     f"expected ids unique within the sweep, got '{FAULTY}' again (first at frames[1])"),
+    (lambda d: d["frames"][1]["joints"].update(wrist_roll_joint="1.2"), "frames[1].joints.wrist_roll_joint",
+     "expected a number (radians or metres), got \"1.2\""),
+    (lambda d: d["frames"][1]["joints"].update(wrist_roll_joint=None), "frames[1].joints.wrist_roll_joint",
+     "expected a number (radians or metres), got null"),
+    (lambda d: d["frames"][1]["joints"].update(wrist_roll_joint=10 ** 400), "frames[1].joints.wrist_roll_joint",
+     "expected a number (radians or metres) within float range (|x| < 1.8e308), got an integer of 401 digits"),
+], ids=["duplicate id", "joint a string", "joint null", "joint beyond float range"])
+def test_a_malformed_sweep_json_stops_collect_before_any_work(dataset, tmp_path, capsys, edit, field, message):
+    """A type error in sweep.json is the file's problem, not a frame's: exit 2 naming file and field, OUT untouched.
+
+    (A NaN / Infinity reading is a number JSON carries: that frame alone is skipped, see above.)
+    """
+    sweep = _copy_arm_sweep(dataset, tmp_path)
+    _edit_sweep_json(sweep, edit)
+    assert collect_main([str(sweep), "--out", str(tmp_path / "out")]) == 2
+    assert f"error: {sweep / 'sweep.json'}: field '{field}': {message}" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("drop, written_as_zero", [
+    (lambda joints: joints.pop("arm_flex_joint"), lambda joints: joints.update(arm_flex_joint=0.0)),
+    (lambda joints: joints.clear(), lambda joints: joints.update({k: 0.0 for k in joints})),
+], ids=["one joint", "every joint"])
+def test_joints_not_listed_keep_the_urdf_zero(dataset, clean_run, tmp_path, drop, written_as_zero):
+    """DESIGN: "Joints not listed keep the URDF zero": frame 000001 without them = frame 000001 with them at 0.0."""
+    runs = {}
+    for name, edit in (("dropped", drop), ("zero", written_as_zero)):
+        sweep = _copy_arm_sweep(dataset, tmp_path / name)
+        _edit_sweep_json(sweep, lambda d: edit(d["frames"][1]["joints"]))
+        rc, outcomes, labels = _collect([sweep], tmp_path / name / "out")
+        assert rc == 0
+        runs[name] = outcomes, labels
+    assert runs["dropped"] == runs["zero"]
+    outcomes, labels = runs["dropped"]
+    clean_outcomes, clean_labels = clean_run
+    assert (outcomes[("arm_00", FAULTY)], labels.get(f"arm_00/{FAULTY}.png")) != (
+        clean_outcomes[("arm_00", FAULTY)], clean_labels[f"arm_00/{FAULTY}.png"])  # the zero moved the arm
+    assert {k: v for k, v in outcomes.items() if k[1] != FAULTY} == {
+        k: v for k, v in clean_outcomes.items() if k[1] != FAULTY}
+    assert {k: v for k, v in labels.items() if FAULTY not in k} == {
+        k: v for k, v in clean_labels.items() if FAULTY not in k}
+
+
+def test_a_mimic_joint_not_listed_follows_its_master(dataset, clean_run, tmp_path):
+    """hand_r_finger_joint mimics hand_l_finger_joint (multiplier 1): left out of every frame, nothing changes."""
+    sweep = _copy_arm_sweep(dataset, tmp_path)
+    _edit_sweep_json(sweep, lambda d: [f["joints"].pop("hand_r_finger_joint") for f in d["frames"]])
+    rc, outcomes, labels = _collect([sweep], tmp_path / "out")
+    assert rc == 0 and (outcomes, labels) == clean_run
+
+
+# --------------------------------------------------------------------------------- 2. an interrupted run
+ARM_REPEATS, OBJECT_REPEATS = 10, 3
+"""The long dataset's arm sweep is 40 frames, its object sweep 12: a run lasts seconds, long enough to kill."""
+
+
+def _lengthen(sweep: Path, repeats: int) -> None:
+    """Repeats the sweep's frames ``repeats`` times under new ids (``<r:02d><id>``), images copied."""
+    data = json.loads((sweep / "sweep.json").read_text())
+    frames = []
+    for r in range(repeats):
+        for frame in data["frames"]:
+            frames.append(dict(frame, id=f"{r:02d}{frame['id']}"))
+            for folder in ("rgb", "depth", "gt"):
+                shutil.copyfile(sweep / folder / f"{frame['id']}.png", sweep / folder / f"{frames[-1]['id']}.png")
+    for frame in data["frames"]:
+        for folder in ("rgb", "depth", "gt"):
+            (sweep / folder / f"{frame['id']}.png").unlink()
+    data["frames"] = frames
+    (sweep / "sweep.json").write_text(json.dumps(data))
+
+
+#: Object sweeps without an SRN: the arm is subtracted as rendered from the URDF's meshes (no training).
+KILL_OPTIONS = ("--arm-mask", "model")
+
+
+@pytest.fixture(scope="module")
+def long_run(dataset, tmp_path_factory) -> tuple[Path, Path]:
+    """(the long dataset, the output of one uninterrupted collect run over it)."""
+    root = tmp_path_factory.mktemp("long")
+    shutil.copytree(dataset, root / "data")
+    _lengthen(root / "data" / "sweeps" / "arm_00", ARM_REPEATS)
+    _lengthen(root / "data" / "sweeps" / "object_mug", OBJECT_REPEATS)
+    assert collect_main([str(root / "data"), "--out", str(root / "reference"), *KILL_OPTIONS]) == 0
+    return root / "data", root / "reference"
+
+
+def _cloud_points(path: Path) -> np.ndarray:
+    """A PLY's vertices (n, 3), sorted: Open3D's multithreaded voxel hashing orders them differently each run."""
+    import trimesh
+
+    vertices = np.asarray(trimesh.load(path, process=False).vertices)
+    return vertices[np.lexsort(vertices.T)]
+
+
+@pytest.mark.parametrize("sweep_name", ["arm_00", "object_mug"], ids=["during the arm sweeps", "during the object sweeps"])
+def test_a_killed_run_resumes_to_the_outputs_of_an_uninterrupted_one(long_run, tmp_path, sweep_name):
+    data, reference = long_run
+    out = tmp_path / "out"
+    frames = json.loads((data / "sweeps" / sweep_name / "sweep.json").read_text())["frames"]
+    # Frame 1, not 0: frame 0 is always drawn as an overlay, written right after its label, and a kill in
+    # that write would leave a temporary (the rerun clears it: see the test below).
+    kill_at = out / "labels" / sweep_name / f"{frames[1]['id']}.png"
+    with open(tmp_path / "stderr.txt", "wb") as stderr:
+        process = subprocess.Popen([sys.executable, "-m", "rslos3d.collect", str(data), "--out", str(out), *KILL_OPTIONS],
+                                   stdout=subprocess.DEVNULL, stderr=stderr)
+        deadline = time.monotonic() + 120
+        while not kill_at.exists():
+            if process.poll() is not None or time.monotonic() > deadline:
+                process.kill()
+                pytest.fail(f"collect ended (exit {process.wait(timeout=30)}) before {kill_at} appeared: "
+                            f"{(tmp_path / 'stderr.txt').read_text()[-2000:]}")
+            time.sleep(0.002)
+        process.send_signal(signal.SIGKILL)
+        assert process.wait(timeout=30) == -signal.SIGKILL
+    # Killed mid-sweep: some of its labels, no report; every file there is whole (written atomically).
+    assert 2 <= len(list((out / "labels" / sweep_name).glob("*.png"))) < len(frames)
+    assert not (out / "report.json").exists()
+    for path in (out / "labels").rglob("*.png"):
+        read_label(path)
+    journaled = set()
+    for path in (out / "journal").glob("*.jsonl"):
+        for line in path.read_text().splitlines():
+            try:
+                journaled.add((path.stem, json.loads(line)["id"]))
+            except json.JSONDecodeError:
+                pass  # a line the kill tore
+    left_by_kill = temporaries(out)
+
+    assert collect_main([str(data), "--out", str(out), *KILL_OPTIONS]) == 0
+    resumed, expected = _files(out), _files(reference)
+    assert sorted(p for p in resumed if not TEMP_NAME_PATTERN.match(Path(p).name)) == sorted(expected)
+    # Byte for byte, except what times the run (journal, reports), and the clouds: Open3D orders their points
+    # differently on every run (two uninterrupted runs differ too), so they are compared as point sets.
+    varying = ("journal/", "report.json", "report.md", "clouds/", "view.html")
+    assert {p: b for p, b in resumed.items() if p in expected and not p.startswith(varying)} == {
+        p: b for p, b in expected.items() if not p.startswith(varying)}
+    report = json.loads((out / "report.json").read_text())
+    assert report["resumed_frames"] == len(journaled) > 0
+    assert _strip(report) == _strip(json.loads((reference / "report.json").read_text()))
+    assert _strip(json.loads((out / "clouds" / "fusion.json").read_text())) == _strip(
+        json.loads((reference / "clouds" / "fusion.json").read_text()))
+    for ply in sorted(p for p in expected if p.endswith(".ply")):
+        np.testing.assert_array_equal(_cloud_points(out / ply), _cloud_points(reference / ply))
+    assert set(temporaries(out)) <= set(left_by_kill)  # the rerun leaves none of its own
+
+
+def test_a_rerun_clears_the_temporaries_a_killed_run_left(dataset, tmp_path):
+    """A SIGKILL between write_bytes_atomic's write and rename leaves its temporary; the next run removes it."""
+    out = tmp_path / "out"
+    assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out)]) == 0
+    left = [out / "labels" / "arm_00" / f".{FAULTY}.png.k3j_9x2q.tmp", out / ".report.json.a8b7c6d5.tmp"]
+    for path in left:
+        path.write_bytes(b"\x89PNG\r\n\x1a\n half of it")
+    assert temporaries(out) == sorted(left)
+    assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out)]) == 0
+    assert temporaries(out) == []
+
+
+def test_atomic_writes_name_their_temporaries_as_remove_temporaries_expects(tmp_path, monkeypatch):
+    import tempfile
+
+    made = []
+    mkstemp = tempfile.mkstemp
+
+    def recording_mkstemp(*args, **kwargs):
+        made.append(mkstemp(*args, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(tempfile, "mkstemp", recording_mkstemp)
+    write_bytes_atomic(tmp_path / "labels" / "000000.png", b"whole")
+    assert len(made) == 1 and TEMP_NAME_PATTERN.match(Path(made[-1][1]).name)
+    assert Path(made[-1][1]).parent == tmp_path / "labels" and not Path(made[-1][1]).exists()
+    # A killed writer's leftovers go; files that merely look alike stay.
+    left = tmp_path / "labels" / f".{Path(made[-1][1]).name[1:]}"
+    left.write_bytes(b"wh")
+    keep = [tmp_path / "notes.tmp", tmp_path / ".notes.tmp", tmp_path / "labels" / ".000000.png.short.tmp"]
+    for path in keep:
+        path.write_bytes(b"mine")
+    assert remove_temporaries(tmp_path) == [left] and not left.exists()
+    assert all(p.exists() for p in keep) and (tmp_path / "labels" / "000000.png").read_bytes() == b"whole"
+    assert temporaries(tmp_path / "absent") == []
+
+
+# --------------------------------------------------------------------- 3. bounded fuzz of the readers
+K = [[50.0, 0.0, 31.5], [0.0, 50.0, 23.5], [0.0, 0.0, 1.0]]
+
+
+def _camera_doc() -> dict:
+    return {"format": "rslos3d.camera/1", "width": 64, "height": 48, "K": K, "distortion": [0, 0, 0, 0, 0],
+            "depth_unit_m": 0.001, "mount": {"link": "base", "T_link_camera": np.eye(4).tolist()}}
+
+
+def _sweep_doc(camera: object) -> dict:
+    return {"format": "rslos3d.sweep/1", "kind": "object", "object": "mug",
+            "robot": {"urdf": "robot.urdf", "gripper_link": "tip"}, "camera": camera,
+            "frames": [{"id": "000000", "stamp_s": 0.0, "joints": {"shoulder": 0.1}},
+                       {"id": "000001", "stamp_s": 0.1, "joints": {"shoulder": 0.2, "elbow": -0.3}, "note": "x"}]}
+
+
+ROS1_DOC = {"image_width": 64, "image_height": 48, "camera_name": "head",
+            "camera_matrix": {"rows": 3, "cols": 3, "data": [50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1]},
+            "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.1, 0, 0, 0, 0]}}
+ROS2_DOC = {"header": {"frame_id": "head"}, "height": 48, "width": 64, "distortion_model": "plumb_bob",
+            "d": [0.0] * 5, "k": [50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1], "r": [1.0, 0, 0, 0, 1, 0, 0, 0, 1]}
+
+_numbers = st.one_of(st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),
+                     st.sampled_from([0, -1, -640, 2 ** 63, 10 ** 400, -(10 ** 400), 1e308]))
+_matrices = st.tuples(st.integers(0, 5), st.integers(0, 5)).flatmap(
+    lambda shape: st.lists(st.lists(_numbers, min_size=shape[1], max_size=shape[1]), min_size=shape[0], max_size=shape[0]))
+_scalars = st.one_of(st.none(), st.booleans(), _numbers, st.text(max_size=10),
+                     st.sampled_from(["", ".", "..", "../x", "000000\n", "a\x00b", "arm", "object", "cam.json",
+                                      "rslos3d.sweep/1", "rslos3d.camera/1", "x" * 300]))
+JSON_VALUES = st.recursive(st.one_of(_scalars, _matrices),
+                           lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+                           max_leaves=8)
+"""Wrong types for any field: null, bools, numbers out of range or non-finite, odd strings, matrices of any shape."""
+
+
+def _is_matrix(value) -> bool:
+    """A list of numbers or of lists of numbers (K, distortion, T_link_camera, ROS data arrays)."""
+    return isinstance(value, list) and all(isinstance(v, (int, float)) or _is_matrix(v) for v in value) and bool(value)
+
+
+def _paths(value, prefix=()) -> tuple[list[tuple], list[tuple]]:
+    """(paths of every field and list item, paths of every matrix entry) in a JSON document.
+
+    Matrix entries are kept apart so that a 4x4 matrix does not draw 20 times the mutations of a frame id."""
+    fields, entries = [], []
+    items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
+    for key, item in items:
+        path = prefix + (key,)
+        (entries if _is_matrix(value) else fields).append(path)
+        inner_fields, inner_entries = _paths(item, path)
+        (entries if _is_matrix(value) else fields).extend(inner_fields)
+        entries.extend(inner_entries)
+    return fields, entries
+
+
+@st.composite
+def malformed_documents(draw, base: dict) -> object:
+    """``base`` with a field (mostly one, at times 2 or 3) replaced by another value, deleted or joined by an
+    extra one, a matrix entry changed, or the whole document replaced."""
+    document = copy.deepcopy(base)
+    for _ in range(draw(st.sampled_from([1, 1, 1, 2, 3]))):
+        fields, entries = _paths(document)
+        operations = (["replace"] * 4 + ["delete", "extra", "whole"]) * bool(fields) + ["entry"] * 2 * bool(entries)
+        operation = draw(st.sampled_from(operations)) if fields or entries else "whole"
+        if operation == "whole":
+            document = draw(JSON_VALUES)
+            if not isinstance(document, (dict, list)):
+                break
+            continue
+        path = draw(st.sampled_from(entries if operation == "entry" else fields))
+        parent = document
+        for key in path[:-1]:
+            parent = parent[key]
+        if operation in ("replace", "entry"):
+            parent[path[-1]] = draw(_numbers if operation == "entry" else JSON_VALUES)
+        elif operation == "delete":
+            del parent[path[-1]]
+        elif isinstance(parent, dict):
+            parent[draw(st.text(max_size=8))] = draw(JSON_VALUES)
+        else:
+            parent.append(draw(JSON_VALUES))
+    return document
+
+
+@st.composite
+def encoded(draw, documents, dump=lambda d: json.dumps(d)) -> bytes:
+    """A document's bytes as written, or cut short, or with bytes that are not UTF-8 spliced in."""
+    data = dump(draw(documents)).encode("utf-8")
+    how = draw(st.sampled_from(["whole"] * 6 + ["truncated", "not utf-8"]))
+    cut = draw(st.integers(0, max(len(data) - 1, 0)))
+    if how == "truncated":
+        return data[:cut]
+    if how == "not utf-8":
+        return data[:cut] + draw(st.sampled_from([b"\xff", b"\xc3\x28", b"\xed\xa0\x80", b"\x80\x80"])) + data[cut:]
+    return data
+
+
+#: Documents no mutation above makes: what a hand-written or a broken writer's file can also hold.
+RAW_JSON = [b"", b"\xef\xbb\xbf{}", b"[" * 100_000 + b"]" * 100_000, b'{"a": ' + b"1" * 5000 + b"}", b"null",
+            b'{"format": NaN}', b"\x00\x00\x00", "{\"format\": \"é\"}".encode("latin-1")]
+
+
+def _parses_to_object(data: bytes) -> bool:
+    try:
+        return isinstance(json.loads(data.decode("utf-8")), dict)
+    except (ValueError, RecursionError):
+        return False
+
+
+def _only_input_errors(read, files: tuple[Path, ...], names_a_field: bool):
+    """``read()``'s result, or None after an ``InputError`` that names one of ``files`` (and a field when
+    ``names_a_field``); any other exception fails the test (hypothesis then shows the example)."""
+    try:
+        return read()
+    except InputError as error:
+        assert error.source is not None and any(str(f) in error.source for f in files), str(error)
+        assert str(error).startswith(f"{error.source}: "), str(error)
+        if names_a_field:
+            assert error.field, f"no field named in: {error}"
+        return None
+
+
+def _assert_valid_camera(camera: Camera) -> None:
+    for size in camera.size:
+        assert type(size) is int and size > 0
+    assert camera.K.shape == (3, 3) and np.isfinite(camera.K).all() and camera.fx > 0 and camera.fy > 0
+    assert camera.distortion.size in DISTORTION_LENGTHS and np.isfinite(camera.distortion).all()
+    assert math.isfinite(camera.depth_unit_m) and camera.depth_unit_m > 0
+    assert isinstance(camera.mount_link, str) and camera.mount_link
+    T = camera.T_link_camera
+    assert T.shape == (4, 4) and np.isfinite(T).all() and np.allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-4)
+
+
+def _assert_valid_sweep(sweep: Sweep) -> None:
+    assert sweep.kind in SWEEP_KINDS
+    if sweep.kind == "object":
+        assert isinstance(sweep.object, str) and sweep.object
+    ids = [f.id for f in sweep.frames]
+    assert len(set(ids)) == len(ids) and all(FRAME_ID_PATTERN.fullmatch(i) for i in ids)
+    for frame in sweep.frames:
+        assert type(frame.stamp_s) is float
+        assert all(isinstance(k, str) and type(v) is float for k, v in frame.joints.items())
+    assert sweep.robot.urdf.is_absolute() and not sweep.robot.urdf.is_dir() and isinstance(sweep.robot.gripper_link, str)
+    _assert_valid_camera(sweep.camera)
+
+
+@pytest.fixture(scope="module")
+def fuzz_dir(tmp_path_factory) -> Path:
+    """A sweep folder the fuzz examples overwrite (hypothesis runs many examples per test call)."""
+    folder = tmp_path_factory.mktemp("fuzz") / "sweep"
+    folder.mkdir()
+    (folder / "cam.json").write_text(json.dumps(_camera_doc()))
+    return folder
+
+
+@FUZZ
+@given(data=st.one_of(encoded(malformed_documents(_sweep_doc("cam.json"))),
+                      encoded(malformed_documents(_sweep_doc(_camera_doc()))), st.sampled_from(RAW_JSON)))
+def test_fuzz_sweep_reader(fuzz_dir, data):
+    (fuzz_dir / "sweep.json").write_bytes(data)
+    sweep = _only_input_errors(lambda: read_sweep(fuzz_dir), (fuzz_dir / "sweep.json", fuzz_dir / "cam.json"),
+                               _parses_to_object(data))
+    if sweep is not None:
+        _assert_valid_sweep(sweep)
+
+
+@FUZZ
+@given(data=st.one_of(encoded(malformed_documents(_camera_doc())), st.sampled_from(RAW_JSON)))
+def test_fuzz_camera_reader(fuzz_dir, data):
+    path = fuzz_dir / "fuzzed_camera.json"
+    path.write_bytes(data)
+    camera = _only_input_errors(lambda: read_camera(path), (path,), _parses_to_object(data))
+    if camera is not None:
+        _assert_valid_camera(camera)
+
+
+#: YAML only a hand or another tool writes: bad syntax, tags, anchors, dates, yes/no booleans, deep nesting.
+RAW_YAML = [b"", b"k: [1, 2", b"!!python/object/apply:os.system [echo]", b"k: *nowhere", b"- [" * 3000,
+            b"width: yes\nheight: 48\nk: [50, 0, 31.5, 0, 50, 23.5, 0, 0, 1]", b"k: 2001-12-14\nwidth: 64\nheight: 48",
+            b"image_width: 64\nimage_height: 48\ncamera_matrix: {data: [50, 0, 31.5, 0, 50, 23.5, 0, 0]}",
+            b"k: [50, 0, 31.5, 0, 50, 23.5, 0, 0, 1]\nwidth: 64\nheight: 48\nd: [1, 2, 3]",
+            b"k: !!binary aGVsbG8=\nwidth: 64\nheight: 48", b"\tk: [1]", b"? [a, b]\n: c", b"\xff\xfe"]
+
+
+def _parses_to_mapping(data: bytes) -> bool:
+    try:
+        return isinstance(yaml.safe_load(data.decode("utf-8")), dict)
+    except (ValueError, yaml.YAMLError, RecursionError):
+        return False
+
+
+@FUZZ
+@given(data=st.one_of(encoded(malformed_documents(ROS1_DOC), yaml.safe_dump), encoded(malformed_documents(ROS2_DOC),
+                      yaml.safe_dump), st.sampled_from(RAW_YAML)))
+def test_fuzz_ros_camera_info_reader(fuzz_dir, data):
+    path = fuzz_dir / "camera_info.yaml"
+    path.write_bytes(data)
+    camera = _only_input_errors(lambda: read_ros_camera_info(path, "head_link"), (path,), _parses_to_mapping(data))
+    if camera is not None:
+        _assert_valid_camera(camera)
+
+
+def _png_chunk(kind: bytes, data: bytes) -> bytes:
+    return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+
+def _png_claiming(width: int, height: int) -> bytes:
+    """A PNG whose IHDR (valid CRC) claims ``width`` x ``height`` 8-bit grey pixels, with one tiny IDAT."""
+    header = struct.pack(">IIBBBBB", width, height, 8, 0, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + _png_chunk(b"IHDR", header) + _png_chunk(b"IDAT", zlib.compress(b"\0" * 8))
+            + _png_chunk(b"IEND", b""))
+
+
+def _encode(image: np.ndarray) -> bytes:
+    ok, data = cv2.imencode(".png", image)
+    assert ok
+    return data.tobytes()
+
+
+_rng = np.random.default_rng(1)
+VALID_PNGS = [_encode(_rng.integers(0, 256, shape, dtype=dtype)) for shape, dtype in [
+    ((6, 8), np.uint8), ((6, 8, 3), np.uint8), ((6, 8, 4), np.uint8), ((6, 8), np.uint16), ((6, 8, 3), np.uint16)]]
+"""An 8-bit grey, RGB and RGBA PNG and a 16-bit grey and RGB one: each reader takes one or two of them."""
+
+
+@st.composite
+def damaged_pngs(draw) -> bytes:
+    data = bytearray(draw(st.sampled_from(VALID_PNGS)))
+    how = draw(st.sampled_from(["truncated", "bytes overwritten", "as is"]))
+    if how == "truncated":
+        return bytes(data[: draw(st.integers(0, len(data) - 1))])
+    if how == "bytes overwritten":
+        for _ in range(draw(st.integers(1, 4))):
+            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+    return bytes(data)
+
+
+IMAGE_READERS = {read_rgb: (3, np.uint8), read_depth_raw: (2, np.uint16), read_label: (2, np.uint8)}
+
+
+@FUZZ
+@given(data=st.one_of(st.binary(max_size=2048), damaged_pngs(),
+                      # Over OpenCV's pixel limit, or tiny: sizes between would make OpenCV allocate up to 1 GB.
+                      st.builds(_png_claiming, st.integers(1 << 15, 2 ** 31 - 1), st.integers(1 << 15, 2 ** 31 - 1)),
+                      st.builds(_png_claiming, st.integers(0, 64), st.integers(0, 64)),
+                      st.sampled_from([b"P5\n2 2\n255\n\0\0\0\0", b"P6\n100000 100000\n255\n", b"BM" + b"\0" * 60])))
+def test_fuzz_image_readers(fuzz_dir, data):
+    path = fuzz_dir / "image.png"
+    path.write_bytes(data)
+    for reader, (ndim, dtype) in IMAGE_READERS.items():
+        image = _only_input_errors(lambda: reader(path), (path,), False)
+        if image is not None:
+            assert image.ndim == ndim and image.dtype == dtype and image.size > 0
+            assert ndim == 2 or image.shape[2] == 3
+
+
+# -------------------------------------------- 4. the faults the fuzz found, pinned (fixed in the readers)
+BIG = 10 ** 400
+"""An integer JSON and YAML parse but no float holds (float() raises OverflowError)."""
+
+
+@pytest.mark.parametrize("edit, field, expected", [
+    (lambda d: d["frames"][0].update(stamp_s=BIG), "frames[0].stamp_s", "a number of seconds within float range"),
+    (lambda d: d["frames"][1]["joints"].update(elbow=-BIG), "frames[1].joints.elbow", "a number (radians or metres) within"),
+    (lambda d: d["frames"][0].update(id="000000\n"), "frames[0].id", "a string of letters, digits"),
+    (lambda d: d["robot"].update(urdf="robot\x00.urdf"), "robot.urdf", "a non-empty file path without NUL"),
+    (lambda d: d["robot"].update(urdf=""), "robot.urdf", "a non-empty file path"),
+    (lambda d: d["robot"].update(urdf="."), "robot.urdf", "the path of a URDF file"),
+    (lambda d: d.update(camera="cam\x00.json"), "camera", "a non-empty file path without NUL"),
+    (lambda d: d.update(camera="absent.json"), "camera", "the path of an existing camera file"),
+    (lambda d: d.update(camera="."), "camera", "the path of an existing camera file"),
+    (lambda d: d.update(camera="x" * 300 + ".json"), "camera", "the path of an existing camera file"),
+    (lambda d: d.update(camera=dict(_camera_doc(), depth_unit_m=BIG)), "depth_unit_m", "a number within float range"),
+    (lambda d: d.update(camera=dict(_camera_doc(), K=[[BIG, 0, 1], [0, 1, 1], [0, 0, 1]])), "K", "an array of numbers within"),
+    (lambda d: d.update(camera=dict(_camera_doc(), mount={"link": "base", "T_link_camera": [[BIG]]})),
+     "mount.T_link_camera", "an array of numbers within float range"),
+], ids=["stamp too big", "joint too big", "id with a newline", "urdf with NUL", "urdf empty", "urdf a folder",
+        "camera with NUL", "camera absent", "camera a folder", "camera name too long", "depth unit too big",
+        "K too big", "T too big"])
+def test_sweep_fields_the_fuzz_broke_are_input_errors(fuzz_dir, edit, field, expected):
+    document = _sweep_doc("cam.json")
+    edit(document)
+    (fuzz_dir / "sweep.json").write_text(json.dumps(document))
+    with pytest.raises(InputError) as raised:
+        read_sweep(fuzz_dir)
+    assert raised.value.field == field and raised.value.expected.startswith(expected), str(raised.value)
+    assert str(fuzz_dir / "sweep.json") in raised.value.source
+
+
+@pytest.mark.parametrize("data, expected, got", [
+    (b'{"a": ' + b"1" * 5000 + b"}", "valid JSON", "Exceeds the limit (4300 digits) for integer string conversion: value has 5000 digits"),
+    (b"[" * 100_000 + b"]" * 100_000, "JSON nested less deeply than Python's recursion limit", "arrays or objects nested deeper"),
+    (b'{"format": "\xff"}', "a UTF-8 JSON file", "byte 0xff at offset 12 is not UTF-8"),
+], ids=["integer of 5000 digits", "nested 100000 deep", "not UTF-8"])
+def test_json_files_the_fuzz_broke_are_input_errors(tmp_path, data, expected, got):
+    (tmp_path / "c.json").write_bytes(data)
+    with pytest.raises(InputError) as raised:
+        read_json(tmp_path / "c.json")
+    assert (raised.value.source, raised.value.field, raised.value.expected, raised.value.got) == (
+        str(tmp_path / "c.json"), None, expected, got)
+    with pytest.raises(InputError, match=r"^.*c\.json: expected "):
+        read_camera(tmp_path / "c.json")
+
+
+@pytest.mark.parametrize("text, field, expected", [
+    ("width: true\nheight: 48\nk: [50, 0, 31.5, 0, 50, 23.5, 0, 0, 1]", "width/height", "positive integers"),
+    ("image_width: 64\nimage_height: yes\ncamera_matrix: {data: [50, 0, 31.5, 0, 50, 23.5, 0, 0, 1]}",
+     "image_width/image_height", "positive integers"),
+    ("image_width: 64\nimage_height: 48\ncamera_matrix: {data: [50, 0, 31.5, 0, 50, 23.5, 0, 0]}",
+     "camera_matrix.data", "9 numbers"),
+    ("width: 64\nheight: 48\nk: [50, 0, 31.5, 0, 50, 23.5, 0, 0, 1]\nd: [1, 2, 3]", "d", "(4, 5, 8, 12, 14) finite"),
+    (f"width: 64\nheight: 48\nk: [{BIG}, 0, 31.5, 0, 50, 23.5, 0, 0, 1]", "k", "an array of numbers within float range"),
+], ids=["ROS 2 width a bool", "ROS 1 height a bool", "8 numbers in camera_matrix", "3 distortion numbers", "k too big"])
+def test_camera_info_fields_the_fuzz_broke_are_input_errors(tmp_path, text, field, expected):
+    path = tmp_path / "info.yaml"
+    path.write_text(text)
+    with pytest.raises(InputError) as raised:
+        read_ros_camera_info(path, "head_link")
+    assert (raised.value.source, raised.value.field) == (str(path), field)
+    assert raised.value.expected.startswith(expected), str(raised.value)
+
+
+@pytest.mark.parametrize("data, match", [
+    (b"\xc3\x28", r"info\.yaml: expected a UTF-8 CameraInfo YAML file, got byte 0xc3 at offset 0 is not UTF-8"),
+    (b"- [" * 3000, r"info\.yaml: expected (valid YAML|YAML nested less deeply)"),
+], ids=["not UTF-8", "nested 3000 deep"])
+def test_camera_info_files_the_fuzz_broke_are_input_errors(tmp_path, data, match):
+    (tmp_path / "info.yaml").write_bytes(data)
+    with pytest.raises(InputError, match=match):
+        read_ros_camera_info(tmp_path / "info.yaml", "head_link")
+    with pytest.raises(InputError, match=r"expected a readable CameraInfo YAML file"):
+        read_ros_camera_info(tmp_path, "head_link")  # a folder
+
+
+def test_a_png_header_claiming_too_many_pixels_is_an_input_error(tmp_path):
+    """OpenCV raises cv2.error (not None) for a size over its limit; a flipped bit in IHDR makes one."""
+    path = tmp_path / "depth.png"
+    path.write_bytes(_png_claiming(100_000, 100_000))
+    with pytest.raises(InputError) as raised:
+        read_depth_raw(path)
+    assert (raised.value.source, raised.value.field, raised.value.got) == (
+        str(path), "IHDR", "100000x100000 (a corrupted header?)")
+    assert raised.value.expected == f"an image of at most {MAX_IMAGE_PIXELS} pixels (OpenCV's limit)"
