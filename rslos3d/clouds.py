@@ -193,7 +193,7 @@ def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
     if truth is None:
         return None
     samples = np.asarray(trimesh.Trimesh(*truth, process=False).sample(SURFACE_SAMPLES, seed=0))
-    gt_views = [v for v in sweep_views(sweep, robot, Path(), "gt") if isinstance(v, View)]
+    gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt") if isinstance(v, View))  # streamed: one view at a time
     return SurfaceTruth(*truth, samples, samples[observed_surface(samples, gt_views)])
 
 

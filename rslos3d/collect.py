@@ -61,15 +61,20 @@ def ensure_demo_dataset() -> Path:
     return DEMO_DATASET
 
 
+def config_from_args(args: argparse.Namespace) -> CollectConfig:
+    """The CollectConfig the command line asks for (ValueError for engine settings out of range)."""
+    config = CollectConfig()
+    return replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args),
+                   foreground=replace(config.foreground, segmenter=args.segmenter),
+                   refine=replace(config.refine, mode=args.refine),
+                   coco=replace(config.coco, mask_format=args.coco_masks),
+                   engine=EngineConfig(args.engine, args.workers, args.threads_per_worker, args.address))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    config = CollectConfig()
-    config = replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args),
-                     foreground=replace(config.foreground, segmenter=args.segmenter),
-                     refine=replace(config.refine, mode=args.refine),
-                     coco=replace(config.coco, mask_format=args.coco_masks))
     try:
-        config = replace(config, engine=EngineConfig(args.engine, args.workers, args.threads_per_worker, args.address))
+        config = config_from_args(args)
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -188,5 +188,7 @@ def make_engine(config: EngineConfig) -> Engine:
     if config.engine == "ray":
         return RayActors(config.workers, config.threads, config.ray_address)
     if config.workers == 1:
+        if config.threads_per_worker:  # asked for explicitly: this process is the worker
+            limit_threads(config.threads_per_worker)
         return InProcess()
     return LocalProcesses(config.workers, config.threads)

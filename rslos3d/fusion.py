@@ -59,6 +59,10 @@ class FusionConfig:
     (a flying pixel, or a boundary pixel whose neighbours are mostly background): dropped."""
     point_voxel_m: float = 0.0015
     """Point fusion averages the points of each voxel of this edge."""
+    max_buffer_points: int = 3_000_000
+    """Point fusion's buffer of view points is voxel-averaged whenever it passes this (72 MB of points and
+    colours): a sweep of thousands of views stays in flat memory. Below it (the usual 20-100 views) one pass
+    averages all points; beyond it voxels are averages of averages, within a voxel of the one-pass result."""
     outlier_neighbours: int = 20
     """Statistical outlier removal: neighbours per point (Open3D's remove_statistical_outlier)."""
     outlier_std_ratio: float = 2.0
@@ -222,6 +226,16 @@ def point_fusion(points_m: np.ndarray, colors: np.ndarray, config: FusionConfig)
     return remove_outliers(points_m, colors, config, config.point_voxel_m)
 
 
+def _voxel_average(points_m: np.ndarray, colors: np.ndarray, voxel_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) points and colours averaged per ``voxel_m`` voxel (Open3D's voxel_down_sample)."""
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
+    cloud.colors = o3d.utility.Vector3dVector(colors)
+    cloud = cloud.voxel_down_sample(voxel_m)
+    return np.asarray(cloud.points), np.asarray(cloud.colors)
+
+
 def remove_outliers(points_m: np.ndarray, colors: np.ndarray, config: FusionConfig,
                     voxel_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(N, 3) points and colours, averaged per ``voxel_m`` voxel first when given, without statistical outliers."""
@@ -261,7 +275,7 @@ def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> t
 
     timer = StageTimer()
     tsdf = TsdfFusion(config)
-    all_points, all_colors, used, skipped = [], [], [], {}
+    all_points, all_colors, used, skipped, buffered = [], [], [], {}, 0
     for view in views:
         with timer("mask"):
             mask = usable_mask(view, config)
@@ -282,6 +296,11 @@ def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> t
             continue
         all_points.append(points)
         all_colors.append(colors)
+        buffered += len(points)
+        if buffered > config.max_buffer_points:  # a long sweep: condense what is buffered, memory stays flat
+            with timer("point_fusion"):
+                condensed = _voxel_average(np.concatenate(all_points), np.concatenate(all_colors), config.point_voxel_m)
+            all_points, all_colors, buffered = [condensed[0]], [condensed[1]], len(condensed[0])
         used.append(view.key)
     if len(used) < config.min_views:
         skipped[""] = f"{len(used)} usable views (at least {config.min_views} needed)"
