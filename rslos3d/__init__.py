@@ -10,7 +10,14 @@ Architecture (one module per topic, one stage per module):
 - ``sweep``      ``Sweep`` / ``FrameRecord`` and ``rslos3d.sweep/1`` and dataset I/O
 - ``urdf``       URDF text clean-up, visual/material parsing, mesh path resolution
 - ``robot``      ``RobotModel``: pytorch-kinematics FK, camera pose, posed visual meshes
+- ``foreground``, ``refine``, ``objectmask``, ``robot_render``, ``fusion``, ``coco``, ``calibration``, ``bag``:
+  the stages (pure functions over arrays); ``srn/`` the self-recognition network
+- ``engines``    where per-frame work runs (this process, local workers, Ray actors)
+- ``pipeline``   ``collect``: the stages over sweeps, journal, reports; ``clouds`` its fusion step
+- ``collect``, ``train_srn``, ``evaluate``, ``export_coco``, ``view``, ``calib``, ``import_bag``, ``synth``: the CLIs
 - ``synth/``     the synthetic RGB-D sweep renderer (the embedded demo)
+
+The README's Architecture section lists every module.
 """
 
 __version__ = "0.1.0"

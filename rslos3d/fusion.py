@@ -59,10 +59,11 @@ class FusionConfig:
     (a flying pixel, or a boundary pixel whose neighbours are mostly background): dropped."""
     point_voxel_m: float = 0.0015
     """Point fusion averages the points of each voxel of this edge."""
-    max_buffer_points: int = 3_000_000
-    """Point fusion's buffer of view points is voxel-averaged whenever it passes this (72 MB of points and
-    colours): a sweep of thousands of views stays in flat memory. Below it (the usual 20-100 views) one pass
-    averages all points; beyond it voxels are averages of averages, within a voxel of the one-pass result."""
+    max_buffer_points: int = 500_000
+    """Point fusion's buffer of view points is voxel-averaged whenever it passes this (24 MB of points and
+    colours): a sweep of thousands of views stays in flat memory. Below it (a 20-view sweep of 640x480 frames
+    buffers about 200k) one pass averages all points; beyond it voxels are averages of averages, within a
+    voxel of the one-pass result."""
     outlier_neighbours: int = 20
     """Statistical outlier removal: neighbours per point (Open3D's remove_statistical_outlier)."""
     outlier_std_ratio: float = 2.0

@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from functools import lru_cache
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -230,9 +231,10 @@ def srn_arm_mask(segmenter: ArmSegmenter) -> ArmMask:
     return lambda data, T_base_link, T_base_camera: segmenter(data.rgb)
 
 
-def model_arm_mask(robot: RobotModel, camera, config: ObjectConfig) -> ArmMask:
-    """Marm from the URDF's visual meshes ray cast at FK, less what is measured in front of them."""
-    mesh = robot_mesh(robot)
+def model_arm_mask(robot: RobotModel, camera, config: ObjectConfig, mesh=None) -> ArmMask:
+    """Marm from the URDF's visual meshes (``mesh``: ``robot_mesh(robot)`` when made already) ray cast at FK,
+    less what is measured in front of them."""
+    mesh = mesh if mesh is not None else robot_mesh(robot)
 
     def arm(data: FrameData, T_base_link: dict, T_base_camera: np.ndarray) -> np.ndarray:
         render = render_robot(mesh, T_base_link, T_base_camera, camera)
@@ -472,25 +474,36 @@ class SweepJob:
     overlay_ids: frozenset[str] = frozenset()
 
 
-_WORKER_CONTEXTS: dict[tuple, SweepContext] = {}
-"""A worker's sweep contexts (robot model, link volumes, the SRN), built on its first frame of a sweep."""
+@lru_cache(maxsize=4)
+def _worker_robot(urdf: Path, foreground: ForegroundConfig) -> tuple[RobotModel, LinkVolumes]:
+    """A worker's robot model and link volumes, built once per URDF (not once per sweep)."""
+    robot = RobotModel(urdf)
+    return robot, link_volumes(robot, foreground)
+
+
+@lru_cache(maxsize=4)
+def _worker_mesh(urdf: Path, foreground: ForegroundConfig):
+    """A worker's concatenated visual meshes of the robot (``--arm-mask model``), once per URDF."""
+    return robot_mesh(_worker_robot(urdf, foreground)[0])
+
+
+@lru_cache(maxsize=2)
+def _worker_segmenter(checkpoint: Path, stamp: tuple[int, int], device: str) -> ArmSegmenter:
+    """A worker's SRN, loaded once per checkpoint file version (``stamp``: mtime, size; a retrained SRN anew)."""
+    return ArmSegmenter(read_checkpoint(checkpoint)[0], device)
 
 
 def _worker_context(job: SweepJob) -> SweepContext:
-    checkpoint = job.srn_checkpoint
-    stamp = (checkpoint.stat().st_mtime_ns, checkpoint.stat().st_size) if checkpoint else None  # a retrained SRN: anew
-    key = (job.sweep.json_path, job.sweep.robot.urdf, job.arm, checkpoint, stamp, job.config.foreground)
-    if key not in _WORKER_CONTEXTS:
-        robot = RobotModel(job.sweep.robot.urdf)
-        arm = None
-        if job.arm == "srn":
-            arm = srn_arm_mask(ArmSegmenter(read_checkpoint(checkpoint)[0], job.device))
-        elif job.arm == "model":
-            arm = model_arm_mask(robot, job.sweep.camera, job.config.objects)
-        if len(_WORKER_CONTEXTS) >= 8:  # a long run over many sweeps keeps the recent ones
-            _WORKER_CONTEXTS.pop(next(iter(_WORKER_CONTEXTS)))
-        _WORKER_CONTEXTS[key] = SweepContext(job.sweep, robot, link_volumes(robot, job.config.foreground), arm)
-    return _WORKER_CONTEXTS[key]
+    """The sweep's context in this worker: the robot, its volumes and (object sweeps) the arm mask."""
+    robot, volumes = _worker_robot(job.sweep.robot.urdf, job.config.foreground)
+    arm = None
+    if job.arm == "srn":
+        stat = job.srn_checkpoint.stat()
+        arm = srn_arm_mask(_worker_segmenter(job.srn_checkpoint, (stat.st_mtime_ns, stat.st_size), job.device))
+    elif job.arm == "model":
+        arm = model_arm_mask(robot, job.sweep.camera, job.config.objects,
+                             _worker_mesh(job.sweep.robot.urdf, job.config.foreground))
+    return SweepContext(job.sweep, robot, volumes, arm)
 
 
 def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, dict[str, float]]:

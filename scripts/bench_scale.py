@@ -33,6 +33,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
+from rslos3d.engines import limit_threads  # noqa: E402
+
 
 def child(out: Path, result_path: Path, argv: list[str]) -> int:
     """Runs collect in this process with ``argv`` (collect's CLI options) and writes what was measured."""
@@ -66,6 +68,38 @@ def run_child(out: Path, argv: list[str]) -> dict:
     subprocess.run([sys.executable, __file__, "--child", str(out), str(result_path), "--", *argv], check=True,
                    stdout=subprocess.DEVNULL)
     return json.loads(result_path.read_text())
+
+
+def _busy(png: bytes, repeats: int) -> float:
+    """A fixed CPU job of the kind a frame is (PNG decode, a sort, a blur), one thread: its seconds."""
+    import cv2
+    import numpy as np
+
+    cv2.setNumThreads(1)
+    start = time.perf_counter()
+    rng = np.random.default_rng(0)
+    for _ in range(repeats):
+        image = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+        cv2.GaussianBlur(image, (9, 9), 2.0)
+        np.sort(rng.random(300_000))
+    return time.perf_counter() - start
+
+
+def machine_scaling(png: bytes, jobs: int = 40, repeats: int = 5) -> float:
+    """How much faster 2 processes run ``jobs`` fixed CPU jobs than 1 on this machine: the ceiling of any
+    2-worker speed-up here (a VM's two vCPUs rarely give 2.0)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    rates = {}
+    for workers in (1, 2):
+        with ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"), initializer=limit_threads,
+                                 initargs=(1,)) as pool:
+            list(pool.map(_busy, [png] * workers, [1] * workers))  # start the workers first
+            start = time.perf_counter()
+            list(pool.map(_busy, [png] * jobs, [repeats] * jobs))
+            rates[workers] = jobs / (time.perf_counter() - start)
+    return rates[2] / rates[1]
 
 
 def outputs(out: Path) -> dict[str, bytes]:
@@ -151,10 +185,14 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"| {name} | {r['label_s']:.1f} | {r['frames'] / r['label_s']:.2f} | {r['steady_fps']:.2f} | "
                          f"{r['steady_fps'] / base['steady_fps']:.2f} | {r['identical']} |")
         local2, ray2 = results["local, 2 workers x 1 thread"], results["ray, 2 actors x 1 thread"]
+        png = (dataset / "sweeps" / "object_mug" / "rgb" / "000000.png").read_bytes()
+        ceiling = machine_scaling(png)
         lines += ["", f"2 workers vs 1 (1 thread each, steady): {local2['steady_fps'] / base['steady_fps']:.2f}x; "
                   f"with start-up: {(local2['frames'] / local2['label_s']) / (base['frames'] / base['label_s']):.2f}x. "
                   f"Ray vs local at 2 (steady): {ray2['steady_fps'] / local2['steady_fps']:.2f}; with start-up: "
-                  f"{(ray2['frames'] / ray2['label_s']) / (local2['frames'] / local2['label_s']):.2f}.", ""]
+                  f"{(ray2['frames'] / ray2['label_s']) / (local2['frames'] / local2['label_s']):.2f}. "
+                  f"This machine's own ceiling, 2 processes vs 1 on a fixed CPU job (PNG decode, blur, sort): "
+                  f"{ceiling:.2f}x.", ""]
         stages = list(next(iter(results.values()))["stage_ms"])
         lines += ["| configuration | " + " | ".join(f"{s} ms" for s in stages) + " |", "|---|" + "---|" * len(stages)]
         lines += [f"| {name} | " + " | ".join(f"{r['stage_ms'].get(s, 0):.1f}" for s in stages) + " |"
