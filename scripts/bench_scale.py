@@ -33,6 +33,10 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
+sys.path.insert(0, str(REPO / "tests"))
+
+from outputs import comparable_outputs  # noqa: E402
+
 from rslos3d.engines import limit_threads  # noqa: E402
 
 
@@ -102,19 +106,6 @@ def machine_scaling(png: bytes, jobs: int = 40, repeats: int = 5) -> float:
     return rates[2] / rates[1]
 
 
-def outputs(out: Path) -> dict[str, bytes]:
-    """Output files' bytes, without journal, reports and the viewer page (timings, random ids) and fusion timings."""
-    skip = {"journal", "report.json", "report.md", "view.html"}
-    files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
-             if p.is_file() and p.relative_to(out).parts[0] not in skip}
-    if "clouds/fusion.json" in files:
-        fusion = json.loads(files["clouds/fusion.json"])
-        for entry in fusion["objects"].values():
-            entry.pop("stage_ms_per_view", None)
-        files["clouds/fusion.json"] = json.dumps(fusion, sort_keys=True).encode()
-    return files
-
-
 def long_sweep(source: Path, target: Path, frames: int) -> Path:
     """A sweep of ``frames`` frames made of ``source``'s, hard-linked in turn (rgb, depth, gt), joints copied."""
     data = json.loads((source / "sweep.json").read_text())
@@ -171,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
         for i, (name, flags) in enumerate(configurations.items()):
             out = args.work / f"throughput_{i}"
             results[name] = run_child(out, [str(dataset), *arm, *flags])
-            files = outputs(out)
+            files = comparable_outputs(out)
             reference = files if reference is None else reference
             results[name]["identical"] = files == reference
             r = results[name]

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from outputs import comparable_outputs
+
 from rslos3d.collect import main as collect_main
 from rslos3d.engines import EngineConfig, LocalProcesses, _ordered, make_engine
 from rslos3d.synth.__main__ import main as synth_main
@@ -30,35 +32,21 @@ def srn(dataset, tmp_path_factory):
     return path
 
 
-def _outputs(out: Path) -> dict[str, bytes]:
-    """Every output file's bytes, except the journal and reports (timings) and the viewer page (random ids);
-    fusion.json without its per-stage milliseconds."""
-    skip = {"journal", "report.json", "report.md", "view.html"}
-    files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
-             if p.is_file() and p.relative_to(out).parts[0] not in skip}
-    if "clouds/fusion.json" in files:
-        fusion = json.loads(files["clouds/fusion.json"])
-        for entry in fusion["objects"].values():
-            entry.pop("stage_ms_per_view", None)
-        files["clouds/fusion.json"] = json.dumps(fusion, sort_keys=True).encode()
-    return files
-
-
 def _statuses(out: Path) -> list:
     report = json.loads((out / "report.json").read_text())
     return [(name, f["id"], f["status"], f["reason"], f["foreground_px"], f["object_px"])
             for name, sweep in sorted(report["sweeps"].items()) for f in sweep["outcomes"]]
 
 
-def test_one_worker_two_workers_and_ray_write_identical_outputs(dataset, srn, tmp_path):
+def test_one_worker_two_workers_and_ray_write_identicalcomparable_outputs(dataset, srn, tmp_path):
     runs = {"1": ["--workers", "1"], "2": ["--workers", "2"], "ray": ["--workers", "2", "--engine", "ray"]}
     for name, flags in runs.items():  # the arm subtracted by the model: every object frame labelled, clouds fused
         assert collect_main([str(dataset), "--out", str(tmp_path / name), "--arm-mask", "model", *flags]) == 0
-    reference = _outputs(tmp_path / "1")
+    reference = comparable_outputs(tmp_path / "1")
     assert sum(k.startswith("labels/object_mug/") for k in reference) == 5 and "clouds/mug.ply" in reference
     assert "coco/train.json" in reference
     for name in ("2", "ray"):
-        outputs = _outputs(tmp_path / name)
+        outputs = comparable_outputs(tmp_path / name)
         assert outputs.keys() == reference.keys(), name
         assert [k for k in reference if outputs[k] != reference[k]] == [], name
         assert _statuses(tmp_path / name) == _statuses(tmp_path / "1")
@@ -68,16 +56,16 @@ def test_one_worker_two_workers_and_ray_write_identical_outputs(dataset, srn, tm
         assert collect_main([str(dataset), "--out", str(tmp_path / name), "--srn", str(srn), *flags]) == 0
     assert _statuses(tmp_path / "srn_ray") == _statuses(tmp_path / "srn_1")
     assert any("srn arm mask leaves" in (status[3] or "") for status in _statuses(tmp_path / "srn_1"))
-    assert _outputs(tmp_path / "srn_ray") == _outputs(tmp_path / "srn_1")
+    assert comparable_outputs(tmp_path / "srn_ray") == comparable_outputs(tmp_path / "srn_1")
 
 
 def test_a_run_resumed_with_another_worker_count_keeps_the_finished_frames(dataset, srn, tmp_path):
     out = tmp_path / "out"
     assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out)]) == 0
-    before = _outputs(out)
+    before = comparable_outputs(out)
     assert collect_main([str(dataset / "sweeps" / "arm_00"), "--out", str(out), "--workers", "2"]) == 0
     report = json.loads((out / "report.json").read_text())
-    assert report["resumed_frames"] == 5 and _outputs(out) == before
+    assert report["resumed_frames"] == 5 and comparable_outputs(out) == before
 
 
 def _square(job, item):
