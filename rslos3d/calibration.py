@@ -23,7 +23,7 @@ import numpy as np
 
 from .camera import Camera
 from .geometry import back_project, in_image, pixel_rays, project
-from .robot_render import RobotMesh, RobotRender, render_robot
+from .robot_render import RobotMesh, RobotRender, cast_robot, mesh_scene, posed_vertices
 from .transforms import inv_T, make_T
 
 
@@ -128,22 +128,6 @@ def twist_to_T(xi: np.ndarray) -> np.ndarray:
     return make_T(R, np.asarray(xi[3:], dtype=np.float64))
 
 
-def posed_mesh_camera(mesh: RobotMesh, frame: CalibFrame) -> np.ndarray:
-    """(V, 3) float32: the mesh's vertices in the frame's nominal camera frame."""
-    T = np.stack([frame.T_camera_link[link] for link in mesh.links]).astype(np.float32)
-    R = T[mesh.vertex_link, :3, :3]
-    return np.einsum("vij,vj->vi", R, mesh.vertices_link) + T[mesh.vertex_link, :3, 3]
-
-
-def _scene(vertices: np.ndarray, mesh: RobotMesh):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
-                        o3d.core.Tensor(np.ascontiguousarray(mesh.triangles)))
-    return scene
-
-
 THIN_FACTOR = 2
 """Readings near the posed model are thinned evenly to this many times ``max_points_per_frame`` before their
 closest model points are looked up (the gate then keeps about the limit)."""
@@ -163,6 +147,9 @@ class _FrameData:
 
     frame: CalibFrame
     scene: object
+    """The posed model (``mesh_scene``) in the frame's nominal camera frame: closest points, and renders from C."""
+    vertices: np.ndarray
+    """(V, 3) float32 its vertices (nominal camera frame)."""
     pixels: np.ndarray
     """(N,) flat pixel index of every valid reading."""
     points: np.ndarray
@@ -185,8 +172,8 @@ def _frame_data(frame: CalibFrame, mesh: RobotMesh, config: CalibConfig) -> _Fra
         grad = np.stack(np.gradient(sdf)[::-1], axis=-1)  # (d/du, d/dv)
     points = back_project(frame.depth_m, frame.camera).reshape(-1, 3)
     pixels = np.flatnonzero(np.all(np.isfinite(points), axis=1))
-    return _FrameData(frame, _scene(posed_mesh_camera(mesh, frame), mesh), pixels, points[pixels].astype(np.float64),
-                      sdf, grad)
+    vertices = posed_vertices(mesh, frame.T_camera_link)
+    return _FrameData(frame, mesh_scene(mesh, vertices), vertices, pixels, points[pixels].astype(np.float64), sdf, grad)
 
 
 def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: CalibConfig = CalibConfig(),
@@ -295,7 +282,7 @@ def _icp_step(data: list[_FrameData], mesh: RobotMesh, C: np.ndarray, gate_m: fl
               scale: float = 1.0) -> tuple[np.ndarray | None, int]:
     """One robust Gauss-Newton step over ``data``: the twist (rx, ry, rz, tx, ty, tz[, d log scale]) to apply
     on the left of ``C``; the depth and silhouette terms each whitened by their own robust scale."""
-    renders = [render_in_nominal(mesh, one.frame, C) for one in data]
+    renders = [cast_robot(mesh, one.scene, one.vertices, C, one.frame.camera) for one in data]
     depth = [_depth_rows(one, render, C, gate_m, config, scale) for one, render in zip(data, renders)]
     A, b = np.concatenate([a for a, _ in depth]), np.concatenate([r for _, r in depth])
     if len(b) < 7:
@@ -333,7 +320,8 @@ class FrameResiduals:
 def render_in_nominal(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.ndarray):
     """The robot rendered into the frame's *true* camera when the nominal one is corrected by ``T_nominal_true``."""
     # The nominal camera frame plays the base; the true camera sits at T_nominal_true in it.
-    return render_robot(mesh, frame.T_camera_link, T_nominal_true, frame.camera)
+    vertices = posed_vertices(mesh, frame.T_camera_link)
+    return cast_robot(mesh, mesh_scene(mesh, vertices), vertices, T_nominal_true, frame.camera)
 
 
 def frame_residuals(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.ndarray, foreground: np.ndarray | None,

@@ -66,25 +66,47 @@ class RobotRender:
         return self.link >= 0
 
 
+def posed_vertices(mesh: RobotMesh, T_frame_link: dict[str, np.ndarray]) -> np.ndarray:
+    """(V, 3) float32: the mesh's vertices in the frame ``T_frame_link`` ((4, 4) per link of ``mesh.links``) maps into."""
+    T = np.stack([T_frame_link[link] for link in mesh.links]).astype(np.float32)
+    return np.einsum("vij,vj->vi", T[mesh.vertex_link, :3, :3], mesh.vertices_link) + T[mesh.vertex_link, :3, 3]
+
+
+def mesh_scene(mesh: RobotMesh, vertices: np.ndarray, threads: int = 0) -> o3d.t.geometry.RaycastingScene:
+    """An Open3D ray casting scene of the mesh at ``vertices`` (V, 3): for casting rays and closest points."""
+    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
+    scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, np.float32)),
+                        o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.triangles)))
+    return scene
+
+
 def render_robot(mesh: RobotMesh, T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, camera: Camera,
                  threads: int = 0) -> RobotRender:
     """Ray casts ``mesh`` posed by FK (``T_base_link`` (4, 4) per link) into ``camera`` at ``T_base_camera``."""
     T_camera_base = inv_T(T_base_camera)
-    T_camera_link = np.stack([T_camera_base @ T_base_link[link] for link in mesh.links]).astype(np.float32)
-    R = T_camera_link[mesh.vertex_link, :3, :3]
-    vertices = np.einsum("vij,vj->vi", R, mesh.vertices_link) + T_camera_link[mesh.vertex_link, :3, 3]
-    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
-    scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, np.float32)),
-                        o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.triangles)))
-    v0, v1, u0, u1 = _image_box(vertices, camera)  # rays only where the model can be
+    vertices = posed_vertices(mesh, {link: T_camera_base @ T_base_link[link] for link in mesh.links})
+    return cast_robot(mesh, mesh_scene(mesh, vertices, threads), vertices, np.eye(4), camera, threads)
+
+
+def cast_robot(mesh: RobotMesh, scene: o3d.t.geometry.RaycastingScene, vertices_scene: np.ndarray,
+               T_scene_camera: np.ndarray, camera: Camera, threads: int = 0) -> RobotRender:
+    """Renders a ``mesh_scene`` (vertices ``vertices_scene`` (V, 3) in the scene's frame) into ``camera`` placed at
+    ``T_scene_camera`` (4, 4) in that frame: a scene built once serves every camera pose tried."""
+    T = np.asarray(T_scene_camera, dtype=np.float64)
+    R_camera_scene = T[:3, :3].T.astype(np.float32)
+    vertices_camera = (vertices_scene - T[:3, 3].astype(np.float32)) @ R_camera_scene.T
+    v0, v1, u0, u1 = _image_box(vertices_camera, camera)  # rays only where the model can be
     directions = pixel_rays(camera)[v0:v1, u0:u1]
     depth = np.full((camera.height, camera.width), np.nan, np.float32)
     link = np.full((camera.height, camera.width), -1, np.int32)
     if directions.size == 0:
         return RobotRender(depth, link)
-    rays = np.concatenate([np.zeros_like(directions), directions], axis=-1)
+    # Directions turned into the scene's frame keep their length: t stays the camera's z-depth (rays have z = 1).
+    directions = directions @ T[:3, :3].T.astype(np.float32)
+    origins = np.broadcast_to(T[:3, 3].astype(np.float32), directions.shape)
+    rays = np.concatenate([origins, directions], axis=-1)
     result = scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=threads)
-    t_hit = result["t_hit"].numpy()  # rays have z = 1, so t is z-depth
+    t_hit = result["t_hit"].numpy()
     hit = np.isfinite(t_hit)
     box_link = np.full(t_hit.shape, -1, np.int32)
     box_link[hit] = mesh.triangle_link[result["primitive_ids"].numpy()[hit]]

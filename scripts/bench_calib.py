@@ -35,7 +35,7 @@ from rslos3d.calibration import CalibConfig, rotation_angle_deg, twist_to_T  # n
 from rslos3d.camera import read_camera, write_camera  # noqa: E402
 from rslos3d.geometry import back_project  # noqa: E402
 from rslos3d.robot import RobotModel  # noqa: E402
-from rslos3d.robot_render import robot_mesh  # noqa: E402
+from rslos3d.robot_render import posed_vertices, robot_mesh  # noqa: E402
 from rslos3d.sweep import find_sweeps  # noqa: E402
 from rslos3d.transforms import inv_T  # noqa: E402
 
@@ -66,8 +66,7 @@ def reference_icp(sweep_dir: Path, config: CalibConfig, max_frames: int) -> tupl
         depth_m = sweep.load_depth_m(record)
         T_base_link = robot.forward_kinematics(robot.joint_vector(record.joints, sweep.json_path))
         T_camera_base = inv_T(robot.camera_pose(T_base_link, sweep.camera))
-        T = np.stack([T_camera_base @ T_base_link[link] for link in mesh.links])
-        vertices = np.einsum("vij,vj->vi", T[mesh.vertex_link, :3, :3], mesh.vertices_link) + T[mesh.vertex_link, :3, 3]
+        vertices = posed_vertices(mesh, {link: T_camera_base @ T_base_link[link] for link in mesh.links})
         posed = trimesh.Trimesh(vertices, mesh.triangles, process=False)
         samples, faces = trimesh.sample.sample_surface(posed, 20000, seed=0)
         target.append(samples)
