@@ -319,13 +319,9 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if len(set(names)) != len(names):
         duplicate = next(n for n in names if names.count(n) > 1)
         raise InputError(None, "sweeps", "sweep folders with distinct names", f"'{duplicate}' twice")
-    models: dict[Path, tuple[RobotModel, LinkVolumes]] = {}
     contexts = []
     for sweep in sweeps:  # configuration errors first, before any frame is touched
-        if sweep.robot.urdf not in models:
-            robot = RobotModel(sweep.robot.urdf)
-            models[sweep.robot.urdf] = (robot, link_volumes(robot, config.foreground))
-        robot, volumes = models[sweep.robot.urdf]
+        robot, volumes = robot_and_volumes(sweep.robot.urdf, config.foreground)  # labelling in this process reuses them
         check_sweep(sweep, robot)
         contexts.append(SweepContext(sweep, robot, volumes))
     object_sweeps = [c.sweep for c in contexts if c.sweep.kind == "object"]
@@ -474,17 +470,23 @@ class SweepJob:
     overlay_ids: frozenset[str] = frozenset()
 
 
+def robot_and_volumes(urdf: Path, foreground: ForegroundConfig) -> tuple[RobotModel, LinkVolumes]:
+    """The robot model and link volumes of a URDF, built once per process and file version (collect's checks
+    and every worker's sweeps share them)."""
+    stat = Path(urdf).stat() if Path(urdf).is_file() else None  # a missing file: RobotModel says so
+    return _robot_and_volumes(urdf, (stat.st_mtime_ns, stat.st_size) if stat else None, foreground)
+
+
 @lru_cache(maxsize=4)
-def _worker_robot(urdf: Path, foreground: ForegroundConfig) -> tuple[RobotModel, LinkVolumes]:
-    """A worker's robot model and link volumes, built once per URDF (not once per sweep)."""
+def _robot_and_volumes(urdf: Path, stamp, foreground: ForegroundConfig) -> tuple[RobotModel, LinkVolumes]:
     robot = RobotModel(urdf)
     return robot, link_volumes(robot, foreground)
 
 
 @lru_cache(maxsize=4)
-def _worker_mesh(urdf: Path, foreground: ForegroundConfig):
-    """A worker's concatenated visual meshes of the robot (``--arm-mask model``), once per URDF."""
-    return robot_mesh(_worker_robot(urdf, foreground)[0])
+def _worker_mesh(robot: RobotModel):
+    """A worker's concatenated visual meshes of the robot (``--arm-mask model``), once per robot model."""
+    return robot_mesh(robot)
 
 
 @lru_cache(maxsize=2)
@@ -495,14 +497,14 @@ def _worker_segmenter(checkpoint: Path, stamp: tuple[int, int], device: str) -> 
 
 def _worker_context(job: SweepJob) -> SweepContext:
     """The sweep's context in this worker: the robot, its volumes and (object sweeps) the arm mask."""
-    robot, volumes = _worker_robot(job.sweep.robot.urdf, job.config.foreground)
+    robot, volumes = robot_and_volumes(job.sweep.robot.urdf, job.config.foreground)
     arm = None
     if job.arm == "srn":
         stat = job.srn_checkpoint.stat()
         arm = srn_arm_mask(_worker_segmenter(job.srn_checkpoint, (stat.st_mtime_ns, stat.st_size), job.device))
     elif job.arm == "model":
         arm = model_arm_mask(robot, job.sweep.camera, job.config.objects,
-                             _worker_mesh(job.sweep.robot.urdf, job.config.foreground))
+                             _worker_mesh(robot))
     return SweepContext(job.sweep, robot, volumes, arm)
 
 
