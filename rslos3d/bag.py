@@ -31,6 +31,7 @@ from .errors import InputError
 from .geometry import meters_to_depth_raw
 from .imageio import write_json_atomic, write_png, write_text_atomic
 from .sweep import SWEEP_FORMAT, SWEEP_KINDS, read_sweep
+from .transforms import rotation_angle_rad
 
 IMPORT_FORMAT = "rslos3d.bag_import/1"
 IMAGE_TYPE = "sensor_msgs/msg/Image"
@@ -669,8 +670,7 @@ class TfEdge:
         if static or parent != self.parent:
             return TfEdge(parent, self.child, T_parent_child, static)
         translation = float(np.linalg.norm(T_parent_child[:3, 3] - self.T_parent_child[:3, 3]))
-        cos = (np.trace(self.T_parent_child[:3, :3].T @ T_parent_child[:3, :3]) - 1) / 2
-        rotation = float(np.arccos(np.clip(cos, -1.0, 1.0)))
+        rotation = rotation_angle_rad(self.T_parent_child[:3, :3].T @ T_parent_child[:3, :3])
         return TfEdge(self.parent, self.child, self.T_parent_child, False, self.samples + 1,
                       max(self.max_translation_m, translation), max(self.max_rotation_rad, rotation))
 

@@ -24,7 +24,7 @@ import numpy as np
 from .camera import Camera
 from .geometry import back_project, in_image, pixel_rays, project
 from .robot_render import RobotMesh, RobotRender, cast_robot, mesh_scene, posed_vertices
-from .transforms import inv_T, make_T
+from .transforms import inv_T, make_T, rotation_angle_rad
 
 
 @dataclass(frozen=True)
@@ -119,7 +119,7 @@ class Correction:
 
 def rotation_angle_deg(T: np.ndarray) -> float:
     """The rotation angle of rigid transform ``T`` (4, 4), degrees."""
-    return float(np.degrees(np.arccos(np.clip((np.trace(T[:3, :3]) - 1) / 2, -1.0, 1.0))))
+    return float(np.degrees(rotation_angle_rad(T)))
 
 
 def twist_to_T(xi: np.ndarray) -> np.ndarray:
@@ -247,8 +247,7 @@ def _silhouette_rows(one: _FrameData, render: RobotRender, C: np.ndarray, gate_m
     twist moves each outline point p = C^-1 X by -R^T (omega x X + t), and u with it.
     """
     frame, camera = one.frame, one.frame.camera
-    model = render.mask
-    outline = model & ~cv2.erode(model.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    outline = _outline(render.mask)
     b = config.border_px
     outline[:b], outline[-b:], outline[:, :b], outline[:, -b:] = False, False, False, False
     outline &= ~(frame.depth_m < render.depth_m - config.residual_band_m)  # hidden behind something measured
@@ -345,11 +344,13 @@ def _boundary_distance_px(a: np.ndarray, b: np.ndarray) -> float:
     """Mean distance (px) from the outline of mask ``a`` to the outline of mask ``b``."""
     if not a.any() or not b.any():
         return float("nan")
-    kernel = np.ones((3, 3), np.uint8)
-    outline_a = a & ~cv2.erode(a.astype(np.uint8), kernel).astype(bool)
-    outline_b = b & ~cv2.erode(b.astype(np.uint8), kernel).astype(bool)
-    distance = cv2.distanceTransform((~outline_b).astype(np.uint8), cv2.DIST_L2, 3)
-    return float(distance[outline_a].mean())
+    distance = cv2.distanceTransform((~_outline(b)).astype(np.uint8), cv2.DIST_L2, 3)
+    return float(distance[_outline(a)].mean())
+
+
+def _outline(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels of ``mask`` with a 8-neighbour outside it."""
+    return mask & ~cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
 
 
 def link_origin_residuals(depth_m: np.ndarray, origins_camera: np.ndarray, camera: Camera) -> np.ndarray:

@@ -244,10 +244,10 @@ def remove_outliers(points_m: np.ndarray, colors: np.ndarray, config: FusionConf
 
     if len(points_m) == 0:
         return np.zeros((0, 3)), np.zeros((0, 3))
+    if voxel_m is not None:
+        points_m, colors = _voxel_average(points_m, colors, voxel_m)
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
     cloud.colors = o3d.utility.Vector3dVector(colors)
-    if voxel_m is not None:
-        cloud = cloud.voxel_down_sample(voxel_m)
     if len(cloud.points) > config.outlier_neighbours:
         cloud, _ = cloud.remove_statistical_outlier(config.outlier_neighbours, config.outlier_std_ratio)
     return np.asarray(cloud.points), np.asarray(cloud.colors)

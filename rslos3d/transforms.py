@@ -38,6 +38,12 @@ def apply_T(T_a_b: np.ndarray, points_b: np.ndarray) -> np.ndarray:
     return points_b @ T_a_b[:3, :3].T + T_a_b[:3, 3]
 
 
+def rotation_angle_rad(R: np.ndarray) -> float:
+    """The angle (rad, 0..pi) of the rotation ``R``: (3, 3), or the rotation part of a (4, 4) transform."""
+    R = np.asarray(R, dtype=float)[:3, :3]
+    return float(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)))
+
+
 def rotation_about_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """Rotation matrix (3, 3) of ``angle_rad`` about the unit vector ``axis`` (3,) (Rodrigues)."""
     axis = np.asarray(axis, dtype=float)

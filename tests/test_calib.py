@@ -126,8 +126,8 @@ def test_real_med7_the_provided_calibration_and_an_injected_2cm_2deg_error_land_
     assert status == 1 and shifted["verdict"] == "fail"
     before, after = shifted["model_based"]["mean"]["before"], shifted["model_based"]["mean"]["after"]
     assert before["silhouette_iou"] < 0.7 and after["silhouette_iou"] > 0.9 and after["boundary_px"] < 2.5
-    # Measured: the provided calibration gets a 6.4 mm / 0.29 deg correction (the 5 mm / 0.5 deg: rotation
-    # met, translation not), the injected error is brought back to 6.9 mm / 0.32 deg of the provided calibration.
+    # Measured: the provided calibration gets a 6.5 mm / 0.29 deg correction (the 5 mm / 0.5 deg: rotation
+    # met, translation not), the injected error is brought back to 6.8 mm / 0.32 deg of the provided calibration.
     C_provided = np.array(provided["model_based"]["T_nominal_true"])
     assert provided["model_based"]["translation_mm"] < 10 and provided["model_based"]["rotation_deg"] < 0.5
     left = error @ np.array(shifted["model_based"]["T_nominal_true"])
