@@ -23,7 +23,7 @@ import numpy as np
 
 from .camera import Camera
 from .geometry import back_project, in_image, pixel_rays, project
-from .robot_render import RobotMesh, RobotRender, cast_robot, mesh_scene, posed_vertices
+from .robot_render import RobotMesh, RobotRender, cast_robot, posed_vertices, robot_scene
 from .transforms import inv_T, make_T, rotation_angle_rad
 
 
@@ -147,7 +147,7 @@ class _FrameData:
 
     frame: CalibFrame
     scene: object
-    """The posed model (``mesh_scene``) in the frame's nominal camera frame: closest points, and renders from C."""
+    """The posed model (``robot_scene``) in the frame's nominal camera frame: closest points, and renders from C."""
     vertices: np.ndarray
     """(V, 3) float32 its vertices (nominal camera frame)."""
     pixels: np.ndarray
@@ -173,7 +173,7 @@ def _frame_data(frame: CalibFrame, mesh: RobotMesh, config: CalibConfig) -> _Fra
     points = back_project(frame.depth_m, frame.camera).reshape(-1, 3)
     pixels = np.flatnonzero(np.all(np.isfinite(points), axis=1))
     vertices = posed_vertices(mesh, frame.T_camera_link)
-    return _FrameData(frame, mesh_scene(mesh, vertices), vertices, pixels, points[pixels].astype(np.float64), sdf, grad)
+    return _FrameData(frame, robot_scene(mesh, vertices), vertices, pixels, points[pixels].astype(np.float64), sdf, grad)
 
 
 def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: CalibConfig = CalibConfig(),
@@ -320,7 +320,7 @@ def render_in_nominal(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.nda
     """The robot rendered into the frame's *true* camera when the nominal one is corrected by ``T_nominal_true``."""
     # The nominal camera frame plays the base; the true camera sits at T_nominal_true in it.
     vertices = posed_vertices(mesh, frame.T_camera_link)
-    return cast_robot(mesh, mesh_scene(mesh, vertices), vertices, T_nominal_true, frame.camera)
+    return cast_robot(mesh, robot_scene(mesh, vertices), vertices, T_nominal_true, frame.camera)
 
 
 def frame_residuals(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.ndarray, foreground: np.ndarray | None,

@@ -15,7 +15,7 @@ from tqdm import tqdm
 from .coco import MASK_FORMATS, CocoConfig
 from .engines import ENGINES, EngineConfig, EngineUnavailable
 from .errors import InputError
-from .pipeline import ARM_MASKS, METHODS, CollectConfig, collect
+from .pipeline import ARM_MASKS, METHODS, PASSES, CollectConfig, collect
 from .refine import REFINE_MODES
 from .resources import DEMO_DATASET
 from .sweep import find_sweeps
@@ -35,6 +35,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="3D region growing (default) or the paper's Felzenszwalb on depth")
     parser.add_argument("--refine", choices=REFINE_MODES, default=CollectConfig().refine.mode,
                         help="refinement of the foreground (default: %(default)s)")
+    parser.add_argument("--passes", type=int, choices=PASSES, default=CollectConfig().passes,
+                        help="object sweeps: 1 labels each frame on its own (the paper's subtraction); 2 (default) "
+                             "labels every frame again from the sweep's fused object model and the robot's meshes")
     parser.add_argument("--coco-masks", choices=MASK_FORMATS, default=CocoConfig().mask_format,
                         help="COCO export masks as polygons (default) or RLE (python -m rslos3d.export_coco for more options)")
     parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
@@ -64,7 +67,7 @@ def ensure_demo_dataset() -> Path:
 def config_from_args(args: argparse.Namespace) -> CollectConfig:
     """The CollectConfig the command line asks for (ValueError for engine settings out of range)."""
     config = CollectConfig()
-    return replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args),
+    return replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args), passes=args.passes,
                    foreground=replace(config.foreground, segmenter=args.segmenter),
                    refine=replace(config.refine, mode=args.refine),
                    coco=replace(config.coco, mask_format=args.coco_masks),
@@ -81,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         inputs = args.inputs or [ensure_demo_dataset()]
         sweeps = find_sweeps(inputs)
-        total = sum(len(s.frames) for s in sweeps)
+        total = sum(len(s.frames) * (2 if config.relabels(s) else 1) for s in sweeps)  # pass 2 counts again
         train_progress, close = training_progress()
         with tqdm(total=total, unit="frame", desc="collect", file=sys.stderr) as bar:
             summary = collect(sweeps, args.out, config, progress=bar.update, force=args.force, srn_checkpoint=args.srn,

@@ -43,17 +43,15 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
                 continue
             with_gt += 1
             object_px = int(np.sum(gt == 2))
+            path = out / "labels" / sweep.name / f"{frame.id}.png"
+            prediction = read_label(path) if path.exists() else np.zeros_like(gt)  # unlabelled: an empty prediction
+            contract = image_scores(prediction, gt)  # DESIGN's rule: every frame with an object pixel is scored
             if 0 < object_px < min_object_px:
                 gt = np.where(gt == 2, 255, gt).astype(np.uint8)
                 tiny += 1
-            path = out / "labels" / sweep.name / f"{frame.id}.png"
-            if path.exists():
-                prediction = read_label(path)
-                labelled += 1
-            else:
-                prediction = np.zeros_like(gt)  # an unlabelled frame scores as an empty prediction
+            labelled += path.exists()
             scores = image_scores(prediction, gt)
-            image = {"id": frame.id, "labelled": path.exists(), "scores": scores}
+            image = {"id": frame.id, "labelled": path.exists(), "scores": scores, "contract": contract}
             if "object" in scores:  # what the paper plots per-object IoU against
                 try:
                     image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == 2)
@@ -65,7 +63,8 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
         sweeps_out[sweep.name] = {
             "kind": sweep.kind, "object": sweep.object, "frames_with_gt": with_gt, "labelled": labelled,
             "tiny_objects": tiny,
-            "mean": mean_scores(image["scores"] for image in images), "images": images,
+            "mean": mean_scores(image["scores"] for image in images),
+            "contract_mean": mean_scores(image["contract"] for image in images), "images": images,
         }
     if not sweeps_out:
         raise InputError(paths[0] if paths else None, "gt/", "sweeps with ground-truth label images", "none")
@@ -96,6 +95,7 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
         "frames": sum(s["frames_with_gt"] for s in sweeps_out.values()),
         "labelled": sum(s["labelled"] for s in sweeps_out.values()),
         "tiny_objects": sum(s["tiny_objects"] for s in sweeps_out.values()),
+        "contract": contract_scores(sweeps_out),
     }
     evaluation = {"format": EVALUATION_FORMAT, "overall": overall, "sweeps": sweeps_out}
     if (out / "clouds").is_dir():
@@ -103,6 +103,29 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
 
         evaluation["clouds"] = score_clouds(out, sweeps)
     return evaluation
+
+
+def contract_scores(sweeps_out: dict[str, dict]) -> dict:
+    """The scores exactly as ``DESIGN.md`` ("How labels are scored") defines them, which held-back benchmarks use:
+    every frame whose ``gt/`` shows an object pixel is scored, however few (no floor), a skipped frame scores 0;
+    object mIoU is the mean of per-object means of the per-sweep frame means; robot mIoU the mean over arm sweeps.
+    Precision and recall are averaged the same way."""
+    per_object: dict[str, list[dict]] = {}
+    robot = []
+    for s in sweeps_out.values():
+        mean = s["contract_mean"]
+        if s["kind"] == "object" and "object" in mean:
+            per_object.setdefault(s["object"], []).append(mean["object"])
+        if s["kind"] == "arm" and "robot" in mean:
+            robot.append(mean["robot"]["iou"])
+    objects = {name: {key: _mean([m[key] for m in means]) for key in ("iou", "precision", "recall")}
+               for name, means in per_object.items()}
+    for name, means in per_object.items():
+        objects[name]["frames"] = int(sum(m["images"] for m in means))
+    return {"object_miou": _mean([o["iou"] for o in objects.values()]),
+            "object_precision": _mean([o["precision"] for o in objects.values()]),
+            "object_recall": _mean([o["recall"] for o in objects.values()]),
+            "robot_miou_arm_sweeps": _mean(robot), "per_object": objects}
 
 
 def object_saturation(rgb: np.ndarray, mask: np.ndarray) -> float:
@@ -184,7 +207,9 @@ def markdown(evaluation: dict) -> str:
              "| metric | value |", "|---|---|",
              f"| robot mIoU (arm sweeps) | {fmt(o['robot_miou_arm_sweeps'])} |",
              f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",
-             f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |", ""]
+             f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |",
+             f"| object mIoU, every frame scored (DESIGN.md's rule, the held-back benchmarks') | "
+             f"{fmt(o['contract']['object_miou'])} |", ""]
     if o["object_miou"] is not None and not o["object_labels_present"]:
         lines += ["No frame carries object labels (2) — an output of a version before the SRN, or every object frame "
                   "skipped (see report.md) — so object mIoU is 0 and the foreground row is the one to read.", ""]

@@ -59,6 +59,13 @@ class ForegroundConfig:
     spatula held at its handle reaches 0.25 m from the grasp (0.2 m cut the hammer's head)."""
     grasp_offset_m: float = 0.08
     """Distance from the gripper link's origin along its z axis to the sphere's centre, m."""
+    grasp_seed_radius_m: float = 0.0
+    """Object sweeps: readings within this of the gripper's approach axis (its z), from the grasp point out to
+    ``grasp_seed_reach_m`` beyond it, seed too, m: a held object need not touch the visible arm in depth (a thin
+    handle without readings inside the fingers, fingertips hiding the contact, an object held a few cm clear).
+    0 = link seeds only (the paper's); collect's pass 1 sets ``RelabelConfig.grasp_seed_radius_m`` when pass 2 follows."""
+    grasp_seed_reach_m: float = 0.10
+    """How far beyond the grasp point along the approach axis readings may seed the held object, m."""
     base_plane_margin_m: float = 0.01
     """Points lower than this above the robot's base plane (z = 0 of the root link) are not robot, m."""
     grow_step_base_m: float = 0.006
@@ -325,6 +332,10 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
         T_camera_gripper = T_camera_base @ T_base_link[gripper_link]
         held_center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.grasp_offset_m]))
         held_region = held_object_region(depth_m, camera, held_center, config.held_object_radius_m)
+        if config.grasp_seed_radius_m > 0:
+            reach = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.grasp_offset_m + config.grasp_seed_reach_m]))
+            seed_pixels = np.concatenate([seed_pixels, grasp_seeds(depth_m, camera, held_center, reach,
+                                                                   config.grasp_seed_radius_m)])
     if config.segmenter == "felzenszwalb":
         mask = felzenszwalb_foreground(depth_m, seed_pixels, config)
     elif config.segmenter == "region":
@@ -344,6 +355,23 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
     seeded_links = tuple(l for l, s in zip(links, seeded) if s)
     tested_links = tuple(l for l, t in zip(links, tested) if t)
     return Foreground(mask, seeded_links, tested_links, seed_pixels, held_region)
+
+
+def grasp_seeds(depth_m: np.ndarray, camera: Camera, start_camera: np.ndarray, end_camera: np.ndarray,
+                radius_m: float) -> np.ndarray:
+    """(K, 2) (v, u) pixels whose reading lies within ``radius_m`` of the segment ``start_camera`` -> ``end_camera``
+    ((3,) each, camera frame, m): the held object's seeds along the approach axis beyond the grasp point."""
+    v0, v1, u0, u1 = _cylinder_roi(start_camera, end_camera, radius_m, camera)
+    if v0 >= v1 or u0 >= u1:
+        return np.zeros((0, 2), int)
+    points = pixel_rays(camera)[v0:v1, u0:u1] * depth_m[v0:v1, u0:u1, None]
+    axis = (end_camera - start_camera).astype(np.float32)
+    relative = points - start_camera.astype(np.float32)
+    t = np.clip((relative @ axis) / max(float(axis @ axis), 1e-12), 0.0, 1.0)
+    offset = relative - t[..., None] * axis
+    near = np.einsum("hwk,hwk->hw", offset, offset) <= radius_m ** 2  # NaN (no reading) compares False
+    vv, uu = np.nonzero(near)
+    return np.stack([vv + v0, uu + u0], axis=1)
 
 
 def held_object_region(depth_m: np.ndarray, camera: Camera, center_camera: np.ndarray, radius_m: float) -> np.ndarray:

@@ -51,7 +51,9 @@ from .imageio import (
     write_text_atomic,
 )
 from .objectmask import LABEL_OBJECT, LABEL_ROBOT, ObjectConfig, compose_labels, object_mask
+from .pass2 import PASS1_FOLDER, FramePass2, relabel_sweep
 from .refine import RefineConfig, refine
+from .relabel import RelabelConfig
 from .robot import RobotModel
 from .robot_render import render_robot, robot_mesh, visible_robot_mask
 from .srn.model import ArmSegmenter, check_compatible, read_checkpoint
@@ -63,6 +65,7 @@ from .visualize import overlay_labels
 REPORT_FORMAT = "rslos3d.report/1"
 METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
+PASSES = (1, 2)
 SRN_FILE = Path("srn") / "srn.pt"
 VIEW_PAGE = "view.html"
 OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
@@ -87,6 +90,11 @@ class CollectConfig:
     browatzki: BrowatzkiConfig = field(default_factory=BrowatzkiConfig)
     srn: TrainConfig = field(default_factory=TrainConfig)
     """How the SRN is trained when no checkpoint is given."""
+    passes: int = 2
+    """Object sweeps: 1 labels each frame on its own (the paper's subtraction); 2 (default) then labels every frame
+    again from the sweep's object model and the robot's meshes (``relabel``), pass 1's labels kept in ``pass1/``."""
+    relabel: RelabelConfig = field(default_factory=RelabelConfig)
+    """Pass 2's model, carving and relabelling thresholds."""
     fusion: FusionConfig = field(default_factory=FusionConfig)
     """How each object sweep's labelled frames are fused into ``clouds/``."""
     coco: CocoConfig | None = field(default_factory=CocoConfig)
@@ -109,6 +117,19 @@ class CollectConfig:
             raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
         if self.arm_mask not in ARM_MASKS:
             raise ValueError(f"arm_mask: expected one of {ARM_MASKS}, got {self.arm_mask!r}")
+        if self.passes not in PASSES:
+            raise ValueError(f"passes: expected one of {PASSES}, got {self.passes!r}")
+
+    def pass1_foreground(self, sweep: Sweep) -> ForegroundConfig:
+        """The foreground settings pass 1 labels ``sweep`` with: seeds along the approach axis too where pass 2
+        follows (it carves away what they wrongly add); ``passes`` 1 keeps ``foreground`` as given (the paper's)."""
+        if not self.relabels(sweep) or self.foreground.grasp_seed_radius_m > 0:
+            return self.foreground
+        return replace(self.foreground, grasp_seed_radius_m=self.relabel.grasp_seed_radius_m)
+
+    def relabels(self, sweep: Sweep) -> bool:
+        """Whether pass 2 relabels ``sweep`` (object sweeps labelled by subtraction, with ``passes`` 2)."""
+        return self.passes == 2 and self.method == "rslos" and sweep.kind == "object"
 
 
 @dataclass(frozen=True)
@@ -123,6 +144,11 @@ class FrameOutcome:
     foreground_px: int = 0
     object_px: int = 0
     timings_ms: dict[str, float] = field(default_factory=dict)
+    pass1: dict | None = None
+    """Where pass 2 relabelled the frame: pass 1's ``status``, ``reason`` and ``object_px``."""
+    pass2: dict | None = None
+    """Pass 2's figures: ``depth_agreement`` (share of the visible model's pixels whose reading lies on it),
+    ``pass1_iou`` (object IoU with pass 1), ``amodal_px``, ``unexplained_px`` (foreground neither model explains)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,7 +208,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return _label_browatzki(context, frame, data, T_base_link, T_base_camera, config, timer)
     with timer("foreground"):
         foreground = segment_foreground(data.depth_m, T_base_link, T_base_camera, robot, context.volumes, sweep.camera,
-                                        sweep.robot.gripper_link, sweep.kind == "object", config.foreground)
+                                        sweep.robot.gripper_link, sweep.kind == "object", config.pass1_foreground(sweep))
     if sweep.kind == "background" and (not foreground.tested_links or len(foreground.seed_pixels) == 0):
         # The robot's view with the arm out of sight: all background, as it should be.
         empty = np.zeros(data.depth_m.shape, np.uint8)
@@ -207,8 +233,10 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     with timer("object"):
         obj = object_mask(mask, arm, config.objects, foreground.held_region)
     object_px = int(obj.sum())
-    if object_px < config.objects.min_object_px * area_scale:
-        return skip(f"all-robot foreground: {config.arm_mask} arm mask leaves {object_px} object px of {pixels}")
+    if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows
+        return (FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} arm mask "
+                             f"leaves {object_px} object px of {pixels}", foreground.seeded_links, pixels, object_px),
+                compose_labels(mask, obj), data.rgb)
     outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px)
     return outcome, compose_labels(mask, obj), data.rgb
 
@@ -295,6 +323,8 @@ class CollectSummary:
     """``coco/export.json``'s counts once written, or ``{"error": why not}``."""
     view_page: str | None = None
     """``view.html`` once written (the Meshcat scene as a static page), or why it was not."""
+    pass2: dict | None = None
+    """Per object sweep relabelled by pass 2: its model (views, triangles, carved) or why it has none."""
 
     @property
     def labelled(self) -> int:
@@ -367,8 +397,9 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     timer = StageTimer()
     outcomes: list[FrameOutcome] = []
     with make_engine(config.engine) as engine:
+        pass2: dict[str, dict] = {}
         resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
-                                         needs_srn, checkpoint, srn_checkpoint, train_progress)
+                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2)
     processed = len(outcomes) - resumed
     clouds = None
     later = [c for c in contexts if c.sweep.kind == "object"]
@@ -386,7 +417,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         except (InputError, ValueError) as error:  # a broken gt/ file costs the metrics, never the labels or report
             metrics = {"error": str(error)}
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
-                             clouds, cloud_scores)
+                             clouds, cloud_scores, pass2=pass2 or None)
     write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json
     if config.coco is not None and any(s.kind == "object" for s in sweeps):
         try:
@@ -412,8 +443,9 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
 
 def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine, journal: Journal,
                timer: StageTimer, outcomes: list[FrameOutcome], progress, needs_srn: bool, checkpoint,
-               srn_checkpoint: Path | None, train_progress) -> tuple[int, dict | None]:
-    """Arm and background sweeps, the SRN (trained here unless given), then object sweeps: (resumed, SRN report)."""
+               srn_checkpoint: Path | None, train_progress, pass2: dict[str, dict]) -> tuple[int, dict | None]:
+    """Arm and background sweeps, the SRN (trained here unless given), then object sweeps, each relabelled by
+    pass 2 after its pass 1 when ``config.passes`` is 2 (``pass2`` gets each sweep's summary): (resumed, SRN report)."""
     resumed = 0
     first = [c for c in contexts if c.sweep.kind != "object"]
     later = [c for c in contexts if c.sweep.kind == "object"]
@@ -423,7 +455,7 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     srn_report = None
     if later:
         no_srn = None
-        pending = any(_pending_frames(c, out, journal) for c in later)
+        pending = any(_pending_frames(c, out, journal, config) for c in later)
         if needs_srn and checkpoint is None and not pending and (out / SRN_FILE).exists():
             # A resumed run whose object frames are all done: the trained SRN is reported, not retrained.
             checkpoint, _ = read_checkpoint(out / SRN_FILE)
@@ -449,7 +481,24 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
             arm = config.arm_mask if config.method == "rslos" else "none"
             job = _sweep_job(context, out, config, arm, (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None)
             resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames)
+            if config.relabels(context.sweep):
+                first_of_sweep = len(outcomes) - len(context.sweep.frames)
+                pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
+                result = relabel_sweep(context.sweep, context.robot, _worker_mesh(context.robot), out, config.relabel,
+                                       config.foreground, job.overlay_ids, progress, timer, pass1_labelled)
+                outcomes[first_of_sweep:] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:]]
+                pass2[context.sweep.name] = result.summary()
     return resumed, srn_report
+
+
+def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:
+    """A frame's pass-1 outcome with pass 2's verdict on top (pass 1's kept under ``pass1``)."""
+    if frame.status is None:  # no model: pass 1's verdict stands
+        return replace(outcome, pass2={"note": frame.reason})
+    return replace(outcome, status=frame.status, reason=frame.reason, object_px=frame.object_px,
+                   pass1={"status": outcome.status, "reason": outcome.reason, "object_px": outcome.object_px},
+                   pass2={"depth_agreement": frame.depth_agreement, "pass1_iou": frame.pass1_iou,
+                          "amodal_px": frame.amodal_px, "unexplained_px": frame.unexplained_px})
 
 
 @dataclass(frozen=True)
@@ -468,6 +517,12 @@ class SweepJob:
     srn_checkpoint: Path | None = None
     device: str = "cpu"
     overlay_ids: frozenset[str] = frozenset()
+    labels_folder: str = "labels"
+    """Where the frames' labels go: ``labels`` (final), or ``pass1`` when pass 2 relabels the sweep afterwards
+    (then a frame left without object keeps its labels too, for pass 2's model, and pass 2 draws the overlays)."""
+
+    def label_path(self, frame_id: str) -> Path:
+        return self.out / self.labels_folder / self.sweep.name / f"{frame_id}.png"
 
 
 def robot_and_volumes(urdf: Path, foreground: ForegroundConfig) -> tuple[RobotModel, LinkVolumes]:
@@ -522,10 +577,10 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     except Exception as error:  # one bad frame never stops a sweep: it is reported instead
         outcome, labels, rgb = FrameOutcome(sweep.name, frame.id, "skipped",
                                             f"failed: {type(error).__name__}: {error}"), None, None
-    if labels is not None:
+    if labels is not None and (outcome.status == "labelled" or job.labels_folder == PASS1_FOLDER):
         with timer("write"):
-            write_png(job.out / "labels" / sweep.name / f"{frame.id}.png", labels, PNG_STRATEGY_LABELS)
-            if frame.id in job.overlay_ids:
+            write_png(job.label_path(frame.id), labels, PNG_STRATEGY_LABELS)
+            if frame.id in job.overlay_ids and job.labels_folder == "labels":
                 write_png(job.out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
     outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
     return outcome, dict(timer.seconds)
@@ -537,7 +592,7 @@ def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, out
     returns how many were resumed. Workers write the label files; only this process writes the journal."""
     sweep = job.sweep
     done = journal.read(sweep.name)
-    finished = {f.id for f in frames if _finished(done.get(f.id), job.out / "labels" / sweep.name / f"{f.id}.png")}
+    finished = {f.id for f in frames if _finished(done.get(f.id), job.label_path(f.id))}
     # Frames travel with plain dicts (a FrameRecord's read-only mappings do not pickle).
     results = engine.map(label_and_write, job, (replace(f, joints=dict(f.joints), extra=dict(f.extra))
                                                 for f in frames if f.id not in finished))
@@ -563,18 +618,20 @@ def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str
     ids = [sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
                                                    min(config.overlays_per_sweep, len(sweep.frames))).astype(int)] if sweep.frames else []
     return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
-                    str(resolve_device(config.srn.device)), frozenset(ids))
+                    str(resolve_device(config.srn.device)), frozenset(ids),
+                    PASS1_FOLDER if config.relabels(sweep) else "labels")
 
 
-def _pending_frames(context: SweepContext, out: Path, journal: Journal) -> list[FrameRecord]:
+def _pending_frames(context: SweepContext, out: Path, journal: Journal, config: CollectConfig) -> list[FrameRecord]:
     """Frames of the sweep not finished by an earlier run (no journal line, or a label file lost since)."""
     done = journal.read(context.sweep.name)
-    return [f for f in context.sweep.frames
-            if not _finished(done.get(f.id), out / "labels" / context.sweep.name / f"{f.id}.png")]
+    job = _sweep_job(context, out, config)
+    return [f for f in context.sweep.frames if not _finished(done.get(f.id), job.label_path(f.id))]
 
 
 def _finished(record: dict | None, label_path: Path) -> bool:
-    """A journaled frame is finished when it was skipped, or labelled and its label file is still there."""
+    """A journaled frame is finished when it was skipped, or labelled and its label file is still there (a skipped
+    frame's labels kept for pass 2 are written before its journal line, like every label)."""
     return record is not None and (record["status"] == "skipped" or label_path.exists())
 
 
@@ -644,6 +701,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "coco": summary.coco,
         "view_page": summary.view_page,
         "cloud_scores": summary.cloud_scores,
+        "pass2": summary.pass2,
         "notes": notes,
         "config": _jsonable(asdict(config)),
     }

@@ -15,7 +15,7 @@ import numpy as np
 import open3d as o3d
 
 from .camera import Camera
-from .geometry import pixel_rays, project
+from .raycast import Box, cast_mesh, mesh_scene
 from .robot import RobotModel
 from .transforms import inv_T
 
@@ -72,68 +72,29 @@ def posed_vertices(mesh: RobotMesh, T_frame_link: dict[str, np.ndarray]) -> np.n
     return np.einsum("vij,vj->vi", T[mesh.vertex_link, :3, :3], mesh.vertices_link) + T[mesh.vertex_link, :3, 3]
 
 
-def mesh_scene(mesh: RobotMesh, vertices: np.ndarray, threads: int = 0) -> o3d.t.geometry.RaycastingScene:
-    """An Open3D ray casting scene of the mesh at ``vertices`` (V, 3): for casting rays and closest points."""
-    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
-    scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, np.float32)),
-                        o3d.core.Tensor.from_numpy(np.ascontiguousarray(mesh.triangles)))
-    return scene
+def robot_scene(mesh: RobotMesh, vertices: np.ndarray, threads: int = 0) -> o3d.t.geometry.RaycastingScene:
+    """An Open3D ray casting scene of the robot mesh at ``vertices`` (V, 3): for casting rays and closest points."""
+    return mesh_scene(vertices, mesh.triangles, threads)
 
 
 def render_robot(mesh: RobotMesh, T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, camera: Camera,
-                 threads: int = 0) -> RobotRender:
-    """Ray casts ``mesh`` posed by FK (``T_base_link`` (4, 4) per link) into ``camera`` at ``T_base_camera``."""
+                 threads: int = 0, within: Box | None = None) -> RobotRender:
+    """Ray casts ``mesh`` posed by FK (``T_base_link`` (4, 4) per link) into ``camera`` at ``T_base_camera``;
+    ``within``: only inside this image box (a caller that needs the robot in one region only)."""
     T_camera_base = inv_T(T_base_camera)
     vertices = posed_vertices(mesh, {link: T_camera_base @ T_base_link[link] for link in mesh.links})
-    return cast_robot(mesh, mesh_scene(mesh, vertices, threads), vertices, np.eye(4), camera, threads)
+    return cast_robot(mesh, robot_scene(mesh, vertices, threads), vertices, np.eye(4), camera, threads, within)
 
 
 def cast_robot(mesh: RobotMesh, scene: o3d.t.geometry.RaycastingScene, vertices_scene: np.ndarray,
-               T_scene_camera: np.ndarray, camera: Camera, threads: int = 0) -> RobotRender:
-    """Renders a ``mesh_scene`` (vertices ``vertices_scene`` (V, 3) in the scene's frame) into ``camera`` placed at
+               T_scene_camera: np.ndarray, camera: Camera, threads: int = 0, within: Box | None = None) -> RobotRender:
+    """Renders a ``robot_scene`` (vertices ``vertices_scene`` (V, 3) in the scene's frame) into ``camera`` placed at
     ``T_scene_camera`` (4, 4) in that frame: a scene built once serves every camera pose tried."""
-    T = np.asarray(T_scene_camera, dtype=np.float64)
-    R_camera_scene = T[:3, :3].T.astype(np.float32)
-    vertices_camera = (vertices_scene - T[:3, 3].astype(np.float32)) @ R_camera_scene.T
-    v0, v1, u0, u1 = _image_box(vertices_camera, camera)  # rays only where the model can be
-    directions = pixel_rays(camera)[v0:v1, u0:u1]
-    depth = np.full((camera.height, camera.width), np.nan, np.float32)
-    link = np.full((camera.height, camera.width), -1, np.int32)
-    if directions.size == 0:
-        return RobotRender(depth, link)
-    # Directions turned into the scene's frame keep their length: t stays the camera's z-depth (rays have z = 1).
-    directions = directions @ T[:3, :3].T.astype(np.float32)
-    origins = np.broadcast_to(T[:3, 3].astype(np.float32), directions.shape)
-    rays = np.concatenate([origins, directions], axis=-1)
-    result = scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=threads)
-    t_hit = result["t_hit"].numpy()
-    hit = np.isfinite(t_hit)
-    box_link = np.full(t_hit.shape, -1, np.int32)
-    box_link[hit] = mesh.triangle_link[result["primitive_ids"].numpy()[hit]]
-    depth[v0:v1, u0:u1] = np.where(hit, t_hit, np.nan)
-    link[v0:v1, u0:u1] = box_link
-    return RobotRender(depth, link)
-
-
-BOX_MARGIN_PX = 2
-"""The image box rays are cast in is the projected vertices' bounding box grown by this (rounding, distortion)."""
-
-
-def _image_box(vertices_camera: np.ndarray, camera: Camera) -> tuple[int, int, int, int]:
-    """(v0, v1, u0, u1): the pixel rows and columns the posed mesh (V, 3) can cover; the whole image when a
-    vertex is at or behind the camera plane (its projection bounds nothing)."""
-    full = (0, camera.height, 0, camera.width)
-    if len(vertices_camera) == 0:
-        return (0, 0, 0, 0)
-    if vertices_camera[:, 2].min() <= 0.01:
-        return full
-    uv, _ = project(vertices_camera, camera)
-    lo, hi = np.floor(uv.min(axis=0)) - BOX_MARGIN_PX, np.ceil(uv.max(axis=0)) + BOX_MARGIN_PX + 1
-    if camera.has_distortion and (np.any(lo < -camera.width) or np.any(hi > 2 * camera.width)):
-        return full  # far outside the view a distortion model folds back: no bound
-    u0, v0 = np.clip(lo, 0, [camera.width, camera.height]).astype(int)
-    u1, v1 = np.clip(hi, 0, [camera.width, camera.height]).astype(int)
-    return int(v0), int(v1), int(u0), int(u1)
+    render = cast_mesh(scene, vertices_scene, T_scene_camera, camera, threads, within)
+    link = np.full(render.triangle.shape, -1, np.int32)
+    hit = render.mask
+    link[hit] = mesh.triangle_link[render.triangle[hit]]
+    return RobotRender(render.depth_m, link)
 
 
 def visible_robot_mask(render: RobotRender, depth_m: np.ndarray, occluder_margin_m: float) -> np.ndarray:

@@ -229,7 +229,9 @@ def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
     everything = lambda data, T_base_link, T_base_camera: np.ones(data.depth_m.shape, bool)  # noqa: E731
     context = SweepContext(sweep, robot, link_volumes(robot), everything)
     outcome, labels, _ = label_frame(context, sweep.frames[0], CollectConfig(), StageTimer())
-    assert outcome.status == "skipped" and outcome.reason.startswith("all-robot foreground") and labels is None
+    assert outcome.status == "skipped" and outcome.reason.startswith("all-robot foreground")
+    # Its labels (all robot) go on to pass 2's model when pass 2 follows; label_and_write keeps them in pass1/ only.
+    assert labels is not None and (labels == 1).any() and not (labels == 2).any()
 
 
 def test_train_srn_needs_arm_sweeps(dataset, tmp_path, capsys):

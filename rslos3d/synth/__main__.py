@@ -12,6 +12,7 @@ from ..errors import InputError
 from ..resources import DEMO_OBJECTS
 from .dataset import SynthConfig, make_dataset
 from .objects import PROCEDURAL_OBJECTS
+from .render import LIGHTING_PRESETS, lighting_preset
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -41,6 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--scenes", type=int, default=0,
                         help="in-context scenes to render into DATASET/scenes/ (objects resting on the table among "
                              "clutter, with scenes/coco.json: a test set for Mask R-CNN; default: none)")
+    parser.add_argument("--held-clearance", type=float, default=0.0, metavar="M",
+                        help="hold each object this many metres beyond the grasp point, touching no finger "
+                             "(a held object with no depth contact to the hand; default 0: between the fingers)")
+    parser.add_argument("--lighting", choices=tuple(LIGHTING_PRESETS), default="default",
+                        help="lighting of the room (default: %(default)s)")
     parser.add_argument("--package-path", type=Path, action="append", default=[],
                         help="folder to resolve package:// mesh paths in (repeatable)")
     return parser
@@ -50,13 +56,16 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.frames < 1:
         build_parser().error("--frames must be at least 1")
+    if args.held_clearance < 0:
+        build_parser().error("--held-clearance must be 0 or more")
     if args.scenes < 0:
         build_parser().error("--scenes must be 0 or more")
     config = SynthConfig(
         robot_urdf=args.robot, profile_path=args.profile, camera_path=args.camera, objects=tuple(args.objects),
         frames_per_sweep=args.frames, arm_sweeps=args.arm_sweeps, background_frames=args.background_frames,
         positions_per_joint=args.positions_per_joint, size=args.size, seed=args.seed,
-        package_paths=tuple(args.package_path), scenes=args.scenes,
+        package_paths=tuple(args.package_path), scenes=args.scenes, held_clearance_m=args.held_clearance,
+        lighting=lighting_preset(args.lighting),
     )
     total = args.frames * (args.arm_sweeps + len(args.objects)) + (args.background_frames or args.frames) + args.scenes
     try:

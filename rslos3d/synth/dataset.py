@@ -71,6 +71,8 @@ class SynthConfig:
     finger_gap_empty_m: tuple[float, float] = (0.0, 0.08)
     """Finger gap range in arm sweeps (nothing held), m, drawn per frame: a robot sweeping its arm
     also works its gripper, so the SRN sees the fingers as closed on an object as wide open."""
+    held_clearance_m: float = 0.0
+    """Object sweeps hold the object this far beyond the grasp point, touching no finger (0: between the fingers)."""
     background_tries: int = 40
     """Candidate views tried per background frame before taking the one showing least arm."""
     noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
@@ -275,7 +277,7 @@ def _plan_joints(renderer: SceneRenderer, profile: SynthProfile, plan: SweepPlan
     held, extra = None, {}
     gaps = rng.uniform(*config.finger_gap_empty_m, len(configs))
     if plan.kind == "object":
-        grasp = grasp_for(profile, plan.surface)
+        grasp = grasp_for(profile, plan.surface, config.held_clearance_m)
         held, gaps = (plan.surface, grasp.T_gripper_object), np.full(len(configs), grasp.gap_m)
         _write_mesh(out / "objects" / f"{plan.object_name}.ply", plan.surface)
         # Optional fields (contract extension): the true object mesh and its pose in the gripper, for evaluation.

@@ -138,10 +138,56 @@ def can() -> Surface:
                                                      (lid, Material((0.7, 0.7, 0.72)))])
 
 
+def _box(extents: tuple[float, float, float], center: tuple[float, float, float]) -> trimesh.Trimesh:
+    box = trimesh.creation.box(extents=extents)
+    box.apply_translation(center)
+    return box
+
+
+def fork() -> Surface:
+    """Steel table fork lying along y: a flat handle 4 mm thick, a neck and four tines 1.8 mm wide (a thin object)."""
+    steel = Material((0.62, 0.63, 0.66), "grain", 0.02, 0.25)
+    parts = [(_box((0.014, 0.11, 0.004), (0, -0.045, 0.002)), steel), (_box((0.008, 0.03, 0.003), (0, 0.025, 0.0015)), steel),
+             (_box((0.024, 0.012, 0.003), (0, 0.046, 0.0015)), steel)]
+    for x in (-0.0105, -0.0035, 0.0035, 0.0105):
+        parts.append((_box((0.0018, 0.038, 0.0025), (x, 0.071, 0.00125)), steel))
+    return surface_from_parts("fork", LABEL_OBJECT, parts)
+
+
+def spoon() -> Surface:
+    """Steel tea spoon lying along y: a thin handle and a shallow ellipsoidal bowl 1 cm deep."""
+    steel = Material((0.66, 0.67, 0.7), "grain", 0.02, 0.2)
+    bowl = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
+    bowl.apply_scale((0.019, 0.028, 0.005))
+    bowl.apply_translation((0, 0.06, 0.005))
+    return surface_from_parts("spoon", LABEL_OBJECT, [(_box((0.01, 0.12, 0.003), (0, -0.028, 0.0015)), steel), (bowl, steel)])
+
+
+def screwdriver() -> Surface:
+    """Screwdriver lying along y: a red plastic handle 26 mm across and a 6 mm steel shaft with a flat tip."""
+    handle = trimesh.creation.cylinder(radius=0.013, height=0.1, sections=24)
+    shaft = trimesh.creation.cylinder(radius=0.003, height=0.1, sections=12)
+    tip = _box((0.007, 0.012, 0.0015), (0, 0, 0))
+    for part, offset in ((handle, -0.05), (shaft, 0.05)):
+        part.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0)))
+        part.apply_translation((0, offset, 0.013))
+    tip.apply_translation((0, 0.106, 0.013))
+    return surface_from_parts("screwdriver", LABEL_OBJECT, [(handle, Material((0.8, 0.1, 0.08), "stripes", 0.02, 0.3)),
+                                                             (shaft, Material((0.55, 0.56, 0.6))),
+                                                             (tip, Material((0.55, 0.56, 0.6)))])
+
+
+def dice() -> Surface:
+    """A white 16 mm die with black pips (mostly hidden by the fingers that hold it)."""
+    return surface_from_parts("dice", LABEL_OBJECT, [(_box((0.016, 0.016, 0.016), (0, 0, 0.008)),
+                                                      Material((0.92, 0.92, 0.9), "dots", 0.008, 0.8))])
+
+
 #: The built-in objects by name.
 PROCEDURAL_OBJECTS: dict[str, Callable[[], Surface]] = {
     "mug": mug, "bowl": bowl, "banana": banana, "apple": apple, "brick": brick,
     "marker": marker, "hammer": hammer, "plate": plate, "can": can,
+    "fork": fork, "spoon": spoon, "screwdriver": screwdriver, "dice": dice,
 }
 
 

@@ -92,11 +92,13 @@ class Grasp:
     gap_m: float
 
 
-def grasp_for(profile: SynthProfile, surface: Surface) -> Grasp:
+def grasp_for(profile: SynthProfile, surface: Surface, clearance_m: float = 0.0) -> Grasp:
     """The object closed between the fingers along its thinnest axis, extending away from the palm.
 
     The object's thinnest bounding-box axis goes along the closing axis, its longest remaining
     axis along the approach axis; it sits up to ``finger_length_m`` deep between the fingers.
+    ``clearance_m`` > 0 instead holds it that far beyond the grasp point, touching nothing (the
+    case of a thin handle with no depth reading inside the fingers, or fingertips hiding the contact).
     """
     lower, upper = surface.vertices.min(axis=0), surface.vertices.max(axis=0)
     extent = upper - lower
@@ -112,7 +114,7 @@ def grasp_for(profile: SynthProfile, surface: Surface) -> Grasp:
     object_axes = np.stack([e_c, e_a, np.cross(e_c, e_a)], axis=1)
     gripper_axes = np.stack([g_c, g_a, np.cross(g_c, g_a)], axis=1)
     R_gripper_object = gripper_axes @ object_axes.T
-    depth = min(extent[approach_axis] / 2, profile.finger_length_m)
+    depth = -clearance_m if clearance_m > 0 else min(extent[approach_axis] / 2, profile.finger_length_m)
     center_gripper = np.asarray(profile.grasp_point_gripper_m) + g_a * (extent[approach_axis] / 2 - depth)
     T = np.eye(4)
     T[:3, :3] = R_gripper_object

@@ -44,6 +44,23 @@ class LightingConfig:
     """Shadow rays start this far off the surface to avoid self-hits, m."""
 
 
+LIGHTING_PRESETS: dict[str, dict[str, object]] = {
+    "default": {},
+    "dim": {"ambient": 0.12, "key_intensity": 0.35, "fill_intensity": 0.3, "rgb_noise_std": 0.025},
+    "side": {"ambient": 0.15, "key_direction_world": (0.1, -0.95, -0.3), "key_intensity": 1.1, "fill_intensity": 0.2},
+    "bright": {"ambient": 0.45, "key_intensity": 1.0, "fill_intensity": 0.8},
+}
+"""Named variations of ``LightingConfig`` (``synth --lighting``): a dim room with more sensor noise, a low
+side light with hard shadows, a bright room. For choosing methods on more than one lighting."""
+
+
+def lighting_preset(name: str) -> LightingConfig:
+    """The ``LightingConfig`` of a ``LIGHTING_PRESETS`` name (ValueError for an unknown one)."""
+    if name not in LIGHTING_PRESETS:
+        raise ValueError(f"lighting: expected one of {tuple(LIGHTING_PRESETS)}, got {name!r}")
+    return LightingConfig(**LIGHTING_PRESETS[name])
+
+
 @dataclass(frozen=True, eq=False)
 class Placed:
     """A surface posed in the world: ``T_world_surface`` (4, 4)."""

@@ -1,0 +1,205 @@
+"""Pass 2 over an output folder: each object sweep relabelled from its object model (``relabel``), files written.
+
+Reads an object sweep's frames (rgb, depth and pass 1's labels from ``OUT/pass1/<sweep>/``; FK at each
+frame's joints), renders the robot's visual meshes at FK where the URDF has any, builds and carves the
+sweep's object model and labels every frame again. Writes::
+
+    labels/<sweep>/<id>.png    pass 2's labels (0 / 1 robot / 2 object): the final labels
+    amodal/<sweep>/<id>.png    the whole model silhouette (2), also where the fingers hide it (optional output)
+    overlays/<sweep>/<id>.png  pass 2's labels over RGB, for the sampled frames
+
+A sweep whose pass-1 labels are too few for a model keeps them as its labels (copied), and says why.
+Pass 2 is deterministic in the pass-1 files, so a resumed run simply runs it again.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+from .foreground import ForegroundConfig, held_object_region
+from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
+from .objectmask import LABEL_OBJECT
+from .relabel import (
+    ObjectModel,
+    PassView,
+    RelabelConfig,
+    build_model,
+    carve_model,
+    model_voxel_m,
+    model_votes,
+    relabel_frame,
+)
+from .robot import RobotModel
+from .robot_render import RobotMesh, render_robot
+from .sweep import Sweep
+from .timing import StageTimer
+from .transforms import apply_T, inv_T
+from .visualize import overlay_labels
+
+PASS1_FOLDER = "pass1"
+"""Where pass 1's labels of object sweeps go when pass 2 follows (``OUT/pass1/<sweep>/<id>.png``)."""
+AMODAL_FOLDER = "amodal"
+"""Pass 2's amodal masks: ``OUT/amodal/<sweep>/<id>.png`` (2 on the whole model silhouette, 0 elsewhere)."""
+CACHE_BYTES = 1 << 30
+"""A sweep whose views (rgb, depth, labels, robot render) fit in this many bytes is read once for all three loops
+of pass 2 (model, carving, relabelling); a longer one is read again for each, so memory stays flat."""
+
+
+@dataclass(frozen=True)
+class FramePass2:
+    """Pass 2's outcome for one frame: ``status`` 'labelled' or 'skipped' (``reason``) and its figures; status None
+    where the sweep has no model and pass 1's verdict stands (``reason`` says why)."""
+
+    status: str | None
+    reason: str | None = None
+    object_px: int = 0
+    amodal_px: int = 0
+    depth_agreement: float | None = None
+    pass1_iou: float | None = None
+    unexplained_px: int = 0
+
+
+@dataclass(frozen=True)
+class SweepPass2:
+    """Pass 2 of one sweep: the model's figures (or why there is none) and every frame's outcome by id."""
+
+    sweep: str
+    model_views: int
+    model_triangles: int
+    carved_triangles: int
+    frames: dict[str, FramePass2]
+    reason: str | None = None
+    """Why the sweep kept its pass-1 labels (no model), else None."""
+
+    def summary(self) -> dict:
+        """The report's entry: the model's figures and how many frames pass 2 labelled, newly or not at all."""
+        return {"model_views": self.model_views, "model_triangles": self.model_triangles,
+                "carved_triangles": self.carved_triangles, "reason": self.reason,
+                "labelled": sum(f.status == "labelled" for f in self.frames.values()), "frames": len(self.frames)}
+
+
+def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: Path, config: RelabelConfig,
+                  foreground: ForegroundConfig = ForegroundConfig(), overlay_ids: frozenset[str] = frozenset(),
+                  progress: Callable[[int], None] | None = None, timer: StageTimer | None = None,
+                  pass1_labelled: frozenset[str] = frozenset()) -> SweepPass2:
+    """Pass 2 of ``sweep`` from its pass-1 labels in ``out/pass1``: writes labels/, amodal/, overlays/ (see above).
+
+    ``mesh``: the robot's visual meshes (None without any); ``foreground``: pass 1's settings (the held region);
+    ``pass1_labelled``: the frames pass 1 labelled (without a model, their pass-1 labels become the labels).
+
+    ``timer`` accumulates seconds under ``pass2_read`` (images, FK, robot render), ``pass2_model``, ``pass2_carve``,
+    ``pass2_relabel`` and ``pass2_write``; a sweep too long to hold in memory counts its re-reads in the stages.
+    """
+    timer = timer if timer is not None else StageTimer()
+    camera = sweep.camera
+    unreadable: dict[str, str] = {}
+    bytes_per_view = camera.width * camera.height * (3 + 4 + 1 + (4 if mesh is not None else 0))
+
+    def read() -> Iterator[PassView]:
+        for frame in sweep.frames:
+            view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable)
+            if view is not None:
+                yield view
+
+    if len(sweep.frames) * bytes_per_view <= CACHE_BYTES:
+        with timer("pass2_read"):
+            cached = list(read())
+        views = lambda: cached  # noqa: E731
+    else:
+        views = read
+    with timer("pass2_model"):
+        model, reason = build_model(views(), config, model_voxel_m(views(), config))
+    frames: dict[str, FramePass2] = {}
+    carved = 0
+    if model is not None and config.carve:
+        with timer("pass2_carve"):
+            model, stats = carve_model(model, (model_votes(model, v, config) for v in views()), config)
+        carved = stats.triangles_carved + stats.triangles_unconfirmed
+        if len(model.triangles) == 0:
+            model, reason = None, f"the views' evidence carved the whole model away ({carved} triangles)"
+    for view in views() if model is not None else ():
+        frame_id = view.key.split("/", 1)[1]
+        with timer("pass2_relabel"):
+            result = relabel_frame(model, view, config)
+        with timer("pass2_write"):
+            write_png(out / "labels" / sweep.name / f"{frame_id}.png", result.labels, PNG_STRATEGY_LABELS)
+            write_png(out / AMODAL_FOLDER / sweep.name / f"{frame_id}.png",
+                      np.where(result.amodal, LABEL_OBJECT, 0).astype(np.uint8), PNG_STRATEGY_LABELS)
+            if frame_id in overlay_ids:
+                write_png(out / "overlays" / sweep.name / f"{frame_id}.png", overlay_labels(view.rgb, result.labels))
+        frames[frame_id] = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()), result.depth_agreement,
+                                      result.pass1_iou, result.unexplained_px)
+        if progress:
+            progress(1)
+    if model is None:  # too little for a model: pass 1's labels are the labels
+        for frame in sweep.frames:
+            frames[frame.id] = _keep_pass1(sweep, frame.id, out, overlay_ids, frame.id in pass1_labelled,
+                                           f"pass 1's verdict kept: no object model ({reason})")
+            if progress:
+                progress(1)
+    for frame in sweep.frames:
+        if frame.id not in frames:
+            frames[frame.id] = FramePass2("skipped", unreadable.get(frame.id, "not read"))
+            (out / "labels" / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)  # a label of an earlier run
+            (out / AMODAL_FOLDER / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)
+            if progress:
+                progress(1)
+    ordered = {frame.id: frames[frame.id] for frame in sweep.frames}
+    return SweepPass2(sweep.name, len(model.views) if model else 0, len(model.triangles) if model else 0, carved,
+                      ordered, reason if model is None else None)
+
+
+def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, out: Path,
+               foreground: ForegroundConfig, unreadable: dict[str, str]) -> PassView | None:
+    """The frame as pass 2 needs it, or None (its reason in ``unreadable``) when it cannot be used."""
+    if not all(math.isfinite(v) for v in frame.joints.values()):
+        unreadable[frame.id] = "non-finite joint reading"
+        return None
+    try:
+        rgb, depth_m = sweep.load_rgb(frame), sweep.load_depth_m(frame)
+    except InputError as error:
+        unreadable[frame.id] = f"unreadable input: {error}"
+        return None
+    path = out / PASS1_FOLDER / sweep.name / f"{frame.id}.png"
+    labels = None
+    if path.exists():
+        try:
+            labels = read_label(path)
+        except InputError:  # pass 1's label lost to a broken file: pass 2 labels the frame from the model alone
+            labels = None
+        if labels is not None and labels.shape != depth_m.shape:
+            labels = None
+    if not np.isfinite(depth_m).any():
+        unreadable[frame.id] = "no valid depth (every pixel is 0)"
+        return None
+    T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
+    T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+    robot_depth = None
+    if mesh is not None:
+        robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m
+    T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera
+    held_center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, foreground.grasp_offset_m]))
+    held = held_object_region(depth_m, sweep.camera, held_center, foreground.held_object_radius_m)
+    return PassView(depth_m, rgb, labels, T_gripper_camera, sweep.camera, robot_depth, f"{sweep.name}/{frame.id}", held)
+
+
+def _keep_pass1(sweep: Sweep, frame_id: str, out: Path, overlay_ids: frozenset[str], labelled: bool,
+                reason: str) -> FramePass2:
+    """Pass 1's verdict on the frame stands (no model for the sweep): its label copied into labels/ if it had one."""
+    source = out / PASS1_FOLDER / sweep.name / f"{frame_id}.png"
+    target = out / "labels" / sweep.name / f"{frame_id}.png"
+    if not labelled or not source.exists():
+        target.unlink(missing_ok=True)
+        return FramePass2(None, reason)
+    labels = read_label(source)
+    write_png(target, labels, PNG_STRATEGY_LABELS)
+    if frame_id in overlay_ids:
+        write_png(out / "overlays" / sweep.name / f"{frame_id}.png", overlay_labels(sweep.load_rgb(
+            next(f for f in sweep.frames if f.id == frame_id)), labels))
+    return FramePass2(None, reason, int((labels == LABEL_OBJECT).sum()))

@@ -1,0 +1,473 @@
+"""Stage (pass 2): every frame of an object sweep labelled again from the sweep's object model and the robot model.
+
+Pass 1 labels each frame on its own (foreground minus arm). The held object is rigid in the
+gripper, so the sweep as a whole knows it far better than any one frame does:
+
+1. **Object model** (``build_model``): the pass-1 object pixels of every view fused in the gripper
+   frame (``fusion``'s TSDF, with its flying-pixel and robot-surface tests), extracted as a mesh.
+2. **Carving** (``carve_model``): every view ray casts the model at its FK and checks each surface
+   point it hits against its own reading there. A reading well behind the model (the view saw
+   through it), a reading on it that lies on the robot's own rendered surface, or one on it that
+   pass 1 labelled robot counts against the model there; a reading on it labelled object counts
+   for. Evidence is pooled per voxel over views (one vote per view); triangles of voxels that at
+   least ``carve_min_views`` views contradict and fewer than ``carve_min_agreement`` confirm are
+   removed. A mislabelled view (a fingertip, the wall behind the hand) is outvoted by the others.
+3. **Relabel** (``relabel_frame``): the carved model ray cast at the frame's FK; a pixel is object
+   where the model is hit, no reading is nearer by more than ``occluder_margin_m`` (a finger, a
+   cable in front), none is farther by more than ``see_through_margin_m`` (the model overhangs the
+   real outline there) and the robot's rendered meshes are not in front. Calibration and TSDF
+   error blur that outline by a few pixels, so a band of ``band_px`` each side of it is decided
+   by GrabCut's colour models (definite object inside, definite background outside; band pixels
+   whose reading is off the object's depth, or on the robot's rendered surface, stay background).
+   The robot label (1) is the rendered robot where its meshes agree with depth, plus what pass 1 labelled
+   robot (the SRN, where no mesh explains it); pass-1 object pixels neither model explains are background.
+
+Nothing here reads or writes files: ``pass2.py`` feeds it the views of a sweep and writes the labels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field, replace
+
+import cv2
+import numpy as np
+
+from .camera import Camera
+from .fusion import FusionConfig, TsdfFusion, View, usable_mask
+from .objectmask import LABEL_OBJECT, LABEL_ROBOT
+from .raycast import Box, MeshRender, cast_mesh, grow_box, mask_box, mesh_scene
+from .refine import GRABCUT_SEED, scaled_kernel
+from .transforms import inv_T
+
+
+CARVE_PASS1_ROBOT = ("always", "no_meshes", "never")
+MODEL_SOURCES = ("object", "foreground")
+
+
+@dataclass(frozen=True)
+class RelabelConfig:
+    """Thresholds of pass 2 (lengths in metres, pixel sizes at 640 px wide and scaled with the image width)."""
+
+    grasp_seed_radius_m: float = 0.03
+    """Pass 1 of a sweep that pass 2 relabels also seeds readings within this of the approach axis beyond the grasp
+    point (``ForegroundConfig.grasp_seed_radius_m``, m): an object held clear of the fingers is found at all; what
+    such seeds add wrongly (a table behind the hand) is inconsistent in the gripper frame and carved here."""
+    model: FusionConfig = field(default_factory=FusionConfig)
+    """How the pass-1 object pixels are fused into the model (the TSDF of ``clouds/``, same defaults but the voxel)."""
+    model_voxel_footprints: float = 1.5
+    """The model's TSDF voxel edge in pixel footprints (z / f) at the gripper's median depth, at least the fusion's
+    voxel: a voxel finer than a pixel's footprint leaves holes between a view's rays that rays of another view
+    pass through (1.7 mm at 0.6 m with f = 525 px)."""
+    model_trunc_voxels: float = 3.0
+    """The model's TSDF truncation in its voxels (5 mm at 1.7 mm voxels, the fusion's 6 mm at its 1 mm): a
+    truncation wider than half an object's thickness makes the SDFs of its two sides cancel."""
+    surface_margin_m: float = 0.01
+    """A reading within this of a model surface (object or robot) lies on it: the synthetic structured-light noise
+    at 0.6-1 m (1.5-3 mm) plus TSDF error (1-2 mm) plus a real robot's calibration error (a few mm), with room."""
+    free_margin_m: float = 0.02
+    """Carving: a reading this much farther than the model's surface means the view saw through it there."""
+    carve_voxel_m: float = 0.004
+    """Evidence for and against the model is pooled in voxels of this edge (a few TSDF voxels, about two pixel
+    footprints at 1 m), so sub-pixel triangles are judged with their neighbours."""
+    carve_min_views: int = 2
+    """A voxel is carved only when at least this many views contradict it: one view's noise never carves."""
+    carve_min_agreement: float = 0.5
+    """... and the share of views confirming it (a reading on it labelled object) among the views that saw it is
+    below this: the majority of views decides."""
+    min_piece_views: int = 2
+    """A piece of the model (26-connected carving voxels) must be confirmed by at least this many views (a reading on
+    it labelled object): a one-view mistake nobody else could see is not kept."""
+    carve_pass1_robot: str = "no_meshes"
+    """When a reading on the model that pass 1 labelled robot counts against it: ``always``, ``no_meshes`` (only
+    for a robot without visual meshes, where nothing better says what is robot) or ``never``."""
+    model_source: str = "foreground"
+    """What of pass 1 is fused into the model: ``object`` (its object pixels) or ``foreground`` (all of its
+    foreground in the held region, less the robot's rendered surface: moving arm links are carved away)."""
+    carve: bool = True
+    """Carve the model at all (off: the TSDF of pass 1's object pixels as it is)."""
+    occluder_margin_m: float = 0.02
+    """A reading this much nearer than the object model is something in front of it (a finger, a cable): not object
+    (the 2 cm of ``--arm-mask model``)."""
+    see_through_margin_m: float = 0.03
+    """A reading this much farther than the object model shows the background through it: the rendered outline
+    overhangs the real one there (calibration or TSDF error), not object."""
+    keep_pass1_without_depth: bool = True
+    """Pass-1 object pixels without a reading that join the rendered object (and that the robot's meshes do not
+    claim) stay object: where no view reads depth (dark surfaces), pass 1's colour decision is all there is."""
+    confirm_reach_px: int = 8
+    """Pass-1 object pixels this close to the rendered outline (px at 640 wide) whose reading lies on the model's
+    nearby surface (``surface_margin_m``) are object: the model's outline can be a voxel short of a view's own."""
+    close_px: int = 5
+    """Gaps in the rendered model up to this wide (px at 640 wide) are closed: holes of the TSDF's surface between
+    sparse readings let rays through where the object is."""
+    band_px: int = 4
+    """Half-width of the band around the rendered outline that colour decides, px at 640 wide: the outline error of a
+    few mm of calibration and TSDF error at 0.5-1.5 m."""
+    band_depth_margin_m: float = 0.03
+    """In the band, a pixel whose reading is farther than this from the nearest model depth is background."""
+    grabcut_iterations: int = 4
+    """GrabCut iterations on the band (its colour models start from the rendered interior and exterior)."""
+    crop_margin_px: int = 12
+    """Definite background kept around the band's box for GrabCut's background model, px at 640 wide."""
+    min_object_px: int = 20
+    """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
+
+    def __post_init__(self) -> None:
+        for name in ("surface_margin_m", "free_margin_m", "carve_voxel_m", "occluder_margin_m", "see_through_margin_m",
+                     "band_depth_margin_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name}: expected a positive length in metres, got {getattr(self, name)!r}")
+        if not 0 <= self.carve_min_agreement <= 1:
+            raise ValueError(f"carve_min_agreement: expected a share in [0, 1], got {self.carve_min_agreement!r}")
+        if self.carve_min_views < 1 or self.band_px < 0 or self.grabcut_iterations < 1:
+            raise ValueError("carve_min_views and grabcut_iterations must be >= 1, band_px >= 0")
+        if self.carve_pass1_robot not in CARVE_PASS1_ROBOT:
+            raise ValueError(f"carve_pass1_robot: expected one of {CARVE_PASS1_ROBOT}, got {self.carve_pass1_robot!r}")
+        if self.model_source not in MODEL_SOURCES:
+            raise ValueError(f"model_source: expected one of {MODEL_SOURCES}, got {self.model_source!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class PassView:
+    """One frame of an object sweep as pass 2 sees it.
+
+    Attributes:
+        depth_m: (H, W) float32 z-depth, metres, NaN where there is no reading.
+        rgb: (H, W, 3) uint8.
+        labels: (H, W) uint8 pass-1 labels (0 / 1 robot / 2 object), or None where pass 1 skipped the frame.
+        T_gripper_camera: (4, 4) float64, camera frame -> gripper frame (FK).
+        camera: the frame's camera.
+        robot_depth_m: (H, W) float32 z-depth of the robot's visual meshes rendered at FK (NaN where none is hit),
+            or None when the URDF has no visual meshes.
+        key: ``sweep/id``.
+    """
+
+    depth_m: np.ndarray
+    rgb: np.ndarray
+    labels: np.ndarray | None
+    T_gripper_camera: np.ndarray
+    camera: Camera
+    robot_depth_m: np.ndarray | None = None
+    key: str = ""
+    held_region: np.ndarray | None = None
+
+    def fusion_view(self, source: str = "object") -> View:
+        """The view as fusion takes it: the pass-1 object pixels, or (``source='foreground'``) the whole pass-1
+        foreground inside the held region (none where pass 1 skipped the frame)."""
+        if self.labels is None:
+            mask = np.zeros(self.depth_m.shape, bool)
+        elif source == "foreground":
+            mask = (self.labels > 0) & (self.held_region if self.held_region is not None else True)
+        else:
+            mask = self.labels == LABEL_OBJECT
+        return View(self.depth_m, self.rgb, mask, self.T_gripper_camera, self.camera, self.key, self.robot_depth_m)
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectModel:
+    """The held object as a triangle mesh in the gripper frame: vertices_m (V, 3) float32, triangles (T, 3) uint32.
+
+    ``views``: keys of the views fused into it; ``carved``: triangles removed by carving (0 before).
+    """
+
+    vertices_m: np.ndarray
+    triangles: np.ndarray
+    views: tuple[str, ...]
+    carved: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "_scene", mesh_scene(self.vertices_m, self.triangles) if len(self.triangles) else None)
+
+    def render(self, T_gripper_camera: np.ndarray, camera: Camera, within: Box | None = None) -> MeshRender:
+        """The model ray cast into ``camera`` at ``T_gripper_camera`` (4, 4): z-depth and triangle per pixel."""
+        if self._scene is None:
+            empty = np.full((camera.height, camera.width), np.nan, np.float32)
+            return MeshRender(empty, np.full(empty.shape, -1, np.int64), (0, 0, 0, 0))
+        return cast_mesh(self._scene, self.vertices_m, T_gripper_camera, camera, within=within)
+
+
+def model_voxel_m(views: Iterable[PassView], config: RelabelConfig = RelabelConfig()) -> float:
+    """The model's TSDF voxel edge (m) for a sweep: ``model_voxel_footprints`` pixel footprints at the gripper's
+    median depth over ``views``, never below the fusion's voxel."""
+    footprints = [inv_T(v.T_gripper_camera)[2, 3] / v.camera.fx for v in views]
+    footprints = [f for f in footprints if f > 0]
+    if not footprints:
+        return config.model.voxel_size_m
+    return max(config.model.voxel_size_m, config.model_voxel_footprints * float(np.median(footprints)))
+
+
+def build_model(views: Iterable[PassView], config: RelabelConfig = RelabelConfig(),
+                voxel_m: float | None = None) -> tuple[ObjectModel | None, str]:
+    """The object model from pass 1's labels of ``views``; (None, why) when too few views are usable.
+
+    ``voxel_m``: the TSDF voxel edge (``model_voxel_m`` of the views; default the fusion config's).
+    """
+    fusion = config.model if voxel_m is None else replace(config.model, voxel_size_m=voxel_m,
+                                                           trunc_voxels=config.model_trunc_voxels)
+    tsdf = TsdfFusion(fusion)
+    used = []
+    for view in views:
+        fused = view.fusion_view(config.model_source)
+        mask = usable_mask(fused, fusion)
+        if mask.sum() < round(fusion.min_view_px * view.camera.area_scale):
+            continue
+        try:
+            tsdf.integrate(fused, mask)
+        except RuntimeError:  # Open3D: no voxel block touched (a pose putting the points behind the camera)
+            continue
+        used.append(view.key)
+    if len(used) < fusion.min_views:
+        return None, f"{len(used)} views with pass-1 object pixels (at least {fusion.min_views} needed for a model)"
+    _, _, vertices, faces, _ = tsdf.extract()
+    if len(faces) == 0:
+        return None, "the fused pass-1 object pixels hold no surface"
+    return ObjectModel(vertices.astype(np.float32), faces.astype(np.uint32), tuple(used)), ""
+
+
+@dataclass(frozen=True)
+class CarveStats:
+    """What carving found: voxels with evidence, carved voxels and triangles, the views that voted, and the
+    triangles of pieces too few views confirmed."""
+
+    voxels_seen: int
+    voxels_carved: int
+    triangles_carved: int
+    views: int
+    triangles_unconfirmed: int = 0
+
+
+def model_votes(model: ObjectModel, view: PassView, config: RelabelConfig = RelabelConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """One view's evidence on the model: (voxel keys (K,) int64 it confirms, voxel keys (M,) int64 it contradicts),
+    each voxel once (see the module docstring)."""
+    render = model.render(view.T_gripper_camera, view.camera)
+    hit = render.mask
+    if not hit.any():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    t = render.depth_m
+    depth = view.depth_m
+    valid = hit & np.isfinite(depth)
+    seen_through = valid & (depth > t + config.free_margin_m)
+    on_model = valid & (np.abs(depth - t) <= config.surface_margin_m)
+    against = seen_through.copy()
+    if view.robot_depth_m is not None:
+        against |= on_model & (np.abs(depth - view.robot_depth_m) <= config.surface_margin_m)  # NaN: not on the robot
+    confirm = np.zeros_like(hit)
+    if view.labels is not None:
+        if config.carve_pass1_robot == "always" or (config.carve_pass1_robot == "no_meshes" and view.robot_depth_m is None):
+            against |= on_model & (view.labels == LABEL_ROBOT)
+        confirm = on_model & (view.labels == LABEL_OBJECT) & ~against
+    keys = _hit_voxels(render, view, model, config.carve_voxel_m)
+    return np.unique(keys[confirm[hit]]), np.unique(keys[against[hit]])
+
+
+def carve_model(model: ObjectModel, votes: Iterable[tuple[np.ndarray, np.ndarray]],
+                config: RelabelConfig = RelabelConfig()) -> tuple[ObjectModel, CarveStats]:
+    """The model without the triangles whose voxel the views' ``votes`` (``model_votes`` per view) contradict, and
+    without the pieces (26-connected voxels) fewer than ``min_piece_views`` views confirm: a patch of wall pass 1
+    took for object in one view lands where no other view looks, and only agreement can remove it."""
+    confirm_keys, against_keys = [], []
+    for confirm, against in votes:
+        confirm_keys.append(confirm)
+        against_keys.append(against)
+    confirm_all = np.concatenate(confirm_keys) if confirm_keys else np.zeros(0, np.int64)
+    against_all = np.concatenate(against_keys) if against_keys else np.zeros(0, np.int64)
+    voxels, inverse = np.unique(np.concatenate([confirm_all, against_all]), return_inverse=True)
+    n_confirm = np.bincount(inverse[:len(confirm_all)], minlength=len(voxels))
+    n_against = np.bincount(inverse[len(confirm_all):], minlength=len(voxels))
+    agreement = n_confirm / np.maximum(n_confirm + n_against, 1)
+    carved_voxels = voxels[(n_against >= config.carve_min_views) & (agreement < config.carve_min_agreement)]
+    keys = voxel_keys(model.vertices_m[model.triangles].mean(axis=1), config.carve_voxel_m)
+    carved = np.isin(keys, carved_voxels)
+    pieces, piece_of_key = _pieces(np.unique(keys[~carved]))
+    views_per_piece = np.zeros(pieces, np.int64)
+    for confirm in confirm_keys:  # each view counts once for every piece it confirms
+        found = piece_of_key(confirm)
+        views_per_piece[np.unique(found[found >= 0])] += 1
+    lonely = ~carved & (views_per_piece[np.maximum(piece_of_key(keys), 0)] < config.min_piece_views)
+    removed = carved | lonely
+    kept = ObjectModel(model.vertices_m, model.triangles[~removed], model.views, int(removed.sum()))
+    return kept, CarveStats(len(voxels), len(carved_voxels), int(carved.sum()), len(confirm_keys), int(lonely.sum()))
+
+
+def _pieces(keys: np.ndarray):
+    """26-connected pieces of the voxels ``keys`` (K,) (``voxel_keys``): (count, key -> piece index or -1)."""
+    from scipy.ndimage import label
+
+    if len(keys) == 0:
+        return 0, lambda query: np.full(len(query), -1, np.int64)
+    cells = np.stack([(keys >> 42) & 0x1FFFFF, (keys >> 21) & 0x1FFFFF, keys & 0x1FFFFF], axis=1)
+    lo = cells.min(axis=0)
+    grid = np.zeros(tuple(cells.max(axis=0) - lo + 1), np.int32)
+    grid[tuple((cells - lo).T)] = 1
+    labelled, count = label(grid, structure=np.ones((3, 3, 3), bool))
+    piece = labelled[tuple((cells - lo).T)] - 1
+
+    def piece_of_key(query: np.ndarray) -> np.ndarray:
+        index = np.searchsorted(keys, query)
+        index = np.clip(index, 0, len(keys) - 1)
+        return np.where(keys[index] == query, piece[index], -1)
+    return count, piece_of_key
+
+
+def voxel_keys(points_m: np.ndarray, voxel_m: float) -> np.ndarray:
+    """(N,) int64 key of the ``voxel_m`` voxel holding each point (N, 3) (21 bits per axis: +-4 km at 4 mm)."""
+    cells = np.floor(np.asarray(points_m, np.float64) / voxel_m).astype(np.int64) + (1 << 20)
+    return (cells[:, 0] << 42) | (cells[:, 1] << 21) | cells[:, 2]
+
+
+def _hit_voxels(render: MeshRender, view: PassView, model: ObjectModel, voxel_m: float) -> np.ndarray:
+    """Voxel keys of the model points the render's hit pixels see, in their row-major order."""
+    from .geometry import pixel_rays
+
+    hit = render.mask
+    points_camera = pixel_rays(view.camera)[hit] * render.depth_m[hit][:, None]
+    T = view.T_gripper_camera
+    return voxel_keys(points_camera @ T[:3, :3].T + T[:3, 3], voxel_m)
+
+
+@dataclass(frozen=True, eq=False)
+class Relabelled:
+    """Pass 2's answer for one frame.
+
+    Attributes:
+        labels: (H, W) uint8, 0 background, 1 robot, 2 object.
+        amodal: (H, W) bool, the whole model silhouette (also where the fingers or anything else hide it).
+        object_px: object pixels in ``labels``.
+        depth_agreement: share of the visible rendered object pixels with a reading whose reading lies on the
+            model (a frame with a wrong joint reading or a bumped camera scores low), None without such pixels.
+        pass1_iou: IoU of the object in ``labels`` with pass 1's object, None where pass 1 skipped the frame
+            or neither has any.
+        unexplained_px: pass-1 foreground pixels that neither the object model nor the robot's rendered meshes
+            explain (an unmodelled tool or cable, the SRN's own mistakes); counted, labelled robot.
+    """
+
+    labels: np.ndarray
+    amodal: np.ndarray
+    object_px: int
+    depth_agreement: float | None
+    pass1_iou: float | None
+    unexplained_px: int
+
+
+def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = RelabelConfig()) -> Relabelled:
+    """Labels one frame from the object model and the robot's rendered meshes (see the module docstring)."""
+    camera = view.camera
+    H, W = view.depth_m.shape
+    render = model.render(view.T_gripper_camera, camera)
+    t, amodal = _close_render(render.depth_m, render.mask, config.close_px, camera.width)
+    depth = view.depth_m
+    valid = np.isfinite(depth)
+    robot = view.robot_depth_m
+    in_front = depth < t - config.occluder_margin_m  # NaN compares False: no reading hides nothing
+    seen_through = depth > t + config.see_through_margin_m
+    on_object = valid & (np.abs(depth - t) <= config.surface_margin_m)
+    visible = amodal & ~in_front & ~seen_through
+    robot_here = np.zeros((H, W), bool)
+    if robot is not None:
+        # The robot's meshes in front of the object model hide it, unless the reading says the object is seen.
+        visible &= ~((robot < t - config.surface_margin_m) & ~on_object)
+        robot_here = np.isfinite(robot) & ~(depth < robot - config.occluder_margin_m) & \
+            ~(depth > robot + config.see_through_margin_m)
+    with_reading = visible & valid
+    depth_agreement = float(on_object[with_reading].mean()) if with_reading.any() else None
+    kept = np.zeros((H, W), bool)
+    if view.labels is not None and visible.any():
+        pass1_object = (view.labels == LABEL_OBJECT) & ~robot_here & ~visible
+        # Pass 1's object pixels next to the rendered outline whose reading lies on the model's nearby surface: the
+        # model confirms them (its outline is a voxel short of a view's own silhouette).
+        reach = scaled_kernel(2 * config.confirm_reach_px + 1, camera.width)
+        near = cv2.erode(np.where(visible, t, np.inf).astype(np.float32), reach)
+        visible = visible | (pass1_object & valid & (np.abs(depth - near) <= config.surface_margin_m))
+        if config.keep_pass1_without_depth:
+            # Where no view reads depth (a dark mug, a black handle) the model knows nothing: pass 1's colour
+            # decision stands there, for the pixels that join the visible model.
+            kept = _joined(pass1_object & ~valid, visible)
+            visible = visible | kept
+    obj = _refine_band(visible, t, view, robot_here, config, kept)
+    foreground = view.labels > 0 if view.labels is not None else np.zeros((H, W), bool)
+    pass1_robot = view.labels == LABEL_ROBOT if view.labels is not None else np.zeros((H, W), bool)
+    labels = np.where(pass1_robot | robot_here, LABEL_ROBOT, 0).astype(np.uint8)
+    labels[obj] = LABEL_OBJECT
+    unexplained = foreground & ~obj & ~robot_here
+    pass1_iou = None
+    if view.labels is not None:
+        before = view.labels == LABEL_OBJECT
+        union = int((before | obj).sum())
+        pass1_iou = float((before & obj).sum() / union) if union else None
+    return Relabelled(labels, amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()))
+
+
+def _joined(candidates: np.ndarray, region: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the ``candidates`` pixels 8-connected (through candidates) to ``region``, both (H, W) bool."""
+    if not candidates.any() or not region.any():
+        return np.zeros(candidates.shape, bool)
+    grown = cv2.dilate(region.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    count, components = cv2.connectedComponents(candidates.astype(np.uint8), connectivity=8)
+    touching = np.unique(components[candidates & grown])
+    return np.isin(components, touching[touching > 0])
+
+
+def _close_render(depth_m: np.ndarray, hit: np.ndarray, close_px: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rendered object with gaps up to ``close_px`` (at 640 wide) closed: (depth (H, W) with the nearest
+    surface's depth in the closed gaps, mask (H, W) bool). A real gap (a mug's handle) shows the background through
+    it and is opened again by the see-through test."""
+    if close_px <= 0 or not hit.any():
+        return depth_m, hit
+    kernel = scaled_kernel(close_px, width)
+    closed = cv2.morphologyEx(hit.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool)
+    gaps = closed & ~hit
+    if not gaps.any():
+        return depth_m, hit
+    nearest = cv2.erode(np.where(hit, depth_m, np.inf).astype(np.float32), kernel)  # min filter: the nearer surface
+    return np.where(gaps, nearest, depth_m).astype(np.float32), closed
+
+
+def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, view: PassView, robot_here: np.ndarray,
+                 config: RelabelConfig, decided: np.ndarray | None = None) -> np.ndarray:
+    """The rendered object ``visible`` (H, W) bool with the band around its outline decided by GrabCut: band pixels
+    whose reading lies on the model stay object, those whose reading is off it (or on the robot) background, and
+    colour decides the rest (no reading, or a reading on the object's depth just outside the rendered outline).
+    ``decided`` (H, W) bool: object pixels colour has decided already (pass 1's, where no view reads depth)."""
+    camera = view.camera
+    if config.band_px == 0 or visible.sum() < config.min_object_px * camera.area_scale:
+        return visible
+    width = camera.width
+    kernel = scaled_kernel(2 * config.band_px + 1, width)
+    outer = cv2.dilate(visible.astype(np.uint8), kernel).astype(bool)
+    inner = cv2.erode(visible.astype(np.uint8), kernel).astype(bool)
+    pad = round(config.crop_margin_px * width / 640)
+    v0, v1, u0, u1 = grow_box(mask_box(outer), pad, camera)
+    crop = (slice(v0, v1), slice(u0, u1))
+    depth = view.depth_m[crop]
+    # The nearest model depth around each band pixel (the rendered depth min-filtered over the band).
+    near = cv2.erode(np.nan_to_num(model_depth_m[crop], nan=np.inf).astype(np.float32), kernel)
+    off_object = np.isfinite(depth) & ~(np.abs(depth - near) <= config.band_depth_margin_m)
+    band = outer[crop] & ~inner[crop]
+    codes = np.full(depth.shape, cv2.GC_BGD, np.uint8)
+    codes[band & visible[crop]] = cv2.GC_PR_FGD
+    codes[band & ~visible[crop]] = cv2.GC_PR_BGD
+    codes[band & (off_object | (robot_here[crop] & ~visible[crop]))] = cv2.GC_BGD
+    # A reading on the model's surface settles a rendered pixel, unless it may be the robot (pass 1 said robot and
+    # no mesh can tell): colour decides only where depth cannot.
+    settled = visible[crop] & np.isfinite(depth) & (np.abs(depth - near) <= config.surface_margin_m) & ~robot_here[crop]
+    if view.robot_depth_m is None and view.labels is not None:
+        settled &= view.labels[crop] != LABEL_ROBOT
+    if decided is not None:
+        settled |= decided[crop]
+    codes[band & settled] = cv2.GC_FGD
+    codes[inner[crop]] = cv2.GC_FGD
+    if not (codes == cv2.GC_FGD).any() or not ((codes == cv2.GC_PR_FGD) | (codes == cv2.GC_PR_BGD)).any():
+        return visible
+    image = np.ascontiguousarray(view.rgb[crop][..., ::-1])  # OpenCV wants BGR
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(GRABCUT_SEED)
+    cv2.grabCut(image, codes, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
+    out = np.zeros(visible.shape, bool)
+    out[crop] = (codes == cv2.GC_FGD) | (codes == cv2.GC_PR_FGD)
+    return out
+
+
+def gripper_camera(T_base_gripper: np.ndarray, T_base_camera: np.ndarray) -> np.ndarray:
+    """(4, 4) T_gripper_camera from FK: ``inv(T_base_gripper) @ T_base_camera``."""
+    return inv_T(T_base_gripper) @ T_base_camera

@@ -1,0 +1,161 @@
+"""Pass 2 (``relabel``): a box held in known poses, seen by a camera, relabelled from its model against the truth.
+
+The scene is ray cast exactly (no sensor): a box in the gripper frame, a robot "finger" beside it, a
+wall behind. Pass 1's labels are made worse on purpose (object pixels eroded, holes, a planted wrong
+patch of wall in one view); pass 2 must give back the true silhouette from the sweep as a whole.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from rslos3d.camera import Camera
+from rslos3d.objectmask import LABEL_OBJECT, LABEL_ROBOT
+from rslos3d.raycast import cast_mesh, mesh_scene
+from rslos3d.relabel import (
+    ObjectModel,
+    PassView,
+    RelabelConfig,
+    build_model,
+    carve_model,
+    model_voxel_m,
+    model_votes,
+    relabel_frame,
+)
+from rslos3d.transforms import inv_T, make_T, rotation_about_axis
+
+CAMERA = Camera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), np.zeros(5), 0.001, "base",
+                np.eye(4))
+BOX_GRIPPER = make_T(t=np.array([0.0, 0.0, 0.12]))
+BOX_EXTENTS_M = (0.06, 0.04, 0.10)
+FINGER_GRIPPER = make_T(t=np.array([0.0, 0.035, 0.05]))
+FINGER_EXTENTS_M = (0.02, 0.01, 0.06)
+
+
+def _mesh(extents, T) -> trimesh.Trimesh:
+    mesh = trimesh.creation.box(extents=extents)
+    mesh.apply_transform(T)
+    return mesh
+
+
+def _render(meshes, T_camera_frame) -> np.ndarray:
+    """z-depth (H, W), NaN where nothing is hit, of meshes given in a frame placed at T_camera_frame."""
+    mesh = trimesh.util.concatenate(meshes)
+    vertices = np.asarray(mesh.vertices, np.float32)
+    return cast_mesh(mesh_scene(vertices, np.asarray(mesh.faces)), vertices, inv_T(T_camera_frame), CAMERA).depth_m
+
+
+def _views(count: int = 10, seed: int = 0):
+    """(views, true object masks): the box held in ``count`` poses 0.5 m before the camera, a wall at 0.9 m."""
+    rng = np.random.default_rng(seed)
+    box, finger = _mesh(BOX_EXTENTS_M, BOX_GRIPPER), _mesh(FINGER_EXTENTS_M, FINGER_GRIPPER)
+    wall = _mesh((3.0, 3.0, 0.01), make_T(t=np.array([0.0, 0.0, 0.9])))  # in the camera frame
+    views, truths = [], []
+    for i in range(count):
+        R = rotation_about_axis(np.array([0.0, 1.0, 0.0]), 2 * np.pi * i / count) @ \
+            rotation_about_axis(np.array([1.0, 0.0, 0.0]), 0.5 * np.sin(i))
+        T_camera_gripper = make_T(R, np.array([0.02 * np.sin(i), 0.01 * np.cos(i), 0.45]))
+        object_depth = _render([box], T_camera_gripper)
+        robot_depth = _render([finger], T_camera_gripper)
+        wall_depth = _render([wall], np.eye(4))
+        depth = np.fmin(np.fmin(object_depth, robot_depth), wall_depth).astype(np.float32)
+        truth = np.isfinite(object_depth) & ~(robot_depth < object_depth)
+        robot = np.isfinite(robot_depth) & ~(object_depth < robot_depth)
+        rgb = np.full((*depth.shape, 3), (120, 90, 60), np.uint8)
+        rgb[truth] = (200, 40, 40)
+        rgb[robot] = (90, 90, 90)
+        rgb = np.clip(rgb + rng.normal(0, 4, rgb.shape), 0, 255).astype(np.uint8)
+        views.append(PassView(depth, rgb, None, inv_T(T_camera_gripper), CAMERA, robot_depth.astype(np.float32), f"s/{i:06d}"))
+        truths.append(truth)
+    return views, truths
+
+
+def _pass1(views, truths, rng, plant_in: int | None = None):
+    """Pass-1 labels made worse: a third of the object cut away on a random side, 10 % of the rest lost as
+    scattered holes; robot where the finger is; optionally a planted patch of wall labelled object."""
+    out = []
+    for i, (view, truth) in enumerate(zip(views, truths)):
+        labels = np.zeros(truth.shape, np.uint8)
+        labels[np.isfinite(view.robot_depth_m) & ~truth] = LABEL_ROBOT
+        v, u = np.nonzero(truth)
+        angle = rng.uniform(0, 2 * np.pi)
+        along = (u - u.mean()) * np.cos(angle) + (v - v.mean()) * np.sin(angle)
+        kept = (along < np.quantile(along, 2 / 3)) & (rng.uniform(size=len(u)) > 0.1)
+        labels[v[kept], u[kept]] = LABEL_OBJECT
+        if i == plant_in:
+            labels[10:50, 10:60] = LABEL_OBJECT  # a patch of wall pass 1 took for object
+        out.append(PassView(view.depth_m, view.rgb, labels, view.T_gripper_camera, view.camera, view.robot_depth_m, view.key))
+    return out
+
+
+def _iou(a, b) -> float:
+    return float((a & b).sum() / max((a | b).sum(), 1))
+
+
+def test_relabelled_masks_recover_the_true_silhouette_from_degraded_pass1_labels():
+    views, truths = _views()
+    views = _pass1(views, truths, np.random.default_rng(1))
+    config = RelabelConfig()
+    model, reason = build_model(views, config, model_voxel_m(views, config))
+    assert model is not None, reason
+    model, _ = carve_model(model, (model_votes(model, v, config) for v in views), config)
+    before = [_iou(v.labels == LABEL_OBJECT, t) for v, t in zip(views, truths)]
+    after = [relabel_frame(model, v, config) for v in views]
+    ious = [_iou(r.labels == LABEL_OBJECT, t) for r, t in zip(after, truths)]
+    assert np.mean(before) < 0.7
+    assert min(ious) > 0.8 and np.mean(ious) > 0.93, ious
+    assert all(a > b + 0.15 for a, b in zip(ious, before)), (ious, before)
+    for result, view, truth in zip(after, views, truths):
+        assert not (result.labels[truth] == LABEL_ROBOT).any()  # no object pixel is called robot
+        assert result.depth_agreement > 0.9  # the model lies on the readings
+        assert (result.amodal & (result.labels == LABEL_OBJECT)).sum() > 0.85 * result.object_px
+        finger = np.isfinite(view.robot_depth_m) & ~truth & (view.depth_m >= view.robot_depth_m - 1e-4)
+        assert (result.labels[finger] == LABEL_ROBOT).mean() > 0.9 if finger.any() else True  # the finger is robot
+
+
+def test_carving_removes_a_planted_wrong_view():
+    views, truths = _views()
+    views = _pass1(views, truths, np.random.default_rng(2), plant_in=3)
+    config = RelabelConfig()
+    model, _ = build_model(views, config, model_voxel_m(views, config))
+    carved, stats = carve_model(model, (model_votes(model, v, config) for v in views), config)
+    assert stats.triangles_unconfirmed > 0 and stats.views == len(views)
+
+    def patch_triangles(m: ObjectModel) -> int:
+        """Triangles near the wall patch (0.9 m deep in view 3): nowhere near the box in the gripper frame."""
+        centroids = m.vertices_m[m.triangles].mean(axis=1)
+        return int((np.linalg.norm(centroids - BOX_GRIPPER[:3, 3], axis=1) > 0.2).sum())
+
+    assert patch_triangles(model) > 0 and patch_triangles(carved) == 0
+    wrong = relabel_frame(carved, views[3], config)
+    assert not (wrong.labels[10:50, 10:60] == LABEL_OBJECT).any()
+    assert _iou(wrong.labels == LABEL_OBJECT, truths[3]) > 0.9
+    uncarved = relabel_frame(model, views[3], config)
+    assert (uncarved.labels[10:50, 10:60] == LABEL_OBJECT).sum() > 100  # what carving saved it from
+
+
+def test_a_frame_pass1_skipped_is_labelled_from_the_model():
+    views, truths = _views()
+    views = _pass1(views, truths, np.random.default_rng(3))
+    skipped = PassView(views[4].depth_m, views[4].rgb, None, views[4].T_gripper_camera, CAMERA, views[4].robot_depth_m,
+                       views[4].key)
+    views[4] = skipped
+    model, _ = build_model(views, RelabelConfig(), model_voxel_m(views))
+    result = relabel_frame(model, skipped, RelabelConfig())
+    assert result.pass1_iou is None and _iou(result.labels == LABEL_OBJECT, truths[4]) > 0.7
+
+
+def test_too_few_views_give_no_model():
+    views, truths = _views(count=2)
+    model, reason = build_model(_pass1(views, truths, np.random.default_rng(4)), RelabelConfig())
+    assert model is None and "at least 3" in reason
+
+
+@pytest.mark.parametrize("field, value", [("surface_margin_m", 0.0), ("carve_min_agreement", 1.5),
+                                          ("carve_min_views", 0), ("carve_pass1_robot", "sometimes"),
+                                          ("model_source", "everything")])
+def test_config_refuses_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        RelabelConfig(**{field: value})
