@@ -16,8 +16,8 @@ An object with fewer than ``min_views`` usable views writes no cloud and says wh
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -109,8 +109,13 @@ def true_surface(sweep: Sweep) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig = FusionConfig(), source: str = "labels",
-                 progress: Callable[[int], None] | None = None, folder: str = "clouds") -> dict:
-    """Fuses every object sweep into ``out/<folder>/``; returns (and writes as ``fusion.json``) the report."""
+                 progress: Callable[[int], None] | None = None, folder: str = "clouds",
+                 fused: Mapping[str, dict] | None = None) -> dict:
+    """Fuses every object sweep into ``out/<folder>/``; returns (and writes as ``fusion.json``) the report.
+
+    ``fused``: entries of sweeps already fused by the caller (``fuse_sweep``, e.g. by pass 2 from the views it
+    holds), by sweep name; those sweeps are not read again.
+    """
     out = Path(out)
     models: dict[Path, RobotModel] = {}
     names = cloud_names(sweeps)
@@ -118,31 +123,43 @@ def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig 
     for sweep in sweeps:
         if sweep.kind != "object":
             continue
-        robot = _robot(models, sweep)
-        skipped: dict[str, str] = {}
-
-        def views():
-            for item in sweep_views(sweep, robot, out, source, config.use_robot_model):
-                if isinstance(item, View):
-                    yield item
-                else:
-                    skipped[item[0]] = item[1]
-                    if progress:
-                        progress(1)
-
-        fused, unusable = fuse_views(views(), config, progress)
-        skipped.update(unusable)
-        reason = skipped.pop("", None)
-        entry = {"sweep": sweep.name, "object": sweep.object, "frames": len(sweep.frames),
-                 "views_skipped": skipped, "cloud": None, "mesh": None, "reason": reason}
-        if fused is not None:
-            entry.update(_write_fused(out / folder, names[sweep.name], fused))
-        else:  # a cloud from an earlier run must not outlive the views it was fused from
-            for suffix in ("", MESH_SUFFIX):
-                (out / folder / f"{names[sweep.name]}{suffix}.ply").unlink(missing_ok=True)
+        if fused and sweep.name in fused:
+            entry = fused[sweep.name]
+        else:
+            views = sweep_views(sweep, _robot(models, sweep), out, source, config.use_robot_model)
+            entry = fuse_sweep(out, sweep, views, config, names[sweep.name], folder, progress)
         report["objects"][names[sweep.name]] = entry
     write_json_atomic(out / folder / "fusion.json", report)
     return report
+
+
+def fuse_sweep(out: Path, sweep: Sweep, views: Iterable[View | tuple[str, str]], config: FusionConfig, name: str,
+               folder: str = "clouds", progress: Callable[[int], None] | None = None) -> dict:
+    """Fuses one object sweep's ``views`` (``View``s, or (key, reason) for frames that cannot be used) into
+    ``out/<folder>/<name>.ply`` (+ mesh); returns its ``fusion.json`` entry. Without ``config.use_robot_model``
+    the views' robot renders are not used."""
+    skipped: dict[str, str] = {}
+
+    def usable() -> Iterator[View]:
+        for item in views:
+            if isinstance(item, View):
+                yield item if config.use_robot_model else replace(item, robot_depth_m=None)
+            else:
+                skipped[item[0]] = item[1]
+                if progress:
+                    progress(1)
+
+    fused, unusable = fuse_views(usable(), config, progress)
+    skipped.update(unusable)
+    reason = skipped.pop("", None)
+    entry = {"sweep": sweep.name, "object": sweep.object, "frames": len(sweep.frames),
+             "views_skipped": skipped, "cloud": None, "mesh": None, "reason": reason}
+    if fused is not None:
+        entry.update(_write_fused(Path(out) / folder, name, fused))
+    else:  # a cloud from an earlier run must not outlive the views it was fused from
+        for suffix in ("", MESH_SUFFIX):
+            (Path(out) / folder / f"{name}{suffix}.ply").unlink(missing_ok=True)
+    return entry
 
 
 def observed_surface(samples_gripper_m: np.ndarray, views) -> np.ndarray:

@@ -15,14 +15,16 @@ Pass 2 is deterministic in the pass-1 files, so a resumed run simply runs it aga
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from .errors import InputError
-from .foreground import ForegroundConfig, held_object_region
+from .foreground import ForegroundConfig
+from .fusion import View
+from .geometry import pixel_rays
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
 from .objectmask import LABEL_OBJECT
 from .relabel import (
@@ -76,6 +78,8 @@ class SweepPass2:
     frames: dict[str, FramePass2]
     reason: str | None = None
     """Why the sweep kept its pass-1 labels (no model), else None."""
+    fusion: dict | None = None
+    """The sweep's ``clouds/fusion.json`` entry, where ``relabel_sweep`` was given ``fuse``."""
 
     def summary(self) -> dict:
         """The report's entry: the model's figures and how many frames pass 2 labelled, newly or not at all."""
@@ -84,30 +88,44 @@ class SweepPass2:
                 "labelled": sum(f.status == "labelled" for f in self.frames.values()), "frames": len(self.frames)}
 
 
+def fits_in_memory(sweep: Sweep, with_robot_render: bool = True) -> bool:
+    """Whether the sweep's views (rgb, depth, labels, robot render) fit in ``CACHE_BYTES``: then pass 1 hands its
+    frames over and pass 2 reads nothing again; a longer sweep is read again in each of pass 2's loops."""
+    camera = sweep.camera
+    bytes_per_view = camera.width * camera.height * (3 + 4 + 1 + (4 if with_robot_render else 0))
+    return len(sweep.frames) * bytes_per_view <= CACHE_BYTES
+
+
+#: Fuses one sweep's final views into its cloud: (View or (key, reason) per frame) -> its ``fusion.json`` entry.
+Fuse = Callable[[Iterable[View | tuple[str, str]]], dict]
+
+
 def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: Path, config: RelabelConfig,
                   foreground: ForegroundConfig = ForegroundConfig(), overlay_ids: frozenset[str] = frozenset(),
                   progress: Callable[[int], None] | None = None, timer: StageTimer | None = None,
-                  pass1_labelled: frozenset[str] = frozenset()) -> SweepPass2:
+                  pass1_labelled: frozenset[str] = frozenset(), handed: Mapping[str, tuple] | None = None,
+                  fuse: Fuse | None = None) -> SweepPass2:
     """Pass 2 of ``sweep`` from its pass-1 labels in ``out/pass1``: writes labels/, amodal/, overlays/ (see above).
 
     ``mesh``: the robot's visual meshes (None without any); ``foreground``: pass 1's settings (the held region);
-    ``pass1_labelled``: the frames pass 1 labelled (without a model, their pass-1 labels become the labels).
-
+    ``pass1_labelled``: the frames pass 1 labelled (without a model, their pass-1 labels become the labels);
+    ``handed``: frame id -> (rgb, depth_m, labels) pass 1 kept in memory (those frames are not read again);
+    ``fuse``: fuses the final views into the sweep's cloud as they are relabelled (``SweepPass2.fusion``).
     ``timer`` accumulates seconds under ``pass2_read`` (images, FK, robot render), ``pass2_model``, ``pass2_carve``,
-    ``pass2_relabel`` and ``pass2_write``; a sweep too long to hold in memory counts its re-reads in the stages.
+    ``pass2_relabel``, ``pass2_write`` and ``pass2_fusion``; a sweep too long to hold in memory counts its re-reads
+    in the stages.
     """
     timer = timer if timer is not None else StageTimer()
-    camera = sweep.camera
+    handed = handed or {}
     unreadable: dict[str, str] = {}
-    bytes_per_view = camera.width * camera.height * (3 + 4 + 1 + (4 if mesh is not None else 0))
 
     def read() -> Iterator[PassView]:
         for frame in sweep.frames:
-            view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable)
+            view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable, handed.get(frame.id))
             if view is not None:
                 yield view
 
-    if len(sweep.frames) * bytes_per_view <= CACHE_BYTES:
+    if fits_in_memory(sweep, mesh is not None):
         with timer("pass2_read"):
             cached = list(read())
         views = lambda: cached  # noqa: E731
@@ -115,7 +133,6 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         views = read
     with timer("pass2_model"):
         model, reason = build_model(views(), config, model_voxel_m(views(), config))
-    frames: dict[str, FramePass2] = {}
     carved = 0
     if model is not None and config.carve:
         with timer("pass2_carve"):
@@ -123,83 +140,118 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         carved = stats.triangles_carved + stats.triangles_unconfirmed
         if len(model.triangles) == 0:
             model, reason = None, f"the views' evidence carved the whole model away ({carved} triangles)"
-    for view in views() if model is not None else ():
-        frame_id = view.key.split("/", 1)[1]
-        with timer("pass2_relabel"):
-            result = relabel_frame(model, view, config)
-        with timer("pass2_write"):
-            write_png(out / "labels" / sweep.name / f"{frame_id}.png", result.labels, PNG_STRATEGY_LABELS)
-            write_png(out / AMODAL_FOLDER / sweep.name / f"{frame_id}.png",
-                      np.where(result.amodal, LABEL_OBJECT, 0).astype(np.uint8), PNG_STRATEGY_LABELS)
-            if frame_id in overlay_ids:
-                write_png(out / "overlays" / sweep.name / f"{frame_id}.png", overlay_labels(view.rgb, result.labels))
-        frames[frame_id] = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()), result.depth_agreement,
-                                      result.pass1_iou, result.unexplained_px)
-        if progress:
-            progress(1)
-    if model is None:  # too little for a model: pass 1's labels are the labels
+    frames: dict[str, FramePass2] = {}
+
+    def final_views() -> Iterator[View | tuple[str, str]]:
+        """Every frame relabelled (or its pass-1 verdict kept), its files written, as fusion takes it."""
+        for view in views():
+            frame_id = view.key.split("/", 1)[1]
+            if model is None:
+                frames[frame_id] = _keep_pass1(sweep, frame_id, out, overlay_ids, frame_id in pass1_labelled,
+                                               f"pass 1's verdict kept: no object model ({reason})", view)
+                labels = view.labels if frame_id in pass1_labelled else None
+            else:
+                with timer("pass2_relabel"):
+                    result = relabel_frame(model, view, config)
+                with timer("pass2_write"):
+                    _write_frame(out, sweep.name, frame_id, result, view.rgb if frame_id in overlay_ids else None)
+                frames[frame_id] = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()),
+                                              result.depth_agreement, result.pass1_iou, result.unexplained_px)
+                labels = result.labels
+            if progress:
+                progress(1)
+            if labels is None:
+                yield view.key, "no label"
+            else:
+                yield View(view.depth_m, view.rgb, labels == LABEL_OBJECT, view.T_gripper_camera, view.camera,
+                           view.key, view.robot_depth_m)
         for frame in sweep.frames:
-            frames[frame.id] = _keep_pass1(sweep, frame.id, out, overlay_ids, frame.id in pass1_labelled,
-                                           f"pass 1's verdict kept: no object model ({reason})")
-            if progress:
-                progress(1)
-    for frame in sweep.frames:
-        if frame.id not in frames:
-            frames[frame.id] = FramePass2("skipped", unreadable.get(frame.id, "not read"))
-            (out / "labels" / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)  # a label of an earlier run
-            (out / AMODAL_FOLDER / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)
-            if progress:
-                progress(1)
+            if frame.id not in frames:
+                frames[frame.id] = FramePass2("skipped", unreadable.get(frame.id, "not read"))
+                for folder in ("labels", AMODAL_FOLDER):  # a file of an earlier run must not outlive the frame
+                    (out / folder / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)
+                if progress:
+                    progress(1)
+                yield f"{sweep.name}/{frame.id}", frames[frame.id].reason
+
+    fusion = None
+    if fuse is not None:
+        start = timer.seconds.get("pass2_relabel", 0.0) + timer.seconds.get("pass2_write", 0.0)
+        with timer("pass2_fusion"):
+            fusion = fuse(final_views())
+        # The relabelling done while fusion pulled the views is counted under its own names, not twice.
+        timer.seconds["pass2_fusion"] -= timer.seconds.get("pass2_relabel", 0.0) + timer.seconds.get("pass2_write", 0.0) - start
+    else:
+        for _ in final_views():
+            pass
     ordered = {frame.id: frames[frame.id] for frame in sweep.frames}
     return SweepPass2(sweep.name, len(model.views) if model else 0, len(model.triangles) if model else 0, carved,
-                      ordered, reason if model is None else None)
+                      ordered, reason if model is None else None, fusion)
 
 
-def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, out: Path,
-               foreground: ForegroundConfig, unreadable: dict[str, str]) -> PassView | None:
-    """The frame as pass 2 needs it, or None (its reason in ``unreadable``) when it cannot be used."""
+def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, out: Path, foreground: ForegroundConfig,
+               unreadable: dict[str, str], handed: tuple | None = None) -> PassView | None:
+    """The frame as pass 2 needs it, or None (its reason in ``unreadable``) when it cannot be used.
+
+    ``handed``: (rgb, depth_m, labels) pass 1 kept in memory; else the images and pass 1's label are read.
+    """
     if not all(math.isfinite(v) for v in frame.joints.values()):
         unreadable[frame.id] = "non-finite joint reading"
         return None
-    try:
-        rgb, depth_m = sweep.load_rgb(frame), sweep.load_depth_m(frame)
-    except InputError as error:
-        unreadable[frame.id] = f"unreadable input: {error}"
-        return None
-    path = out / PASS1_FOLDER / sweep.name / f"{frame.id}.png"
-    labels = None
-    if path.exists():
+    if handed is not None:
+        rgb, depth_m, labels = handed
+    else:
         try:
-            labels = read_label(path)
-        except InputError:  # pass 1's label lost to a broken file: pass 2 labels the frame from the model alone
-            labels = None
-        if labels is not None and labels.shape != depth_m.shape:
-            labels = None
+            rgb, depth_m = sweep.load_rgb(frame), sweep.load_depth_m(frame)
+        except InputError as error:
+            unreadable[frame.id] = f"unreadable input: {error}"
+            return None
+        labels = _pass1_labels(out / PASS1_FOLDER / sweep.name / f"{frame.id}.png", depth_m.shape)
     if not np.isfinite(depth_m).any():
         unreadable[frame.id] = "no valid depth (every pixel is 0)"
         return None
     T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
     T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
-    robot_depth = None
-    if mesh is not None:
-        robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m
+    robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m if mesh is not None else None
     T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera
-    held_center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, foreground.grasp_offset_m]))
-    held = held_object_region(depth_m, sweep.camera, held_center, foreground.held_object_radius_m)
+    held = None
+    if labels is not None:  # where a held object can be, among pass 1's foreground (the model's source)
+        center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, foreground.grasp_offset_m]))
+        held = labels > 0
+        points = pixel_rays(sweep.camera)[held] * depth_m[held][:, None]
+        held[held] = np.sum((points - center) ** 2, axis=1) < foreground.held_object_radius_m ** 2
     return PassView(depth_m, rgb, labels, T_gripper_camera, sweep.camera, robot_depth, f"{sweep.name}/{frame.id}", held)
 
 
-def _keep_pass1(sweep: Sweep, frame_id: str, out: Path, overlay_ids: frozenset[str], labelled: bool,
-                reason: str) -> FramePass2:
+def _pass1_labels(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
+    """Pass 1's labels of a frame, or None where it wrote none (or the file is broken: the model alone labels it)."""
+    if not path.exists():
+        return None
+    try:
+        labels = read_label(path)
+    except InputError:
+        return None
+    return labels if labels.shape == shape else None
+
+
+def _write_frame(out: Path, sweep: str, frame_id: str, result, rgb: np.ndarray | None) -> None:
+    """Pass 2's label, amodal mask and (given ``rgb``) overlay of one frame, each written atomically."""
+    write_png(out / "labels" / sweep / f"{frame_id}.png", result.labels, PNG_STRATEGY_LABELS)
+    write_png(out / AMODAL_FOLDER / sweep / f"{frame_id}.png", np.where(result.amodal, LABEL_OBJECT, 0).astype(np.uint8),
+              PNG_STRATEGY_LABELS)
+    if rgb is not None:
+        write_png(out / "overlays" / sweep / f"{frame_id}.png", overlay_labels(rgb, result.labels))
+
+
+def _keep_pass1(sweep: Sweep, frame_id: str, out: Path, overlay_ids: frozenset[str], labelled: bool, reason: str,
+                view: PassView) -> FramePass2:
     """Pass 1's verdict on the frame stands (no model for the sweep): its label copied into labels/ if it had one."""
-    source = out / PASS1_FOLDER / sweep.name / f"{frame_id}.png"
     target = out / "labels" / sweep.name / f"{frame_id}.png"
-    if not labelled or not source.exists():
+    (out / AMODAL_FOLDER / sweep.name / f"{frame_id}.png").unlink(missing_ok=True)
+    if not labelled or view.labels is None:
         target.unlink(missing_ok=True)
         return FramePass2(None, reason)
-    labels = read_label(source)
-    write_png(target, labels, PNG_STRATEGY_LABELS)
+    write_png(target, view.labels, PNG_STRATEGY_LABELS)
     if frame_id in overlay_ids:
-        write_png(out / "overlays" / sweep.name / f"{frame_id}.png", overlay_labels(sweep.load_rgb(
-            next(f for f in sweep.frames if f.id == frame_id)), labels))
-    return FramePass2(None, reason, int((labels == LABEL_OBJECT).sum()))
+        write_png(out / "overlays" / sweep.name / f"{frame_id}.png", overlay_labels(view.rgb, view.labels))
+    return FramePass2(None, reason, int((view.labels == LABEL_OBJECT).sum()))

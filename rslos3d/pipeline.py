@@ -37,7 +37,7 @@ import numpy as np
 
 from .errors import InputError
 from .browatzki import BrowatzkiConfig, browatzki_mask
-from .clouds import fuse_outputs
+from .clouds import cloud_names, fuse_outputs, fuse_sweep
 from .coco import CocoConfig, export_coco
 from .engines import EngineConfig, make_engine
 from .fusion import FusionConfig
@@ -51,7 +51,7 @@ from .imageio import (
     write_text_atomic,
 )
 from .objectmask import LABEL_OBJECT, LABEL_ROBOT, ObjectConfig, compose_labels, object_mask
-from .pass2 import PASS1_FOLDER, FramePass2, relabel_sweep
+from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .refine import RefineConfig, refine
 from .relabel import RelabelConfig
 from .robot import RobotModel
@@ -71,6 +71,9 @@ VIEW_PAGE = "view.html"
 OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
 """CollectConfig fields that shape what is made from the labels (or where the work runs), not the labels: a
 resumed run may change them."""
+
+#: What pass 1 hands pass 2 for one frame: rgb (H, W, 3) uint8, depth (H, W) float32 m (NaN = none), labels or None.
+HandedFrame = tuple[np.ndarray, np.ndarray, np.ndarray | None]
 
 #: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
 ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
@@ -183,8 +186,8 @@ def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
 
 
 def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig,
-                timer: StageTimer) -> tuple[FrameOutcome, np.ndarray | None, np.ndarray | None]:
-    """Labels one frame: (outcome, label image (H, W) uint8 or None, rgb for overlays or None)."""
+                timer: StageTimer) -> tuple[FrameOutcome, np.ndarray | None, FrameData | None]:
+    """Labels one frame: (outcome, label image (H, W) uint8 or None, the frame's images (overlays, pass 2) or None)."""
     sweep, robot = context.sweep, context.robot
     skip = lambda reason: (FrameOutcome(sweep.name, frame.id, "skipped", reason), None, None)  # noqa: E731
     if not all(math.isfinite(v) for v in frame.joints.values()):
@@ -212,7 +215,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     if sweep.kind == "background" and (not foreground.tested_links or len(foreground.seed_pixels) == 0):
         # The robot's view with the arm out of sight: all background, as it should be.
         empty = np.zeros(data.depth_m.shape, np.uint8)
-        return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0), empty, data.rgb
+        return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0), empty, data
     if not foreground.tested_links:
         return skip("robot out of view: no link origin projects into the image")
     if len(foreground.seed_pixels) == 0:
@@ -227,7 +230,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("foreground covers the whole image")
     if sweep.kind != "object":
         labels = np.where(mask, LABEL_ROBOT, 0).astype(np.uint8)
-        return FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels), labels, data.rgb
+        return FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels), labels, data
     with timer(f"arm_{config.arm_mask}"):
         arm = context.arm_mask(data, T_base_link, T_base_camera)
     with timer("object"):
@@ -236,9 +239,9 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows
         return (FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} arm mask "
                              f"leaves {object_px} object px of {pixels}", foreground.seeded_links, pixels, object_px),
-                compose_labels(mask, obj), data.rgb)
+                compose_labels(mask, obj), data)
     outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px)
-    return outcome, compose_labels(mask, obj), data.rgb
+    return outcome, compose_labels(mask, obj), data
 
 
 def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData, T_base_link: dict,
@@ -251,7 +254,7 @@ def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData,
     with timer("browatzki"):
         obj = browatzki_mask(data.rgb, (float(uv[0]), float(uv[1])), config.browatzki)
     labels = np.where(obj, LABEL_OBJECT, 0).astype(np.uint8)
-    return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data.rgb
+    return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data
 
 
 def srn_arm_mask(segmenter: ArmSegmenter) -> ArmMask:
@@ -398,14 +401,15 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     outcomes: list[FrameOutcome] = []
     with make_engine(config.engine) as engine:
         pass2: dict[str, dict] = {}
+        fused: dict[str, dict] = {}
         resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
-                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2)
+                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused)
     processed = len(outcomes) - resumed
     clouds = None
     later = [c for c in contexts if c.sweep.kind == "object"]
     if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
         with timer("fusion"):
-            clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion)
+            clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion, fused=fused)
     metrics = cloud_scores = None
     with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
     if with_gt:
@@ -443,12 +447,15 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
 
 def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine, journal: Journal,
                timer: StageTimer, outcomes: list[FrameOutcome], progress, needs_srn: bool, checkpoint,
-               srn_checkpoint: Path | None, train_progress, pass2: dict[str, dict]) -> tuple[int, dict | None]:
+               srn_checkpoint: Path | None, train_progress, pass2: dict[str, dict],
+               fused: dict[str, dict]) -> tuple[int, dict | None]:
     """Arm and background sweeps, the SRN (trained here unless given), then object sweeps, each relabelled by
-    pass 2 after its pass 1 when ``config.passes`` is 2 (``pass2`` gets each sweep's summary): (resumed, SRN report)."""
+    pass 2 after its pass 1 when ``config.passes`` is 2 (``pass2`` gets each sweep's summary, ``fused`` its cloud's
+    ``fusion.json`` entry, fused from the views pass 2 holds): (resumed, SRN report)."""
     resumed = 0
     first = [c for c in contexts if c.sweep.kind != "object"]
     later = [c for c in contexts if c.sweep.kind == "object"]
+    names = cloud_names([c.sweep for c in later])
     for context in first:
         resumed += _label_sweep(_sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
                                 context.sweep.frames)
@@ -480,12 +487,17 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 continue
             arm = config.arm_mask if config.method == "rslos" else "none"
             job = _sweep_job(context, out, config, arm, (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None)
-            resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames)
+            handed: dict[str, HandedFrame] = {}
+            resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
             if config.relabels(context.sweep):
                 first_of_sweep = len(outcomes) - len(context.sweep.frames)
                 pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
                 result = relabel_sweep(context.sweep, context.robot, _worker_mesh(context.robot), out, config.relabel,
-                                       config.foreground, job.overlay_ids, progress, timer, pass1_labelled)
+                                       config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
+                                       lambda views: fuse_sweep(out, context.sweep, views, config.fusion,
+                                                                names[context.sweep.name]))
+                handed.clear()
+                fused[context.sweep.name] = result.fusion
                 outcomes[first_of_sweep:] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:]]
                 pass2[context.sweep.name] = result.summary()
     return resumed, srn_report
@@ -520,6 +532,8 @@ class SweepJob:
     labels_folder: str = "labels"
     """Where the frames' labels go: ``labels`` (final), or ``pass1`` when pass 2 relabels the sweep afterwards
     (then a frame left without object keeps its labels too, for pass 2's model, and pass 2 draws the overlays)."""
+    hand_over: bool = False
+    """Return each frame's rgb, depth and labels to the caller (pass 2 follows and the sweep fits in memory)."""
 
     def label_path(self, frame_id: str) -> Path:
         return self.out / self.labels_folder / self.sweep.name / f"{frame_id}.png"
@@ -563,8 +577,9 @@ def _worker_context(job: SweepJob) -> SweepContext:
     return SweepContext(job.sweep, robot, volumes, arm)
 
 
-def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, dict[str, float]]:
-    """Labels one frame and writes its label (and overlay) file atomically: (outcome, seconds per stage).
+def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, dict[str, float], HandedFrame | None]:
+    """Labels one frame and writes its label (and overlay) file atomically: (outcome, seconds per stage, and for a
+    sweep pass 2 relabels, the frame's rgb, depth and labels so pass 2 need not read them again).
 
     The unit of work every engine runs; it depends on nothing but its inputs (no state carried from the
     frames a worker labelled before), so every engine writes the same files.
@@ -573,23 +588,26 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     start = time.perf_counter()
     sweep = job.sweep
     try:
-        outcome, labels, rgb = label_frame(_worker_context(job), frame, job.config, timer)
+        outcome, labels, data = label_frame(_worker_context(job), frame, job.config, timer)
     except Exception as error:  # one bad frame never stops a sweep: it is reported instead
-        outcome, labels, rgb = FrameOutcome(sweep.name, frame.id, "skipped",
-                                            f"failed: {type(error).__name__}: {error}"), None, None
+        outcome, labels, data = FrameOutcome(sweep.name, frame.id, "skipped",
+                                             f"failed: {type(error).__name__}: {error}"), None, None
     if labels is not None and (outcome.status == "labelled" or job.labels_folder == PASS1_FOLDER):
         with timer("write"):
             write_png(job.label_path(frame.id), labels, PNG_STRATEGY_LABELS)
             if frame.id in job.overlay_ids and job.labels_folder == "labels":
-                write_png(job.out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(rgb, labels))
+                write_png(job.out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(data.rgb, labels))
     outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
-    return outcome, dict(timer.seconds)
+    handed = (data.rgb, data.depth_m, labels) if job.hand_over and data is not None else None
+    return outcome, dict(timer.seconds), handed
 
 
 def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, outcomes: list[FrameOutcome],
-                 progress: Callable[[int], None] | None, frames: Sequence[FrameRecord]) -> int:
+                 progress: Callable[[int], None] | None, frames: Sequence[FrameRecord],
+                 handed: dict[str, HandedFrame] | None = None) -> int:
     """Labels the sweep's ``frames`` not yet in the journal on ``engine``; appends every outcome in frame order;
-    returns how many were resumed. Workers write the label files; only this process writes the journal."""
+    returns how many were resumed. Workers write the label files; only this process writes the journal.
+    ``handed`` collects what the workers hand over for pass 2 (``SweepJob.hand_over``), by frame id."""
     sweep = job.sweep
     done = journal.read(sweep.name)
     finished = {f.id for f in frames if _finished(done.get(f.id), job.label_path(f.id))}
@@ -601,7 +619,9 @@ def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, out
             record = done[frame.id]
             outcome = FrameOutcome(**{**record, "seeded_links": tuple(record["seeded_links"])})
         else:
-            outcome, seconds = next(results)
+            outcome, seconds, frame_images = next(results)
+            if handed is not None and frame_images is not None:
+                handed[frame.id] = frame_images
             for stage, value in seconds.items():
                 timer.seconds[stage] += value
             if not (outcome.reason or "").startswith("failed:"):  # an unexpected error may pass: a rerun retries it
@@ -617,9 +637,10 @@ def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str
     sweep = context.sweep
     ids = [sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
                                                    min(config.overlays_per_sweep, len(sweep.frames))).astype(int)] if sweep.frames else []
+    relabels = config.relabels(sweep)
     return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
                     str(resolve_device(config.srn.device)), frozenset(ids),
-                    PASS1_FOLDER if config.relabels(sweep) else "labels")
+                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep))
 
 
 def _pending_frames(context: SweepContext, out: Path, journal: Journal, config: CollectConfig) -> list[FrameRecord]:
