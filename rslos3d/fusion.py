@@ -25,6 +25,7 @@ import numpy as np
 
 from .camera import Camera
 from .geometry import back_project
+from .raycast import mask_box
 from .transforms import inv_T
 
 CLOUD_SOURCES = ("tsdf", "points")
@@ -42,8 +43,9 @@ class FusionConfig:
     below the thickness of the objects' walls seen from both sides."""
     block_resolution: int = 8
     """Voxels per block edge of the VoxelBlockGrid (Open3D's default is 16; 8 wastes less on a small object)."""
-    block_count: int = 40_000
-    """Blocks the VoxelBlockGrid preallocates (8 mm blocks: a 30 cm object's surface band needs about 20k); it grows when full."""
+    block_count: int = 10_000
+    """Blocks the VoxelBlockGrid preallocates (8 mm blocks: a 30 cm object's surface band needs about 20k); it grows
+    when full. Allocating 40k takes 0.33 s a sweep, 10k 0.07 s (measured on the 2-core machine)."""
     depth_max_m: float = 3.0
     """Readings farther than this are not integrated (beyond an arm's reach of the head camera)."""
     weight_threshold: float = 0.5
@@ -144,18 +146,27 @@ class FusedObject:
 
 def usable_mask(view: View, config: FusionConfig) -> np.ndarray:
     """(H, W) bool: object pixels fit to fuse — (eroded) mask, valid depth in range, not on a depth edge."""
-    depth = np.nan_to_num(np.asarray(view.depth_m, dtype=np.float32), nan=0.0)
+    out = np.zeros(view.mask.shape, bool)
+    v0, v1, u0, u1 = mask_box(view.mask)  # the work is done in the mask's box, with the context the filters need
+    if v1 <= v0:
+        return out
+    context = config.mask_erode_px + 2
+    v0, u0 = max(v0 - context, 0), max(u0 - context, 0)
+    v1, u1 = min(v1 + context, out.shape[0]), min(u1 + context, out.shape[1])
+    box = (slice(v0, v1), slice(u0, u1))
+    depth = np.nan_to_num(np.asarray(view.depth_m[box], dtype=np.float32), nan=0.0)
     valid = (depth > 0) & (depth < config.depth_max_m)
-    mask = view.mask & valid
+    mask = view.mask[box] & valid
     if view.robot_depth_m is not None:
-        mask &= ~(depth >= view.robot_depth_m - config.robot_margin_m)  # NaN (no robot there) compares False
+        mask &= ~(depth >= view.robot_depth_m[box] - config.robot_margin_m)  # NaN (no robot there) compares False
     if config.mask_erode_px > 0:
         size = 2 * config.mask_erode_px + 1
         mask = cv2.erode(mask.astype(np.uint8), np.ones((size, size), np.uint8)).astype(bool)
     # A flying pixel (a reading between two surfaces at a depth edge) is far from the median of its 3x3 neighbours.
-    median = cv2.medianBlur(depth, 3)
+    median = cv2.medianBlur(np.ascontiguousarray(depth), 3)
     edge = np.abs(depth - median) > config.max_depth_step_m
-    return mask & ~edge
+    out[box] = mask & ~edge
+    return out
 
 
 def view_points(view: View, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -196,9 +207,17 @@ class TsdfFusion:
         o3d, o3c = self._o3d, self._o3c
         depth = np.where(mask, np.nan_to_num(view.depth_m, nan=0.0), 0).astype(np.float32)
         depth, K = pinhole_depth(depth, view.camera)
-        depth_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth)))
-        color_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(view.rgb.astype(np.float32) / 255.0)))
-        intrinsic = o3c.Tensor(np.asarray(K, dtype=np.float64))
+        # Only the box of the masked pixels is integrated (the rest is no reading), its principal point shifted.
+        v0, v1, u0, u1 = mask_box(depth > 0)
+        if v1 <= v0:
+            raise RuntimeError("no masked pixel with a reading")
+        K = np.array(K, dtype=np.float64)
+        K[0, 2] -= u0
+        K[1, 2] -= v0
+        depth_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth[v0:v1, u0:u1])))
+        color = view.rgb[v0:v1, u0:u1].astype(np.float32) / 255.0
+        color_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(color)))
+        intrinsic = o3c.Tensor(K)
         T_camera_gripper = o3c.Tensor(inv_T(view.T_gripper_camera))
         blocks = self.grid.compute_unique_block_coordinates(depth_image, intrinsic, T_camera_gripper, 1.0,
                                                             self.config.depth_max_m, float(self.config.trunc_voxels))

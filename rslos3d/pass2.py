@@ -25,6 +25,7 @@ from .errors import InputError
 from .foreground import ForegroundConfig
 from .fusion import View
 from .geometry import pixel_rays
+from .raycast import grow_box, mask_box
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
 from .objectmask import LABEL_OBJECT
 from .relabel import (
@@ -48,6 +49,10 @@ PASS1_FOLDER = "pass1"
 """Where pass 1's labels of object sweeps go when pass 2 follows (``OUT/pass1/<sweep>/<id>.png``)."""
 AMODAL_FOLDER = "amodal"
 """Pass 2's amodal masks: ``OUT/amodal/<sweep>/<id>.png`` (2 on the whole model silhouette, 0 elsewhere)."""
+RENDER_MARGIN_PX = 32
+"""The robot's meshes are rendered in the box of pass 1's foreground inside the held region, grown by this (px at
+640 wide: the outline band, the confirmation reach and the gap closing of ``relabel`` fit inside); outside it the
+robot label is pass 1's. Frames pass 1 left without labels are rendered whole."""
 CACHE_BYTES = 1 << 30
 """A sweep whose views (rgb, depth, labels, robot render) fit in this many bytes is read once for all three loops
 of pass 2 (model, carving, relabelling); a longer one is read again for each, so memory stays flat."""
@@ -212,14 +217,18 @@ def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, o
         return None
     T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
     T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
-    robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m if mesh is not None else None
     T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera
-    held = None
+    held, within = None, None
     if labels is not None:  # where a held object can be, among pass 1's foreground (the model's source)
         center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, foreground.grasp_offset_m]))
         held = labels > 0
         points = pixel_rays(sweep.camera)[held] * depth_m[held][:, None]
         held[held] = np.sum((points - center) ** 2, axis=1) < foreground.held_object_radius_m ** 2
+        # Pass 2 works where the held object is: the robot is rendered there (and a margin for the outline band).
+        within = grow_box(mask_box(held), round(RENDER_MARGIN_PX * sweep.camera.width / 640), sweep.camera)
+    robot_depth = None
+    if mesh is not None:
+        robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=within).depth_m
     return PassView(depth_m, rgb, labels, T_gripper_camera, sweep.camera, robot_depth, f"{sweep.name}/{frame.id}", held)
 
 

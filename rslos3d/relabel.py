@@ -59,6 +59,9 @@ class RelabelConfig:
     """The model's TSDF voxel edge in pixel footprints (z / f) at the gripper's median depth, at least the fusion's
     voxel: a voxel finer than a pixel's footprint leaves holes between a view's rays that rays of another view
     pass through (1.7 mm at 0.6 m with f = 525 px)."""
+    model_block_count: int = 4000
+    """Blocks the model's VoxelBlockGrid preallocates (it grows when full): at 1.7 mm voxels a 30 cm object's
+    surface band needs about 7k; allocating the fusion's 40k takes 0.3 s a sweep."""
     model_trunc_voxels: float = 3.0
     """The model's TSDF truncation in its voxels (5 mm at 1.7 mm voxels, the fusion's 6 mm at its 1 mm): a
     truncation wider than half an object's thickness makes the SDFs of its two sides cancel."""
@@ -204,7 +207,8 @@ def build_model(views: Iterable[PassView], config: RelabelConfig = RelabelConfig
     ``voxel_m``: the TSDF voxel edge (``model_voxel_m`` of the views; default the fusion config's).
     """
     fusion = config.model if voxel_m is None else replace(config.model, voxel_size_m=voxel_m,
-                                                           trunc_voxels=config.model_trunc_voxels)
+                                                           trunc_voxels=config.model_trunc_voxels,
+                                                           block_count=config.model_block_count)
     tsdf = TsdfFusion(fusion)
     used = []
     for view in views:
@@ -355,36 +359,44 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     camera = view.camera
     H, W = view.depth_m.shape
     render = model.render(view.T_gripper_camera, camera)
-    t, amodal = _close_render(render.depth_m, render.mask, config.close_px, camera.width)
-    depth = view.depth_m
+    # Everything the object can become lies within the rendered box grown by the widest reach below.
+    reach_px = max(config.confirm_reach_px, config.band_px, config.close_px) + config.crop_margin_px
+    v0, v1, u0, u1 = grow_box(mask_box(render.mask), round(reach_px * W / 640), camera)
+    c = (slice(v0, v1), slice(u0, u1))
+    t, amodal = _close_render(render.depth_m[c], render.mask[c], config.close_px, W)
+    depth = view.depth_m[c]
+    labels1 = view.labels[c] if view.labels is not None else None
     valid = np.isfinite(depth)
-    robot = view.robot_depth_m
     in_front = depth < t - config.occluder_margin_m  # NaN compares False: no reading hides nothing
     seen_through = depth > t + config.see_through_margin_m
     on_object = valid & (np.abs(depth - t) <= config.surface_margin_m)
     visible = amodal & ~in_front & ~seen_through
     robot_here = np.zeros((H, W), bool)
-    if robot is not None:
+    if view.robot_depth_m is not None:
+        robot = view.robot_depth_m
+        robot_here = np.isfinite(robot) & ~(view.depth_m < robot - config.occluder_margin_m) & \
+            ~(view.depth_m > robot + config.see_through_margin_m)
         # The robot's meshes in front of the object model hide it, unless the reading says the object is seen.
-        visible &= ~((robot < t - config.surface_margin_m) & ~on_object)
-        robot_here = np.isfinite(robot) & ~(depth < robot - config.occluder_margin_m) & \
-            ~(depth > robot + config.see_through_margin_m)
+        visible &= ~((robot[c] < t - config.surface_margin_m) & ~on_object)
     with_reading = visible & valid
     depth_agreement = float(on_object[with_reading].mean()) if with_reading.any() else None
-    kept = np.zeros((H, W), bool)
-    if view.labels is not None and visible.any():
-        pass1_object = (view.labels == LABEL_OBJECT) & ~robot_here & ~visible
+    kept = np.zeros(depth.shape, bool)
+    if labels1 is not None and visible.any():
+        pass1_object = (labels1 == LABEL_OBJECT) & ~robot_here[c] & ~visible
         # Pass 1's object pixels next to the rendered outline whose reading lies on the model's nearby surface: the
         # model confirms them (its outline is a voxel short of a view's own silhouette).
-        reach = scaled_kernel(2 * config.confirm_reach_px + 1, camera.width)
-        near = cv2.erode(np.where(visible, t, np.inf).astype(np.float32), reach)
+        near = cv2.erode(np.where(visible, t, np.inf).astype(np.float32), scaled_kernel(2 * config.confirm_reach_px + 1, W))
         visible = visible | (pass1_object & valid & (np.abs(depth - near) <= config.surface_margin_m))
         if config.keep_pass1_without_depth:
             # Where no view reads depth (a dark mug, a black handle) the model knows nothing: pass 1's colour
             # decision stands there, for the pixels that join the visible model.
             kept = _joined(pass1_object & ~valid, visible)
             visible = visible | kept
-    obj = _refine_band(visible, t, view, robot_here, config, kept)
+    ambiguous = labels1 == LABEL_ROBOT if view.robot_depth_m is None and labels1 is not None else None
+    obj = np.zeros((H, W), bool)
+    obj[c] = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera)
+    full_amodal = np.zeros((H, W), bool)
+    full_amodal[c] = amodal
     foreground = view.labels > 0 if view.labels is not None else np.zeros((H, W), bool)
     pass1_robot = view.labels == LABEL_ROBOT if view.labels is not None else np.zeros((H, W), bool)
     labels = np.where(pass1_robot | robot_here, LABEL_ROBOT, 0).astype(np.uint8)
@@ -395,7 +407,7 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         before = view.labels == LABEL_OBJECT
         union = int((before | obj).sum())
         pass1_iou = float((before & obj).sum() / union) if union else None
-    return Relabelled(labels, amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()))
+    return Relabelled(labels, full_amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()))
 
 
 def _joined(candidates: np.ndarray, region: np.ndarray) -> np.ndarray:
@@ -423,13 +435,18 @@ def _close_render(depth_m: np.ndarray, hit: np.ndarray, close_px: int, width: in
     return np.where(gaps, nearest, depth_m).astype(np.float32), closed
 
 
-def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, view: PassView, robot_here: np.ndarray,
-                 config: RelabelConfig, decided: np.ndarray | None = None) -> np.ndarray:
-    """The rendered object ``visible`` (H, W) bool with the band around its outline decided by GrabCut: band pixels
+def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
+                 robot_here: np.ndarray, ambiguous: np.ndarray | None, decided: np.ndarray, config: RelabelConfig,
+                 camera: Camera) -> np.ndarray:
+    """The rendered object ``visible`` (h, w) bool with the band around its outline decided by GrabCut: band pixels
     whose reading lies on the model stay object, those whose reading is off it (or on the robot) background, and
     colour decides the rest (no reading, or a reading on the object's depth just outside the rendered outline).
-    ``decided`` (H, W) bool: object pixels colour has decided already (pass 1's, where no view reads depth)."""
-    camera = view.camera
+
+    All (h, w) arrays of one crop of the frame: the model's depth, rgb, depth, where the robot's meshes are seen;
+    ``ambiguous``: pixels that may be the robot though depth puts them on the model (pass 1 said robot and no mesh
+    tells), or None; ``decided``: object pixels colour has decided already (pass 1's, where no view reads depth).
+    Pixel sizes scale with the frame's (``camera``) width.
+    """
     if config.band_px == 0 or visible.sum() < config.min_object_px * camera.area_scale:
         return visible
     width = camera.width
@@ -437,9 +454,10 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, view: PassView,
     outer = cv2.dilate(visible.astype(np.uint8), kernel).astype(bool)
     inner = cv2.erode(visible.astype(np.uint8), kernel).astype(bool)
     pad = round(config.crop_margin_px * width / 640)
-    v0, v1, u0, u1 = grow_box(mask_box(outer), pad, camera)
+    v0, v1, u0, u1 = mask_box(outer)
+    v0, v1, u0, u1 = max(v0 - pad, 0), min(v1 + pad, visible.shape[0]), max(u0 - pad, 0), min(u1 + pad, visible.shape[1])
     crop = (slice(v0, v1), slice(u0, u1))
-    depth = view.depth_m[crop]
+    depth = depth_m[crop]
     # The nearest model depth around each band pixel (the rendered depth min-filtered over the band).
     near = cv2.erode(np.nan_to_num(model_depth_m[crop], nan=np.inf).astype(np.float32), kernel)
     off_object = np.isfinite(depth) & ~(np.abs(depth - near) <= config.band_depth_margin_m)
@@ -448,18 +466,17 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, view: PassView,
     codes[band & visible[crop]] = cv2.GC_PR_FGD
     codes[band & ~visible[crop]] = cv2.GC_PR_BGD
     codes[band & (off_object | (robot_here[crop] & ~visible[crop]))] = cv2.GC_BGD
-    # A reading on the model's surface settles a rendered pixel, unless it may be the robot (pass 1 said robot and
-    # no mesh can tell): colour decides only where depth cannot.
+    # A reading on the model's surface settles a rendered pixel, unless it may be the robot: colour decides only
+    # where depth cannot.
     settled = visible[crop] & np.isfinite(depth) & (np.abs(depth - near) <= config.surface_margin_m) & ~robot_here[crop]
-    if view.robot_depth_m is None and view.labels is not None:
-        settled &= view.labels[crop] != LABEL_ROBOT
-    if decided is not None:
-        settled |= decided[crop]
+    if ambiguous is not None:
+        settled &= ~ambiguous[crop]
+    settled |= decided[crop]
     codes[band & settled] = cv2.GC_FGD
     codes[inner[crop]] = cv2.GC_FGD
     if not (codes == cv2.GC_FGD).any() or not ((codes == cv2.GC_PR_FGD) | (codes == cv2.GC_PR_BGD)).any():
         return visible
-    image = np.ascontiguousarray(view.rgb[crop][..., ::-1])  # OpenCV wants BGR
+    image = np.ascontiguousarray(rgb[crop][..., ::-1])  # OpenCV wants BGR
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(GRABCUT_SEED)
     cv2.grabCut(image, codes, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
