@@ -98,7 +98,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"SRN: validation IoU {summary.srn['val_iou']:.3f} after {summary.srn['epochs_run']} epochs "
               f"({summary.srn['minutes']:.1f} min) -> {args.out / summary.srn['checkpoint']}")
     if summary.metrics and summary.metrics.get("object_miou") is not None:  # also absent: {"error": ...}
-        print(f"object mIoU {summary.metrics['object_miou']:.3f} (against gt/)")
+        m = summary.metrics
+        passes = f"; pass 1: {m['pass1']['contract']['object_miou']:.3f}" if "pass1" in m else ""
+        print(f"object mIoU {m['object_miou']:.3f} (against gt/; every frame scored, DESIGN.md's rule: "
+              f"{m['contract']['object_miou']:.3f}{passes})")
     if summary.clouds:
         made = [name for name, entry in summary.clouds["objects"].items() if entry["cloud"]]
         print(f"clouds: {len(made)} of {len(summary.clouds['objects'])} objects fused -> {args.out / 'clouds'}")

@@ -26,8 +26,16 @@ MIN_OBJECT_PX = 100
 arm: its pixels are ignored (255) instead of scored, and the frames are counted in ``tiny_objects``."""
 
 
-def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
-    """The evaluation of ``out/labels`` against the ground truth of the sweeps (or dataset / sweep folders) ``gt_inputs``."""
+PASS1_FOLDER = "pass1"
+"""Pass 1's labels of the object sweeps pass 2 relabelled (``collect``'s ``OUT/pass1/<sweep>/``)."""
+
+
+def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = "labels") -> dict:
+    """The evaluation of ``out/labels`` against the ground truth of the sweeps (or dataset / sweep folders) ``gt_inputs``.
+
+    ``labels_folder="pass1"`` scores pass 1's labels instead, for the object sweeps that have them there (the other
+    sweeps' labels are pass 1's anyway).
+    """
     out = Path(out)
     if not (out / "labels").is_dir():
         raise InputError(out, None, "a collect output folder with labels/", "no labels/ folder")
@@ -43,7 +51,8 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
                 continue
             with_gt += 1
             object_px = int(np.sum(gt == 2))
-            path = out / "labels" / sweep.name / f"{frame.id}.png"
+            folder = labels_folder if (out / labels_folder / sweep.name).is_dir() else "labels"
+            path = out / folder / sweep.name / f"{frame.id}.png"
             prediction = read_label(path) if path.exists() else np.zeros_like(gt)  # unlabelled: an empty prediction
             contract = image_scores(prediction, gt)  # DESIGN's rule: every frame with an object pixel is scored
             if 0 < object_px < min_object_px:
@@ -97,8 +106,8 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep]) -> dict:
         "tiny_objects": sum(s["tiny_objects"] for s in sweeps_out.values()),
         "contract": contract_scores(sweeps_out),
     }
-    evaluation = {"format": EVALUATION_FORMAT, "overall": overall, "sweeps": sweeps_out}
-    if (out / "clouds").is_dir():
+    evaluation = {"format": EVALUATION_FORMAT, "labels": labels_folder, "overall": overall, "sweeps": sweeps_out}
+    if (out / "clouds").is_dir() and labels_folder == "labels":
         from .clouds import score_clouds
 
         evaluation["clouds"] = score_clouds(out, sweeps)
@@ -144,10 +153,17 @@ def paper_tables(evaluations: dict[str, dict]) -> str:
     """Markdown of the paper's Table III (one row per method / ablation) and Table IV (per object, every method)."""
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["## Table III: object segmentation (means of per-object means)", "",
-             "| method | mIoU | precision | recall |", "|---|---|---|---|"]
+             "mIoU, precision, recall: frames showing fewer than 100 object px (at 640x480) ignored, as before; "
+             "DESIGN mIoU: every frame with an object pixel scored, a skipped frame 0 (DESIGN.md, the held-back "
+             "benchmarks' rule).", "",
+             "| method | mIoU | precision | recall | DESIGN mIoU | DESIGN precision | DESIGN recall |",
+             "|---|---|---|---|---|---|---|"]
     for name, evaluation in evaluations.items():
         row = object_summary(evaluation)
-        lines.append(f"| {name} | {fmt(row['iou'])} | {fmt(row['precision'])} | {fmt(row['recall'])} |")
+        contract = evaluation["overall"]["contract"]
+        lines.append(f"| {name} | {fmt(row['iou'])} | {fmt(row['precision'])} | {fmt(row['recall'])} | "
+                     f"{fmt(contract['object_miou'])} | {fmt(contract['object_precision'])} | "
+                     f"{fmt(contract['object_recall'])} |")
     objects = sorted({o for e in evaluations.values() for o in e["overall"]["per_object"]})
     names = list(evaluations)
     lines += ["", "## Table IV: object mIoU per object", "",
@@ -196,8 +212,24 @@ def _mean(values: list[float]) -> float | None:
     return float(np.mean(values)) if values else None
 
 
-def markdown(evaluation: dict) -> str:
-    """The evaluation as a markdown report."""
+def passes_markdown(final: dict, pass1: dict) -> list[str]:
+    """Pass 1 and pass 2 side by side (object mIoU both ways, precision, recall, per object): markdown lines."""
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    rows = []
+    for name, e in (("pass 1 (each frame on its own)", pass1), ("pass 2 (from the sweep's object model)", final)):
+        o, c = e["overall"], e["overall"]["contract"]
+        rows.append(f"| {name} | {fmt(o['object_miou'])} | {fmt(c['object_miou'])} | {fmt(c['object_precision'])} | "
+                    f"{fmt(c['object_recall'])} | " + " | ".join(fmt(v["iou"]) for v in c["per_object"].values()) + " |")
+    objects = list(final["overall"]["contract"]["per_object"])
+    return ["## Pass 1 and pass 2", "",
+            "Object mIoU with the 100 px floor and by DESIGN.md's rule (every frame with an object pixel scored, "
+            "skipped frames 0); DESIGN precision and recall; DESIGN IoU per object.", "",
+            "| labels | object mIoU | DESIGN mIoU | precision | recall | " + " | ".join(objects) + " |",
+            "|---|---|---|---|---|" + "---|" * len(objects), *rows, ""]
+
+
+def markdown(evaluation: dict, pass1: dict | None = None) -> str:
+    """The evaluation as a markdown report (with pass 1's beside it, when given)."""
     o = evaluation["overall"]
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["# rslos3d evaluation", "",
@@ -210,6 +242,8 @@ def markdown(evaluation: dict) -> str:
              f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |",
              f"| object mIoU, every frame scored (DESIGN.md's rule, the held-back benchmarks') | "
              f"{fmt(o['contract']['object_miou'])} |", ""]
+    if pass1 is not None:
+        lines += passes_markdown(evaluation, pass1)
     if o["object_miou"] is not None and not o["object_labels_present"]:
         lines += ["No frame carries object labels (2) — an output of a version before the SRN, or every object frame "
                   "skipped (see report.md) — so object mIoU is 0 and the foreground row is the one to read.", ""]
@@ -265,8 +299,11 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    pass1 = evaluate(args.out, args.gt, PASS1_FOLDER) if (args.out / PASS1_FOLDER).is_dir() else None
+    if pass1 is not None:
+        evaluation["pass1"] = {"overall": pass1["overall"]}
     write_json_atomic(args.out / "evaluation.json", evaluation)
-    text = markdown(evaluation)
+    text = markdown(evaluation, pass1)
     write_text_atomic(args.out / "evaluation.md", text)
     if evaluation["overall"]["per_object"]:
         plot_per_object({"this run": evaluation}, args.out)

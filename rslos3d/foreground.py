@@ -64,8 +64,10 @@ class ForegroundConfig:
     ``grasp_seed_reach_m`` beyond it, seed too, m: a held object need not touch the visible arm in depth (a thin
     handle without readings inside the fingers, fingertips hiding the contact, an object held a few cm clear).
     0 = link seeds only (the paper's); collect's pass 1 sets ``RelabelConfig.grasp_seed_radius_m`` when pass 2 follows."""
-    grasp_seed_reach_m: float = 0.10
-    """How far beyond the grasp point along the approach axis readings may seed the held object, m."""
+    grasp_seed_reach_m: float = 0.25
+    """How far beyond the grasp point along the approach axis readings may seed the held object, m: most of the
+    held-object sphere (a spoon held 3 cm clear of the fingers has readings only on its bowl, 20 cm out; 0.10 m
+    missed it on the synthetic held-clear sweeps, 0.25 m found it and changed nothing on the others)."""
     base_plane_margin_m: float = 0.01
     """Points lower than this above the robot's base plane (z = 0 of the root link) are not robot, m."""
     grow_step_base_m: float = 0.006

@@ -207,17 +207,9 @@ class TsdfFusion:
         o3d, o3c = self._o3d, self._o3c
         depth = np.where(mask, np.nan_to_num(view.depth_m, nan=0.0), 0).astype(np.float32)
         depth, K = pinhole_depth(depth, view.camera)
-        # Only the box of the masked pixels is integrated (the rest is no reading), its principal point shifted.
-        v0, v1, u0, u1 = mask_box(depth > 0)
-        if v1 <= v0:
-            raise RuntimeError("no masked pixel with a reading")
-        K = np.array(K, dtype=np.float64)
-        K[0, 2] -= u0
-        K[1, 2] -= v0
-        depth_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth[v0:v1, u0:u1])))
-        color = view.rgb[v0:v1, u0:u1].astype(np.float32) / 255.0
-        color_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(color)))
-        intrinsic = o3c.Tensor(K)
+        depth_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth)))
+        color_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(view.rgb.astype(np.float32) / 255.0)))
+        intrinsic = o3c.Tensor(np.asarray(K, dtype=np.float64))
         T_camera_gripper = o3c.Tensor(inv_T(view.T_gripper_camera))
         blocks = self.grid.compute_unique_block_coordinates(depth_image, intrinsic, T_camera_gripper, 1.0,
                                                             self.config.depth_max_m, float(self.config.trunc_voxels))

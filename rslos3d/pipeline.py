@@ -418,6 +418,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         try:
             evaluation = evaluate(out, with_gt)
             metrics, cloud_scores = dict(evaluation["overall"]), evaluation.get("clouds")
+            if pass2:  # pass 1's labels of the relabelled sweeps scored too, for the side-by-side table
+                metrics["pass1"] = dict(evaluate(out, with_gt, PASS1_FOLDER)["overall"])
         except (InputError, ValueError) as error:  # a broken gt/ file costs the metrics, never the labels or report
             metrics = {"error": str(error)}
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
@@ -741,7 +743,14 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                   f"| object mIoU (mean of per-object means) | {fmt(m['object_miou'])} |",
                   f"| robot mIoU (arm sweeps) | {fmt(m['robot_miou_arm_sweeps'])} |",
                   f"| arm + object foreground mIoU (object sweeps) | {fmt(m['foreground_miou_object_sweeps'])} |"]
+        lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {fmt(m['contract']['object_miou'])} |"]
         lines += [f"| object IoU, {name} | {fmt(v)} |" for name, v in m["per_object_iou"].items()]
+        if "pass1" in m:
+            from .evaluate import passes_markdown
+
+            lines += [""] + passes_markdown({"overall": m}, {"overall": m["pass1"]})[:-1]
+    if summary.pass2:
+        lines += pass2_markdown(summary, config.relabel)
     if summary.srn:
         srn = summary.srn
         lines += ["", "## SRN", ""]
@@ -788,6 +797,34 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                   "|" + "---|" * len(summary.stage_ms), "| " + " | ".join(f"{v:.1f}" for v in summary.stage_ms.values()) + " |"]
     lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     write_text_atomic(summary.out / "report.md", "\n".join(lines) + "\n")
+
+
+def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
+    """report.md's pass-2 section: each sweep's model, frames labelled by pass 1 and 2, the frames flagged."""
+    fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+    lines = ["", "## Pass 2 (every object frame relabelled from the sweep's object model)", "",
+             "| sweep | model views | triangles | carved | labelled pass 1 -> 2 | median object IoU with pass 1 | "
+             "median depth agreement |", "|---|---|---|---|---|---|---|"]
+    flagged = []
+    for name, entry in summary.pass2.items():
+        outcomes = [o for o in summary.outcomes if o.sweep == name]
+        before = sum(o.pass1 is not None and o.pass1["status"] == "labelled" for o in outcomes)
+        ious = [o.pass2["pass1_iou"] for o in outcomes if o.pass2 and o.pass2.get("pass1_iou") is not None]
+        agreements = [o.pass2["depth_agreement"] for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None]
+        flagged += [o for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None
+                    and o.pass2["depth_agreement"] < config.flag_depth_agreement]
+        if entry["reason"]:
+            lines.append(f"| {name} | no model: {entry['reason']} | | | pass 1's labels kept | | |")
+            continue
+        lines.append(f"| {name} | {entry['model_views']} | {entry['model_triangles']} | {entry['carved_triangles']} | "
+                     f"{before} -> {entry['labelled']} of {entry['frames']} | "
+                     f"{fmt(float(np.median(ious)) if ious else None)} | "
+                     f"{fmt(float(np.median(agreements)) if agreements else None)} |")
+    lines += ["", f"Depth agreement: the share of a frame's visible model pixels whose reading lies on the model "
+              f"(within {config.surface_margin_m * 1000:.0f} mm). Frames below {config.flag_depth_agreement:.2f} "
+              "(a bumped camera, a wrong joint reading, a model gone wrong):"]
+    lines += [f"- {o.sweep}/{o.id}: {o.pass2['depth_agreement']:.2f}" for o in flagged] or ["- none"]
+    return lines
 
 
 def _jsonable(value):

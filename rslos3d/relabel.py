@@ -113,6 +113,10 @@ class RelabelConfig:
     """GrabCut iterations on the band (its colour models start from the rendered interior and exterior)."""
     crop_margin_px: int = 12
     """Definite background kept around the band's box for GrabCut's background model, px at 640 wide."""
+    flag_depth_agreement: float = 0.7
+    """Frames whose visible model agrees with fewer of their readings than this are flagged in report.md (a frame
+    that sees the same object as the others agrees with 0.9 and more; a wrong joint reading or a bumped camera
+    puts the model off the readings)."""
     min_object_px: int = 20
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
 

@@ -116,10 +116,14 @@ def main() -> int:
                                 **{k: v for k, v in json.loads((out / "report.json").read_text())["srn"].items()
                                    if k in ("minutes", "epochs_run", "stopped_early")}}
     extra = [("Browatzki", ["--method", "browatzki"])]
+    if srn:  # the last SRN again, one pass only: the paper's per-frame subtraction (today's labels before pass 2)
+        last = args.out / f"srn_{args.modes[-1]}" / "srn" / "srn.pt"
+        extra.append((f"{ROW_NAMES[args.modes[-1]]}, one pass (--passes 1)", ["--srn", str(last), "--passes", "1"]))
     if args.model_arm_mask:
         extra.append(("URDF arm mask", ["--arm-mask", "model"]))
+        extra.append(("URDF arm mask, one pass (--passes 1)", ["--arm-mask", "model", "--passes", "1"]))
     for name, options in extra:
-        out = args.out / name.lower().replace(" ", "_")
+        out = args.out / "".join(c if c.isalnum() else "_" for c in name.lower()).strip("_")
         print(f"== {name}", flush=True)
         if not args.report_only and collect_main([str(args.dataset), "--out", str(out), *options]) != 0:
             return 1
@@ -131,7 +135,7 @@ def main() -> int:
         print(f"== {name}", flush=True)
         base = CollectConfig()
         config = replace(base, objects=replace(base.objects, held_region_only=False),
-                         refine=replace(base.refine, held_band_px=base.refine.gate_band_px))
+                         refine=replace(base.refine, held_band_px=base.refine.gate_band_px), passes=1)
         if not args.report_only:
             collect(find_sweeps([args.dataset]), out, config, srn_checkpoint=last / "srn" / "srn.pt")
         runs[name] = out
@@ -151,7 +155,8 @@ def main() -> int:
     for name, b in breakdown.items():
         lines.append(f"| {name} | {b['object']:.3f} | {b['robot']:.3f} | {b['background_no_depth']:.3f} | "
                      f"{b['background_with_depth']:.3f} | {b['skipped_frame']:.3f} |")
-    best = max((n for n in runs if n.startswith("SRN")), key=lambda n: object_summary(evaluations[n])["iou"] or 0, default=None)
+    best = max((n for n in runs if n.startswith("SRN") and "one pass" not in n),
+               key=lambda n: object_summary(evaluations[n])["iou"] or 0, default=None)
     if best and "Browatzki" in evaluations:
         margin = object_summary(evaluations[best])["iou"] - object_summary(evaluations["Browatzki"])["iou"]
         lines += ["", f"Best SRN run: {best}, {margin:+.3f} object mIoU over Browatzki on the same frames."]

@@ -261,3 +261,57 @@ def test_clouds_from_ground_truth_score_well_and_too_few_views_leave_no_cloud(da
     assert mug["views_skipped"] == {"object_mug/000001": "no ground truth file 000001.png"}
     assert not (tmp_path / "out" / "clouds" / "mug.ply").exists()  # the earlier cloud does not outlive its views
     assert "reason" in score_clouds(tmp_path / "out", sweeps)["mug"]
+
+
+#: sha256 over the fixture dataset's PNGs and over collect's label files (path + bytes, sorted) with
+#: ``--arm-mask model``, made by the code before pass 2 existed (commit c0ea3bf, which had no --passes):
+#: ``git worktree add /tmp/old c0ea3bf`` then, with this venv, ``PYTHONPATH=/tmp/old python`` running the
+#: fixture's synth call and ``collect DATA --out OUT --arm-mask model``, hashing as ``_labels_digest`` does.
+FIXTURE_DATA_SHA256 = "d2bbcfc3da41b4e8a87ae2e561a74b996c366d76dd4db2f42e48c3c1ab4e258d"
+PASS1_LABELS_SHA256 = "13058dc3ae042eea3ce8fac2f9c73f59299bedc3bc1b734ad0c8d3147ef9dccb"
+
+
+def _labels_digest(out) -> str:
+    import hashlib
+
+    labels = sorted((out / "labels").rglob("*.png"))
+    return hashlib.sha256(b"".join(p.relative_to(out).as_posix().encode() + p.read_bytes() for p in labels)).hexdigest()
+
+
+def test_one_pass_reproduces_the_labels_from_before_pass_2(dataset, tmp_path):
+    import hashlib
+
+    sweeps = sorted((dataset / "sweeps").rglob("*.png"))
+    if hashlib.sha256(b"".join(p.read_bytes() for p in sweeps)).hexdigest() != FIXTURE_DATA_SHA256:
+        pytest.skip("the fixture dataset renders differently here (another platform's floating point)")
+    one = tmp_path / "one"
+    assert collect_main([str(dataset), "--out", str(one), "--arm-mask", "model", "--passes", "1"]) == 0
+    assert _labels_digest(one) == PASS1_LABELS_SHA256
+    assert not (one / "pass1").exists() and not (one / "amodal").exists()
+    assert json.loads((one / "report.json").read_text())["pass2"] is None
+    # Two passes: pass 1's labels of the object sweep in pass1/, the final ones and the amodal masks beside them.
+    two = tmp_path / "two"
+    assert collect_main([str(dataset), "--out", str(two), "--arm-mask", "model"]) == 0
+    report = json.loads((two / "report.json").read_text())
+    assert set(report["pass2"]) == {"object_mug"}
+    ids = {p.stem for p in (dataset / "sweeps" / "object_mug" / "rgb").glob("*.png")}
+    assert {p.stem for p in (two / "amodal" / "object_mug").glob("*.png")} <= ids
+    assert {p.stem for p in (two / "pass1" / "object_mug").glob("*.png")} <= ids
+    outcomes = report["sweeps"]["object_mug"]["outcomes"]
+    assert all(o["pass1"] is not None and o["pass2"] is not None for o in outcomes)
+    for arm in ("arm_00", "background_00"):  # arm and background sweeps are pass 1's in both runs
+        for path in (one / "labels" / arm).glob("*.png"):
+            assert (two / "labels" / arm / path.name).read_bytes() == path.read_bytes()
+    assert "## Pass 1 and pass 2" in (two / "report.md").read_text()
+
+
+def test_an_object_held_clear_of_the_fingers_is_labelled(tmp_path):
+    data = tmp_path / "clear"
+    assert synth_main(["--out", str(data), "--frames", "4", "--size", "320x240", "--objects", "banana",
+                       "--arm-sweeps", "1", "--background-frames", "1", "--held-clearance", "0.03", "--seed", "3"]) == 0
+    scores = {}
+    for passes in ("1", "2"):
+        out = tmp_path / f"out{passes}"
+        assert collect_main([str(data), "--out", str(out), "--arm-mask", "model", "--passes", passes]) == 0
+        scores[passes] = json.loads((out / "report.json").read_text())["metrics"]["contract"]["object_miou"]
+    assert scores["2"] > 0.7 and scores["2"] > scores["1"] + 0.1, scores
