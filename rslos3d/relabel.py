@@ -109,6 +109,14 @@ class RelabelConfig:
     few mm of calibration and TSDF error at 0.5-1.5 m."""
     band_depth_margin_m: float = 0.03
     """In the band, a pixel whose reading is farther than this from the nearest model depth is background."""
+    no_depth_reach_px: int = 60
+    """Pixels without a reading this close to the object (px at 640 wide) are also decided by colour (GrabCut, the
+    object's colours against every pixel with a reading): thin or dark parts that no view reads depth on. Chosen
+    on the development sweeps (thin objects, two robots): 0 / 30 / 60 / 100 px gave object mIoU 0.602 / 0.612 /
+    0.618 / 0.619 (demo robot) and 0.706 / 0.731 / 0.731 / 0.727 (Panda)."""
+    fill_holes_px: int = 20
+    """Holes of the object mask up to this many px (at 640x480, scaled by area) are filled: single readings nearer
+    than the model by noise; a real opening (a mug's handle) is larger."""
     grabcut_iterations: int = 4
     """GrabCut iterations on the band (its colour models start from the rendered interior and exterior)."""
     crop_margin_px: int = 12
@@ -399,6 +407,10 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     ambiguous = labels1 == LABEL_ROBOT if view.robot_depth_m is None and labels1 is not None else None
     obj = np.zeros((H, W), bool)
     obj[c] = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera)
+    if config.no_depth_reach_px > 0 and obj.any():
+        obj = _extend_without_depth(obj, view, robot_here, config)
+    if config.fill_holes_px > 0:
+        obj = _fill_small_holes(obj, round(config.fill_holes_px * camera.area_scale))
     full_amodal = np.zeros((H, W), bool)
     full_amodal[c] = amodal
     foreground = view.labels > 0 if view.labels is not None else np.zeros((H, W), bool)
@@ -412,6 +424,41 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         union = int((before | obj).sum())
         pass1_iou = float((before & obj).sum() / union) if union else None
     return Relabelled(labels, full_amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()))
+
+
+def _fill_small_holes(mask: np.ndarray, max_px: int) -> np.ndarray:
+    """``mask`` (H, W) bool with its holes of at most ``max_px`` pixels filled (a larger hole, a mug's handle, stays)."""
+    count, components, stats, _ = cv2.connectedComponentsWithStats((~mask).astype(np.uint8), connectivity=4)
+    border = np.unique(np.concatenate([components[0], components[-1], components[:, 0], components[:, -1]]))
+    small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] <= max_px)
+    small = small[~np.isin(small, border)]
+    return mask | np.isin(components, small) if len(small) else mask
+
+
+def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarray, config: RelabelConfig) -> np.ndarray:
+    """The object ``obj`` (H, W) bool grown by colour into pixels without a reading within ``no_depth_reach_px`` of it
+    (inside the held region, not on the robot's meshes): thin or dark parts no view reads depth on are missing from
+    the model. GrabCut's object colours come from ``obj``, its background from every pixel with a reading."""
+    camera = view.camera
+    reach = cv2.dilate(obj.astype(np.uint8), scaled_kernel(2 * config.no_depth_reach_px + 1, camera.width)).astype(bool)
+    candidates = reach & ~obj & ~np.isfinite(view.depth_m) & ~robot_here
+    if view.robot_depth_m is None and view.labels is not None:
+        candidates &= view.labels != LABEL_ROBOT
+    if not candidates.any():
+        return obj
+    pad = round(config.crop_margin_px * camera.width / 640)
+    v0, v1, u0, u1 = grow_box(mask_box(reach), pad, camera)
+    crop = (slice(v0, v1), slice(u0, u1))
+    codes = np.full(obj[crop].shape, cv2.GC_BGD, np.uint8)
+    codes[candidates[crop]] = cv2.GC_PR_BGD
+    codes[obj[crop]] = cv2.GC_FGD
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.setRNGSeed(GRABCUT_SEED)
+    cv2.grabCut(np.ascontiguousarray(view.rgb[crop][..., ::-1]), codes, None, bgd, fgd, config.grabcut_iterations,
+                cv2.GC_INIT_WITH_MASK)
+    grown = np.zeros(obj.shape, bool)
+    grown[crop] = (codes == cv2.GC_FGD) | (codes == cv2.GC_PR_FGD)
+    return obj | (grown & _joined(grown & candidates, obj))
 
 
 def _joined(candidates: np.ndarray, region: np.ndarray) -> np.ndarray:
