@@ -83,12 +83,18 @@ class RelabelConfig:
     it labelled object): a one-view mistake nobody else could see is not kept."""
     carve_pass1_robot: str = "no_meshes"
     """When a reading on the model that pass 1 labelled robot counts against it: ``always``, ``no_meshes`` (only
-    for a robot without visual meshes, where nothing better says what is robot) or ``never``."""
+    for a robot without visual meshes, where nothing better says what is robot) or ``never``. The SRN takes dark
+    or thin object parts for the arm: ``always`` carved them (object mIoU 0.572 against 0.602 on the demo robot's
+    development sweeps, 0.686 against 0.706 on the Panda's)."""
     model_source: str = "foreground"
     """What of pass 1 is fused into the model: ``object`` (its object pixels) or ``foreground`` (all of its
-    foreground in the held region, less the robot's rendered surface: moving arm links are carved away)."""
+    foreground in the held region, less the robot's rendered surface: moving arm links are carved away). The
+    foreground does not depend on the SRN: object mIoU 0.602 against 0.498 (demo robot's development sweeps;
+    thin objects the SRN takes for the arm have no model at all from ``object``), 0.706 against 0.688 (Panda)."""
     carve: bool = True
-    """Carve the model at all (off: the TSDF of pass 1's object pixels as it is)."""
+    """Carve the model at all (off: the TSDF of pass 1's foreground as it is). On the development sweeps, whose pass 1
+    is mostly right, carving changed object mIoU by -0.014 (demo robot) and -0.001 (Panda): it is there for the
+    views that are wrong (a patch of wall in one view, ``tests/test_relabel.py``)."""
     occluder_margin_m: float = 0.02
     """A reading this much nearer than the object model is something in front of it (a finger, a cable): not object
     (the 2 cm of ``--arm-mask model``)."""
@@ -97,7 +103,9 @@ class RelabelConfig:
     overhangs the real one there (calibration or TSDF error), not object."""
     keep_pass1_without_depth: bool = True
     """Pass-1 object pixels without a reading that join the rendered object (and that the robot's meshes do not
-    claim) stay object: where no view reads depth (dark surfaces), pass 1's colour decision is all there is."""
+    claim) stay object: where no view reads depth (dark surfaces), pass 1's colour decision is all there is (the
+    test fixture's dark mug, 3 frames: 0.64 -> 0.85; the development sweeps, without dark objects: -0.002 and
+    -0.009)."""
     confirm_reach_px: int = 8
     """Pass-1 object pixels this close to the rendered outline (px at 640 wide) whose reading lies on the model's
     nearby surface (``surface_margin_m``) are object: the model's outline can be a voxel short of a view's own."""
@@ -106,14 +114,16 @@ class RelabelConfig:
     sparse readings let rays through where the object is."""
     band_px: int = 4
     """Half-width of the band around the rendered outline that colour decides, px at 640 wide: the outline error of a
-    few mm of calibration and TSDF error at 0.5-1.5 m."""
+    few mm of calibration and TSDF error at 0.5-1.5 m (no band: object mIoU 0.566 against 0.602 on the demo robot's
+    development sweeps, 0.643 against 0.706 on the Panda's)."""
     band_depth_margin_m: float = 0.03
     """In the band, a pixel whose reading is farther than this from the nearest model depth is background."""
     no_depth_reach_px: int = 60
-    """Pixels without a reading this close to the object (px at 640 wide) are also decided by colour (GrabCut, the
-    object's colours against every pixel with a reading): thin or dark parts that no view reads depth on. Chosen
-    on the development sweeps (thin objects, two robots): 0 / 30 / 60 / 100 px gave object mIoU 0.602 / 0.612 /
-    0.618 / 0.619 (demo robot) and 0.706 / 0.731 / 0.731 / 0.727 (Panda)."""
+    """Pixels without a reading this close to the object (px at 640 wide) are also decided by colour (the band's
+    GrabCut colour models, object against background, pixel by pixel): thin or dark parts no view reads depth on.
+    Chosen on the development sweeps (thin objects, two robots): 0 / 30 / 60 px gave object mIoU 0.602 / 0.634 /
+    0.642 (demo robot) and 0.707 / 0.738 / 0.742 (Panda); a GrabCut of those pixels instead (its smoothing drops
+    2 px shafts) gave 0.618 and 0.731 at 60 px, at 80 ms a frame more."""
     fill_holes_px: int = 20
     """Holes of the object mask up to this many px (at 640x480, scaled by area) are filled: single readings nearer
     than the model by noise; a real opening (a mug's handle) is larger."""
@@ -406,9 +416,9 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
             visible = visible | kept
     ambiguous = labels1 == LABEL_ROBOT if view.robot_depth_m is None and labels1 is not None else None
     obj = np.zeros((H, W), bool)
-    obj[c] = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera)
-    if config.no_depth_reach_px > 0 and obj.any():
-        obj = _extend_without_depth(obj, view, robot_here, config)
+    obj[c], colours = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera)
+    if config.no_depth_reach_px > 0 and colours is not None:
+        obj = _extend_without_depth(obj, view, robot_here, colours, config)
     if config.fill_holes_px > 0:
         obj = _fill_small_holes(obj, round(config.fill_holes_px * camera.area_scale))
     full_amodal = np.zeros((H, W), bool)
@@ -435,10 +445,12 @@ def _fill_small_holes(mask: np.ndarray, max_px: int) -> np.ndarray:
     return mask | np.isin(components, small) if len(small) else mask
 
 
-def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarray, config: RelabelConfig) -> np.ndarray:
-    """The object ``obj`` (H, W) bool grown by colour into pixels without a reading within ``no_depth_reach_px`` of it
-    (inside the held region, not on the robot's meshes): thin or dark parts no view reads depth on are missing from
-    the model. GrabCut's object colours come from ``obj``, its background from every pixel with a reading."""
+def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarray,
+                          colours: tuple[np.ndarray, np.ndarray], config: RelabelConfig) -> np.ndarray:
+    """The object ``obj`` (H, W) bool grown into pixels without a reading within ``no_depth_reach_px`` of it (not on
+    the robot's meshes) whose colour is likelier under the object's colour model than the background's (the
+    band's GrabCut models, ``colours``), where they join it: thin or dark parts no view reads depth on. No
+    smoothing term, so a 2 px shaft survives."""
     camera = view.camera
     reach = cv2.dilate(obj.astype(np.uint8), scaled_kernel(2 * config.no_depth_reach_px + 1, camera.width)).astype(bool)
     candidates = reach & ~obj & ~np.isfinite(view.depth_m) & ~robot_here
@@ -446,19 +458,28 @@ def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarra
         candidates &= view.labels != LABEL_ROBOT
     if not candidates.any():
         return obj
-    pad = round(config.crop_margin_px * camera.width / 640)
-    v0, v1, u0, u1 = grow_box(mask_box(reach), pad, camera)
-    crop = (slice(v0, v1), slice(u0, u1))
-    codes = np.full(obj[crop].shape, cv2.GC_BGD, np.uint8)
-    codes[candidates[crop]] = cv2.GC_PR_BGD
-    codes[obj[crop]] = cv2.GC_FGD
-    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    cv2.setRNGSeed(GRABCUT_SEED)
-    cv2.grabCut(np.ascontiguousarray(view.rgb[crop][..., ::-1]), codes, None, bgd, fgd, config.grabcut_iterations,
-                cv2.GC_INIT_WITH_MASK)
-    grown = np.zeros(obj.shape, bool)
-    grown[crop] = (codes == cv2.GC_FGD) | (codes == cv2.GC_PR_FGD)
-    return obj | (grown & _joined(grown & candidates, obj))
+    bgr = view.rgb[candidates][:, ::-1].astype(np.float64)
+    fgd, bgd = colours
+    likelier = np.zeros(obj.shape, bool)
+    likelier[candidates] = _gmm_density(fgd, bgr) > _gmm_density(bgd, bgr)
+    return obj | _joined(likelier, obj)
+
+
+def _gmm_density(model: np.ndarray, bgr: np.ndarray) -> np.ndarray:
+    """(N,) density of colours (N, 3) BGR 0-255 under an OpenCV GrabCut GMM ``model`` (1, 65): 5 weights, 5 means
+    (3), 5 covariances (3x3), as ``cv2.grabCut`` leaves them."""
+    model = model.reshape(-1)
+    weights, means, covariances = model[:5], model[5:20].reshape(5, 3), model[20:65].reshape(5, 3, 3)
+    density = np.zeros(len(bgr))
+    for weight, mean, covariance in zip(weights, means, covariances):
+        if weight <= 0:
+            continue
+        covariance = covariance + np.eye(3) * 0.01  # OpenCV's own regularisation of a flat component
+        inverse = np.linalg.inv(covariance)
+        offset = bgr - mean
+        mahalanobis = np.einsum("ni,ij,nj->n", offset, inverse, offset)
+        density += weight * np.exp(-0.5 * mahalanobis) / np.sqrt((2 * np.pi) ** 3 * np.linalg.det(covariance))
+    return density
 
 
 def _joined(candidates: np.ndarray, region: np.ndarray) -> np.ndarray:
@@ -488,8 +509,9 @@ def _close_render(depth_m: np.ndarray, hit: np.ndarray, close_px: int, width: in
 
 def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
                  robot_here: np.ndarray, ambiguous: np.ndarray | None, decided: np.ndarray, config: RelabelConfig,
-                 camera: Camera) -> np.ndarray:
-    """The rendered object ``visible`` (h, w) bool with the band around its outline decided by GrabCut: band pixels
+                 camera: Camera) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+    """The rendered object ``visible`` (h, w) bool with the band around its outline decided by GrabCut, and GrabCut's
+    fitted colour models (object, background: OpenCV's 5-component GMMs, BGR) or None where it did not run. Band pixels
     whose reading lies on the model stay object, those whose reading is off it (or on the robot) background, and
     colour decides the rest (no reading, or a reading on the object's depth just outside the rendered outline).
 
@@ -499,7 +521,7 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     Pixel sizes scale with the frame's (``camera``) width.
     """
     if config.band_px == 0 or visible.sum() < config.min_object_px * camera.area_scale:
-        return visible
+        return visible, None
     width = camera.width
     kernel = scaled_kernel(2 * config.band_px + 1, width)
     outer = cv2.dilate(visible.astype(np.uint8), kernel).astype(bool)
@@ -526,14 +548,14 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     codes[band & settled] = cv2.GC_FGD
     codes[inner[crop]] = cv2.GC_FGD
     if not (codes == cv2.GC_FGD).any() or not ((codes == cv2.GC_PR_FGD) | (codes == cv2.GC_PR_BGD)).any():
-        return visible
+        return visible, None
     image = np.ascontiguousarray(rgb[crop][..., ::-1])  # OpenCV wants BGR
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     cv2.setRNGSeed(GRABCUT_SEED)
     cv2.grabCut(image, codes, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
     out = np.zeros(visible.shape, bool)
     out[crop] = (codes == cv2.GC_FGD) | (codes == cv2.GC_PR_FGD)
-    return out
+    return out, (fgd, bgd)
 
 
 def gripper_camera(T_base_gripper: np.ndarray, T_base_camera: np.ndarray) -> np.ndarray:
