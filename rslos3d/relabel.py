@@ -124,6 +124,10 @@ class RelabelConfig:
     Chosen on the development sweeps (thin objects, two robots): 0 / 30 / 60 px gave object mIoU 0.602 / 0.634 /
     0.642 (demo robot) and 0.707 / 0.738 / 0.742 (Panda); a GrabCut of those pixels instead (its smoothing drops
     2 px shafts) gave 0.618 and 0.731 at 60 px, at 80 ms a frame more."""
+    no_depth_odds: float = 1.0
+    """... a pixel there is object when the object's colour model finds its colour this many times likelier than
+    the background's (1 / 3 / 10 gave 0.643 / 0.641 / 0.629 on the demo robot's development sweeps, 0.742 / 0.738
+    / 0.731 on the Panda's)."""
     fill_holes_px: int = 20
     """Holes of the object mask up to this many px (at 640x480, scaled by area) are filled: single readings nearer
     than the model by noise; a real opening (a mug's handle) is larger."""
@@ -452,17 +456,22 @@ def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarra
     band's GrabCut models, ``colours``), where they join it: thin or dark parts no view reads depth on. No
     smoothing term, so a 2 px shaft survives."""
     camera = view.camera
-    reach = cv2.dilate(obj.astype(np.uint8), scaled_kernel(2 * config.no_depth_reach_px + 1, camera.width)).astype(bool)
-    candidates = reach & ~obj & ~np.isfinite(view.depth_m) & ~robot_here
+    reach_px = config.no_depth_reach_px * camera.width / 640
+    v0, v1, u0, u1 = grow_box(mask_box(obj), int(np.ceil(reach_px)) + 1, camera)
+    crop = (slice(v0, v1), slice(u0, u1))
+    near = cv2.distanceTransform((~obj[crop]).astype(np.uint8), cv2.DIST_L2, 3) <= reach_px
+    candidates = near & ~obj[crop] & ~np.isfinite(view.depth_m[crop]) & ~robot_here[crop]
     if view.robot_depth_m is None and view.labels is not None:
-        candidates &= view.labels != LABEL_ROBOT
+        candidates &= view.labels[crop] != LABEL_ROBOT
     if not candidates.any():
         return obj
-    bgr = view.rgb[candidates][:, ::-1].astype(np.float64)
+    bgr = view.rgb[crop][candidates][:, ::-1].astype(np.float64)
     fgd, bgd = colours
-    likelier = np.zeros(obj.shape, bool)
-    likelier[candidates] = _gmm_density(fgd, bgr) > _gmm_density(bgd, bgr)
-    return obj | _joined(likelier, obj)
+    likelier = np.zeros(candidates.shape, bool)
+    likelier[candidates] = _gmm_density(fgd, bgr) > config.no_depth_odds * _gmm_density(bgd, bgr)
+    grown = obj.copy()
+    grown[crop] |= _joined(likelier, obj[crop])
+    return grown
 
 
 def _gmm_density(model: np.ndarray, bgr: np.ndarray) -> np.ndarray:
