@@ -43,7 +43,7 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
     paths = [p for p in gt_inputs if not isinstance(p, Sweep)]
     sweeps = [s for s in gt_inputs if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
     for sweep in sweeps:
-        images, labelled, with_gt, tiny = [], 0, 0, 0
+        images, labelled, with_gt, tiny, visible, visible_labelled = [], 0, 0, 0, 0, 0
         min_object_px = MIN_OBJECT_PX * sweep.camera.area_scale
         for frame in sweep.frames:
             gt = sweep.load_gt(frame)
@@ -59,6 +59,9 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
                 gt = np.where(gt == 2, 255, gt).astype(np.uint8)
                 tiny += 1
             labelled += path.exists()
+            if object_px >= min_object_px:  # the object in plain view: a frame that should have a label
+                visible += 1
+                visible_labelled += path.exists()
             scores = image_scores(prediction, gt)
             image = {"id": frame.id, "labelled": path.exists(), "scores": scores, "contract": contract}
             if "object" in scores:  # what the paper plots per-object IoU against
@@ -71,7 +74,7 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
             continue
         sweeps_out[sweep.name] = {
             "kind": sweep.kind, "object": sweep.object, "frames_with_gt": with_gt, "labelled": labelled,
-            "tiny_objects": tiny,
+            "tiny_objects": tiny, "object_in_view": visible, "object_in_view_labelled": visible_labelled,
             "mean": mean_scores(image["scores"] for image in images),
             "contract_mean": mean_scores(image["contract"] for image in images), "images": images,
         }
@@ -105,6 +108,8 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
         "labelled": sum(s["labelled"] for s in sweeps_out.values()),
         "tiny_objects": sum(s["tiny_objects"] for s in sweeps_out.values()),
         "contract": contract_scores(sweeps_out),
+        "object_in_view": sum(s["object_in_view"] for s in sweeps_out.values()),
+        "object_in_view_labelled": sum(s["object_in_view_labelled"] for s in sweeps_out.values()),
     }
     evaluation = {"format": EVALUATION_FORMAT, "labels": labels_folder, "overall": overall, "sweeps": sweeps_out}
     if (out / "clouds").is_dir() and labels_folder == "labels":
@@ -241,7 +246,9 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
              f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",
              f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |",
              f"| object mIoU, every frame scored (DESIGN.md's rule, the held-back benchmarks') | "
-             f"{fmt(o['contract']['object_miou'])} |", ""]
+             f"{fmt(o['contract']['object_miou'])} |",
+             f"| object frames labelled, of those showing >= {MIN_OBJECT_PX} object px | "
+             f"{o['object_in_view_labelled']} of {o['object_in_view']} |", ""]
     if pass1 is not None:
         lines += passes_markdown(evaluation, pass1)
     if o["object_miou"] is not None and not o["object_labels_present"]:

@@ -1,4 +1,4 @@
-"""Stage: the object mask of a held-object frame, Mobject = open(Mfg AND NOT Marm, J3) (the paper's).
+"""Stage: the object mask of a held-object frame, Mobject = open(Mfg AND NOT Marm, J3) (the paper's; collect's pass 1).
 
 ``Marm`` comes from the SRN (default) or from the robot's meshes rendered at FK
 (``robot_render.visible_robot_mask``). The final label image is 2 on the object, 1 on the

@@ -2,7 +2,9 @@
 
 ``collect`` writes the contract's output folder::
 
-    OUT/labels/<sweep>/<id>.png   0 background, 1 robot, 2 object
+    OUT/labels/<sweep>/<id>.png   0 background, 1 robot, 2 object (object sweeps: pass 2's)
+    OUT/pass1/<sweep>/<id>.png    pass 1's labels of the object sweeps pass 2 relabelled
+    OUT/amodal/<sweep>/<id>.png   the object model's whole silhouette (2) in each frame (pass 2)
     OUT/overlays/<sweep>/<id>.png labels over RGB for a sample of frames
     OUT/srn/srn.pt                the SRN trained on the arm sweeps (and srn.pt.resume, its training state)
     OUT/journal/<sweep>.jsonl     one line per finished frame (what makes a rerun resume)
@@ -13,9 +15,11 @@
 
 Order of work: arm and background sweeps are labelled first (the kinematic foreground Mfg is
 the arm label); the SRN is trained on them (or given with ``srn_checkpoint``); then each object
-sweep frame gets Mobject = open(Mfg AND NOT Msrn, J3). ``method='browatzki'`` labels object
-sweeps with the pixel-model baseline instead; ``arm_mask='model'`` subtracts the arm rendered
-from the URDF's meshes instead of the SRN's.
+sweep frame gets Mobject = open(Mfg AND NOT Msrn, J3) (pass 1, into ``OUT/pass1/``), and with
+``passes=2`` (the default) the whole sweep is labelled again from its fused, carved object model
+(``relabel``, ``pass2``: ``OUT/labels/``, ``OUT/amodal/``), which also fuses its cloud.
+``method='browatzki'`` labels object sweeps with the pixel-model baseline instead;
+``arm_mask='model'`` subtracts the arm rendered from the URDF's meshes instead of the SRN's.
 
 A frame that cannot be labelled (no valid depth, joints outside limits or NaN, robot out of
 view, nothing seeded, empty foreground, an unreadable image) is skipped with its reason; the
@@ -804,7 +808,7 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
     fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     lines = ["", "## Pass 2 (every object frame relabelled from the sweep's object model)", "",
              "| sweep | model views | triangles | carved | labelled pass 1 -> 2 | median object IoU with pass 1 | "
-             "median depth agreement |", "|---|---|---|---|---|---|---|"]
+             "median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|"]
     flagged = []
     for name, entry in summary.pass2.items():
         outcomes = [o for o in summary.outcomes if o.sweep == name]
@@ -814,15 +818,19 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
         flagged += [o for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None
                     and o.pass2["depth_agreement"] < config.flag_depth_agreement]
         if entry["reason"]:
-            lines.append(f"| {name} | no model: {entry['reason']} | | | pass 1's labels kept | | |")
+            lines.append(f"| {name} | no model: {entry['reason']} | | | pass 1's labels kept | | | |")
             continue
+        unexplained = [o.pass2["unexplained_px"] for o in outcomes if o.pass2 and "unexplained_px" in o.pass2]
         lines.append(f"| {name} | {entry['model_views']} | {entry['model_triangles']} | {entry['carved_triangles']} | "
                      f"{before} -> {entry['labelled']} of {entry['frames']} | "
                      f"{fmt(float(np.median(ious)) if ious else None)} | "
-                     f"{fmt(float(np.median(agreements)) if agreements else None)} |")
+                     f"{fmt(float(np.median(agreements)) if agreements else None)} | "
+                     f"{int(np.median(unexplained)) if unexplained else '–'} |")
     lines += ["", f"Depth agreement: the share of a frame's visible model pixels whose reading lies on the model "
-              f"(within {config.surface_margin_m * 1000:.0f} mm). Frames below {config.flag_depth_agreement:.2f} "
-              "(a bumped camera, a wrong joint reading, a model gone wrong):"]
+              f"(within {config.surface_margin_m * 1000:.0f} mm). Unexplained: pass 1's foreground that neither the "
+              "object model nor the robot's meshes explain (an unmodelled tool or cable, the SRN's mistakes; labelled "
+              f"robot where pass 1 said so). Frames below {config.flag_depth_agreement:.2f} depth agreement (a bumped "
+              "camera, a wrong joint reading, a model gone wrong):"]
     lines += [f"- {o.sweep}/{o.id}: {o.pass2['depth_agreement']:.2f}" for o in flagged] or ["- none"]
     return lines
 

@@ -3,22 +3,26 @@
 Pass 1 labels each frame on its own (foreground minus arm). The held object is rigid in the
 gripper, so the sweep as a whole knows it far better than any one frame does:
 
-1. **Object model** (``build_model``): the pass-1 object pixels of every view fused in the gripper
-   frame (``fusion``'s TSDF, with its flying-pixel and robot-surface tests), extracted as a mesh.
+1. **Object model** (``build_model``): pass 1's foreground inside the held region (``model_source``;
+   the SRN's mistakes do not matter to it) of every view fused in the gripper frame (``fusion``'s TSDF,
+   with its flying-pixel and robot-surface tests, at a voxel of 1.5 pixel footprints), as a mesh.
 2. **Carving** (``carve_model``): every view ray casts the model at its FK and checks each surface
    point it hits against its own reading there. A reading well behind the model (the view saw
-   through it), a reading on it that lies on the robot's own rendered surface, or one on it that
-   pass 1 labelled robot counts against the model there; a reading on it labelled object counts
-   for. Evidence is pooled per voxel over views (one vote per view); triangles of voxels that at
-   least ``carve_min_views`` views contradict and fewer than ``carve_min_agreement`` confirm are
-   removed. A mislabelled view (a fingertip, the wall behind the hand) is outvoted by the others.
+   through it), a reading on it that lies on the robot's own rendered surface, or (a robot without
+   meshes) one on it that pass 1 labelled robot counts against the model there; a reading on it
+   labelled object counts for. Evidence is pooled per voxel over views (one vote per view); triangles
+   of voxels that at least ``carve_min_views`` views contradict and fewer than ``carve_min_agreement``
+   confirm are removed, and so are pieces fewer than ``min_piece_views`` views confirm. Moving arm
+   links and a mislabelled view (the wall behind the hand) are outvoted by the others.
 3. **Relabel** (``relabel_frame``): the carved model ray cast at the frame's FK; a pixel is object
    where the model is hit, no reading is nearer by more than ``occluder_margin_m`` (a finger, a
    cable in front), none is farther by more than ``see_through_margin_m`` (the model overhangs the
-   real outline there) and the robot's rendered meshes are not in front. Calibration and TSDF
-   error blur that outline by a few pixels, so a band of ``band_px`` each side of it is decided
-   by GrabCut's colour models (definite object inside, definite background outside; band pixels
-   whose reading is off the object's depth, or on the robot's rendered surface, stay background).
+   real outline there) and the robot's rendered meshes are not in front. Pass-1 object pixels the
+   model confirms by depth near its outline, or that have no reading, join. Calibration and TSDF
+   error blur the outline by a few pixels, so a band of ``band_px`` each side of it is decided by
+   GrabCut (a reading on the model settles a pixel as object, one off it or on the robot as
+   background; colour decides the rest), and pixels without a reading up to ``no_depth_reach_px``
+   away by GrabCut's colour models pixel by pixel (thin or dark parts no view reads depth on).
    The robot label (1) is the rendered robot where its meshes agree with depth, plus what pass 1 labelled
    robot (the SRN, where no mesh explains it); pass-1 object pixels neither model explains are background.
 
@@ -565,8 +569,3 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     out = np.zeros(visible.shape, bool)
     out[crop] = (codes == cv2.GC_FGD) | (codes == cv2.GC_PR_FGD)
     return out, (fgd, bgd)
-
-
-def gripper_camera(T_base_gripper: np.ndarray, T_base_camera: np.ndarray) -> np.ndarray:
-    """(4, 4) T_gripper_camera from FK: ``inv(T_base_gripper) @ T_base_camera``."""
-    return inv_T(T_base_gripper) @ T_base_camera

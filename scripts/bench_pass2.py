@@ -7,7 +7,7 @@ scored against ``gt/`` by DESIGN.md's rule (every frame with an object pixel sco
 Printed (and written to ``WORK/bench_pass2.md`` / ``.json``): milliseconds per object frame of every
 stage of both runs (pass 1's per-frame stages, the fusion, pass 2's read / model / carve / relabel /
 write / fusion), the extra cost of the second pass (everything the two-pass run spends after pass 1,
-fusion included, less the one-pass run's fusion), object mIoU, precision and recall of both, the
+writing and fusion included, less the one-pass run's writing and fusion), object mIoU, precision and recall of both, the
 labelled frames, and the fused clouds' F-score at 5 mm where the sweeps name their true meshes.
 
     .venv/bin/python scripts/bench_pass2.py DATASET --work WORK (--srn CKPT | --arm-mask model)
@@ -32,7 +32,9 @@ from rslos3d.imageio import write_json_atomic, write_text_atomic
 from rslos3d.pipeline import CollectConfig, collect
 from rslos3d.sweep import find_sweeps
 
-PASS1_STAGES = ("read", "kinematics", "foreground", "refine", "arm_srn", "arm_model", "object", "write")
+PASS1_STAGES = ("read", "kinematics", "foreground", "refine", "arm_srn", "arm_model", "object")
+"""Pass 1's per-frame compute; everything else (writing files, fusion, pass 2) is what the passes differ in: with
+two, pass 1 no longer draws the overlays (pass 2 does), pass 2 reads, relabels, writes and fuses."""
 
 
 def run(sweeps, out: Path, config: CollectConfig, srn: Path | None) -> dict:
@@ -76,6 +78,9 @@ def main() -> int:
     one, two = results[1], results[2]
     stages = list(dict.fromkeys([*one["stage_ms_per_object_frame"], *two["stage_ms_per_object_frame"]]))
     after_pass1 = lambda r: sum(v for k, v in r["stage_ms_per_object_frame"].items() if k not in PASS1_STAGES)  # noqa: E731
+    # Extra cost: what the two-pass run spends beyond pass 1's compute (writing, fusion, pass 2) less the same for
+    # the one-pass run (writing, fusion); pass 1's compute is the same code in both and left out (its run-to-run
+    # spread, about 10 %, would swamp the difference).
     extra_ms = after_pass1(two) - after_pass1(one)
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = [f"# Pass 2 on {args.dataset.name} ({one['object_frames']} object frames, arm mask {args.arm_mask})", "",
@@ -84,7 +89,7 @@ def main() -> int:
     for stage in stages:
         a, b = one["stage_ms_per_object_frame"].get(stage), two["stage_ms_per_object_frame"].get(stage)
         lines.append(f"| {stage} | {'' if a is None else f'{a:.1f}'} | {'' if b is None else f'{b:.1f}'} |")
-    lines += [f"| after pass 1 (fusion, pass 2) | {after_pass1(one):.1f} | {after_pass1(two):.1f} |",
+    lines += [f"| beyond pass 1's compute (write, fusion, pass 2) | {after_pass1(one):.1f} | {after_pass1(two):.1f} |",
               f"| collect wall s | {one['wall_s']:.1f} | {two['wall_s']:.1f} |", "",
               f"Extra cost of pass 2: **{extra_ms:.1f} ms per object frame** (target <= 15).", "",
               "| run | object mIoU (DESIGN) | precision | recall | labelled object frames | clouds F@5mm |",
