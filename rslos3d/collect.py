@@ -38,6 +38,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--passes", type=int, choices=PASSES, default=CollectConfig().passes,
                         help="object sweeps: 1 labels each frame on its own (the paper's subtraction); 2 (default) "
                              "labels every frame again from the sweep's fused object model and the robot's meshes")
+    parser.add_argument("--no-model-prior", action="store_true",
+                        help="do not check the depth foreground against the robot's rendered meshes (the paper's "
+                             "robot mask; without visual meshes in the URDF it is never checked)")
     parser.add_argument("--coco-masks", choices=MASK_FORMATS, default=CocoConfig().mask_format,
                         help="COCO export masks as polygons (default) or RLE (python -m rslos3d.export_coco for more options)")
     parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
@@ -70,6 +73,7 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
     return replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args), passes=args.passes,
                    foreground=replace(config.foreground, segmenter=args.segmenter),
                    refine=replace(config.refine, mode=args.refine),
+                   model_check=replace(config.model_check, enabled=not args.no_model_prior),
                    coco=replace(config.coco, mask_format=args.coco_masks),
                    engine=EngineConfig(args.engine, args.workers, args.threads_per_worker, args.address))
 

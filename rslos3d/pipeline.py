@@ -57,9 +57,11 @@ from .imageio import (
 from .objectmask import LABEL_OBJECT, LABEL_ROBOT, ObjectConfig, compose_labels, object_mask
 from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .refine import RefineConfig, refine
+from .raycast import grow_box, mask_box
 from .relabel import RelabelConfig
 from .robot import RobotModel
-from .robot_render import render_robot, robot_mesh, visible_robot_mask
+from .robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
+from .robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
 from .srn.model import ArmSegmenter, check_compatible, read_checkpoint
 from .srn.train import TrainConfig, TrainSummary, resolve_device, train_from_sweeps
 from .sweep import FrameData, FrameRecord, Sweep
@@ -93,6 +95,9 @@ class CollectConfig:
     """Marm from the ``srn`` (default) or the URDF's meshes rendered at FK (``model``)."""
     foreground: ForegroundConfig = field(default_factory=ForegroundConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
+    model_check: ModelCheckConfig = field(default_factory=ModelCheckConfig)
+    """The refined foreground checked against the robot's rendered meshes, where the URDF has them (``robot_check``;
+    ``enabled=False``: ``collect --no-model-prior``, the depth foreground as it is)."""
     objects: ObjectConfig = field(default_factory=ObjectConfig)
     browatzki: BrowatzkiConfig = field(default_factory=BrowatzkiConfig)
     srn: TrainConfig = field(default_factory=TrainConfig)
@@ -156,6 +161,8 @@ class FrameOutcome:
     pass2: dict | None = None
     """Pass 2's figures: ``depth_agreement`` (share of the visible model's pixels whose reading lies on it),
     ``pass1_iou`` (object IoU with pass 1), ``amodal_px``, ``unexplained_px`` (foreground neither model explains)."""
+    model: dict | None = None
+    """Where the robot's meshes checked the frame: ``ModelResiduals`` (silhouette IoU, median depth residual, m)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,6 +173,8 @@ class SweepContext:
     robot: RobotModel
     volumes: LinkVolumes
     arm_mask: ArmMask | None = None
+    mesh: RobotMesh | None = None
+    """The robot's visual meshes where the foreground is checked against them (``CollectConfig.model_check``)."""
 
 
 def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
@@ -226,6 +235,14 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("nothing seeded: no link passed the depth test D <= z + lambda")
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
+    residuals = None
+    if context.mesh is not None and mask.any():
+        with timer("model_check"):
+            camera = sweep.camera
+            box = grow_box(mask_box(mask), round(config.model_check.render_margin_px * camera.width / 640), camera)
+            render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
+            residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check).to_dict()
+            mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region)
     area_scale = sweep.camera.area_scale
     pixels = int(mask.sum())
     if pixels < config.min_foreground_px * area_scale:
@@ -234,7 +251,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("foreground covers the whole image")
     if sweep.kind != "object":
         labels = np.where(mask, LABEL_ROBOT, 0).astype(np.uint8)
-        return FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels), labels, data
+        return (FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, model=residuals),
+                labels, data)
     with timer(f"arm_{config.arm_mask}"):
         arm = context.arm_mask(data, T_base_link, T_base_camera)
     with timer("object"):
@@ -242,9 +260,10 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     object_px = int(obj.sum())
     if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows
         return (FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} arm mask "
-                             f"leaves {object_px} object px of {pixels}", foreground.seeded_links, pixels, object_px),
-                compose_labels(mask, obj), data)
-    outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px)
+                             f"leaves {object_px} object px of {pixels}", foreground.seeded_links, pixels, object_px,
+                             model=residuals), compose_labels(mask, obj), data)
+    outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px,
+                           model=residuals)
     return outcome, compose_labels(mask, obj), data
 
 
@@ -580,7 +599,8 @@ def _worker_context(job: SweepJob) -> SweepContext:
     elif job.arm == "model":
         arm = model_arm_mask(robot, job.sweep.camera, job.config.objects,
                              _worker_mesh(robot))
-    return SweepContext(job.sweep, robot, volumes, arm)
+    mesh = _worker_mesh(robot) if job.config.model_check.enabled else None
+    return SweepContext(job.sweep, robot, volumes, arm, mesh)
 
 
 def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, dict[str, float], HandedFrame | None]:
@@ -706,6 +726,16 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             source = "the SRN" if config.arm_mask == "srn" else "the URDF's meshes rendered at FK"
             notes.append(f"Object sweeps: object (2) = open(Mfg AND NOT Marm, J{config.objects.open_px}) with Marm from "
                          f"{source}; the rest of the foreground is robot (1).")
+    model_check = model_check_summary(by_sweep, config.model_check)
+    if model_check:
+        notes.append(f"Robot mask: the refined depth foreground bounded by the robot's rendered silhouette grown by "
+                     f"{config.model_check.tolerance_px:g} px, unmodelled parts reaching beyond "
+                     f"{config.model_check.attached_reach_px:g} px kept, the silhouette filled where depth is missing or "
+                     "on the model (robot_check).")
+    elif config.model_check.enabled:
+        notes.append("Robot mask: the depth foreground as it is (the URDF has no visual meshes to check it against).")
+    else:
+        notes.append("Robot mask: the depth foreground as it is (--no-model-prior).")
     if summary.srn and not summary.srn["given"] and summary.srn.get("stopped_early"):
         notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
                      f"{summary.srn['epochs_run']} of {config.srn.epochs} epochs.")
@@ -729,6 +759,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "view_page": summary.view_page,
         "cloud_scores": summary.cloud_scores,
         "pass2": summary.pass2,
+        "model_check": model_check or None,
         "notes": notes,
         "config": _jsonable(asdict(config)),
     }
@@ -755,6 +786,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             lines += [""] + passes_markdown({"overall": m}, {"overall": m["pass1"]})[:-1]
     if summary.pass2:
         lines += pass2_markdown(summary, config.relabel)
+    if model_check:
+        lines += model_check_markdown(model_check, config.model_check)
     if summary.srn:
         srn = summary.srn
         lines += ["", "## SRN", ""]
@@ -801,6 +834,47 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                   "|" + "---|" * len(summary.stage_ms), "| " + " | ".join(f"{v:.1f}" for v in summary.stage_ms.values()) + " |"]
     lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     write_text_atomic(summary.out / "report.md", "\n".join(lines) + "\n")
+
+
+def model_check_summary(by_sweep: dict[str, list[FrameOutcome]], config: ModelCheckConfig) -> dict:
+    """Per sweep whose frames the robot model checked: the median residuals and the frames far from them (drift
+    monitor: a bumped camera, a wrong joint reading)."""
+    summary = {}
+    for name, outcomes in by_sweep.items():
+        residuals = {o.id: ModelResiduals(o.model["silhouette_iou"],
+                                          np.nan if o.model["depth_residual_m"] is None else o.model["depth_residual_m"],
+                                          o.model["model_px"])
+                     for o in outcomes if o.model is not None}
+        if not residuals:
+            continue
+        ious = [r.silhouette_iou for r in residuals.values() if np.isfinite(r.silhouette_iou)]
+        depths = [r.depth_residual_m for r in residuals.values() if np.isfinite(r.depth_residual_m)]
+        summary[name] = {"frames": len(residuals),
+                         "median_silhouette_iou": float(np.median(ious)) if ious else None,
+                         "median_depth_residual_m": float(np.median(depths)) if depths else None,
+                         "flagged": drift_flags(residuals, config)}
+    return summary
+
+
+def model_check_markdown(model_check: dict, config: ModelCheckConfig) -> list[str]:
+    """report.md's section on the robot model against the measurement: medians per sweep and the frames flagged."""
+    lines = ["", "## Robot model against measurement (drift monitor)", "",
+             "Per frame: IoU of the robot's rendered silhouette (at FK, recorded camera) with the measured depth "
+             "foreground near it, and the median of measured minus rendered depth on it. Frames whose IoU is "
+             f"{config.drift_iou_drop:g} below their sweep's median, or whose depth residual is "
+             f"{config.drift_depth_m * 1000:g} mm from it, are flagged: a bumped camera, a wrong joint reading, a "
+             "time offset.", "",
+             "| sweep | frames checked | median silhouette IoU | median depth residual mm | flagged |", "|---|---|---|---|---|"]
+    flagged = []
+    for name, entry in model_check.items():
+        iou = "–" if entry["median_silhouette_iou"] is None else f"{entry['median_silhouette_iou']:.3f}"
+        depth = "–" if entry["median_depth_residual_m"] is None else f"{entry['median_depth_residual_m'] * 1000:+.1f}"
+        lines.append(f"| {name} | {entry['frames']} | {iou} | {depth} | {len(entry['flagged'])} |")
+        flagged += [(name, frame_id, why) for frame_id, why in entry["flagged"].items()]
+    if flagged:
+        lines += ["", "| sweep | frame | why flagged |", "|---|---|---|"]
+        lines += [f"| {name} | {frame_id} | {why} |" for name, frame_id, why in flagged]
+    return lines
 
 
 def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:

@@ -263,35 +263,40 @@ def test_clouds_from_ground_truth_score_well_and_too_few_views_leave_no_cloud(da
     assert "reason" in score_clouds(tmp_path / "out", sweeps)["mug"]
 
 
-#: sha256 over the fixture dataset's PNGs and over collect's label files (path + bytes, sorted) with
-#: ``--arm-mask model``, made by the code before pass 2 existed (commit c0ea3bf, which had no --passes):
-#: ``git worktree add /tmp/old c0ea3bf`` then, with this venv, ``PYTHONPATH=/tmp/old python`` running the
-#: fixture's synth call and ``collect DATA --out OUT --arm-mask model``, hashing as ``_labels_digest`` does.
-FIXTURE_DATA_SHA256 = "d2bbcfc3da41b4e8a87ae2e561a74b996c366d76dd4db2f42e48c3c1ab4e258d"
-PASS1_LABELS_SHA256 = "13058dc3ae042eea3ce8fac2f9c73f59299bedc3bc1b734ad0c8d3147ef9dccb"
+#: sha256 over the fixture dataset's decoded images and over collect's decoded label images (path + pixels, sorted;
+#: pixels, not PNG bytes, which change with the zlib build) with ``--arm-mask model``, made by the code before pass 2
+#: existed (commit c0ea3bf, which had neither --passes nor the model check, so this run turns both off:
+#: ``--passes 1 --no-model-prior``): ``git worktree add /tmp/old c0ea3bf`` then, with this venv,
+#: ``PYTHONPATH=/tmp/old python`` running the fixture's synth call and ``collect DATA --out OUT --arm-mask model``,
+#: hashing as ``_pixels_digest`` does.
+FIXTURE_DATA_SHA256 = "3031f258f7aa0f539143d210b660175757e8873af2fc5f2e9cbad0cee42e56ba"
+PASS1_LABELS_SHA256 = "9d70b506f19672034ef4e8579dea033d0b4420bb91ed055e19541661afee922e"
 
 
-def _labels_digest(out) -> str:
+def _pixels_digest(root, paths) -> str:
     import hashlib
 
-    labels = sorted((out / "labels").rglob("*.png"))
-    return hashlib.sha256(b"".join(p.relative_to(out).as_posix().encode() + p.read_bytes() for p in labels)).hexdigest()
+    import cv2
+
+    digest = hashlib.sha256()
+    for path in sorted(paths):
+        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        digest.update(path.relative_to(root).as_posix().encode() + str(image.shape).encode() + image.tobytes())
+    return digest.hexdigest()
 
 
-def test_one_pass_reproduces_the_labels_from_before_pass_2(dataset, tmp_path):
-    import hashlib
-
-    sweeps = sorted((dataset / "sweeps").rglob("*.png"))
-    if hashlib.sha256(b"".join(p.read_bytes() for p in sweeps)).hexdigest() != FIXTURE_DATA_SHA256:
+def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass_2(dataset, tmp_path):
+    if _pixels_digest(dataset, (dataset / "sweeps").rglob("*.png")) != FIXTURE_DATA_SHA256:
         pytest.skip("the fixture dataset renders differently here (another platform's floating point)")
     one = tmp_path / "one"
-    assert collect_main([str(dataset), "--out", str(one), "--arm-mask", "model", "--passes", "1"]) == 0
-    assert _labels_digest(one) == PASS1_LABELS_SHA256
+    assert collect_main([str(dataset), "--out", str(one), "--arm-mask", "model", "--passes", "1",
+                         "--no-model-prior"]) == 0
+    assert _pixels_digest(one, (one / "labels").rglob("*.png")) == PASS1_LABELS_SHA256
     assert not (one / "pass1").exists() and not (one / "amodal").exists()
     assert json.loads((one / "report.json").read_text())["pass2"] is None
     # Two passes: pass 1's labels of the object sweep in pass1/, the final ones and the amodal masks beside them.
     two = tmp_path / "two"
-    assert collect_main([str(dataset), "--out", str(two), "--arm-mask", "model"]) == 0
+    assert collect_main([str(dataset), "--out", str(two), "--arm-mask", "model", "--no-model-prior"]) == 0
     report = json.loads((two / "report.json").read_text())
     assert set(report["pass2"]) == {"object_mug"}
     ids = {p.stem for p in (dataset / "sweeps" / "object_mug" / "rgb").glob("*.png")}

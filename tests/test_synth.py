@@ -183,3 +183,63 @@ def test_panda_renders_on_a_stand_camera(tmp_path, shared_assets):
         assert (arm.load_gt(frame) == 1).sum() > 300
     obj = dataset.by_kind("object")[0]
     assert any((obj.load_gt(f) == 2).sum() > 10 for f in obj.frames)
+
+
+def _stereo_edge(background_luma: float, texture: float, seed: int = 0):
+    """A near square (1 m) before a far wall (2 m), the wall's luminance and texture contrast given; stereo noise."""
+    from rslos3d.synth.noise import StereoNoiseConfig, apply_stereo_noise
+
+    rng = np.random.default_rng(seed)
+    depth = np.full((240, 320), 2.0, np.float32)
+    depth[80:160, 100:220] = 1.0
+    luma = np.clip(background_luma + texture * rng.standard_normal(depth.shape), 0, 1).astype(np.float32)
+    luma[80:160, 100:220] = np.clip(0.5 + 0.2 * rng.standard_normal((80, 120)), 0, 1)
+    config = StereoNoiseConfig(hole_fraction=0.0, dropout_probability=0.0)
+    noisy = apply_stereo_noise(depth, np.zeros_like(depth), np.ones(depth.shape, bool), luma, 300.0, rng, config)
+    near = np.isfinite(noisy) & (noisy < 1.5)
+    right_edge = near[120, 220:].argmin()  # how far the near depth spreads right of the square's edge
+    return noisy, near, int(right_edge)
+
+
+def test_stereo_fattening_spreads_the_near_surface_farther_onto_bright_textureless_backgrounds():
+    from rslos3d.synth.noise import StereoNoiseConfig
+
+    config = StereoNoiseConfig()
+    _, _, textured_dark = _stereo_edge(0.2, 0.3)
+    _, near, plain_bright = _stereo_edge(0.95, 0.0)
+    scale = 320 / 640
+    assert textured_dark <= round(config.fattening_min_px * scale) + 1
+    assert plain_bright >= round(config.fattening_max_px * scale) - 1 and plain_bright > textured_dark + 2
+    assert not near[:60].any() and not near[:, :80].any()  # nothing spreads farther than the widest halo
+
+
+def test_stereo_noise_grows_with_depth_squared_and_holes_follow_texture():
+    from rslos3d.synth.noise import StereoNoiseConfig, apply_stereo_noise
+
+    config = StereoNoiseConfig(dropout_probability=0.0)
+    rng = np.random.default_rng(1)
+    spreads = {}
+    for z in (1.0, 2.0):
+        depth = np.full((200, 200), z, np.float32)
+        luma = np.clip(0.5 + 0.3 * rng.standard_normal(depth.shape), 0, 1).astype(np.float32)  # textured: no holes
+        noisy = apply_stereo_noise(depth, np.zeros_like(depth), np.ones(depth.shape, bool), luma, 500.0, rng, config)
+        assert np.isfinite(noisy).mean() > 0.99
+        spreads[z] = float(np.std(noisy[np.isfinite(noisy)] - z))
+        assert spreads[z] == pytest.approx(z * z * config.subpixel_sigma_px / (500.0 * config.baseline_m), rel=0.1)
+    assert spreads[2.0] / spreads[1.0] == pytest.approx(4.0, rel=0.15)
+    plain = apply_stereo_noise(np.full((200, 200), 1.0, np.float32), np.zeros((200, 200), np.float32),
+                               np.ones((200, 200), bool), np.full((200, 200), 0.8, np.float32), 500.0, rng, config)
+    assert 0.15 < 1 - np.isfinite(plain).mean() < 0.6  # a textureless wall loses blobs of readings
+    near = apply_stereo_noise(np.full((50, 50), 0.2, np.float32), np.zeros((50, 50), np.float32),
+                              np.ones((50, 50), bool), luma[:50, :50], 500.0, rng, config)
+    assert not np.isfinite(near).any()  # nearer than the minimum range
+
+
+def test_synth_stereo_sensor_option(tmp_path):
+    data = tmp_path / "stereo"
+    assert synth_main(["--out", str(data), "--frames", "1", "--size", "160x120", "--objects", "mug", "--arm-sweeps", "1",
+                       "--background-frames", "1", "--sensor", "stereo"]) == 0
+    dataset = read_dataset(data)
+    sweep = dataset.by_kind("arm")[0]
+    depth = sweep.load_depth_m(sweep.frames[0])
+    assert np.isfinite(depth).mean() > 0.3

@@ -11,6 +11,7 @@ from tqdm import tqdm
 from ..errors import InputError
 from ..resources import DEMO_OBJECTS
 from .dataset import SynthConfig, make_dataset
+from .noise import SENSORS
 from .objects import PROCEDURAL_OBJECTS
 from .render import LIGHTING_PRESETS, lighting_preset
 
@@ -47,6 +48,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "(a held object with no depth contact to the hand; default 0: between the fingers)")
     parser.add_argument("--lighting", choices=tuple(LIGHTING_PRESETS), default="default",
                         help="lighting of the room (default: %(default)s)")
+    parser.add_argument("--sensor", choices=tuple(SENSORS), default="structured-light",
+                        help="depth sensor model: structured light (Kinect / Xtion class, the HSR's; default) or "
+                             "stereo (RealSense D4xx / ZED class: foreground fattening at edges, holes on textureless "
+                             "surfaces, z^2 noise)")
     parser.add_argument("--package-path", type=Path, action="append", default=[],
                         help="folder to resolve package:// mesh paths in (repeatable)")
     return parser
@@ -65,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         frames_per_sweep=args.frames, arm_sweeps=args.arm_sweeps, background_frames=args.background_frames,
         positions_per_joint=args.positions_per_joint, size=args.size, seed=args.seed,
         package_paths=tuple(args.package_path), scenes=args.scenes, held_clearance_m=args.held_clearance,
-        lighting=lighting_preset(args.lighting),
+        lighting=lighting_preset(args.lighting), noise=SENSORS[args.sensor](),
     )
     total = args.frames * (args.arm_sweeps + len(args.objects)) + (args.background_frames or args.frames) + args.scenes
     try:

@@ -30,7 +30,7 @@ from ..sweep import FrameRecord, RobotRef, Sweep, write_sweep_json
 from ..timing import StageTimer
 from ..transforms import apply_T, inv_T
 from .contact_sheet import write_contact_sheet
-from .noise import DepthNoiseConfig, apply_depth_noise
+from .noise import DepthNoiseConfig, SensorConfig, apply_sensor_noise
 from .objects import load_object, object_name
 from .poses import (
     aim_camera,
@@ -75,7 +75,8 @@ class SynthConfig:
     """Object sweeps hold the object this far beyond the grasp point, touching no finger (0: between the fingers)."""
     background_tries: int = 40
     """Candidate views tried per background frame before taking the one showing least arm."""
-    noise: DepthNoiseConfig = field(default_factory=DepthNoiseConfig)
+    noise: SensorConfig = field(default_factory=DepthNoiseConfig)
+    """The depth sensor model: structured light (default, ``DepthNoiseConfig``) or stereo (``StereoNoiseConfig``)."""
     lighting: LightingConfig = field(default_factory=LightingConfig)
     room: RoomConfig = field(default_factory=RoomConfig)
     package_paths: tuple[Path, ...] = ()
@@ -134,8 +135,8 @@ class SceneRenderer:
         with self.timer("render"):
             view = render(placed, self.camera, T_base_camera, self.rng, self.config.lighting, self.config.noise.baseline_m)
         with self.timer("depth_noise"):
-            depth_m = apply_depth_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
-                                        self.camera.fx, self.rng, self.config.noise)
+            depth_m = apply_sensor_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
+                                         view.rgb, self.camera.fx, self.rng, self.config.noise)
             depth_raw = meters_to_depth_raw(depth_m, self.camera.depth_unit_m)
         return view.rgb, depth_raw, view.label
 

@@ -1,6 +1,7 @@
-"""A structured-light depth sensor model (Kinect v1 / Xtion class, the HSR's head sensor type).
+"""Depth sensor models applied to an exact render: structured light (the default) and active/passive stereo.
 
-Applied to the exact z-depth of a render, it reproduces what such sensors get wrong:
+``synth --sensor structured-light`` (``DepthNoiseConfig``, the Kinect v1 / Xtion class, the HSR's head
+sensor type) reproduces what such sensors get wrong:
 
 - axial noise growing with distance squared and with incidence angle — Nguyen, Izadi, Lovell,
   "Modeling Kinect Sensor Noise for Improved 3D Reconstruction and Tracking", 3DIMPVT 2012:
@@ -12,6 +13,24 @@ Applied to the exact z-depth of a render, it reproduces what such sensors get wr
   from the projector, done by the renderer), depth discontinuities, grazing incidence, very
   dark surfaces that absorb the infrared pattern, outside the min/max range, and a few random
   dropouts and small holes.
+
+``synth --sensor stereo`` (``StereoNoiseConfig``, the RealSense D4xx / ZED class) reproduces what
+window-based stereo matching gets wrong instead:
+
+- **foreground fattening** at depth discontinuities: the matching window straddles the edge and
+  the nearer, better-textured surface wins, so its depth spreads into the background by about
+  half the effective aggregation width (Scharstein & Szeliski, "A Taxonomy and Evaluation of Dense
+  Two-Frame Stereo Correspondence Algorithms", IJCV 2002, section 5; Hirschmueller, "Stereo Processing
+  by Semiglobal Matching and Mutual Information", PAMI 2008, on propagation into textureless areas).
+  The width grows with how textureless and how bright (saturated) the background is: 3-20 px at
+  1280x720 on the real robot frames this project was given, 1.5-10 px at 640 wide;
+- holes on textureless surfaces (no correlation peak: blobs where local contrast is low) and where
+  the second camera does not see the point (left-right check);
+- axial noise growing with z^2: sigma_z = z^2 sigma_d / (f b) with a sub-pixel disparity error
+  sigma_d of 0.08 px (Grunnet-Jepsen et al., "Tuning depth cameras for best performance", Intel
+  RealSense white paper, 2019, RMS error formula; Ortiz et al., "Depth data error modeling of the ZED
+  3D vision sensor from stereo camera pairs", ICIAR 2018, for the quadratic growth);
+- a minimum range (D435 about 0.28 m at 1280x720, ZED 2i 0.3 m: datasheets) and a maximum one.
 """
 
 from __future__ import annotations
@@ -135,3 +154,122 @@ def apply_depth_noise(
     out[~valid] = np.nan
     out[(out < config.min_range_m) | (out > config.max_range_m)] = np.nan
     return out
+
+
+@dataclass(frozen=True)
+class StereoNoiseConfig:
+    """Stereo sensor parameters (RealSense D4xx / ZED class); every value names its unit and source."""
+
+    min_range_m: float = 0.3
+    """Nearest reading, m (ZED 2i datasheet 0.3 m; RealSense D435 about 0.28 m at 1280x720)."""
+    max_range_m: float = 6.0
+    """Farthest reading kept, m (beyond it the z^2 error exceeds 5 cm at 640 px; both sensors report farther)."""
+    baseline_m: float = 0.05
+    """Stereo baseline, m (RealSense D435 50 mm; ZED 2i 120 mm): the second camera's occlusions and the noise."""
+    subpixel_sigma_px: float = 0.08
+    """Sub-pixel disparity error, px (Grunnet-Jepsen et al. 2019: 0.05-0.1 typical for D4xx)."""
+    fattening_min_px: float = 1.5
+    """Foreground fattening onto a well-textured dark background, px at 640 wide (3 px at 1280x720 on real frames)."""
+    fattening_max_px: float = 10.0
+    """... onto a textureless bright one, px at 640 wide (20 px at 1280x720 on real frames)."""
+    edge_jump_fraction: float = 0.04
+    """A nearer surface spreads only where it is nearer than the background by this fraction of its depth (unitless)."""
+    texture_window_px: int = 9
+    """Window of the local contrast that measures texture, px at 640 wide (about a 7-11 px matching window)."""
+    texture_full_contrast: float = 0.08
+    """Local luminance standard deviation (0-1) at and above which a surface counts as fully textured."""
+    hole_poverty: float = 0.75
+    """Texture poverty (1 - contrast / full contrast) above which a surface may have no correlation peak (0-1)."""
+    hole_fraction: float = 0.35
+    """Share of such textureless pixels left without a reading, in blobs (0-1; real walls: 15-20 % missing)."""
+    hole_blob_px: int = 24
+    """Size of those blobs, px at 640 wide (a smooth random field thresholded)."""
+    max_incidence_deg: float = 85.0
+    """Beyond this angle between ray and surface normal no reading is returned, degrees."""
+    dropout_probability: float = 0.001
+    """Random isolated missing pixels, per pixel."""
+
+
+def apply_stereo_noise(
+    depth_m: np.ndarray,
+    incidence_rad: np.ndarray,
+    second_camera_visible: np.ndarray,
+    luma: np.ndarray,
+    focal_px: float,
+    rng: np.random.Generator,
+    config: StereoNoiseConfig = StereoNoiseConfig(),
+) -> np.ndarray:
+    """A noisy stereo reading of an exact z-depth image.
+
+    Args:
+        depth_m: (H, W) float32 exact z-depth, metres; NaN where no surface was hit.
+        incidence_rad: (H, W) angle between the camera ray and the surface normal, radians.
+        second_camera_visible: (H, W) bool, the second camera (``baseline_m`` along +x) sees the surface point.
+        luma: (H, W) float luminance of the image the matcher sees, 0-1 (texture and brightness).
+        focal_px: the depth camera's focal length, px.
+        rng: the random generator (all noise is drawn from it: reproducible by seed).
+
+    Returns:
+        (H, W) float32 noisy depth in metres, NaN = no reading.
+    """
+    height, width = depth_m.shape
+    scale = width / 640.0
+    luma = np.asarray(luma, np.float32)
+    window = max(3, int(round(config.texture_window_px * scale)) | 1)
+    mean = cv2.blur(luma, (window, window))
+    contrast = np.sqrt(np.maximum(cv2.blur(luma * luma, (window, window)) - mean * mean, 0.0))
+    poverty = 1.0 - np.clip(contrast / config.texture_full_contrast, 0.0, 1.0)
+
+    # Holes where matching has no peak: textureless blobs, the second camera's occlusions, grazing incidence.
+    cells = (max(2, int(width / (config.hole_blob_px * scale))), max(2, int(height / (config.hole_blob_px * scale))))
+    field_ = cv2.resize(rng.random((cells[1], cells[0])).astype(np.float32), (width, height), interpolation=cv2.INTER_CUBIC)
+    blobs = field_ < np.quantile(field_, config.hole_fraction) if config.hole_fraction > 0 else np.zeros_like(field_, bool)
+    valid = np.isfinite(depth_m) & second_camera_visible
+    valid &= ~((poverty > config.hole_poverty) & blobs)
+    valid &= incidence_rad < np.deg2rad(config.max_incidence_deg)
+    valid &= rng.random((height, width)) >= config.dropout_probability
+    z = np.where(valid, depth_m, np.inf).astype(np.float32)
+
+    # Foreground fattening: a pixel within its fattening width of a clearly nearer reading takes that reading.
+    width_px = ((config.fattening_min_px + (config.fattening_max_px - config.fattening_min_px)
+                 * poverty * np.clip(mean, 0.0, 1.0)) * scale).astype(np.float32)
+    # The window next to an edge sees the near surface's texture too; the halo there is as wide as the background's.
+    width_px = cv2.dilate(width_px, np.ones((window, window), np.uint8))
+    exact = np.where(np.isfinite(depth_m), depth_m, np.inf).astype(np.float32)
+    fattened = z.copy()
+    levels = np.unique(np.clip(np.round(np.linspace(1, config.fattening_max_px * scale, 8)), 1, None)).astype(int)
+    for radius in levels:  # growing radii: each pixel ends with the nearest reading within its own width
+        nearer = cv2.erode(z, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1)))
+        take = (radius <= width_px + 0.5) & (nearer < fattened) & (nearer < exact * (1.0 - config.edge_jump_fraction))
+        fattened[take] = nearer[take]
+    spread = fattened < z
+
+    # Axial noise: sigma_z = z^2 sigma_d / (f b), one draw per pixel (a fattened pixel is noisy like its source).
+    out = np.where(np.isfinite(fattened), fattened, np.float32(1.0)).astype(np.float32)
+    sigma = out * out * np.float32(config.subpixel_sigma_px / (focal_px * config.baseline_m))
+    out = out + rng.standard_normal(out.shape, dtype=np.float32) * sigma
+    keep = (valid | spread) & np.isfinite(fattened)
+    out[~keep] = np.nan
+    out[(out < config.min_range_m) | (out > config.max_range_m)] = np.nan
+    return out.astype(np.float32)
+
+
+SensorConfig = DepthNoiseConfig | StereoNoiseConfig
+SENSORS = {"structured-light": DepthNoiseConfig, "stereo": StereoNoiseConfig}
+"""``synth --sensor`` names and their default configurations."""
+
+
+def sensor_name(config: SensorConfig) -> str:
+    """The ``synth --sensor`` name of ``config``'s model."""
+    return "stereo" if isinstance(config, StereoNoiseConfig) else "structured-light"
+
+
+def apply_sensor_noise(depth_m: np.ndarray, incidence_rad: np.ndarray, second_view_visible: np.ndarray,
+                       albedo_luma: np.ndarray, rgb: np.ndarray, focal_px: float, rng: np.random.Generator,
+                       config: SensorConfig) -> np.ndarray:
+    """``config``'s sensor model applied to an exact render (arrays as in ``apply_depth_noise``; ``rgb`` (H, W, 3)
+    uint8 is the image a stereo matcher sees)."""
+    if isinstance(config, StereoNoiseConfig):
+        luma = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float32) / np.float32(255.0)
+        return apply_stereo_noise(depth_m, incidence_rad, second_view_visible, luma, focal_px, rng, config)
+    return apply_depth_noise(depth_m, incidence_rad, second_view_visible, albedo_luma, focal_px, rng, config)

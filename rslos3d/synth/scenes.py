@@ -39,7 +39,7 @@ from ..coco import CocoConfig, annotation_entry, categories_for, coco_document, 
 from ..geometry import meters_to_depth_raw
 from ..imageio import PNG_STRATEGY_LABELS, write_json_atomic, write_png
 from ..transforms import inv_T, look_at, make_T
-from .noise import apply_depth_noise
+from .noise import apply_sensor_noise
 from .objects import PROCEDURAL_OBJECTS, load_object
 from .poses import aim_camera
 from .render import Placed, render
@@ -212,8 +212,8 @@ def make_scenes(folder: Path, renderer, profile, objects: Sequence[Surface], obj
         first_thing = len(placed)
         placed += [Placed(t[2], t[3]) for t in placed_things]
         view = render(placed, camera, T_world_camera, rng, synth.lighting, synth.noise.baseline_m)
-        depth_m = apply_depth_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
-                                    camera.fx, rng, synth.noise)
+        depth_m = apply_sensor_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
+                                     view.rgb, camera.fx, rng, synth.noise)
         instance_map = np.zeros(view.label.shape, np.uint16)
         instances, distractor_records = [], []
         for k, (is_target, name, _, pose) in enumerate(placed_things):

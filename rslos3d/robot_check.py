@@ -1,0 +1,180 @@
+"""Stage: the depth foreground checked against the robot's model (its visual meshes rendered at FK), and the residuals.
+
+Depth alone gets a robot's outline wrong in two ways the model does not: stereo depth "bleeds" past
+the arm's edge onto the background behind it (foreground fattening, a halo of 3-20 px at 1280x720
+in front of bright, textureless walls), and dark or shiny parts read no depth at all (a black ring
+near the base). Where the URDF has visual meshes, ``check_robot_mask`` therefore
+
+1. **bounds** the refined foreground by the rendered silhouette grown by ``tolerance_px`` (rendering,
+   mesh and calibration error): the halo outside it goes;
+2. **keeps unmodelled parts** that touch the arm in 3D (a tool on the flange, a cable, the held
+   object): foreground pieces reaching farther than ``attached_reach_px`` from the silhouette (farther
+   than any halo) stay whole, with the pixels of the halo band next to them;
+3. **fills** the silhouette where the sensor read nothing, or read the model's own surface (within
+   ``agree_margin_m``), and nothing nearer hides it: the pixels depth could not give the region growing.
+
+``model_residuals`` compares model and measurement per frame (silhouette IoU, median depth residual on
+the silhouette): a bumped camera or a wrong joint reading shows as a frame far from its sweep's median
+(``drift_flags``). Nothing here reads or writes files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .refine import scaled_kernel
+
+
+@dataclass(frozen=True)
+class ModelCheckConfig:
+    """How the robot model checks the depth foreground (pixel sizes at 640 px wide, scaled with the image width)."""
+
+    enabled: bool = True
+    """Check the foreground against the rendered robot where the URDF has visual meshes (``collect
+    --no-model-prior`` turns it off: the depth foreground as it is, the paper's)."""
+    tolerance_px: float = 1.0
+    """The silhouette bound is the rendered silhouette grown by this (Euclidean), px: chosen on stereo synthetic arm
+    sweeps (Panda, bright room; demo robot, side light) with the camera off by 2 mm / 0.2 and 4 mm / 0.4 degrees:
+    0, 1, 1.5, 2, 3 px gave robot IoU 0.947, 0.945 (the best worst frames), 0.942, 0.934, 0.922."""
+    attached_reach_px: float = 12.0
+    """Foreground pieces reaching farther than this outside the bound are unmodelled parts touching the arm (kept),
+    px: above the widest stereo halo (10 px at 640 wide, 20 at 1280x720 on the real frames)."""
+    min_attached_px: int = 40
+    """... and holding at least this many pixels beyond that reach (px at 640x480, scaled by area): specks of
+    halo on a wall corner are not a tool."""
+    agree_margin_m: float = 0.02
+    """A reading within this of the rendered surface lies on the robot, m (stereo error at 1.5 m with 5 cm baseline
+    is about 1.4 cm; structured light about 5 mm)."""
+    occluder_margin_m: float = 0.02
+    """A reading nearer than the rendered surface by more than this is something in front of the robot, m."""
+    render_margin_px: int = 32
+    """The robot is rendered only in the foreground's box grown by this, px at 640 wide (it is all the check needs)."""
+    drift_iou_drop: float = 0.1
+    """A frame whose silhouette IoU is this far below its sweep's median is flagged (unitless)."""
+    drift_depth_m: float = 0.015
+    """... or whose median depth residual is this far from the sweep's median, m (a bumped camera: about 1 cm
+    per degree at 0.6 m)."""
+
+    def __post_init__(self) -> None:
+        for name in ("tolerance_px", "attached_reach_px", "agree_margin_m", "occluder_margin_m", "drift_iou_drop",
+                     "drift_depth_m"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
+        if self.attached_reach_px < self.tolerance_px:
+            raise ValueError(f"attached_reach_px: expected at least tolerance_px ({self.tolerance_px}), "
+                             f"got {self.attached_reach_px}")
+        if self.min_attached_px < 1 or self.render_margin_px < 0:
+            raise ValueError("min_attached_px: expected >= 1 and render_margin_px >= 0, got "
+                             f"{self.min_attached_px}, {self.render_margin_px}")
+
+
+@dataclass(frozen=True)
+class ModelResiduals:
+    """Model against measurement in one frame.
+
+    silhouette_iou: IoU of the rendered, unoccluded silhouette with the measured foreground near it (unitless);
+    depth_residual_m: median of measured minus rendered z-depth over the silhouette's readings that lie within
+    ``occluder_margin_m`` in front of it or behind it (m; NaN when none); model_px: the silhouette's pixels.
+    """
+
+    silhouette_iou: float
+    depth_residual_m: float
+    model_px: int
+
+    def to_dict(self) -> dict:
+        return {"silhouette_iou": round(self.silhouette_iou, 4),
+                "depth_residual_m": None if not np.isfinite(self.depth_residual_m) else round(self.depth_residual_m, 5),
+                "model_px": self.model_px}
+
+
+def _grow(mask: np.ndarray, radius_px: float) -> np.ndarray:
+    """``mask`` (H, W) bool grown by every pixel whose centre lies within ``radius_px`` (Euclidean) of it."""
+    if radius_px <= 0 or not mask.any():
+        return mask
+    distance = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return distance <= radius_px
+
+
+def visible_silhouette(model_depth_m: np.ndarray, depth_m: np.ndarray, occluder_margin_m: float) -> np.ndarray:
+    """(H, W) bool: rendered robot pixels (``model_depth_m`` finite) nothing measured hides (a reading nearer than the
+    model by more than ``occluder_margin_m``; a missing reading hides nothing)."""
+    return np.isfinite(model_depth_m) & ~(depth_m < model_depth_m - occluder_margin_m)
+
+
+def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: np.ndarray,
+                     config: ModelCheckConfig = ModelCheckConfig(), keep: np.ndarray | None = None) -> np.ndarray:
+    """The refined foreground checked against the rendered robot (module docstring).
+
+    Args:
+        foreground: (H, W) bool, the refined depth foreground (robot and anything attached).
+        model_depth_m: (H, W) float32 z-depth of the rendered robot (camera frame), NaN where no link is hit.
+        depth_m: (H, W) float32 measured z-depth, m, NaN = no reading.
+        keep: (H, W) bool or None: pixels the bound never removes (object sweeps: the held-object region).
+
+    Returns:
+        (H, W) bool: the checked foreground.
+    """
+    width = foreground.shape[1]
+    scale = width / 640.0
+    silhouette = np.isfinite(model_depth_m)
+    if not silhouette.any():
+        return foreground
+    bound = _grow(silhouette, config.tolerance_px * scale)
+    outside = foreground & ~bound
+    checked = foreground & bound
+    if outside.any():
+        far = outside & ~_grow(silhouette, config.attached_reach_px * scale)
+        count, pieces, stats, _ = cv2.connectedComponentsWithStats(outside.astype(np.uint8), connectivity=8)
+        if far.any() and count > 1:
+            far_px = np.bincount(pieces[far], minlength=count)
+            attached = far_px >= max(1, round(config.min_attached_px * scale * scale))
+            attached[0] = False
+            # An unmodelled part's pixels beyond the halo's reach stay, and the band between them and the arm (its
+            # edge), not the rest of the piece: a halo ring round the whole arm joins the tool's piece too.
+            parts = far & attached[pieces]
+            checked |= parts | (outside & attached[pieces] & _grow(parts, config.attached_reach_px * scale))
+        if keep is not None:
+            checked |= outside & keep
+    agree = np.abs(depth_m - model_depth_m) <= config.agree_margin_m
+    no_reading = ~np.isfinite(depth_m)
+    checked |= silhouette & (agree | no_reading)
+    return checked
+
+
+def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: np.ndarray,
+                    config: ModelCheckConfig = ModelCheckConfig()) -> ModelResiduals:
+    """Silhouette IoU and median depth residual of one frame (``ModelResiduals``); arrays as in ``check_robot_mask``,
+    ``foreground`` the measurement (before the check)."""
+    scale = foreground.shape[1] / 640.0
+    visible = visible_silhouette(model_depth_m, depth_m, config.occluder_margin_m)
+    near = foreground & _grow(np.isfinite(model_depth_m), config.attached_reach_px * scale)
+    union = int((visible | near).sum())
+    iou = float((visible & near).sum() / union) if union else float("nan")
+    inner = visible & (cv2.erode(visible.astype(np.uint8), scaled_kernel(5, foreground.shape[1])) > 0)
+    residual = (depth_m - model_depth_m)[inner & np.isfinite(depth_m)]
+    residual = residual[residual <= 0.1]  # readings far behind the model are the background through a gap
+    return ModelResiduals(iou, float(np.median(residual)) if residual.size else float("nan"), int(visible.sum()))
+
+
+def drift_flags(residuals: dict[str, ModelResiduals], config: ModelCheckConfig = ModelCheckConfig()) -> dict[str, str]:
+    """Frames of one sweep whose residuals lie far from the sweep's median: {frame id: why}."""
+    ious = np.array([r.silhouette_iou for r in residuals.values()], float)
+    depths = np.array([r.depth_residual_m for r in residuals.values()], float)
+    if len(residuals) < 3:
+        return {}
+    median_iou = float(np.nanmedian(ious)) if np.isfinite(ious).any() else float("nan")
+    median_depth = float(np.nanmedian(depths)) if np.isfinite(depths).any() else float("nan")
+    flags = {}
+    for frame_id, r in residuals.items():
+        why = []
+        if np.isfinite(r.silhouette_iou) and r.silhouette_iou < median_iou - config.drift_iou_drop:
+            why.append(f"silhouette IoU {r.silhouette_iou:.2f} (sweep median {median_iou:.2f})")
+        if np.isfinite(r.depth_residual_m) and abs(r.depth_residual_m - median_depth) > config.drift_depth_m:
+            why.append(f"depth residual {r.depth_residual_m * 1000:+.1f} mm (sweep median {median_depth * 1000:+.1f} mm)")
+        if why:
+            flags[frame_id] = "; ".join(why)
+    return flags
+
