@@ -6,6 +6,7 @@ With no input it runs on the embedded demo (rendered into demo/dataset on first 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -15,7 +16,7 @@ from tqdm import tqdm
 from .coco import MASK_FORMATS, CocoConfig
 from .engines import ENGINES, EngineConfig, EngineUnavailable
 from .errors import InputError
-from .pipeline import ARM_MASKS, METHODS, PASSES, CollectConfig, collect
+from .pipeline import ARM_MASKS, CALIBRATE, METHODS, PASSES, CollectConfig, collect
 from .refine import REFINE_MODES
 from .resources import DEMO_DATASET
 from .sweep import find_sweeps
@@ -38,6 +39,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--passes", type=int, choices=PASSES, default=CollectConfig().passes,
                         help="object sweeps: 1 labels each frame on its own (the paper's subtraction); 2 (default) "
                              "labels every frame again from the sweep's fused object model and the robot's meshes")
+    parser.add_argument("--calibrate", choices=CALIBRATE, default=CollectConfig().calibrate,
+                        help="auto: run the calibration check on each camera's arm and object sweeps first and label "
+                             "with the corrected camera where it fails (written to OUT/calib/, the original never "
+                             "touched); off (default): the cameras as recorded")
+    parser.add_argument("--time-offset", type=_time_offset, default=0.0, metavar="auto|SECONDS",
+                        help="camera-joint clock offset: an image stamped t shows the joints at t + offset (joints "
+                             "interpolated there); auto estimates it by aligning the robot's rendered silhouette with "
+                             "the depth over the sweeps, reports and applies it (default: 0)")
     parser.add_argument("--no-model-prior", action="store_true",
                         help="do not check the depth foreground against the robot's rendered meshes (the paper's "
                              "robot mask; without visual meshes in the URDF it is never checked)")
@@ -73,9 +82,22 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
     return replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args), passes=args.passes,
                    foreground=replace(config.foreground, segmenter=args.segmenter),
                    refine=replace(config.refine, mode=args.refine),
-                   model_check=replace(config.model_check, enabled=not args.no_model_prior),
+                   model_check=replace(config.model_check, enabled=not args.no_model_prior), calibrate=args.calibrate,
+                   time_offset=args.time_offset,
                    coco=replace(config.coco, mask_format=args.coco_masks),
                    engine=EngineConfig(args.engine, args.workers, args.threads_per_worker, args.address))
+
+
+def _time_offset(text: str) -> float | str:
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 'auto' or a number of seconds, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number of seconds, got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +120,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     print(f"{summary.labelled} frames labelled, {summary.skipped} skipped ({summary.resumed} resumed) -> {args.out}")
+    if summary.time_offset:
+        t = summary.time_offset
+        print(f"time offset ({t['mode']}): {t['offset_s'] * 1000:+.1f} ms applied"
+              + (f"; {t['why']}" if t.get("why") else ""))
+    for source, entry in (summary.calibration or {}).items():
+        print(f"camera {source}: calibration check {entry['verdict']}; {entry['why']}")
     if summary.srn and not summary.srn["given"]:
         print(f"SRN: validation IoU {summary.srn['val_iou']:.3f} after {summary.srn['epochs_run']} epochs "
               f"({summary.srn['minutes']:.1f} min) -> {args.out / summary.srn['checkpoint']}")

@@ -41,6 +41,7 @@ import numpy as np
 
 from .errors import InputError
 from .browatzki import BrowatzkiConfig, browatzki_mask
+from .camera import write_camera
 from .clouds import cloud_names, fuse_outputs, fuse_sweep
 from .coco import CocoConfig, export_coco
 from .engines import EngineConfig, make_engine
@@ -65,6 +66,7 @@ from .robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mas
 from .srn.model import ArmSegmenter, check_compatible, read_checkpoint
 from .srn.train import TrainConfig, TrainSummary, resolve_device, train_from_sweeps
 from .sweep import FrameData, FrameRecord, Sweep
+from .time_offset import TimeOffsetConfig, estimate_time_offset, has_stamps, joints_at, shift_frames
 from .timing import StageTimer
 from .visualize import overlay_labels
 
@@ -72,6 +74,8 @@ REPORT_FORMAT = "rslos3d.report/1"
 METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
 PASSES = (1, 2)
+CALIBRATE = ("off", "auto")
+CALIB_FOLDER = "calib"
 SRN_FILE = Path("srn") / "srn.pt"
 VIEW_PAGE = "view.html"
 OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
@@ -102,6 +106,16 @@ class CollectConfig:
     browatzki: BrowatzkiConfig = field(default_factory=BrowatzkiConfig)
     srn: TrainConfig = field(default_factory=TrainConfig)
     """How the SRN is trained when no checkpoint is given."""
+    calibrate: str = "off"
+    """``auto``: the calibration check (``calib check``) runs on each camera's arm and object sweeps first; a camera that
+    fails it is replaced by its correction, written to ``OUT/calib/<camera>.corrected.json`` (the original file is never
+    touched), and every sweep of that camera is labelled with it. ``off``: the cameras as recorded."""
+    time_offset: float | str = 0.0
+    """Camera-joint clock offset, s: an image stamped t shows the joints at t + offset (every frame's joints are
+    interpolated there; sweeps with increasing stamps only). ``"auto"``: estimated by aligning the robot's rendered
+    silhouette with the depth foreground over the sweeps (``time_offset``), reported, then applied."""
+    time_search: TimeOffsetConfig = field(default_factory=TimeOffsetConfig)
+    """How ``time_offset="auto"`` searches."""
     passes: int = 2
     """Object sweeps: 1 labels each frame on its own (the paper's subtraction); 2 (default) then labels every frame
     again from the sweep's object model and the robot's meshes (``relabel``), pass 1's labels kept in ``pass1/``."""
@@ -131,6 +145,11 @@ class CollectConfig:
             raise ValueError(f"arm_mask: expected one of {ARM_MASKS}, got {self.arm_mask!r}")
         if self.passes not in PASSES:
             raise ValueError(f"passes: expected one of {PASSES}, got {self.passes!r}")
+        if self.time_offset != "auto" and not (isinstance(self.time_offset, (int, float))
+                                                and math.isfinite(self.time_offset)):
+            raise ValueError(f"time_offset: expected 'auto' or a number of seconds, got {self.time_offset!r}")
+        if self.calibrate not in CALIBRATE:
+            raise ValueError(f"calibrate: expected one of {CALIBRATE}, got {self.calibrate!r}")
 
     def pass1_foreground(self, sweep: Sweep) -> ForegroundConfig:
         """The foreground settings pass 1 labels ``sweep`` with: seeds along the approach axis too where pass 2
@@ -351,6 +370,10 @@ class CollectSummary:
     """``view.html`` once written (the Meshcat scene as a static page), or why it was not."""
     pass2: dict | None = None
     """Per object sweep relabelled by pass 2: its model (views, triangles, carved) or why it has none."""
+    calibration: dict | None = None
+    """``collect --calibrate auto``: per camera file, the check's verdict, the correction and which camera labelled."""
+    time_offset: dict | None = None
+    """``collect --time-offset``: the offset applied (s), how it was found and the sweeps it moved."""
 
     @property
     def labelled(self) -> int:
@@ -375,11 +398,16 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if len(set(names)) != len(names):
         duplicate = next(n for n in names if names.count(n) > 1)
         raise InputError(None, "sweeps", "sweep folders with distinct names", f"'{duplicate}' twice")
-    contexts = []
     for sweep in sweeps:  # configuration errors first, before any frame is touched
         robot, volumes = robot_and_volumes(sweep.robot.urdf, config.foreground)  # labelling in this process reuses them
         check_sweep(sweep, robot)
-        contexts.append(SweepContext(sweep, robot, volumes))
+    calibration = None
+    if config.calibrate == "auto":
+        sweeps, calibration = calibrate_cameras(sweeps, Path(out))
+    time_offset = None
+    if config.time_offset != 0:
+        sweeps, time_offset = apply_time_offset(sweeps, config)
+    contexts = [SweepContext(sweep, *robot_and_volumes(sweep.robot.urdf, config.foreground)) for sweep in sweeps]
     object_sweeps = [c.sweep for c in contexts if c.sweep.kind == "object"]
     needs_srn = bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "srn"
     checkpoint = None
@@ -446,7 +474,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         except (InputError, ValueError) as error:  # a broken gt/ file costs the metrics, never the labels or report
             metrics = {"error": str(error)}
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
-                             clouds, cloud_scores, pass2=pass2 or None)
+                             clouds, cloud_scores, pass2=pass2 or None, calibration=calibration,
+                             time_offset=time_offset)
     write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json
     if config.coco is not None and any(s.kind == "object" for s in sweeps):
         try:
@@ -708,6 +737,121 @@ def _file_digest(path: Path) -> dict:
     return {"path": str(Path(path).resolve()), "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest()}
 
 
+def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], dict]:
+    """``collect --calibrate auto``: the calibration check on each camera file's arm and object sweeps; a camera that
+    fails it (with a model-based correction) is replaced, in every sweep that uses it, by the corrected camera, written
+    to ``out/calib/<camera>.corrected.json``. Returns the sweeps to label and, per camera file, what was decided."""
+    from .calib import check  # the check lives with its command for now
+
+    seen = [s for s in sweeps if s.kind != "background"]
+    if not seen:
+        return list(sweeps), {}
+    decided, replaced = {}, {}
+    for result in check(seen):
+        source, model = result["camera"], result.get("model_based")
+        entry = {"verdict": result["verdict"], "used": source, "frames": len(result["frames_used"])}
+        if model:
+            thresholds = result["thresholds"]
+            entry.update(translation_mm=model["translation_mm"], rotation_deg=model["rotation_deg"],
+                         silhouette_iou_before=model["mean"]["before"]["silhouette_iou"],
+                         silhouette_iou_after=model["mean"]["after"]["silhouette_iou"])
+            size = (f"correction {model['translation_mm']:.1f} mm / {model['rotation_deg']:.2f} deg (thresholds "
+                    f"{thresholds['max_translation_mm']:g} mm / {thresholds['max_rotation_deg']:g} deg)")
+        if result["verdict"] == "fail" and model:
+            original = next(s.camera for s in sweeps if str(s.camera.source or s.json_path) == source)
+            path = out / CALIB_FOLDER / f"{Path(source).stem}.corrected.json"
+            corrected = replace(original, T_link_camera=np.array(model["T_link_camera_corrected"]), source=str(path))
+            write_camera(path, corrected)
+            replaced[source] = corrected
+            entry.update(used=str(path), why=f"the check failed: {size}; labelled with the corrected camera")
+        elif result["verdict"] == "pass":
+            entry["why"] = f"the check passed: {size}; labelled with the camera as recorded"
+        else:
+            entry["why"] = f"{result.get('reason') or 'the check failed'}; labelled with the camera as recorded"
+        decided[source] = entry
+    return [replace(s, camera=replaced.get(str(s.camera.source or s.json_path), s.camera)) for s in sweeps], decided
+
+
+def apply_time_offset(sweeps: Sequence[Sweep], config: CollectConfig) -> tuple[list[Sweep], dict]:
+    """``collect --time-offset``: the sweeps with every frame's joints read at its stamp + the offset (given, or
+    estimated over the arm and object sweeps with ``"auto"``), and what was done (report.json ``time_offset``)."""
+    stamped = [s for s in sweeps if has_stamps(s)]
+    report: dict = {"mode": "auto" if config.time_offset == "auto" else "given", "sweeps_shifted": []}
+    offset = 0.0 if config.time_offset == "auto" else float(config.time_offset)
+    if config.time_offset == "auto":
+        found = estimate_sweeps_time_offset([s for s in stamped if s.kind != "background"], config)
+        if isinstance(found, str):
+            report["why"] = found
+        else:
+            offset = found.offset_s
+            report.update(frames=found.frames, iou_by_offset={f"{k:+.3f}": v for k, v in found.iou_by_offset.items()},
+                          gain=found.gain)
+            report["why"] = (f"mean silhouette IoU {found.iou_by_offset[round(offset, 6)]:.4f} at {offset * 1000:+.0f} ms "
+                             f"against {found.iou_by_offset[0.0]:.4f} at 0 over {found.frames} frames")
+    report["offset_s"] = offset
+    if offset == 0:
+        return list(sweeps), report
+    report["sweeps_shifted"] = [s.name for s in stamped]
+    return [shift_frames(s, offset) for s in sweeps], report
+
+
+def estimate_sweeps_time_offset(sweeps: Sequence[Sweep], config: CollectConfig):
+    """``TimeOffset`` over up to ``time_search.max_frames`` frames spread over ``sweeps`` (one robot), or why none."""
+    if not sweeps:
+        return "no arm or object sweep with increasing stamps"
+    robot, volumes = robot_and_volumes(sweeps[0].robot.urdf, config.foreground)
+    mesh = _worker_mesh(robot)
+    if mesh is None:
+        return f"{robot.urdf_path.name} has no visual meshes to align with"
+    candidates = [(s, f) for s in sweeps for f in s.frames if all(math.isfinite(v) for v in f.joints.values())]
+    picks = [candidates[i] for i in np.unique(np.linspace(0, len(candidates) - 1,
+                                                          min(config.time_search.max_frames, len(candidates))).astype(int))]
+    loaded = []
+    for sweep, frame in picks:
+        try:
+            loaded.append((sweep, frame, sweep.load_depth_m(frame)))
+        except InputError:
+            continue
+
+    def measured(offset_s: float) -> list:
+        """The depth foreground of each sampled frame, found with the joints at its stamp + ``offset_s``."""
+        samples = []
+        for sweep, frame, depth_m in loaded:
+            q = joints_at(sweep.frames, np.array([frame.stamp_s + offset_s]))[0]
+            T_base_link = robot.forward_kinematics(robot.joint_vector(q))
+            T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+            foreground = segment_foreground(depth_m, T_base_link, T_base_camera, robot, volumes, sweep.camera,
+                                            sweep.robot.gripper_link, sweep.kind == "object", config.foreground).mask
+            if foreground.any():
+                samples.append((sweep, frame, depth_m, foreground))
+        return samples
+
+    def score_against(samples: list):
+        def score(joints: list[dict[str, float]]) -> float:
+            ious = []
+            for (sweep, _, depth_m, foreground), q in zip(samples, joints):
+                T_base_link = robot.forward_kinematics(robot.joint_vector(q))
+                render = render_robot(mesh, T_base_link, robot.camera_pose(T_base_link, sweep.camera), sweep.camera)
+                ious.append(model_residuals(foreground, render.depth_m, depth_m, config.model_check).silhouette_iou)
+            return float(np.nanmean(ious)) if np.isfinite(ious).any() else 0.0
+        return score
+
+    # The foreground is found around the links posed by FK, so it leans towards the joints it was found with: each
+    # further round finds it again at the last estimate's joints and searches again (as the calibration's outline
+    # rounds do), until the estimate stays.
+    found, offset = None, 0.0
+    for _ in range(config.time_search.rounds):
+        samples = measured(offset)
+        if not samples:
+            return "no sampled frame with the robot in the depth foreground"
+        found = estimate_time_offset([f for _, f, _, _ in samples], [s.frames for s, _, _, _ in samples],
+                                     score_against(samples), config.time_search)
+        if found.offset_s == offset:
+            break
+        offset = found.offset_s
+    return found
+
+
 def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: CollectConfig) -> None:
     """``report.json`` (every frame's status) and ``report.md`` (a summary a person reads)."""
     by_sweep: dict[str, list[FrameOutcome]] = {}
@@ -760,6 +904,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         "cloud_scores": summary.cloud_scores,
         "pass2": summary.pass2,
         "model_check": model_check or None,
+        "calibration": summary.calibration,
+        "time_offset": summary.time_offset,
         "notes": notes,
         "config": _jsonable(asdict(config)),
     }
@@ -788,6 +934,21 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         lines += pass2_markdown(summary, config.relabel)
     if model_check:
         lines += model_check_markdown(model_check, config.model_check)
+    if summary.time_offset:
+        t = summary.time_offset
+        moved = ", ".join(t["sweeps_shifted"]) or "none"
+        lines += ["", "## Camera-joint time offset", "",
+                  f"{t['mode']}: {t['offset_s'] * 1000:+.1f} ms applied (joints read at each image's stamp + the offset); "
+                  f"sweeps moved: {moved}." + (f" {t['why']}." if t.get("why") else "")]
+    if summary.calibration:
+        lines += ["", "## Cameras (collect --calibrate auto)", "",
+                  "| camera file | check | correction mm / deg | silhouette IoU before / after | labelled with | why |",
+                  "|---|---|---|---|---|---|"]
+        for source, entry in summary.calibration.items():
+            size = (f"{entry['translation_mm']:.1f} / {entry['rotation_deg']:.2f}" if "translation_mm" in entry else "–")
+            iou = (f"{entry['silhouette_iou_before']:.3f} / {entry['silhouette_iou_after']:.3f}"
+                   if "silhouette_iou_before" in entry else "–")
+            lines.append(f"| {source} | {entry['verdict']} | {size} | {iou} | {entry['used']} | {entry['why']} |")
     if summary.srn:
         srn = summary.srn
         lines += ["", "## SRN", ""]
@@ -859,7 +1020,7 @@ def model_check_summary(by_sweep: dict[str, list[FrameOutcome]], config: ModelCh
 def model_check_markdown(model_check: dict, config: ModelCheckConfig) -> list[str]:
     """report.md's section on the robot model against the measurement: medians per sweep and the frames flagged."""
     lines = ["", "## Robot model against measurement (drift monitor)", "",
-             "Per frame: IoU of the robot's rendered silhouette (at FK, recorded camera) with the measured depth "
+             "Per frame: IoU of the robot's rendered silhouette (at FK, with the camera it was labelled with) with the measured depth "
              "foreground near it, and the median of measured minus rendered depth on it. Frames whose IoU is "
              f"{config.drift_iou_drop:g} below their sweep's median, or whose depth residual is "
              f"{config.drift_depth_m * 1000:g} mm from it, are flagged: a bumped camera, a wrong joint reading, a "

@@ -135,3 +135,35 @@ def test_real_med7_the_provided_calibration_and_an_injected_2cm_2deg_error_land_
     # Both land on the same camera: the check's answer does not depend on where it starts.
     apart = np.linalg.inv(C_provided) @ left
     assert 1000 * np.linalg.norm(apart[:3, 3]) < 3 and rotation_angle_deg(apart) < 0.1
+
+
+def test_collect_calibrate_auto_labels_with_the_corrected_camera_where_the_check_fails(arm_sweep, tmp_path):
+    from rslos3d.collect import main as collect_main
+    from rslos3d.imageio import read_label
+
+    sweep, T_link_camera_true, camera_path = _with_camera(arm_sweep, tmp_path, INJECTED)
+    before = camera_path.read_bytes()
+
+    def robot_iou(out):
+        ious = []
+        for gt_path in sorted((sweep / "gt").glob("*.png")):
+            label, gt = read_label(out / "labels" / "arm_00" / gt_path.name) == 1, read_label(gt_path) == 1
+            ious.append((label & gt).sum() / (label | gt).sum())
+        return float(np.mean(ious))
+
+    assert collect_main([str(sweep), "--out", str(tmp_path / "auto"), "--calibrate", "auto"]) == 0
+    assert collect_main([str(sweep), "--out", str(tmp_path / "off")]) == 0
+    assert camera_path.read_bytes() == before  # the original is never overwritten
+    entry = json.loads((tmp_path / "auto" / "report.json").read_text())["calibration"][str(camera_path)]
+    assert entry["verdict"] == "fail" and "labelled with the corrected camera" in entry["why"]
+    corrected = read_camera(entry["used"])
+    assert Path(entry["used"]).parent == tmp_path / "auto" / "calib"
+    left = np.linalg.inv(T_link_camera_true) @ corrected.T_link_camera
+    assert 1000 * np.linalg.norm(left[:3, 3]) < 3.0 and rotation_angle_deg(left) < 0.3
+    assert robot_iou(tmp_path / "auto") > robot_iou(tmp_path / "off") + 0.05
+    assert "## Cameras (collect --calibrate auto)" in (tmp_path / "auto" / "report.md").read_text()
+    # With the true camera the check passes and the camera as recorded labels.
+    true_sweep, _, true_camera = _with_camera(arm_sweep, tmp_path / "true", np.eye(4))
+    assert collect_main([str(true_sweep), "--out", str(tmp_path / "true_out"), "--calibrate", "auto"]) == 0
+    entry = json.loads((tmp_path / "true_out" / "report.json").read_text())["calibration"][str(true_camera)]
+    assert entry["verdict"] == "pass" and entry["used"] == str(true_camera)
