@@ -4,11 +4,13 @@ Both run in this process on the same frames (``label_frame``, collect's per-fram
 
 - checked: the refined foreground bounded by the rendered URDF silhouette, unmodelled attached parts kept, the
   silhouette filled where depth is missing (``robot_check``, the default);
-- unchecked: the refined depth foreground as it is (``collect --no-model-prior``, the paper's robot mask).
+- unchecked: the refined depth foreground as it is (``collect --no-model-prior``, the paper's robot mask);
+- and, for scale, the URDF's meshes rendered at FK alone (no measurement).
 
 On every dataset given (synthetic, with ``gt/``), each with the camera as recorded and with a calibration error
 injected (a fixed random direction per sweep, ``--errors MM:DEG ...``), and on the real LBR Med7 frames against their
-SAM2 masks when ../shared/assets is present. Printed (and written to ``WORK/bench_robot_mask.md`` / ``.json``): robot
+SAM2 masks when ../shared/assets is present, once with the provided camera and once with the camera the
+calibration check corrects it to (what ``collect --calibrate auto`` labels with when the check fails). Printed (and written to ``WORK/bench_robot_mask.md`` / ``.json``): robot
 IoU (mean and worst frame) of both, and milliseconds per frame of each stage.
 
     .venv/bin/python scripts/bench_robot_mask.py DATASET [DATASET ...] --work WORK [--errors 0:0 2:0.2 4:0.4]
@@ -19,7 +21,6 @@ Targets (issue 14): real Med7 robot IoU >= 0.925 mean, every frame >= 0.88.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 from dataclasses import replace
@@ -27,15 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
+from rslos3d.calib import check
+from rslos3d.imageio import write_json_atomic, write_text_atomic
+from rslos3d.objectmask import LABEL_ROBOT
+from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
+from rslos3d.robot_render import render_robot
+from rslos3d.sweep import Sweep, find_sweeps
+from rslos3d.timing import StageTimer
+from rslos3d.transforms import rotation_about_axis
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "assets"
-
-from rslos3d.imageio import write_json_atomic, write_text_atomic  # noqa: E402
-from rslos3d.objectmask import LABEL_ROBOT  # noqa: E402
-from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes  # noqa: E402
-from rslos3d.sweep import Sweep, find_sweeps  # noqa: E402
-from rslos3d.timing import StageTimer  # noqa: E402
-from rslos3d.transforms import rotation_about_axis  # noqa: E402
 
 CHECKED = CollectConfig()
 UNCHECKED = replace(CHECKED, model_check=replace(CHECKED.model_check, enabled=False))
@@ -51,33 +54,39 @@ def camera_error(mm: float, deg: float, seed: int) -> np.ndarray:
     return T
 
 
-def robot_ious(sweep: Sweep, config: CollectConfig, timer: StageTimer) -> list[float]:
-    """Robot IoU against gt/ of every frame of an arm sweep labelled by ``label_frame`` (a skipped frame scores 0)."""
-    robot, volumes = robot_and_volumes(sweep.robot.urdf, config.foreground)
-    mesh = _worker_mesh(robot) if config.model_check.enabled else None
+def robot_ious(sweep: Sweep, config: CollectConfig | None, timer: StageTimer) -> list[float]:
+    """Robot IoU against gt/ of every frame of an arm sweep labelled by ``label_frame`` (a skipped frame scores 0);
+    ``config`` None: the URDF's meshes rendered at FK alone."""
+    robot, volumes = robot_and_volumes(sweep.robot.urdf, CHECKED.foreground)
+    mesh = _worker_mesh(robot) if config is None or config.model_check.enabled else None
     context = SweepContext(sweep, robot, volumes, None, mesh)
     ious = []
     for frame in sweep.frames:
         gt = sweep.load_gt(frame) == LABEL_ROBOT
         if gt.sum() < 100 * sweep.camera.area_scale:
             continue
-        _, labels, _ = label_frame(context, frame, config, timer)
-        mask = labels == LABEL_ROBOT if labels is not None else np.zeros_like(gt)
+        if config is None:
+            with timer("render"):
+                T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
+                mask = render_robot(mesh, T_base_link, robot.camera_pose(T_base_link, sweep.camera), sweep.camera).mask
+        else:
+            _, labels, _ = label_frame(context, frame, config, timer)
+            mask = labels == LABEL_ROBOT if labels is not None else np.zeros_like(gt)
         ious.append(float((mask & gt).sum() / max((mask | gt).sum(), 1)))
     return ious
 
 
 def run(name: str, sweeps: list[Sweep]) -> dict:
     row = {"set": name}
-    for label, config in (("checked", CHECKED), ("unchecked", UNCHECKED)):
+    for label, config in (("checked", CHECKED), ("unchecked", UNCHECKED), ("URDF meshes alone", None)):
         timer = StageTimer()
         ious = [iou for sweep in sweeps for iou in robot_ious(sweep, config, timer)]
         frames = len(ious)
         row[label] = {"mean": float(np.mean(ious)), "min": float(np.min(ious)), "frames": frames,
                       "per_frame": ious, "stage_ms": {k: 1000 * v / frames for k, v in timer.seconds.items()}}
     print(f"{name}: checked {row['checked']['mean']:.3f} (worst {row['checked']['min']:.3f}), unchecked "
-          f"{row['unchecked']['mean']:.3f} (worst {row['unchecked']['min']:.3f}), {row['checked']['frames']} frames",
-          flush=True)
+          f"{row['unchecked']['mean']:.3f} (worst {row['unchecked']['min']:.3f}), meshes alone "
+          f"{row['URDF meshes alone']['mean']:.3f}, {row['checked']['frames']} frames", flush=True)
     return row
 
 
@@ -101,13 +110,22 @@ def main(argv: list[str] | None = None) -> int:
         from real_med7 import write_med7_sweep
 
         with tempfile.TemporaryDirectory() as tmp:
-            rows.append(run("real LBR Med7 (ZED 2i) vs SAM2", find_sweeps([write_med7_sweep(SHARED, Path(tmp))])))
-    stages = sorted({k for r in rows for c in ("checked", "unchecked") for k in r[c]["stage_ms"]})
+            med7 = list(find_sweeps([write_med7_sweep(SHARED, Path(tmp))]))
+            rows.append(run("real LBR Med7 (ZED 2i) vs SAM2, provided camera", med7))
+            result = check(med7)[0]
+            if result.get("model_based"):
+                T = np.array(result["model_based"]["T_link_camera_corrected"])
+                corrected = [replace(s, camera=replace(s.camera, T_link_camera=T)) for s in med7]
+                rows.append(run(f"real LBR Med7 vs SAM2, camera corrected by the check ({result['verdict']}: "
+                                f"{result['model_based']['translation_mm']:.1f} mm / "
+                                f"{result['model_based']['rotation_deg']:.2f} deg)", corrected))
+    labels = ("checked", "unchecked", "URDF meshes alone")
+    stages = sorted({k for r in rows for c in labels for k in r[c]["stage_ms"]})
     lines = ["# Robot mask: checked against the robot model, and not", "",
              "| frames | robot mask | mean robot IoU | worst frame | " + " | ".join(f"{s} ms" for s in stages) + " |",
              "|---|---|---|---|" + "---|" * len(stages)]
     for r in rows:
-        for label in ("checked", "unchecked"):
+        for label in labels:
             c = r[label]
             lines.append(f"| {r['set']} ({c['frames']}) | {label} | {c['mean']:.3f} | {c['min']:.3f} | "
                          + " | ".join(f"{c['stage_ms'].get(s, 0):.1f}" for s in stages) + " |")

@@ -86,3 +86,30 @@ def test_config_validation():
         ModelCheckConfig(tolerance_px=-1)
     with pytest.raises(ValueError, match="attached_reach_px"):
         ModelCheckConfig(tolerance_px=5, attached_reach_px=2)
+
+
+def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_path):
+    """Real ZED 2i stereo depth, whose halo and holes the check is for; SAM2 masks as ground truth."""
+    from dataclasses import replace
+
+    from real_med7 import write_med7_sweep
+
+    from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
+    from rslos3d.sweep import read_sweep
+    from rslos3d.timing import StageTimer
+
+    sweep = read_sweep(write_med7_sweep(shared_assets, tmp_path))
+    robot, volumes = robot_and_volumes(sweep.robot.urdf, CollectConfig().foreground)
+    scores = {}
+    for name, config, mesh in (("checked", CollectConfig(), _worker_mesh(robot)),
+                               ("unchecked", replace(CollectConfig(), model_check=ModelCheckConfig(enabled=False)), None)):
+        context = SweepContext(sweep, robot, volumes, None, mesh)
+        ious = []
+        for frame in sweep.frames:
+            outcome, labels, _ = label_frame(context, frame, config, StageTimer())
+            robot_px, gt = labels == 1, sweep.load_gt(frame) == 1
+            ious.append((robot_px & gt).sum() / (robot_px | gt).sum())
+            assert (outcome.model is not None) == (name == "checked")
+        scores[name] = np.array(ious)
+    assert scores["checked"].mean() > scores["unchecked"].mean() + 0.01, scores
+    assert scores["checked"].min() >= 0.88 and (scores["checked"] >= scores["unchecked"] - 0.005).all(), scores
