@@ -127,10 +127,16 @@ def hflip(image: torch.Tensor, target: dict[str, torch.Tensor]) -> tuple[torch.T
     return image.flip(-1), flipped
 
 
+BACKBONES = ("resnet50", "resnet18")
+
+
 @dataclass(frozen=True)
 class FinetuneConfig:
     """Mask R-CNN fine-tuning and evaluation settings (torchvision's detection reference where noted)."""
 
+    backbone: str = "resnet50"
+    """FPN backbone, random weights: ``resnet50`` (the paper's R50-FPN, torchvision's ``maskrcnn_resnet50_fpn``) or
+    ``resnet18`` (a CPU-sized one: about a third of the compute, the same heads)."""
     epochs: int = 10
     batch_size: int = 2
     lr: float = 0.0025
@@ -174,19 +180,26 @@ class FinetuneConfig:
                 raise ValueError(f"{name}: expected at least 1, got {getattr(self, name)!r}")
         if self.lr <= 0:
             raise ValueError(f"lr: expected > 0, got {self.lr!r}")
+        if self.backbone not in BACKBONES:
+            raise ValueError(f"backbone: expected one of {BACKBONES}, got {self.backbone!r}")
 
 
 def build_maskrcnn(num_classes: int, config: FinetuneConfig = FinetuneConfig()) -> torch.nn.Module:
-    """A torchvision Mask R-CNN R50-FPN with ``num_classes`` (background included), random weights, no download."""
-    from torchvision.models.detection import maskrcnn_resnet50_fpn
+    """A torchvision Mask R-CNN with ``config.backbone``'s FPN and ``num_classes`` (background included), random
+    weights, no download."""
+    from torchvision.models.detection import MaskRCNN, maskrcnn_resnet50_fpn
+    from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
 
-    return maskrcnn_resnet50_fpn(
-        weights=None, weights_backbone=None, num_classes=num_classes,
+    settings = dict(
         min_size=config.min_size_px, max_size=config.max_size_px, box_score_thresh=config.score_threshold,
         box_detections_per_img=config.detections_per_image, rpn_batch_size_per_image=config.rpn_batch_size_per_image,
         box_batch_size_per_image=config.box_batch_size_per_image,
         rpn_pre_nms_top_n_train=config.rpn_proposals_train, rpn_post_nms_top_n_train=config.rpn_proposals_train,
         rpn_pre_nms_top_n_test=config.rpn_proposals_test, rpn_post_nms_top_n_test=config.rpn_proposals_test)
+    if config.backbone == "resnet50":
+        return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=num_classes, **settings)
+    backbone = resnet_fpn_backbone(backbone_name=config.backbone, weights=None, trainable_layers=5)
+    return MaskRCNN(backbone, num_classes=num_classes, **settings)
 
 
 @dataclass(frozen=True)

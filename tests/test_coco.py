@@ -40,7 +40,7 @@ from rslos3d.coco import (
 )
 from rslos3d.errors import InputError
 from rslos3d.export_coco import main as export_main
-from rslos3d.imageio import read_label, write_png
+from rslos3d.imageio import read_label, read_rgb, write_png
 from rslos3d.maskrcnn import CocoMaskDataset, FinetuneConfig, build_maskrcnn, collate
 
 pytestmark = [pytest.mark.filterwarnings("error"),
@@ -418,3 +418,27 @@ def test_finetune_script_trains_and_scores_the_scenes(collected, tmp_path, capsy
     assert "| model | test images |" in (result_dir / "result.md").read_text()
     assert not (result_dir / "maskrcnn.pt").exists()
     assert _finetune_script().main(["--train", str(tmp_path / "none.json"), "--out", str(result_dir)]) == 2
+
+
+def test_downstream_script_trains_on_both_label_sources_and_reports_the_ratio(collected, tmp_path, capsys):
+    dataset, out = collected
+    spec = importlib.util.spec_from_file_location("downstream", REPO / "scripts" / "downstream.py")
+    downstream = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(downstream)
+    work = tmp_path / "downstream"
+    assert downstream.main([str(dataset), "--labels", str(out), "--work", str(work), "--seeds", "0", "--epochs", "1",
+                            "--min-size", "96", "--max-size", "128", "--device", "cpu"]) == 0
+    result = json.loads((work / "result.json").read_text())
+    runs = result["runs"]["0"]
+    assert set(runs) == {"rslos3d", "ground truth"}
+    assert runs["rslos3d"]["train_images"] == runs["ground truth"]["train_images"] >= 4  # the same frames
+    assert runs["rslos3d"]["classes"] == ["banana", "mug"] and result["settings"]["backbone"] == "resnet18"
+    for run in runs.values():
+        assert 0.0 <= run["segm"]["AP"] <= 1.0 and np.isfinite(run["epochs"][0]["loss"])
+    text = (work / "result.md").read_text()
+    assert "| 0 | rslos3d |" in text and "mask AP ratio rslos3d / ground truth" in text
+    picture = read_rgb(work / "predictions.png")
+    assert picture.shape == (2 * 240, 2 * 320, 3)  # a row per label source, the 2 test scenes side by side
+    assert (out / "coco_downstream_gt" / "train.json").is_file()
+    assert downstream.main([str(tmp_path), "--labels", str(out), "--work", str(work)]) == 2  # no scenes: a clear error
+    assert "synth --scenes N" in capsys.readouterr().err
