@@ -143,6 +143,12 @@ def predictions_picture(models: dict[str, tuple[torch.nn.Module, list[str]]], te
     return np.vstack(rows)
 
 
+def _ratio(by_source: dict, kind: str) -> float:
+    """AP of the detector trained on rslos3d's labels over the one trained on gt/ (NaN when the latter is 0)."""
+    gt = by_source["ground truth"][kind]["AP"]
+    return by_source["rslos3d"][kind]["AP"] / gt if gt > 0 else float("nan")
+
+
 def markdown(runs: dict, settings: dict) -> str:
     lines = ["# Downstream: the same detector trained on rslos3d's labels and on the ground truth", "",
              f"Backbone {settings['backbone']} FPN, {settings['epochs']} epochs, {settings['min_size']} px, "
@@ -156,18 +162,33 @@ def markdown(runs: dict, settings: dict) -> str:
             b, m = r["bbox"], r["segm"]
             lines.append(f"| {seed} | {name} | {r['train_images']} | {b['AP']:.3f} | {b['AP50']:.3f} | {b['AP75']:.3f} | "
                          f"{m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {r['minutes']:.1f} |")
-        ours, gt = by_source["rslos3d"]["segm"]["AP"], by_source["ground truth"]["segm"]["AP"]
-        ratios.append(ours / gt if gt > 0 else float("nan"))
+    complete = {seed: by_source for seed, by_source in runs.items() if set(by_source) == set(SOURCES)}
     lines += ["", "| seed | mask AP ratio rslos3d / ground truth | box AP ratio |", "|---|---|---|"]
-    for (seed, by_source), ratio in zip(runs.items(), ratios):
-        gt_box = by_source["ground truth"]["bbox"]["AP"]
-        box = by_source["rslos3d"]["bbox"]["AP"] / gt_box if gt_box > 0 else float("nan")
-        lines.append(f"| {seed} | {ratio:.3f} | {box:.3f} |")
+    for seed, by_source in complete.items():
+        ratio = [_ratio(by_source, kind) for kind in ("segm", "bbox")]
+        ratios.append(ratio[0])
+        lines.append(f"| {seed} | {ratio[0]:.3f} | {ratio[1]:.3f} |")
     finite = [r for r in ratios if np.isfinite(r)]
     if finite:
         lines += ["", f"Mask AP ratio: mean {np.mean(finite):.3f}, spread (max - min over seeds) "
                   f"{max(finite) - min(finite):.3f}; wall time {settings['minutes']:.1f} min."]
     return "\n".join(lines) + "\n"
+
+
+def write_results(args: argparse.Namespace, runs: dict, start: float) -> str:
+    """``result.md`` / ``result.json`` of the runs so far; returns the markdown."""
+    first = next(r for by_source in runs.values() for r in by_source.values())
+    settings = {"dataset": str(args.dataset), "labels": str(args.labels), "test": str(args.dataset / "scenes" / "coco.json"),
+                "test_images": first["test_images"], "backbone": args.backbone, "epochs": args.epochs,
+                "min_size": args.min_size, "max_size": args.max_size, "lr": args.lr, "batch": args.batch,
+                "weights": str(args.weights) if args.weights else None, "seeds": args.seeds,
+                "device": str(resolve_device(args.device)), "minutes": (time.perf_counter() - start) / 60}
+    args.work.mkdir(parents=True, exist_ok=True)
+    text = markdown(runs, settings)
+    write_text_atomic(args.work / "result.md", text)
+    write_json_atomic(args.work / "result.json", {"format": "rslos3d.downstream/1", "settings": settings,
+                                                  "runs": {str(k): v for k, v in runs.items()}})
+    return text
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -192,22 +213,11 @@ def main(argv: list[str] | None = None) -> int:
                       f"{evaluation.bbox['AP']:.3f} ({record['minutes']:.1f} min)", flush=True)
                 if seed == args.seeds[0]:
                     pictured[name] = (model, list(train.categories))
-        picture = predictions_picture(pictured, test_json, config_from(args, args.seeds[0]))
+                text = write_results(args, runs, start)  # after every run: a stopped experiment keeps what it measured
+        write_png(args.work / "predictions.png", predictions_picture(pictured, test_json, config_from(args, args.seeds[0])))
     except InputError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    settings = {"dataset": str(args.dataset), "labels": str(args.labels), "test": str(test_json),
-                "test_images": next(iter(next(iter(runs.values())).values()))["test_images"],
-                "backbone": args.backbone, "epochs": args.epochs, "min_size": args.min_size, "max_size": args.max_size,
-                "lr": args.lr, "batch": args.batch, "weights": str(args.weights) if args.weights else None,
-                "seeds": args.seeds, "device": str(resolve_device(args.device)),
-                "minutes": (time.perf_counter() - start) / 60}
-    args.work.mkdir(parents=True, exist_ok=True)
-    write_png(args.work / "predictions.png", picture)
-    text = markdown(runs, settings)
-    write_text_atomic(args.work / "result.md", text)
-    write_json_atomic(args.work / "result.json", {"format": "rslos3d.downstream/1", "settings": settings,
-                                                  "runs": {str(k): v for k, v in runs.items()}})
     print(text)
     return 0
 
