@@ -34,6 +34,7 @@ from .relabel import (
     RelabelConfig,
     build_model,
     carve_model,
+    carve_voxel,
     model_voxel_m,
     model_votes,
     relabel_frame,
@@ -141,7 +142,8 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
     carved = 0
     if model is not None and config.carve:
         with timer("pass2_carve"):
-            model, stats = carve_model(model, (model_votes(model, v, config) for v in views()), config)
+            carving = carve_voxel(views(), config)
+            model, stats = carve_model(model, (model_votes(model, v, carving) for v in views()), carving)
         carved = stats.triangles_carved + stats.triangles_unconfirmed
         if len(model.triangles) == 0:
             model, reason = None, f"the views' evidence carved the whole model away ({carved} triangles)"

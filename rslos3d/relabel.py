@@ -75,8 +75,13 @@ class RelabelConfig:
     free_margin_m: float = 0.02
     """Carving: a reading this much farther than the model's surface means the view saw through it there."""
     carve_voxel_m: float = 0.004
-    """Evidence for and against the model is pooled in voxels of this edge (a few TSDF voxels, about two pixel
-    footprints at 1 m), so sub-pixel triangles are judged with their neighbours."""
+    """Evidence for and against the model is pooled in voxels of this edge at least (a few TSDF voxels, about two
+    pixel footprints at 1 m with f = 525 px), so sub-pixel triangles are judged with their neighbours."""
+    carve_voxel_footprints: float = 2.0
+    """... and of at least this many pixel footprints at the gripper's median depth (``carve_voxel``): in small
+    images (160x120) a fixed 4 mm is under one footprint, every edge ray sees past the coarse model and carving
+    ate it (object mIoU 0.475 against pass 1's 0.860 on a 160x120 mug and banana sweep; 0.614 with the voxel
+    scaled). At 640 px wide it is 4 mm up to 1 m, as before (the demo's labels are unchanged)."""
     carve_min_views: int = 2
     """A voxel is carved only when at least this many views contradict it: one view's noise never carves."""
     carve_min_agreement: float = 0.5
@@ -147,6 +152,9 @@ class RelabelConfig:
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
 
     def __post_init__(self) -> None:
+        if not self.carve_voxel_footprints >= 0:
+            raise ValueError(f"carve_voxel_footprints: expected a number of pixel footprints >= 0, "
+                             f"got {self.carve_voxel_footprints!r}")
         for name in ("surface_margin_m", "free_margin_m", "carve_voxel_m", "occluder_margin_m", "see_through_margin_m",
                      "band_depth_margin_m"):
             if not getattr(self, name) > 0:
@@ -220,14 +228,28 @@ class ObjectModel:
         return cast_mesh(self._scene, self.vertices_m, T_gripper_camera, camera, within=within)
 
 
+def _median_footprint_m(views: Iterable[PassView]) -> float | None:
+    """The median over ``views`` of a pixel's footprint (z / f, m) at the gripper's depth; None without views."""
+    footprints = [inv_T(v.T_gripper_camera)[2, 3] / v.camera.fx for v in views]
+    footprints = [f for f in footprints if f > 0]
+    return float(np.median(footprints)) if footprints else None
+
+
+def carve_voxel(views: Iterable[PassView], config: RelabelConfig = RelabelConfig()) -> RelabelConfig:
+    """``config`` with its ``carve_voxel_m`` at least ``carve_voxel_footprints`` pixel footprints of ``views``."""
+    footprint = _median_footprint_m(views)
+    if footprint is None:
+        return config
+    return replace(config, carve_voxel_m=max(config.carve_voxel_m, config.carve_voxel_footprints * footprint))
+
+
 def model_voxel_m(views: Iterable[PassView], config: RelabelConfig = RelabelConfig()) -> float:
     """The model's TSDF voxel edge (m) for a sweep: ``model_voxel_footprints`` pixel footprints at the gripper's
     median depth over ``views``, never below the fusion's voxel."""
-    footprints = [inv_T(v.T_gripper_camera)[2, 3] / v.camera.fx for v in views]
-    footprints = [f for f in footprints if f > 0]
-    if not footprints:
+    footprint = _median_footprint_m(views)
+    if footprint is None:
         return config.model.voxel_size_m
-    return max(config.model.voxel_size_m, config.model_voxel_footprints * float(np.median(footprints)))
+    return max(config.model.voxel_size_m, config.model_voxel_footprints * footprint)
 
 
 def build_model(views: Iterable[PassView], config: RelabelConfig = RelabelConfig(),

@@ -159,3 +159,26 @@ def test_too_few_views_give_no_model():
 def test_config_refuses_bad_values(field, value):
     with pytest.raises(ValueError, match=field):
         RelabelConfig(**{field: value})
+
+
+def test_carving_in_small_images_pools_evidence_over_pixel_footprints(tmp_path):
+    """At 160x120 a pixel's footprint is 4x the 640-px one: carving voxels of a fixed 4 mm ate the coarse model."""
+    import json
+
+    from rslos3d.collect import main as collect_main
+    from rslos3d.relabel import RelabelConfig, carve_voxel
+    from rslos3d.synth.__main__ import main as synth_main
+
+    data = tmp_path / "small"
+    assert synth_main(["--out", str(data), "--frames", "8", "--size", "160x120", "--objects", "mug", "banana",
+                       "--arm-sweeps", "1", "--background-frames", "1", "--seed", "2"]) == 0
+    out = tmp_path / "out"
+    assert collect_main([str(data), "--out", str(out), "--arm-mask", "model"]) == 0
+    report = json.loads((out / "report.json").read_text())
+    carved = {name: entry["carved_triangles"] / max(entry["carved_triangles"] + entry["model_triangles"], 1)
+              for name, entry in report["pass2"].items()}
+    assert max(carved.values()) < 0.3, carved  # 0.53 of the mug's model with a fixed 4 mm
+    assert report["metrics"]["contract"]["object_miou"] > 0.55  # 0.475 with a fixed 4 mm
+    with pytest.raises(ValueError, match="carve_voxel_footprints"):
+        RelabelConfig(carve_voxel_footprints=-1)
+    assert carve_voxel([], RelabelConfig()).carve_voxel_m == RelabelConfig().carve_voxel_m
