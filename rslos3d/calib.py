@@ -50,12 +50,17 @@ def check(sweeps: list[Sweep], config: CalibConfig = CalibConfig(), max_frames: 
     by_camera: dict[str, list[Sweep]] = {}
     for sweep in sweeps:
         if sweep.kind != "background":
-            by_camera.setdefault(str(sweep.camera.source or sweep.json_path), []).append(sweep)
+            by_camera.setdefault(camera_source(sweep), []).append(sweep)
     if not by_camera:
         raise InputError(sweeps[0].json_path if sweeps else None, "kind", "arm or object sweeps (the robot in view)",
                          "only background sweeps")
     return [_check_camera(source, group, config, max_frames, None if overlays is None else overlays / Path(source).stem)
             for source, group in by_camera.items()]
+
+
+def camera_source(sweep: Sweep) -> str:
+    """The camera file ``sweep`` names (its sweep.json for an inline camera): what a check result is keyed by."""
+    return str(sweep.camera.source or sweep.json_path)
 
 
 def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_frames: int,

@@ -37,6 +37,7 @@ from .relabel import (
     carve_voxel,
     model_voxel_m,
     model_votes,
+    pixel_footprint_m,
     relabel_frame,
 )
 from .robot import RobotModel
@@ -138,11 +139,12 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
     else:
         views = read
     with timer("pass2_model"):
-        model, reason = build_model(views(), config, model_voxel_m(views(), config))
+        footprint_m = pixel_footprint_m(views())  # the model's and the carving's voxels scale with it
+        model, reason = build_model(views(), config, model_voxel_m(footprint_m, config))
     carved = 0
     if model is not None and config.carve:
         with timer("pass2_carve"):
-            carving = carve_voxel(views(), config)
+            carving = carve_voxel(footprint_m, config)
             model, stats = carve_model(model, (model_votes(model, v, carving) for v in views()), carving)
         carved = stats.triangles_carved + stats.triangles_unconfirmed
         if len(model.triangles) == 0:

@@ -46,7 +46,7 @@ from .clouds import cloud_names, fuse_outputs, fuse_sweep
 from .coco import CocoConfig, export_coco
 from .engines import EngineConfig, make_engine
 from .fusion import FusionConfig
-from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
+from .foreground import REFERENCE_WIDTH_PX, ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
@@ -258,7 +258,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     if context.mesh is not None and mask.any():
         with timer("model_check"):
             camera = sweep.camera
-            box = grow_box(mask_box(mask), round(config.model_check.render_margin_px * camera.width / 640), camera)
+            margin_px = round(config.model_check.render_margin_px * camera.width / REFERENCE_WIDTH_PX)
+            box = grow_box(mask_box(mask), margin_px, camera)
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
             residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check).to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region)
@@ -741,7 +742,7 @@ def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], 
     """``collect --calibrate auto``: the calibration check on each camera file's arm and object sweeps; a camera that
     fails it (with a model-based correction) is replaced, in every sweep that uses it, by the corrected camera, written
     to ``out/calib/<camera>.corrected.json``. Returns the sweeps to label and, per camera file, what was decided."""
-    from .calib import check  # the check lives with its command for now
+    from .calib import camera_source, check  # the check lives with its command for now
 
     seen = [s for s in sweeps if s.kind != "background"]
     if not seen:
@@ -758,7 +759,7 @@ def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], 
             size = (f"correction {model['translation_mm']:.1f} mm / {model['rotation_deg']:.2f} deg (thresholds "
                     f"{thresholds['max_translation_mm']:g} mm / {thresholds['max_rotation_deg']:g} deg)")
         if result["verdict"] == "fail" and model:
-            original = next(s.camera for s in sweeps if str(s.camera.source or s.json_path) == source)
+            original = next(s.camera for s in sweeps if camera_source(s) == source)
             path = out / CALIB_FOLDER / f"{Path(source).stem}.corrected.json"
             corrected = replace(original, T_link_camera=np.array(model["T_link_camera_corrected"]), source=str(path))
             write_camera(path, corrected)
@@ -769,7 +770,7 @@ def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], 
         else:
             entry["why"] = f"{result.get('reason') or 'the check failed'}; labelled with the camera as recorded"
         decided[source] = entry
-    return [replace(s, camera=replaced.get(str(s.camera.source or s.json_path), s.camera)) for s in sweeps], decided
+    return [replace(s, camera=replaced.get(camera_source(s), s.camera)) for s in sweeps], decided
 
 
 def apply_time_offset(sweeps: Sequence[Sweep], config: CollectConfig) -> tuple[list[Sweep], dict]:
@@ -1002,10 +1003,7 @@ def model_check_summary(by_sweep: dict[str, list[FrameOutcome]], config: ModelCh
     monitor: a bumped camera, a wrong joint reading)."""
     summary = {}
     for name, outcomes in by_sweep.items():
-        residuals = {o.id: ModelResiduals(o.model["silhouette_iou"],
-                                          np.nan if o.model["depth_residual_m"] is None else o.model["depth_residual_m"],
-                                          o.model["model_px"])
-                     for o in outcomes if o.model is not None}
+        residuals = {o.id: ModelResiduals.from_dict(o.model) for o in outcomes if o.model is not None}
         if not residuals:
             continue
         ious = [r.silhouette_iou for r in residuals.values() if np.isfinite(r.silhouette_iou)]

@@ -228,28 +228,27 @@ class ObjectModel:
         return cast_mesh(self._scene, self.vertices_m, T_gripper_camera, camera, within=within)
 
 
-def _median_footprint_m(views: Iterable[PassView]) -> float | None:
+def pixel_footprint_m(views: Iterable[PassView]) -> float | None:
     """The median over ``views`` of a pixel's footprint (z / f, m) at the gripper's depth; None without views."""
     footprints = [inv_T(v.T_gripper_camera)[2, 3] / v.camera.fx for v in views]
     footprints = [f for f in footprints if f > 0]
     return float(np.median(footprints)) if footprints else None
 
 
-def carve_voxel(views: Iterable[PassView], config: RelabelConfig = RelabelConfig()) -> RelabelConfig:
-    """``config`` with its ``carve_voxel_m`` at least ``carve_voxel_footprints`` pixel footprints of ``views``."""
-    footprint = _median_footprint_m(views)
-    if footprint is None:
+def carve_voxel(footprint_m: float | None, config: RelabelConfig = RelabelConfig()) -> RelabelConfig:
+    """``config`` with its ``carve_voxel_m`` at least ``carve_voxel_footprints`` pixel footprints (``pixel_footprint_m``
+    of the sweep's views; None: unchanged)."""
+    if footprint_m is None:
         return config
-    return replace(config, carve_voxel_m=max(config.carve_voxel_m, config.carve_voxel_footprints * footprint))
+    return replace(config, carve_voxel_m=max(config.carve_voxel_m, config.carve_voxel_footprints * footprint_m))
 
 
-def model_voxel_m(views: Iterable[PassView], config: RelabelConfig = RelabelConfig()) -> float:
-    """The model's TSDF voxel edge (m) for a sweep: ``model_voxel_footprints`` pixel footprints at the gripper's
-    median depth over ``views``, never below the fusion's voxel."""
-    footprint = _median_footprint_m(views)
-    if footprint is None:
+def model_voxel_m(footprint_m: float | None, config: RelabelConfig = RelabelConfig()) -> float:
+    """The model's TSDF voxel edge (m) for a sweep: ``model_voxel_footprints`` pixel footprints (``pixel_footprint_m``
+    of its views; None: the fusion's voxel), never below the fusion's voxel."""
+    if footprint_m is None:
         return config.model.voxel_size_m
-    return max(config.model.voxel_size_m, config.model_voxel_footprints * footprint)
+    return max(config.model.voxel_size_m, config.model_voxel_footprints * footprint_m)
 
 
 def build_model(views: Iterable[PassView], config: RelabelConfig = RelabelConfig(),

@@ -25,7 +25,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .foreground import REFERENCE_WIDTH_PX
 from .refine import scaled_kernel
+from .robot_render import visible_silhouette
 
 
 @dataclass(frozen=True)
@@ -84,24 +86,28 @@ class ModelResiduals:
     depth_residual_m: float
     model_px: int
 
+    @classmethod
+    def from_dict(cls, data: dict) -> "ModelResiduals":
+        """The inverse of ``to_dict`` (report.json's per-frame ``model``)."""
+        depth = data["depth_residual_m"]
+        return cls(data["silhouette_iou"], float("nan") if depth is None else depth, data["model_px"])
+
     def to_dict(self) -> dict:
         return {"silhouette_iou": round(self.silhouette_iou, 4),
                 "depth_residual_m": None if not np.isfinite(self.depth_residual_m) else round(self.depth_residual_m, 5),
                 "model_px": self.model_px}
 
 
+def _distance_px(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 Euclidean distance (px) of every pixel centre to the nearest pixel of ``mask`` (0 on it)."""
+    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+
+
 def _grow(mask: np.ndarray, radius_px: float) -> np.ndarray:
     """``mask`` (H, W) bool grown by every pixel whose centre lies within ``radius_px`` (Euclidean) of it."""
     if radius_px <= 0 or not mask.any():
         return mask
-    distance = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return distance <= radius_px
-
-
-def visible_silhouette(model_depth_m: np.ndarray, depth_m: np.ndarray, occluder_margin_m: float) -> np.ndarray:
-    """(H, W) bool: rendered robot pixels (``model_depth_m`` finite) nothing measured hides (a reading nearer than the
-    model by more than ``occluder_margin_m``; a missing reading hides nothing)."""
-    return np.isfinite(model_depth_m) & ~(depth_m < model_depth_m - occluder_margin_m)
+    return _distance_px(mask) <= radius_px
 
 
 def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: np.ndarray,
@@ -117,16 +123,16 @@ def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m:
     Returns:
         (H, W) bool: the checked foreground.
     """
-    width = foreground.shape[1]
-    scale = width / 640.0
+    scale = foreground.shape[1] / REFERENCE_WIDTH_PX
     silhouette = np.isfinite(model_depth_m)
     if not silhouette.any():
         return foreground
-    bound = _grow(silhouette, config.tolerance_px * scale)
+    distance = _distance_px(silhouette)  # one transform for the bound and the reach
+    bound = distance <= config.tolerance_px * scale
     outside = foreground & ~bound
     checked = foreground & bound
     if outside.any():
-        far = outside & ~_grow(silhouette, config.attached_reach_px * scale)
+        far = outside & (distance > config.attached_reach_px * scale)
         count, pieces, stats, _ = cv2.connectedComponentsWithStats(outside.astype(np.uint8), connectivity=8)
         if far.any() and count > 1:
             far_px = np.bincount(pieces[far], minlength=count)
@@ -148,7 +154,7 @@ def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: 
                     config: ModelCheckConfig = ModelCheckConfig()) -> ModelResiduals:
     """Silhouette IoU and median depth residual of one frame (``ModelResiduals``); arrays as in ``check_robot_mask``,
     ``foreground`` the measurement (before the check)."""
-    scale = foreground.shape[1] / 640.0
+    scale = foreground.shape[1] / REFERENCE_WIDTH_PX
     visible = visible_silhouette(model_depth_m, depth_m, config.occluder_margin_m)
     near = foreground & _grow(np.isfinite(model_depth_m), config.attached_reach_px * scale)
     union = int((visible | near).sum())

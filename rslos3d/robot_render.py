@@ -104,5 +104,10 @@ def visible_robot_mask(render: RobotRender, depth_m: np.ndarray, occluder_margin
     nearer than the model's by more than ``occluder_margin_m`` (a held object in front of the
     fingers is measured nearer, so it is not robot).
     """
-    nearer = depth_m < render.depth_m - occluder_margin_m  # NaN compares False: a missing reading keeps the model
-    return render.mask & ~nearer
+    return visible_silhouette(render.depth_m, depth_m, occluder_margin_m)
+
+
+def visible_silhouette(model_depth_m: np.ndarray, depth_m: np.ndarray, occluder_margin_m: float) -> np.ndarray:
+    """(H, W) bool: pixels a model was rendered on (``model_depth_m`` finite) that no reading nearer than it by more
+    than ``occluder_margin_m`` hides (NaN compares False: a missing reading keeps the model)."""
+    return np.isfinite(model_depth_m) & ~(depth_m < model_depth_m - occluder_margin_m)

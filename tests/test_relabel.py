@@ -22,6 +22,7 @@ from rslos3d.relabel import (
     carve_model,
     model_voxel_m,
     model_votes,
+    pixel_footprint_m,
     relabel_frame,
 )
 from rslos3d.transforms import inv_T, make_T, rotation_about_axis
@@ -98,7 +99,7 @@ def test_relabelled_masks_recover_the_true_silhouette_from_degraded_pass1_labels
     views, truths = _views()
     views = _pass1(views, truths, np.random.default_rng(1))
     config = RelabelConfig()
-    model, reason = build_model(views, config, model_voxel_m(views, config))
+    model, reason = build_model(views, config, model_voxel_m(pixel_footprint_m(views), config))
     assert model is not None, reason
     model, _ = carve_model(model, (model_votes(model, v, config) for v in views), config)
     before = [_iou(v.labels == LABEL_OBJECT, t) for v, t in zip(views, truths)]
@@ -119,7 +120,7 @@ def test_carving_removes_a_planted_wrong_view():
     views, truths = _views()
     views = _pass1(views, truths, np.random.default_rng(2), plant_in=3)
     config = RelabelConfig()
-    model, _ = build_model(views, config, model_voxel_m(views, config))
+    model, _ = build_model(views, config, model_voxel_m(pixel_footprint_m(views), config))
     carved, stats = carve_model(model, (model_votes(model, v, config) for v in views), config)
     assert stats.triangles_unconfirmed > 0 and stats.views == len(views)
 
@@ -142,7 +143,7 @@ def test_a_frame_pass1_skipped_is_labelled_from_the_model():
     skipped = PassView(views[4].depth_m, views[4].rgb, None, views[4].T_gripper_camera, CAMERA, views[4].robot_depth_m,
                        views[4].key)
     views[4] = skipped
-    model, _ = build_model(views, RelabelConfig(), model_voxel_m(views))
+    model, _ = build_model(views, RelabelConfig(), model_voxel_m(pixel_footprint_m(views)))
     result = relabel_frame(model, skipped, RelabelConfig())
     assert result.pass1_iou is None and _iou(result.labels == LABEL_OBJECT, truths[4]) > 0.7
 
@@ -181,4 +182,4 @@ def test_carving_in_small_images_pools_evidence_over_pixel_footprints(tmp_path):
     assert report["metrics"]["contract"]["object_miou"] > 0.55  # 0.475 with a fixed 4 mm
     with pytest.raises(ValueError, match="carve_voxel_footprints"):
         RelabelConfig(carve_voxel_footprints=-1)
-    assert carve_voxel([], RelabelConfig()).carve_voxel_m == RelabelConfig().carve_voxel_m
+    assert carve_voxel(None, RelabelConfig()).carve_voxel_m == RelabelConfig().carve_voxel_m

@@ -259,11 +259,6 @@ SENSORS = {"structured-light": DepthNoiseConfig, "stereo": StereoNoiseConfig}
 """``synth --sensor`` names and their default configurations."""
 
 
-def sensor_name(config: SensorConfig) -> str:
-    """The ``synth --sensor`` name of ``config``'s model."""
-    return "stereo" if isinstance(config, StereoNoiseConfig) else "structured-light"
-
-
 def apply_sensor_noise(depth_m: np.ndarray, incidence_rad: np.ndarray, second_view_visible: np.ndarray,
                        albedo_luma: np.ndarray, rgb: np.ndarray, focal_px: float, rng: np.random.Generator,
                        config: SensorConfig) -> np.ndarray:
