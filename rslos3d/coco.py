@@ -54,7 +54,7 @@ EXPORT_FORMAT = "rslos3d.coco_export/1"
 MASK_FORMATS = ("polygon", "rle")
 SPLITS = ("frame", "sweep")
 IMAGE_MODES = ("copy", "link")
-SOURCES = ("labels", "gt")
+SOURCES = ("labels", "pass1", "gt")
 HOLE_MODES = ("rle", "fill")
 ROBOT_CATEGORY = "robot"
 
@@ -78,7 +78,8 @@ class CocoConfig:
     include_robot: bool = False
     """Also export the robot (label 1) as a category: one instance per object- and arm-sweep frame."""
     source: str = "labels"
-    """``labels``: collect's ``OUT/labels``; ``gt``: the sweeps' ``gt/`` (the self-check, a test set)."""
+    """``labels``: collect's ``OUT/labels``; ``pass1``: its first-pass labels ``OUT/pass1`` (written when pass 2 ran:
+    the labels before the consistent-labels stage); ``gt``: the sweeps' ``gt/`` (the self-check, a test set)."""
     fill_holes_below_px: float = 0.0
     """Polygon mode: holes smaller than this (px at 640x480, scaled by area) are filled before tracing,
     larger ones follow ``holes``; 0 (default) fills none. Measured on a synth + collect run (README):
@@ -87,7 +88,7 @@ class CocoConfig:
     """An instance smaller than this (px at 640x480, scaled by area) is dropped; the floor below which
     ``evaluate`` ignores a ground-truth object as all but hidden behind the arm (100 px)."""
     folder: str | None = None
-    """Folder under OUT written to; default ``coco`` (labels) or ``coco_gt`` (gt)."""
+    """Folder under OUT written to; default ``coco`` (labels), ``coco_pass1`` or ``coco_gt``."""
 
     def __post_init__(self) -> None:
         for name, allowed in (("mask_format", MASK_FORMATS), ("holes", HOLE_MODES), ("split_by", SPLITS),
@@ -103,7 +104,7 @@ class CocoConfig:
 
     @property
     def folder_name(self) -> str:
-        return self.folder or ("coco" if self.source == "labels" else "coco_gt")
+        return self.folder or {"labels": "coco", "pass1": "coco_pass1", "gt": "coco_gt"}[self.source]
 
 
 # --- masks <-> COCO segmentations (pure) ---------------------------------------------------------
@@ -438,7 +439,8 @@ def export_coco(out: str | Path, config: CocoConfig = CocoConfig(),
 
     if config.split_by == "sweep" and config.val_fraction > 0 and len({k[0] for k in keys}) < 2:
         notes.append("split by sweep with fewer than two sweeps: everything is in train.json")
-    source = "collect's labels" if config.source == "labels" else "the sweeps' ground truth (gt/)"
+    source = {"labels": "collect's labels", "pass1": "collect's first-pass labels (pass1/)",
+              "gt": "the sweeps' ground truth (gt/)"}[config.source]
     paths = {}
     for split, (images, anns) in documents.items():
         paths[split] = folder / f"{split}.json"
@@ -541,7 +543,7 @@ def _frame_labels(out: Path, entry: _SweepEntry, frame_id: str,
         outcome = entry.outcomes.get(frame_id)
         if outcome is not None and outcome.get("status") == "skipped":
             return None, "skipped by collect", str(outcome.get("reason"))
-        path = out / "labels" / entry.name / f"{frame_id}.png"
+        path = out / config.source / entry.name / f"{frame_id}.png"
         if not path.exists():
             detail = "collect labelled it" if outcome is not None else "no outcome in report.json"
             return None, "missing label file", f"{path} ({detail})"

@@ -15,12 +15,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
+from torchvision.models.detection.transform import GeneralizedRCNNTransform, _resize_image_and_masks, resize_boxes
 
+from .copy_paste import CopyPasteConfig, Instance, cut_instances, training_sample
 from .coco import annotation_mask, coco_eval, load_coco, rle_encode
 from .errors import InputError
 from .imageio import read_json, read_rgb
@@ -76,7 +78,8 @@ class CocoMaskDataset(torch.utils.data.Dataset):
     def image_path(self, index: int) -> Path:
         return self.image_root / self.images[index]["file_name"]
 
-    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def sample(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Image ``index`` as arrays: rgb (H, W, 3) uint8, masks (N, H, W) bool, labels (N,) int64, areas (N,)."""
         info = self.images[index]
         path = self.image_path(index)
         rgb = read_rgb(path)
@@ -84,7 +87,7 @@ class CocoMaskDataset(torch.utils.data.Dataset):
         if rgb.shape[:2] != (height, width):
             raise InputError(self.json_path, f"images[id={info['id']}]", f"{path} of {width}x{height} px as the entry says",
                              f"{rgb.shape[1]}x{rgb.shape[0]}")
-        boxes, labels, masks, areas = [], [], [], []
+        labels, masks, areas = [], [], []
         for annotation in self.annotations[info["id"]]:
             x, y, w, h = (float(v) for v in annotation["bbox"])
             if w < self.min_box_px or h < self.min_box_px:
@@ -94,21 +97,62 @@ class CocoMaskDataset(torch.utils.data.Dataset):
             except ValueError as error:
                 raise InputError(self.json_path, f"annotations[id={annotation.get('id')}].segmentation",
                                  "a valid polygon list or RLE of the image's size", str(error)) from None
-            boxes.append([x, y, x + w, y + h])
             labels.append(self.label_of_category_id[annotation["category_id"]])
-            masks.append(mask)
+            masks.append(mask.astype(bool))
             areas.append(float(annotation.get("area", mask.sum())))
-        image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
-        target = {
-            "boxes": torch.tensor(boxes, dtype=torch.float32).reshape(-1, 4),
-            "labels": torch.tensor(labels, dtype=torch.int64),
-            "masks": torch.from_numpy(np.stack(masks).astype(np.uint8)) if masks
-            else torch.zeros((0, height, width), dtype=torch.uint8),
-            "image_id": torch.tensor(int(info["id"]), dtype=torch.int64),
-            "area": torch.tensor(areas, dtype=torch.float32),
-            "iscrowd": torch.zeros(len(boxes), dtype=torch.int64),
-        }
-        return image, target
+        masks_array = np.stack(masks) if masks else np.zeros((0, height, width), bool)
+        return rgb, masks_array, np.asarray(labels, np.int64), np.asarray(areas, np.float32)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        rgb, masks, labels, areas = self.sample(index)
+        boxes = [[float(v) for v in a["bbox"]] for a in self.annotations[self.images[index]["id"]]
+                 if a["bbox"][2] >= self.min_box_px and a["bbox"][3] >= self.min_box_px]
+        boxes = [[x, y, x + w, y + h] for x, y, w, h in boxes]
+        return to_sample(rgb, masks, labels, np.asarray(boxes, np.float32).reshape(-1, 4), int(self.images[index]["id"]),
+                         areas)
+
+
+def to_sample(rgb: np.ndarray, masks: np.ndarray, labels: np.ndarray, boxes: np.ndarray, image_id: int,
+              areas: np.ndarray | None = None) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """Arrays (rgb (H, W, 3) uint8, masks (N, H, W), labels (N,), boxes (N, 4) x0 y0 x1 y1 px) as a torchvision
+    detection sample: a (3, H, W) float image in [0, 1] and its target dict."""
+    height, width = rgb.shape[:2]
+    image = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
+    if areas is None:
+        areas = masks.sum(axis=(1, 2))
+    target = {
+        "boxes": torch.as_tensor(boxes, dtype=torch.float32).reshape(-1, 4),
+        "labels": torch.as_tensor(labels, dtype=torch.int64),
+        "masks": torch.from_numpy(np.ascontiguousarray(masks).astype(np.uint8)).reshape(-1, height, width),
+        "image_id": torch.tensor(image_id, dtype=torch.int64),
+        "area": torch.as_tensor(areas, dtype=torch.float32),
+        "iscrowd": torch.zeros(len(labels), dtype=torch.int64),
+    }
+    return image, target
+
+
+class CopyPasteDataset(torch.utils.data.Dataset):
+    """``dataset``'s samples cropped and with instances of other frames pasted in (``copy_paste.training_sample``).
+
+    The instance bank (every instance of ``dataset`` cut out with its mask) is built once; draws are seeded.
+    """
+
+    def __init__(self, dataset: CocoMaskDataset, config: CopyPasteConfig, seed: int = 0):
+        self.dataset, self.config = dataset, config
+        self.rng = np.random.default_rng(seed)
+        self.bank: list[Instance] = []
+        if config.paste_max:
+            for index in range(len(dataset)):
+                rgb, masks, labels, _ = dataset.sample(index)
+                self.bank += cut_instances(rgb, masks, labels)
+
+    def __len__(self) -> int:
+        return len(self.dataset)
+
+    def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        rgb, masks, labels, _ = self.dataset.sample(index)
+        rgb, masks, labels, boxes = training_sample(rgb, masks, labels, self.bank, self.config, self.rng)
+        return to_sample(rgb, masks, labels, boxes, int(self.dataset.images[index]["id"]))
 
 
 def collate(batch: Sequence[tuple[torch.Tensor, dict]]) -> tuple[list[torch.Tensor], list[dict]]:
@@ -128,6 +172,10 @@ def hflip(image: torch.Tensor, target: dict[str, torch.Tensor]) -> tuple[torch.T
 
 
 BACKBONES = ("resnet50", "resnet18")
+OPTIMIZERS = ("sgd", "adamw")
+NORMS = ("auto", "frozen-bn", "group", "batch")
+GROUPNORM_GROUPS = 32
+"""GroupNorm groups (Wu and He 2018: 32 throughout)."""
 
 
 @dataclass(frozen=True)
@@ -141,6 +189,9 @@ class FinetuneConfig:
     batch_size: int = 2
     lr: float = 0.0025
     """SGD learning rate: the reference's 0.02 for 16 images a batch, scaled to 2 (linear scaling rule)."""
+    optimizer: str = "sgd"
+    """``sgd`` (with ``momentum``: torchvision's reference, for fine-tuning) or ``adamw`` (what trains a detector from
+    random weights fastest in a short schedule: Carion et al. 2020, DETR; Li et al. 2022, ViTDet)."""
     momentum: float = 0.9
     weight_decay: float = 1e-4
     """As torchvision's reference."""
@@ -173,6 +224,23 @@ class FinetuneConfig:
     rpn_proposals_train: int = 2000
     rpn_proposals_test: int = 1000
     """RPN proposals kept before and after NMS per image, training / inference (torchvision's defaults)."""
+    norm: str = "auto"
+    """Backbone normalisation: ``frozen-bn`` (frozen batch norm, for starting from ``--weights``: torchvision's choice
+    for trained backbones), ``group`` (GroupNorm, 32 groups: what trains a detector from random weights, He et al.
+    2019, "Rethinking ImageNet Pre-training"), ``batch`` (trainable batch norm, torchvision's untrained default);
+    ``auto``: ``frozen-bn`` when weights are given, else ``group``."""
+    image_scale: float | None = None
+    """Every image (training crop or test frame) is scaled by this one factor before the network (objects keep one
+    size in crops and in full frames); None: torchvision's sizing by ``min_size_px`` / ``max_size_px``."""
+    fpn_channels: int = 256
+    """FPN, RPN and mask-head channels (torchvision's 256; fewer make a CPU-sized model)."""
+    box_head_dim: int = 1024
+    """Width of the box head's two fully connected layers (torchvision's 1024)."""
+    augment: CopyPasteConfig = field(default_factory=CopyPasteConfig)
+    """Training crops and copy-paste (``copy_paste``); the default does neither."""
+    anchor_sizes_px: tuple[int, ...] = (32, 64, 128, 256, 512)
+    """RPN anchor side per FPN level, px of the resized image (torchvision's default, made for COCO at 800 px; a
+    small input wants them scaled with it so the smallest objects still meet an anchor)."""
 
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "min_size_px", "max_size_px"):
@@ -182,24 +250,109 @@ class FinetuneConfig:
             raise ValueError(f"lr: expected > 0, got {self.lr!r}")
         if self.backbone not in BACKBONES:
             raise ValueError(f"backbone: expected one of {BACKBONES}, got {self.backbone!r}")
+        if self.image_scale is not None and not 0 < self.image_scale <= 4:
+            raise ValueError(f"image_scale: expected None or in (0, 4], got {self.image_scale!r}")
+        for name in ("fpn_channels", "box_head_dim"):
+            if getattr(self, name) < 8:
+                raise ValueError(f"{name}: expected at least 8, got {getattr(self, name)!r}")
+        if self.norm in ("group", "auto") and self.fpn_channels % GROUPNORM_GROUPS:
+            raise ValueError(f"fpn_channels: expected a multiple of {GROUPNORM_GROUPS} with group norm, got {self.fpn_channels}")
+        if self.optimizer not in OPTIMIZERS:
+            raise ValueError(f"optimizer: expected one of {OPTIMIZERS}, got {self.optimizer!r}")
+        if self.norm not in NORMS:
+            raise ValueError(f"norm: expected one of {NORMS}, got {self.norm!r}")
+        if len(self.anchor_sizes_px) != 5 or any(a <= 0 for a in self.anchor_sizes_px):
+            raise ValueError(f"anchor_sizes_px: expected 5 positive sizes (one per FPN level), got {self.anchor_sizes_px!r}")
+
+    def with_weights(self, weights_given: bool) -> "FinetuneConfig":
+        """``norm`` resolved: ``auto`` becomes ``frozen-bn`` with starting weights, ``group`` without."""
+        if self.norm != "auto":
+            return self
+        return replace(self, norm="frozen-bn" if weights_given else "group")
 
 
 def build_maskrcnn(num_classes: int, config: FinetuneConfig = FinetuneConfig()) -> torch.nn.Module:
     """A torchvision Mask R-CNN with ``config.backbone``'s FPN and ``num_classes`` (background included), random
-    weights, no download."""
-    from torchvision.models.detection import MaskRCNN, maskrcnn_resnet50_fpn
-    from torchvision.models.detection.backbone_utils import resnet_fpn_backbone
+    weights, no download; backbone normalisation ``config.norm`` (``auto`` taken as ``group``: resolve it with
+    ``FinetuneConfig.with_weights`` first when weights will be loaded). With frozen batch norm the first two ResNet
+    stages stay frozen too (torchvision's 3 trainable layers for a trained backbone), otherwise all five train."""
+    from functools import partial
 
-    settings = dict(
+    from torchvision.models import resnet
+    from torchvision.models.detection import MaskRCNN
+    from torchvision.models.detection.anchor_utils import AnchorGenerator
+    from torchvision.models.detection.backbone_utils import BackboneWithFPN
+    from torchvision.models.detection.faster_rcnn import FastRCNNPredictor, TwoMLPHead
+    from torchvision.models.detection.mask_rcnn import MaskRCNNHeads, MaskRCNNPredictor
+    from torchvision.ops import misc as misc_nn_ops
+    from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
+
+    group_norm = partial(torch.nn.GroupNorm, GROUPNORM_GROUPS)
+    norm_layer = {"frozen-bn": misc_nn_ops.FrozenBatchNorm2d, "batch": torch.nn.BatchNorm2d, "group": group_norm,
+                  "auto": group_norm}[config.norm]
+    body = getattr(resnet, config.backbone)(weights=None, norm_layer=norm_layer)
+    trainable = ["layer4", "layer3", "layer2", "layer1", "conv1", "bn1"][:3 if config.norm == "frozen-bn" else 6]
+    for name, parameter in body.named_parameters():
+        if all(not name.startswith(layer) for layer in trainable):
+            parameter.requires_grad_(False)
+    width = body.inplanes // 8  # layer1's output channels (64 for ResNet-18, 256 for ResNet-50)
+    channels = config.fpn_channels
+    backbone = BackboneWithFPN(body, {"layer1": "0", "layer2": "1", "layer3": "2", "layer4": "3"},
+                               [width, width * 2, width * 4, width * 8], channels, extra_blocks=LastLevelMaxPool(),
+                               norm_layer=group_norm if config.norm in ("group", "auto") else None)
+    anchors = AnchorGenerator(tuple((size,) for size in config.anchor_sizes_px), ((0.5, 1.0, 2.0),) * 5)
+    heads = {}
+    if (channels, config.box_head_dim) != (256, 1024):  # torchvision's own heads otherwise (same tensor names)
+        heads = dict(box_head=TwoMLPHead(channels * 7 * 7, config.box_head_dim),
+                     box_predictor=FastRCNNPredictor(config.box_head_dim, num_classes),
+                     mask_head=MaskRCNNHeads(channels, (channels,) * 4, 1),
+                     mask_predictor=MaskRCNNPredictor(channels, channels, num_classes))
+    model = MaskRCNN(
+        backbone, num_classes=None if heads else num_classes, rpn_anchor_generator=anchors, **heads,
         min_size=config.min_size_px, max_size=config.max_size_px, box_score_thresh=config.score_threshold,
         box_detections_per_img=config.detections_per_image, rpn_batch_size_per_image=config.rpn_batch_size_per_image,
         box_batch_size_per_image=config.box_batch_size_per_image,
         rpn_pre_nms_top_n_train=config.rpn_proposals_train, rpn_post_nms_top_n_train=config.rpn_proposals_train,
         rpn_pre_nms_top_n_test=config.rpn_proposals_test, rpn_post_nms_top_n_test=config.rpn_proposals_test)
-    if config.backbone == "resnet50":
-        return maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=num_classes, **settings)
-    backbone = resnet_fpn_backbone(backbone_name=config.backbone, weights=None, trainable_layers=5)
-    return MaskRCNN(backbone, num_classes=num_classes, **settings)
+    if config.image_scale is not None:
+        model.transform = FixedScaleTransform(config.image_scale, model.transform.image_mean, model.transform.image_std)
+    return model
+
+
+class FixedScaleTransform(GeneralizedRCNNTransform):
+    """torchvision's detection transform (normalise, batch) with every image scaled by one factor, in training and
+    inference, instead of to a short side: a training crop and a full test frame show an object at one size.
+    Postprocessing maps the detections back to the input's pixels, as torchvision's does."""
+
+    def __init__(self, scale: float, image_mean: list[float], image_std: list[float]):
+        super().__init__(min_size=1, max_size=1, image_mean=image_mean, image_std=image_std)
+        self.scale = scale
+
+    def resize(self, image: torch.Tensor, target: dict[str, torch.Tensor] | None = None):
+        height, width = image.shape[-2:]
+        if self.scale == 1.0:
+            return image, target
+        size = (max(1, round(width * self.scale)), max(1, round(height * self.scale)))
+        image, target = _resize_image_and_masks(image, 1, 1, target, fixed_size=size)
+        if target is not None:
+            target["boxes"] = resize_boxes(target["boxes"], (height, width), image.shape[-2:])
+        return image, target
+
+
+PRESETS: dict[str, FinetuneConfig] = {
+    "cpu": FinetuneConfig(
+        backbone="resnet18", norm="group", fpn_channels=64, box_head_dim=256, image_scale=0.5,
+        anchor_sizes_px=(8, 16, 32, 64, 128), epochs=14, batch_size=4, optimizer="adamw", lr=1e-3, weight_decay=0.05,
+        warmup_iterations=50, augment=CopyPasteConfig(crop_px=192, paste_max=3),
+        rpn_batch_size_per_image=128, box_batch_size_per_image=128, rpn_proposals_train=600, rpn_proposals_test=300),
+    "paper": FinetuneConfig(backbone="resnet50", image_scale=1.0, epochs=10, batch_size=2, lr=0.0025),
+}
+"""Schedules of the downstream experiment. ``cpu``: a detector that learns from random weights in about six
+minutes on two cores: ResNet-18 FPN with GroupNorm, 64 FPN channels and a 256-wide box head, frames at half
+size (anchors scaled alike: torchvision's 32-512 px are for 800-px COCO images; the scenes' objects are 12-60 px
+at this size), 192-px training crops with up to 3 pasted instances, AdamW 1e-3 (weight decay 0.05), 14 epochs
+(chosen on the ground-truth labels of the 12-YCB set, never on rslos3d's). ``paper``: the paper's R50-FPN at the
+frames' 640x480 (frozen batch norm with ``--weights``), torchvision's SGD schedule scaled to 2 images a batch."""
 
 
 @dataclass(frozen=True)
@@ -287,7 +440,8 @@ class NonFiniteLoss(RuntimeError):
 def finetune(model: torch.nn.Module, dataset: CocoMaskDataset, config: FinetuneConfig,
              progress: Callable[[EpochRecord], None] | None = None,
              step_progress: Callable[[int, int, float], None] | None = None) -> FinetuneResult:
-    """Trains ``model`` on ``dataset``: SGD, linear warm-up then cosine decay, horizontal flips, seeded.
+    """Trains ``model`` on ``dataset``: SGD, linear warm-up then cosine decay, horizontal flips, crops and copy-paste
+    when ``config.augment`` asks, seeded.
 
     ``progress(record)`` after each epoch, ``step_progress(iteration, total, loss)`` after each step.
     Raises ``NonFiniteLoss`` when the loss is not finite (lower ``lr``).
@@ -296,11 +450,15 @@ def finetune(model: torch.nn.Module, dataset: CocoMaskDataset, config: FinetuneC
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
     rng = np.random.default_rng(config.seed)
-    loader = torch.utils.data.DataLoader(dataset, batch_size=config.batch_size, shuffle=True, collate_fn=collate,
+    source = CopyPasteDataset(dataset, config.augment, config.seed) if config.augment.active else dataset
+    loader = torch.utils.data.DataLoader(source, batch_size=config.batch_size, shuffle=True, collate_fn=collate,
                                          generator=generator, num_workers=0, drop_last=False)
     model.to(device).train()
     parameters = [p for p in model.parameters() if p.requires_grad]
-    optimiser = torch.optim.SGD(parameters, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay)
+    if config.optimizer == "adamw":
+        optimiser = torch.optim.AdamW(parameters, lr=config.lr, weight_decay=config.weight_decay)
+    else:
+        optimiser = torch.optim.SGD(parameters, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay)
     total = config.epochs * len(loader)
     if config.max_iterations is not None:
         total = min(total, config.max_iterations)

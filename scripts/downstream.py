@@ -1,19 +1,23 @@
 """The labels proved downstream: one detector trained on rslos3d's labels and, identically, on the ground truth.
 
-    .venv/bin/python scripts/downstream.py DATASET --labels OUT --work WORK [--seeds 0 1] [--backbone resnet18]
-        [--epochs 6] [--min-size 240] [--weights FILE] [--device auto]
+    .venv/bin/python scripts/downstream.py DATASET --labels OUT --work WORK [--seeds 0 1] [--preset cpu|paper]
+        [--weights FILE] [--device auto] [overrides: --epochs N --lr LR --crop PX --paste N ...]
 
 DATASET is a synthetic dataset with in-context scenes (``synth --scenes N``: ``DATASET/scenes/coco.json``, objects
 resting on the table among clutter the detector never saw, same room, lighting and sensor as the sweeps); OUT is
-``collect``'s output over its sweeps. The same frames are exported twice as COCO (``export_coco``: collect's
-``labels/`` into ``OUT/coco_downstream/``, the sweeps' ``gt/`` into ``OUT/coco_downstream_gt/``, every labelled
-frame in train), then per seed the same Mask R-CNN (``--backbone``, random weights or ``--weights``) is trained on
+``collect``'s output over its sweeps. The same frames are exported as COCO once per label source (``export_coco``:
+collect's ``labels/`` into ``OUT/coco_downstream/``, the sweeps' ``gt/`` into ``OUT/coco_downstream_gt/``, with
+``--pass1`` ``pass1/`` into ``OUT/coco_downstream_pass1/``; every labelled frame in train), then per seed the same Mask R-CNN (``--preset``, random weights or ``--weights``) is trained on
 each with the same schedule and scored on the scenes: box and mask AP, AP50, AP75 (pycocotools). Written to WORK:
 ``result.md`` / ``result.json`` (the table, the ratio ours / ground truth per seed and its spread, per-epoch losses,
-settings, minutes) and ``predictions.png`` (detections of both seed-0 models on four test scenes).
+settings, minutes) and ``predictions.png`` (detections of the first seed's models on four test scenes, a row per
+label source, kept in ``predictions/``).
+A call into a WORK holding results of the same data and schedule keeps them and trains only what is missing (an
+interrupted experiment resumed; ``--pass1``, pass 1's labels, or another seed added later).
 
-The CPU default is the ResNet-18 FPN at 240 px; ``--backbone resnet50 --min-size 480`` is the paper's R50-FPN (with
-``--weights`` a COCO state_dict, on a GPU when one is present).
+``--preset cpu`` (default) is a ResNet-18 FPN that learns from random weights in minutes on two cores (GroupNorm,
+light heads, half-size frames, crops with copy-paste, AdamW: ``rslos3d.maskrcnn.PRESETS``); ``--preset paper`` is
+the paper's R50-FPN at 640x480 (with ``--weights`` a COCO state_dict, on a GPU when one is present).
 
 Targets (issue 15): <= 30 min on 2 cores for the 12 YCB objects with >= 20 frames per sweep; mask AP trained on
 rslos3d's labels >= 0.90 x trained on ground truth; the ratio over two seeds.
@@ -22,6 +26,7 @@ rslos3d's labels >= 0.90 x trained on ground truth; the ratio over two seeds.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from dataclasses import asdict, replace
@@ -35,11 +40,13 @@ from tqdm import tqdm
 
 from rslos3d.coco import CocoConfig, export_coco
 from rslos3d.errors import InputError
-from rslos3d.imageio import read_rgb, write_json_atomic, write_png, write_text_atomic
+from rslos3d.imageio import read_json, read_rgb, write_json_atomic, write_png, write_text_atomic
 from rslos3d.maskrcnn import (
     BACKBONES,
     CocoMaskDataset,
     Evaluation,
+    OPTIMIZERS,
+    PRESETS,
     FinetuneConfig,
     build_maskrcnn,
     evaluate_model,
@@ -49,52 +56,95 @@ from rslos3d.maskrcnn import (
     resolve_device,
 )
 
-SOURCES = {"rslos3d": ("labels", "coco_downstream"), "ground truth": ("gt", "coco_downstream_gt")}
-"""Label source -> (export_coco source, folder under OUT)."""
+SOURCES = {"rslos3d": ("labels", "coco_downstream"), "rslos3d pass 1": ("pass1", "coco_downstream_pass1"),
+           "ground truth": ("gt", "coco_downstream_gt")}
+"""Label source -> (export_coco source, folder under OUT). ``rslos3d pass 1`` (the labels before the consistent-labels
+stage, ``OUT/pass1``) only with ``--pass1``."""
+REFERENCE = "ground truth"
+RESULT_FORMAT = "rslos3d.downstream/1"
 PICTURE_SCENES = 4
 PICTURE_MIN_SCORE = 0.5
 
 
 def build_parser() -> argparse.ArgumentParser:
-    d = FinetuneConfig()
     parser = argparse.ArgumentParser(prog="scripts/downstream.py", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dataset", type=Path, help="synthetic dataset with scenes/coco.json (synth --scenes N)")
     parser.add_argument("--labels", type=Path, required=True, help="collect's output folder over the dataset")
     parser.add_argument("--work", type=Path, required=True, help="folder for result.md, result.json, predictions.png")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="default: %(default)s")
-    parser.add_argument("--backbone", choices=BACKBONES, default="resnet18", help="default: %(default)s")
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
+                        help="schedule (rslos3d.maskrcnn.PRESETS): cpu (ResNet-18 FPN from random weights, about 6 min a "
+                             "training on 2 cores) or paper (R50-FPN at 640x480; a GPU). Default: %(default)s")
     parser.add_argument("--weights", type=Path, help="state_dict to start from (matching tensors; default random)")
-    parser.add_argument("--epochs", type=int, default=6, help="default: %(default)s")
-    parser.add_argument("--batch", type=int, default=d.batch_size, help="default: %(default)s")
-    parser.add_argument("--lr", type=float, default=0.01, help="SGD learning rate (default: %(default)s)")
-    parser.add_argument("--min-size", type=int, default=240, help="short side after resizing, px (default: %(default)s)")
-    parser.add_argument("--max-size", type=int, default=320, help="long side at most, px (default: %(default)s)")
-    parser.add_argument("--max-minutes", type=float, default=d.max_minutes,
+    parser.add_argument("--pass1", action="store_true",
+                        help="also train on pass 1's labels (OUT/pass1: the labels before the consistent-labels stage)")
+    overrides = parser.add_argument_group("overrides of the preset")
+    overrides.add_argument("--backbone", choices=BACKBONES)
+    overrides.add_argument("--epochs", type=int)
+    overrides.add_argument("--batch", type=int, help="images per step")
+    overrides.add_argument("--optimizer", choices=OPTIMIZERS)
+    overrides.add_argument("--lr", type=float, help="learning rate")
+    overrides.add_argument("--image-scale", type=float, help="factor every image is scaled by before the network")
+    overrides.add_argument("--crop", type=int, help="training crop side, px of the frame (0: whole frames)")
+    overrides.add_argument("--paste", type=int, help="up to this many instances pasted per training image (0: none)")
+    parser.add_argument("--max-minutes", type=float, default=FinetuneConfig().max_minutes,
                         help="per training run, then it is scored (default: %(default)s)")
-    parser.add_argument("--device", default=d.device, help="auto, cpu or cuda (default: %(default)s)")
+    parser.add_argument("--device", default="auto", help="auto, cpu or cuda (default: %(default)s)")
     return parser
 
 
 def config_from(args: argparse.Namespace, seed: int) -> FinetuneConfig:
-    """The schedule both label sources train with; on a CPU fewer sampled anchors and proposals (half the time)."""
-    config = FinetuneConfig(backbone=args.backbone, epochs=args.epochs, batch_size=args.batch, lr=args.lr,
-                            min_size_px=args.min_size, max_size_px=args.max_size, device=args.device,
-                            max_minutes=args.max_minutes, seed=seed, warmup_iterations=50)
-    if resolve_device(args.device).type == "cpu":
-        config = replace(config, rpn_batch_size_per_image=128, box_batch_size_per_image=128,
-                         rpn_proposals_train=600, rpn_proposals_test=300)
-    return config
+    """The schedule both label sources train with: the preset, the flags given over it, ``norm`` for ``--weights``."""
+    config = PRESETS[args.preset]
+    given = {"backbone": args.backbone, "epochs": args.epochs, "batch_size": args.batch, "optimizer": args.optimizer,
+             "lr": args.lr, "image_scale": args.image_scale}
+    config = replace(config, **{k: v for k, v in given.items() if v is not None}, device=args.device,
+                     max_minutes=args.max_minutes, seed=seed)
+    augment = config.augment
+    if args.crop is not None:
+        augment = replace(augment, crop_px=args.crop or None)
+    if args.paste is not None:
+        augment = replace(augment, paste_max=args.paste)
+    return replace(config, augment=augment).with_weights(args.weights is not None)
 
 
-def export_sources(labels: Path, dataset: Path) -> dict[str, Path]:
-    """COCO train files of the same frames from collect's labels and from gt/: source name -> train.json."""
+def sources_of(args: argparse.Namespace) -> list[str]:
+    return [name for name in SOURCES if name != "rslos3d pass 1" or args.pass1]
+
+
+def export_sources(labels: Path, dataset: Path, names: list[str]) -> dict[str, Path]:
+    """COCO train files of the same frames from each label source: source name -> train.json."""
     files = {}
-    for name, (source, folder) in SOURCES.items():
+    for name in names:
+        source, folder = SOURCES[name]
         summary = export_coco(labels, CocoConfig(source=source, folder=folder, val_fraction=0.0, images="link"),
                               [dataset])
         files[name] = summary.folder / "train.json"
     return files
+
+
+def earlier_runs(args: argparse.Namespace) -> dict[int, dict]:
+    """Runs of an earlier call into the same WORK with the same data and schedule (what a resumed or extended
+    experiment keeps: ``--pass1`` or more ``--seeds`` later adds only the missing trainings); {} otherwise."""
+    path = args.work / "result.json"
+    if not path.is_file():
+        return {}
+    try:
+        earlier = read_json(path)
+    except InputError:
+        return {}
+    settings = earlier.get("settings", {}) if isinstance(earlier, dict) else {}
+    same = {"dataset": str(args.dataset), "labels": str(args.labels), "config": asdict(replace(config_from(args, 0))),
+            "weights": str(args.weights) if args.weights else None}
+    if earlier.get("format") != RESULT_FORMAT or any(settings.get(k) != v for k, v in _jsonable(same).items()):
+        return {}
+    return {int(seed): by_source for seed, by_source in earlier.get("runs", {}).items()}
+
+
+def _jsonable(value):
+    """``value`` as JSON reads it back (tuples as lists)."""
+    return json.loads(json.dumps(value))
 
 
 def train_and_score(train_json: Path, test_json: Path, config: FinetuneConfig, weights: Path | None,
@@ -116,77 +166,95 @@ def train_and_score(train_json: Path, test_json: Path, config: FinetuneConfig, w
     return model, train, evaluation, record
 
 
-def predictions_picture(models: dict[str, tuple[torch.nn.Module, list[str]]], test_json: Path,
-                        config: FinetuneConfig) -> np.ndarray:
-    """One row per model: detections (score >= PICTURE_MIN_SCORE) over the first PICTURE_SCENES test scenes."""
-    rows = []
-    for name, (model, classes) in models.items():
-        dataset = CocoMaskDataset(test_json, categories=classes)
-        results = predict(model, dataset, config)
-        names = {c["id"]: c["name"] for c in dataset.data["categories"]}
-        panels = []
-        for index in range(min(PICTURE_SCENES, len(dataset))):
-            image = read_rgb(dataset.image_path(index)).copy()
-            image_id = int(dataset.images[index]["id"])
-            rng = np.random.default_rng(0)
-            for r in (r for r in results if r["image_id"] == image_id and r["score"] >= PICTURE_MIN_SCORE):
-                mask = mask_utils.decode(r["segmentation"]).astype(bool)
-                color = rng.integers(64, 256, 3)
-                image[mask] = (0.5 * image[mask] + 0.5 * color).astype(np.uint8)
-                x, y = int(r["bbox"][0]), max(int(r["bbox"][1]) - 4, 10)
-                cv2.putText(image, f"{names[r['category_id']]} {r['score']:.2f}", (x, y), cv2.FONT_HERSHEY_SIMPLEX,
-                            0.4, (255, 255, 255), 1, cv2.LINE_AA)
-            panels.append(image)
-        row = np.hstack(panels)
-        cv2.putText(row, f"trained on {name}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 0), 2, cv2.LINE_AA)
-        rows.append(row)
-    return np.vstack(rows)
+def predictions_row(name: str, model: torch.nn.Module, classes: list[str], test_json: Path,
+                    config: FinetuneConfig) -> np.ndarray:
+    """A model's detections (score >= PICTURE_MIN_SCORE) over the first PICTURE_SCENES test scenes, side by side."""
+    dataset = CocoMaskDataset(test_json, categories=classes)
+    results = predict(model, dataset, config)
+    names = {c["id"]: c["name"] for c in dataset.data["categories"]}
+    panels = []
+    for index in range(min(PICTURE_SCENES, len(dataset))):
+        image = read_rgb(dataset.image_path(index)).copy()
+        image_id = int(dataset.images[index]["id"])
+        rng = np.random.default_rng(0)
+        for r in (r for r in results if r["image_id"] == image_id and r["score"] >= PICTURE_MIN_SCORE):
+            mask = mask_utils.decode(r["segmentation"]).astype(bool)
+            color = rng.integers(64, 256, 3)
+            image[mask] = (0.5 * image[mask] + 0.5 * color).astype(np.uint8)
+            x, y = int(r["bbox"][0]), max(int(r["bbox"][1]) - 4, 10)
+            cv2.putText(image, f"{names[r['category_id']]} {r['score']:.2f}", (x, y), cv2.FONT_HERSHEY_SIMPLEX,
+                        0.4, (255, 255, 255), 1, cv2.LINE_AA)
+        panels.append(image)
+    row = np.hstack(panels)
+    cv2.putText(row, f"trained on {name}", (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 0), 2, cv2.LINE_AA)
+    return row
 
 
-def _ratio(by_source: dict, kind: str) -> float:
-    """AP of the detector trained on rslos3d's labels over the one trained on gt/ (NaN when the latter is 0)."""
-    gt = by_source["ground truth"][kind]["AP"]
-    return by_source["rslos3d"][kind]["AP"] / gt if gt > 0 else float("nan")
+def row_path(work: Path, name: str) -> Path:
+    """Where the first seed's picture row of label source ``name`` is kept (a resumed call adds its rows)."""
+    return work / "predictions" / (name.replace(" ", "_") + ".png")
+
+
+def predictions_picture(work: Path) -> np.ndarray | None:
+    """The kept rows, one per label source in ``SOURCES`` order (None when there are none)."""
+    rows = [read_rgb(row_path(work, name)) for name in SOURCES if row_path(work, name).is_file()]
+    return np.vstack(rows) if rows else None
+
+
+def _ratio(by_source: dict, name: str, kind: str) -> float:
+    """AP of the detector trained on source ``name``'s labels over the one trained on gt/ (NaN when the latter is 0)."""
+    gt = by_source[REFERENCE][kind]["AP"]
+    return by_source[name][kind]["AP"] / gt if gt > 0 else float("nan")
 
 
 def markdown(runs: dict, settings: dict) -> str:
+    c = settings["config"]
     lines = ["# Downstream: the same detector trained on rslos3d's labels and on the ground truth", "",
-             f"Backbone {settings['backbone']} FPN, {settings['epochs']} epochs, {settings['min_size']} px, "
-             f"weights {settings['weights'] or 'random'}; test: {settings['test_images']} in-context scenes "
-             f"({settings['test']}).", "",
+             f"Preset {settings['preset']}: {c['backbone']} FPN ({c['norm']}, {c['fpn_channels']} channels), "
+             f"{c['epochs']} epochs, batch {c['batch_size']}, {c['optimizer']} lr {c['lr']}, images x{c['image_scale']}, "
+             f"crops {c['augment']['crop_px']} px, up to {c['augment']['paste_max']} pasted instances; weights "
+             f"{settings['weights'] or 'random'}; {settings['device']}. Test: {settings['test_images']} in-context "
+             f"scenes ({settings['test']}).", "",
              "| seed | labels | train images | box AP | box AP50 | box AP75 | mask AP | mask AP50 | mask AP75 | minutes |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    ratios = []
     for seed, by_source in runs.items():
-        for name, r in by_source.items():
+        for name in (n for n in SOURCES if n in by_source):
+            r = by_source[name]
             b, m = r["bbox"], r["segm"]
             lines.append(f"| {seed} | {name} | {r['train_images']} | {b['AP']:.3f} | {b['AP50']:.3f} | {b['AP75']:.3f} | "
                          f"{m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {r['minutes']:.1f} |")
-    complete = {seed: by_source for seed, by_source in runs.items() if set(by_source) == set(SOURCES)}
-    lines += ["", "| seed | mask AP ratio rslos3d / ground truth | box AP ratio |", "|---|---|---|"]
-    for seed, by_source in complete.items():
-        ratio = [_ratio(by_source, kind) for kind in ("segm", "bbox")]
-        ratios.append(ratio[0])
-        lines.append(f"| {seed} | {ratio[0]:.3f} | {ratio[1]:.3f} |")
-    finite = [r for r in ratios if np.isfinite(r)]
-    if finite:
-        lines += ["", f"Mask AP ratio: mean {np.mean(finite):.3f}, spread (max - min over seeds) "
-                  f"{max(finite) - min(finite):.3f}; wall time {settings['minutes']:.1f} min."]
+    names = [name for name in SOURCES if name != REFERENCE and any(name in by_source for by_source in runs.values())]
+    lines += ["", "| seed | labels | mask AP ratio to ground truth | box AP ratio |", "|---|---|---|---|"]
+    spreads = []
+    for name in names:
+        ratios = []
+        for seed, by_source in runs.items():
+            if name in by_source and REFERENCE in by_source:
+                ratio = [_ratio(by_source, name, kind) for kind in ("segm", "bbox")]
+                ratios.append(ratio[0])
+                lines.append(f"| {seed} | {name} | {ratio[0]:.3f} | {ratio[1]:.3f} |")
+        finite = [r for r in ratios if np.isfinite(r)]
+        if finite:
+            spreads.append(f"{name}: mean {np.mean(finite):.3f} over {len(finite)} seed(s), spread (max - min) "
+                           f"{max(finite) - min(finite):.3f}")
+    if spreads:
+        lines += ["", "Mask AP ratio " + "; ".join(spreads) + "."]
+    lines += ["", f"Wall time of this call {settings['minutes']:.1f} min (trainings kept from an earlier call not counted)."]
     return "\n".join(lines) + "\n"
 
 
 def write_results(args: argparse.Namespace, runs: dict, start: float) -> str:
     """``result.md`` / ``result.json`` of the runs so far; returns the markdown."""
     first = next(r for by_source in runs.values() for r in by_source.values())
+    config = config_from(args, args.seeds[0])
     settings = {"dataset": str(args.dataset), "labels": str(args.labels), "test": str(args.dataset / "scenes" / "coco.json"),
-                "test_images": first["test_images"], "backbone": args.backbone, "epochs": args.epochs,
-                "min_size": args.min_size, "max_size": args.max_size, "lr": args.lr, "batch": args.batch,
+                "test_images": first["test_images"], "preset": args.preset, "config": asdict(replace(config, seed=0)),
                 "weights": str(args.weights) if args.weights else None, "seeds": args.seeds,
                 "device": str(resolve_device(args.device)), "minutes": (time.perf_counter() - start) / 60}
     args.work.mkdir(parents=True, exist_ok=True)
     text = markdown(runs, settings)
     write_text_atomic(args.work / "result.md", text)
-    write_json_atomic(args.work / "result.json", {"format": "rslos3d.downstream/1", "settings": settings,
+    write_json_atomic(args.work / "result.json", {"format": RESULT_FORMAT, "settings": settings,
                                                   "runs": {str(k): v for k, v in runs.items()}})
     return text
 
@@ -199,22 +267,28 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if not test_json.is_file():
             raise InputError(test_json, None, "the in-context scenes' COCO file (synth --scenes N)", "no such file")
-        train_files = export_sources(args.labels, args.dataset)
-        runs: dict[int, dict] = {}
-        pictured = {}
+        train_files = export_sources(args.labels, args.dataset, sources_of(args))
+        runs = earlier_runs(args)
         for seed in args.seeds:
             config = config_from(args, seed)
-            runs[seed] = {}
+            runs.setdefault(seed, {})
             for name, train_json in train_files.items():
+                if name in runs[seed]:
+                    print(f"seed {seed}, trained on {name}: kept from {args.work / 'result.json'}", flush=True)
+                    continue
                 model, train, evaluation, record = train_and_score(train_json, test_json, config, args.weights,
                                                                    f"seed {seed}, {name}")
                 runs[seed][name] = record
                 print(f"seed {seed}, trained on {name}: mask AP {evaluation.segm['AP']:.3f}, box AP "
                       f"{evaluation.bbox['AP']:.3f} ({record['minutes']:.1f} min)", flush=True)
                 if seed == args.seeds[0]:
-                    pictured[name] = (model, list(train.categories))
-                text = write_results(args, runs, start)  # after every run: a stopped experiment keeps what it measured
-        write_png(args.work / "predictions.png", predictions_picture(pictured, test_json, config_from(args, args.seeds[0])))
+                    write_png(row_path(args.work, name),
+                              predictions_row(name, model, list(train.categories), test_json, config))
+                write_results(args, runs, start)  # after every run: a stopped experiment keeps what it measured
+        text = write_results(args, runs, start)
+        picture = predictions_picture(args.work)
+        if picture is not None:
+            write_png(args.work / "predictions.png", picture)
     except InputError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2

@@ -79,7 +79,7 @@ def config_from(args: argparse.Namespace) -> FinetuneConfig:
     if args.fast:
         config = replace(config, rpn_batch_size_per_image=64, box_batch_size_per_image=64, rpn_proposals_train=100,
                          rpn_proposals_test=100, warmup_iterations=min(config.warmup_iterations, 10))
-    return config
+    return config.with_weights(args.weights is not None)  # frozen batch norm over given weights, GroupNorm without
 
 
 def table(rows: dict[str, Evaluation]) -> str:

@@ -14,6 +14,7 @@ import shutil
 import subprocess
 import sys
 import warnings
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -41,7 +42,8 @@ from rslos3d.coco import (
 from rslos3d.errors import InputError
 from rslos3d.export_coco import main as export_main
 from rslos3d.imageio import read_label, read_rgb, write_png
-from rslos3d.maskrcnn import CocoMaskDataset, FinetuneConfig, build_maskrcnn, collate
+from rslos3d.copy_paste import CopyPasteConfig
+from rslos3d.maskrcnn import PRESETS, CopyPasteDataset, CocoMaskDataset, FinetuneConfig, build_maskrcnn, collate
 
 pytestmark = [pytest.mark.filterwarnings("error"),
               pytest.mark.filterwarnings("ignore::DeprecationWarning:pytorch_kinematics.*")]
@@ -398,7 +400,9 @@ def test_finetune_script_trains_and_scores_the_scenes(collected, tmp_path, capsy
     dataset, out = collected
     summary = export_coco(out)
     # Starting weights from a file: a backbone block and a head of another class count (COCO's 91).
-    weights = {f"backbone.body.layer1.0.{k}": v for k, v in torchvision.models.resnet50().layer1[0].state_dict().items()}
+    # (Frozen batch norm, as in torchvision's COCO weights: no num_batches_tracked.)
+    weights = {f"backbone.body.layer1.0.{k}": v for k, v in torchvision.models.resnet50().layer1[0].state_dict().items()
+               if not k.endswith("num_batches_tracked")}
     weights["roi_heads.box_predictor.cls_score.weight"] = torch.zeros(91, 1024)
     torch.save(weights, tmp_path / "start.pt")
     result_dir = tmp_path / "finetune"
@@ -426,19 +430,87 @@ def test_downstream_script_trains_on_both_label_sources_and_reports_the_ratio(co
     downstream = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(downstream)
     work = tmp_path / "downstream"
-    assert downstream.main([str(dataset), "--labels", str(out), "--work", str(work), "--seeds", "0", "--epochs", "1",
-                            "--min-size", "96", "--max-size", "128", "--device", "cpu"]) == 0
+    quick = ["--labels", str(out), "--work", str(work), "--seeds", "0", "--epochs", "1", "--crop", "64", "--device", "cpu"]
+    assert downstream.main([str(dataset), *quick]) == 0
     result = json.loads((work / "result.json").read_text())
     runs = result["runs"]["0"]
     assert set(runs) == {"rslos3d", "ground truth"}
     assert runs["rslos3d"]["train_images"] == runs["ground truth"]["train_images"] >= 4  # the same frames
-    assert runs["rslos3d"]["classes"] == ["banana", "mug"] and result["settings"]["backbone"] == "resnet18"
+    assert runs["rslos3d"]["classes"] == ["banana", "mug"]
+    config = result["settings"]["config"]
+    assert (config["backbone"], config["norm"], config["epochs"], config["augment"]["crop_px"]) == ("resnet18", "group", 1, 64)
     for run in runs.values():
         assert 0.0 <= run["segm"]["AP"] <= 1.0 and np.isfinite(run["epochs"][0]["loss"])
     text = (work / "result.md").read_text()
-    assert "| 0 | rslos3d |" in text and "mask AP ratio rslos3d / ground truth" in text
+    assert "| 0 | rslos3d |" in text and "| seed | labels | mask AP ratio to ground truth |" in text
     picture = read_rgb(work / "predictions.png")
     assert picture.shape == (2 * 240, 2 * 320, 3)  # a row per label source, the 2 test scenes side by side
     assert (out / "coco_downstream_gt" / "train.json").is_file()
+    capsys.readouterr()
+    # The same call again with --pass1: the two trainings are kept, only pass 1's labels are trained on.
+    assert downstream.main([str(dataset), *quick, "--pass1"]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count(": kept from") == 2 and "trained on rslos3d pass 1: mask AP" in printed
+    again = json.loads((work / "result.json").read_text())["runs"]["0"]
+    assert set(again) == {"rslos3d", "rslos3d pass 1", "ground truth"} and again["rslos3d"] == runs["rslos3d"]
+    assert again["rslos3d pass 1"]["train_images"] == runs["rslos3d"]["train_images"]
+    assert "| 0 | rslos3d pass 1 |" in (work / "result.md").read_text()
+    # Another schedule does not reuse them.
+    assert downstream.main([str(dataset), *quick[:-2], "--paste", "0", "--device", "cpu"]) == 0
+    assert ": kept from" not in capsys.readouterr().out
     assert downstream.main([str(tmp_path), "--labels", str(out), "--work", str(work)]) == 2  # no scenes: a clear error
     assert "synth --scenes N" in capsys.readouterr().err
+
+
+def test_detector_norm_anchors_and_heads_follow_the_config():
+    from torchvision.models.detection import maskrcnn_resnet50_fpn
+
+    light = build_maskrcnn(3, PRESETS["cpu"])
+    kinds = {type(m).__name__ for m in light.backbone.modules()}
+    assert "GroupNorm" in kinds and "FrozenBatchNorm2d" not in kinds and "BatchNorm2d" not in kinds
+    assert light.backbone.out_channels == 64 and light.roi_heads.box_head.fc7.out_features == 256
+    assert light.rpn.anchor_generator.sizes == ((8,), (16,), (32,), (64,), (128,))
+    assert all(p.requires_grad for p in light.backbone.body.parameters())  # from scratch: every stage trains
+    # The paper's R50-FPN with --weights: the tensors of torchvision's model by name and shape (a COCO file loads whole).
+    paper = build_maskrcnn(3, PRESETS["paper"].with_weights(True))
+    reference = maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=3).state_dict()
+    own = paper.state_dict()
+    assert set(own) == {k for k in reference if not k.endswith("num_batches_tracked")}
+    assert all(own[k].shape == reference[k].shape for k in own)
+    assert not any(p.requires_grad for p in paper.backbone.body.layer1.parameters())  # torchvision's 3 trainable
+    assert PRESETS["paper"].with_weights(False).norm == "group" and FAST.with_weights(True).norm == "frozen-bn"
+    with pytest.raises(ValueError, match="fpn_channels"):
+        FinetuneConfig(fpn_channels=48)
+    with pytest.raises(ValueError, match="anchor_sizes_px"):
+        FinetuneConfig(anchor_sizes_px=(8, 16))
+
+
+def test_fixed_image_scale_maps_detections_back_to_the_input_pixels():
+    torch.manual_seed(0)
+    model = build_maskrcnn(3, replace(PRESETS["cpu"], score_threshold=0.0, rpn_proposals_test=50)).eval()
+    with torch.inference_mode():
+        images = [torch.rand(3, 96, 128), torch.rand(3, 60, 200)]
+        batch, _ = model.transform(images)
+        outputs = model(images)
+    assert batch.image_sizes == [(48, 64), (30, 100)]  # one factor for every image: objects keep their size
+    for image, output in zip(images, outputs):
+        assert output["masks"].shape[-2:] == image.shape[-2:]
+        boxes = output["boxes"]
+        assert len(boxes) and (boxes[:, 2] <= image.shape[-1]).all() and (boxes[:, 3] <= image.shape[-2]).all()
+
+
+def test_copy_paste_dataset_crops_and_pastes_consistent_targets(collected):
+    _, out = collected
+    dataset = CocoMaskDataset(export_coco(out).train_json)
+    augmented = CopyPasteDataset(dataset, CopyPasteConfig(crop_px=64, paste_max=3), seed=0)
+    assert len(augmented.bank) == sum(len(a) for a in dataset.annotations.values())
+    extra = 0
+    for index in range(len(dataset)):
+        image, target = augmented[index]
+        assert image.shape == (3, 64, 64) and target["masks"].shape[1:] == (64, 64)
+        assert len(target["boxes"]) == len(target["labels"]) == len(target["masks"])
+        for box, mask in zip(target["boxes"], target["masks"].bool()):
+            ys, xs = torch.nonzero(mask, as_tuple=True)
+            assert box.tolist() == [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
+        extra += len(target["labels"]) - len(dataset.annotations[dataset.images[index]["id"]])
+    assert extra > 0
