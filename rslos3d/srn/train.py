@@ -19,7 +19,8 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -52,7 +53,10 @@ class TrainConfig:
     rounded to a multiple of 16 (640x480 frames -> 320x240)."""
     fcn_width: int = 16
     """Channels of the FCN's first stage (later stages 2x, 4x, 6x)."""
-    epochs: int = 40
+    epochs: int = 12
+    """One-cycle schedule length. 12: chosen on the 12-YCB HSR set of the downstream experiment (synth seed 4, 64
+    training frames), not on the demo: best validation IoU 0.970 in 1.6 min on 2 cores, against 0.981 in 10 min
+    with 40 epochs (README, "SRN training time")."""
     samples_per_epoch: int = 256
     batch_size: int = 8
     learning_rate: float = 3e-3
@@ -238,10 +242,7 @@ def train_srn(train: TrainingSet, val: TrainingSet, backgrounds: list[np.ndarray
         torch.manual_seed(config.seed * EPOCH_SEED_STRIDE + epoch)
         model.train()
         losses = []
-        for step in range(steps_per_epoch):
-            index = rng.integers(0, len(train), config.batch_size)
-            samples = [augment(train.images[i], train.robot[i], _uv(train.gripper_uv[i]), rng, backgrounds, crops,
-                               config.augment) for i in index]
+        for step, samples in enumerate(_augmented_batches(train, rng, backgrounds, crops, config, steps_per_epoch)):
             loss = _loss(model, samples, config, device)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -269,6 +270,28 @@ def train_srn(train: TrainingSet, val: TrainingSet, backgrounds: list[np.ndarray
             progress("epoch", epoch + 1, config.epochs, state["history"][-1])
     return TrainSummary(out, state["best_val_iou"], state["best_epoch"], state["epoch"], tuple(state["history"]),
                         state["seconds"], stopped_early, len(train), len(val))
+
+
+def _augmented_batches(train: TrainingSet, rng: np.random.Generator, backgrounds: list[np.ndarray], crops: list[Crop],
+                       config: TrainConfig, steps: int) -> Iterator[list[tuple[np.ndarray, np.ndarray]]]:
+    """The epoch's ``steps`` batches of augmented samples, each made in a background thread while the previous one
+    trains (numpy and OpenCV release the GIL: a quarter of an epoch's time hidden on two cores, ``bench_srn.py``).
+
+    One thread draws from ``rng`` in batch order, so the batches are those a plain loop makes: same seed, same weights.
+    """
+
+    def make() -> list[tuple[np.ndarray, np.ndarray]]:
+        index = rng.integers(0, len(train), config.batch_size)
+        return [augment(train.images[i], train.robot[i], _uv(train.gripper_uv[i]), rng, backgrounds, crops,
+                        config.augment) for i in index]
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="srn-augment") as pool:
+        pending = pool.submit(make)
+        for step in range(steps):
+            samples = pending.result()
+            if step + 1 < steps:
+                pending = pool.submit(make)
+            yield samples
 
 
 def _over_time(seconds: float, config: TrainConfig) -> bool:
