@@ -218,3 +218,23 @@ def test_mask_rcnn_option_trains_a_step_and_runs(tmp_path):
     model = build_model("maskrcnn", (64, 48), weights_path=tmp_path / "weights.pt")
     key = "backbone.body.conv1.weight"
     assert torch.equal(model.state_dict()[key], checkpoint.state_dict[key])
+
+
+def test_batches_made_in_the_background_thread_are_those_of_a_plain_loop():
+    from rslos3d.srn.train import _augmented_batches, _uv
+
+    train = _toy_set(6, 3)
+    config = _toy_config()
+    crops = procedural_crops(8, np.random.default_rng(1))
+    backgrounds = [np.full((48, 64, 3), 90, np.uint8)]
+    threaded = list(_augmented_batches(train, np.random.default_rng([0, 2]), backgrounds, crops, config, 5))
+    rng = np.random.default_rng([0, 2])
+    plain = []
+    for _ in range(5):
+        index = rng.integers(0, len(train), config.batch_size)
+        plain.append([augment(train.images[i], train.robot[i], _uv(train.gripper_uv[i]), rng, backgrounds, crops,
+                              config.augment) for i in index])
+    assert len(threaded) == len(plain) == 5
+    for a, b in zip(threaded, plain):
+        assert len(a) == len(b) == config.batch_size
+        assert all((x[0] == y[0]).all() and (x[1] == y[1]).all() for x, y in zip(a, b))
