@@ -378,14 +378,33 @@ def grasp_seeds(depth_m: np.ndarray, camera: Camera, start_camera: np.ndarray, e
 
 def held_object_region(depth_m: np.ndarray, camera: Camera, center_camera: np.ndarray, radius_m: float) -> np.ndarray:
     """(H, W) bool: pixels whose point lies within ``radius_m`` of ``center_camera`` (3,), camera frame, m;
-    pixels without a reading count when their ray passes within ``radius_m`` of the centre."""
-    rays = pixel_rays(camera)
-    points = rays * depth_m[..., None]
+    pixels without a reading count when their ray passes within ``radius_m`` of the centre.
+
+    Both tests need the pixel's ray to pass within ``radius_m`` of the centre, so only the pixels the sphere's
+    bounding cube projects to are examined (``sphere_roi``); the result is the same as over the whole frame.
+    """
+    region = np.zeros(depth_m.shape, bool)
+    v0, v1, u0, u1 = sphere_roi(center_camera, radius_m, camera)
+    if v0 >= v1 or u0 >= u1:
+        return region
+    rays = pixel_rays(camera)[v0:v1, u0:u1]
+    depth = depth_m[v0:v1, u0:u1]
+    points = rays * depth[..., None]
     inside = np.sum((points - center_camera) ** 2, axis=-1) < radius_m ** 2
     # Distance from the centre to each pixel's ray (through the origin): |c x r| / |r|.
     cross = np.cross(rays, center_camera.astype(np.float32))
     near_ray = np.sum(cross ** 2, axis=-1) < (radius_m ** 2) * np.sum(rays ** 2, axis=-1)
-    return np.where(np.isfinite(depth_m), inside, near_ray & (center_camera[2] > 0))
+    region[v0:v1, u0:u1] = np.where(np.isfinite(depth), inside, near_ray & (center_camera[2] > 0))
+    return region
+
+
+def sphere_roi(center_camera: np.ndarray, radius_m: float, camera: Camera) -> tuple[int, int, int, int]:
+    """Image rows/columns (v0, v1, u0, u1) holding every pixel whose ray passes within ``radius_m`` of
+    ``center_camera``: the box of the sphere's bounding cube projected (a pinhole camera maps the cube's hull to
+    the hull of its corners); the whole image when the cube reaches behind the camera or the lens distorts."""
+    if camera.has_distortion:
+        return 0, camera.height, 0, camera.width
+    return _cylinder_roi(np.asarray(center_camera, float), np.asarray(center_camera, float), radius_m, camera)
 
 
 def grasp_pixel(T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, gripper_link: str, camera: Camera,

@@ -138,3 +138,36 @@ def test_real_med7_second_robot_is_not_labelled(med7_sweep):
                                 med7_sweep.camera, "lbr_link_ee", False)
         assert not fg.mask[:, :200].any()  # the other robot stands in the leftmost ~200 px
         assert set(fg.seeded_links) >= {"lbr_link_3", "lbr_link_5"}
+
+
+def _held_region_whole_frame(depth_m, camera, center, radius):
+    """The held-object region computed over every pixel (the definition ``held_object_region`` must equal)."""
+    from rslos3d.geometry import pixel_rays
+
+    rays = pixel_rays(camera)
+    points = rays * depth_m[..., None]
+    inside = np.sum((points - center) ** 2, axis=-1) < radius ** 2
+    cross = np.cross(rays, center.astype(np.float32))
+    near_ray = np.sum(cross ** 2, axis=-1) < (radius ** 2) * np.sum(rays ** 2, axis=-1)
+    return np.where(np.isfinite(depth_m), inside, near_ray & (center[2] > 0))
+
+
+def test_held_object_region_in_its_box_equals_the_whole_frame_test():
+    from rslos3d.foreground import held_object_region, sphere_roi
+
+    camera = Camera(320, 240, np.array([[250.0, 0, 159.5], [0, 250.0, 119.5], [0, 0, 1]]))
+    rng = np.random.default_rng(5)
+    examined = 0
+    for _ in range(60):
+        depth = rng.uniform(0.3, 2.5, (240, 320)).astype(np.float32)
+        depth[rng.uniform(size=depth.shape) < 0.2] = np.nan  # pixels without a reading use the ray test
+        center = np.array([rng.uniform(-1.0, 1.0), rng.uniform(-0.8, 0.8), rng.uniform(-0.2, 2.0)])
+        radius = float(rng.uniform(0.05, 0.4))
+        expected = _held_region_whole_frame(depth, camera, center, radius)
+        assert (held_object_region(depth, camera, center, radius) == expected).all()
+        v0, v1, u0, u1 = sphere_roi(center, radius, camera)
+        outside = np.ones(expected.shape, bool)
+        outside[v0:v1, u0:u1] = False
+        assert not expected[outside].any()
+        examined += (v1 - v0) * (u1 - u0) < expected.size
+    assert examined > 20  # most spheres examine only part of the frame
