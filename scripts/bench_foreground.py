@@ -1,4 +1,4 @@
-"""Benchmark of the foreground + refinement at 640x480: rslos3d's 3D pipeline against the paper's, side by side.
+"""Benchmark of the foreground + refinement (640x480, 1280x720, ...): rslos3d's 3D pipeline against the paper's, side by side.
 
 Both run in this process on the same frames of the demo dataset (arm and object sweeps):
 
@@ -12,7 +12,10 @@ Printed: per-stage milliseconds, frames per second on one process and on two wor
 ``gt/``; the real LBR Med7 frames' robot IoU for both when ../shared/assets is present; and the
 check that GrabCut on a crop around Mr gives the same masks as on the full frame.
 
-    .venv/bin/python scripts/bench_foreground.py [--dataset DATASET] [--frames N]
+    .venv/bin/python scripts/bench_foreground.py [--dataset DATASET [DATASET ...]] [--frames N]
+
+With several datasets (e.g. the demo at 640x480 and a 1280x720 render) each is measured in turn and a
+side-by-side table ends the per-resolution ones.
 
 Targets (issue 3): >= 10 frames/s on 2 cores, >= 5x the paper's pipeline with IoU no worse than
 0.01 below it; robot IoU >= 0.95 on synthetic arm sweeps, arm + object >= 0.90 on object sweeps;
@@ -72,37 +75,36 @@ def _worker(job):
     return len(frames)
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--dataset", type=Path, default=REPO / "demo" / "dataset", help="a synth dataset at 640x480")
-    parser.add_argument("--frames", type=int, default=8, help="frames per sweep")
-    args = parser.parse_args()
-    if not (args.dataset / "sweeps").is_dir():
+def measure(dataset: Path, frames_per_sweep: int) -> dict:
+    """Both pipelines over ``dataset``'s arm and object sweeps (one process), then rslos3d on 2 worker processes;
+    prints the per-stage table and returns the figures of the side-by-side summary."""
+    if not (dataset / "sweeps").is_dir():
         from rslos3d.synth.dataset import SynthConfig, make_dataset
 
-        print(f"rendering {args.dataset} ...")
-        make_dataset(args.dataset, SynthConfig())
-    sweeps = [s for s in find_sweeps([args.dataset]) if s.kind in ("arm", "object")]
+        print(f"rendering {dataset} ...")
+        make_dataset(dataset, SynthConfig())
+    sweeps = [s for s in find_sweeps([dataset]) if s.kind in ("arm", "object")]
     robot = RobotModel(sweeps[0].robot.urdf)
     volumes = link_volumes(robot)
     timers = {"rslos3d": StageTimer(), "paper": StageTimer()}
     ious = {name: {"arm": [], "object": []} for name in timers}
     n = 0
     for sweep in sweeps:
-        frames = sweep.frames[:: max(1, len(sweep.frames) // args.frames)][: args.frames]
+        frames = sweep.frames[:: max(1, len(sweep.frames) // frames_per_sweep)][:frames_per_sweep]
         n += len(frames)
         for name, config in (("rslos3d", OURS), ("paper", PAPER)):
             ious[name][sweep.kind] += run(sweep, frames, config, timers[name], robot, volumes)
 
     # Two worker processes over the same frames: throughput on 2 cores.
-    jobs = [(s.root, {f.id for f in s.frames[:: max(1, len(s.frames) // args.frames)][: args.frames]}) for s in sweeps]
+    jobs = [(s.root, {f.id for f in s.frames[:: max(1, len(s.frames) // frames_per_sweep)][:frames_per_sweep]})
+            for s in sweeps]
     start = time.perf_counter()
     with ProcessPoolExecutor(2) as pool:
         done = sum(pool.map(_worker, jobs))
     two_core_fps = done / (time.perf_counter() - start)
 
-    print(f"\nforeground + refinement at {sweeps[0].camera.width}x{sweeps[0].camera.height}, {n} frames "
-          f"({len(sweeps)} sweeps of {args.dataset.name})\n")
+    size = f"{sweeps[0].camera.width}x{sweeps[0].camera.height}"
+    print(f"\nforeground + refinement at {size}, {n} frames ({len(sweeps)} sweeps of {dataset.name})\n")
     print("| pipeline | kinematics ms | foreground ms | refine ms | total ms | frames/s (1 process) | "
           "arm robot IoU | object-sweep fg IoU |")
     print("|---|---|---|---|---|---|---|---|")
@@ -119,6 +121,25 @@ def main() -> int:
     print(f"\nrslos3d on 2 worker processes: {two_core_fps:.1f} frames/s (target >= 10)")
     print(f"speed ratio rslos3d / paper: {ratio:.1f}x (target >= 5x); mean IoU {mean_ours:.3f} vs {mean_paper:.3f} "
           f"(target: no worse than 0.01 below)")
+    return {"size": size, "frames": n, "ours_ms": totals["rslos3d"], "paper_ms": totals["paper"], "ratio": ratio,
+            "two_core_fps": two_core_fps, "iou_ours": mean_ours, "iou_paper": mean_paper,
+            "sweeps": sweeps, "robot": robot, "volumes": volumes}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--dataset", type=Path, nargs="+", default=[REPO / "demo" / "dataset"],
+                        help="synth datasets, e.g. one at 640x480 and one at 1280x720 (measured one after the other)")
+    parser.add_argument("--frames", type=int, default=8, help="frames per sweep")
+    args = parser.parse_args()
+    results = [measure(dataset, args.frames) for dataset in args.dataset]
+    if len(results) > 1:
+        print("\n| frames | rslos3d ms | paper ms | ratio | rslos3d frames/s, 1 process | 2 workers | IoU rslos3d | paper |")
+        print("|---|---|---|---|---|---|---|---|")
+        for r in results:
+            print(f"| {r['size']} ({r['frames']}) | {r['ours_ms']:.1f} | {r['paper_ms']:.1f} | {r['ratio']:.1f}x | "
+                  f"{1000 / r['ours_ms']:.1f} | {r['two_core_fps']:.1f} | {r['iou_ours']:.3f} | {r['iou_paper']:.3f} |")
+    sweeps, robot, volumes = results[0]["sweeps"], results[0]["robot"], results[0]["volumes"]
 
     # GrabCut on the crop around Mr against the full frame: the same masks?
     sweep = sweeps[0]
