@@ -208,7 +208,7 @@ def candidate_mask(points_camera: np.ndarray, T_camera_base: np.ndarray, segment
     for a, b, r in zip(segments_a, segments_b, radii_m):
         if max(a[2], b[2]) + r < z_min:
             continue  # wholly nearer than the nearest reading
-        v0, v1, u0, u1 = _cylinder_roi(a, b, r, camera)
+        v0, v1, u0, u1 = _cylinder_roi(a, b, r, camera, z_floor_m=z_min)
         if v0 >= v1 or u0 >= u1:
             continue
         ok = valid[v0:v1, u0:u1] & ~mask[v0:v1, u0:u1]
@@ -228,12 +228,24 @@ def candidate_mask(points_camera: np.ndarray, T_camera_base: np.ndarray, segment
     return mask
 
 
-def _cylinder_roi(a: np.ndarray, b: np.ndarray, r: float, camera: Camera) -> tuple[int, int, int, int]:
-    """Image rows/columns (v0, v1, u0, u1) a cylinder a->b of radius r can cover (whole image if it reaches behind)."""
+def _cylinder_roi(a: np.ndarray, b: np.ndarray, r: float, camera: Camera,
+                  z_floor_m: float = 0.0) -> tuple[int, int, int, int]:
+    """Image rows/columns (v0, v1, u0, u1) a cylinder a->b of radius r can cover (whole image if it reaches behind).
+
+    ``z_floor_m``: only points at this depth or farther matter (the nearest reading of the frame): a cylinder that
+    reaches behind the camera is cut there first, so its box stays bounded (the same points, fewer pixels examined).
+    Without distortion only: the cut box's corners bound its image under a pinhole projection.
+    """
     corners = np.array([[x, y, zz] for x in (-r, r) for y in (-r, r) for zz in (-r, r)])
     box = np.concatenate([a + corners, b + corners])
     if np.any(box[:, 2] <= 0.01):
-        return 0, camera.height, 0, camera.width
+        if z_floor_m <= 0.01 or camera.has_distortion:
+            return 0, camera.height, 0, camera.width
+        low, high = box.min(axis=0), box.max(axis=0)
+        low[2] = max(low[2], z_floor_m)
+        if low[2] > high[2]:
+            return 0, 0, 0, 0
+        box = np.array([[x, y, zz] for x in (low[0], high[0]) for y in (low[1], high[1]) for zz in (low[2], high[2])])
     uv, _ = project(box, camera)
     u0 = int(np.clip(np.floor(uv[:, 0].min()), 0, camera.width))
     u1 = int(np.clip(np.ceil(uv[:, 0].max()) + 1, 0, camera.width))

@@ -171,3 +171,29 @@ def test_held_object_region_in_its_box_equals_the_whole_frame_test():
         assert not expected[outside].any()
         examined += (v1 - v0) * (u1 - u0) < expected.size
     assert examined > 20  # most spheres examine only part of the frame
+
+
+def test_candidate_mask_of_cylinders_reaching_behind_the_camera_equals_the_whole_frame_test():
+    from rslos3d.foreground import _cylinder_roi, candidate_mask
+
+    camera = Camera(160, 120, np.array([[120.0, 0, 79.5], [0, 120.0, 59.5], [0, 0, 1]]))
+    rng = np.random.default_rng(8)
+    config = ForegroundConfig(base_plane_margin_m=-10.0)  # no base plane: the cylinders alone decide
+    T_camera_base = np.eye(4)
+    bounded = 0
+    for _ in range(40):
+        depth = rng.uniform(0.4, 1.5, (120, 160)).astype(np.float32)
+        points = back_project(depth, camera)
+        a = np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(-0.4, 0.2)])  # behind or near
+        b = a + np.array([rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(0.3, 1.0)])
+        r = float(rng.uniform(0.03, 0.15))
+        got = candidate_mask(points, T_camera_base, a[None], b[None], np.array([r]), camera, config)
+        rel = points - a.astype(np.float32)
+        ab = (b - a).astype(np.float32)
+        t = (rel @ ab) / np.float32(ab @ ab)
+        off = rel - t[..., None] * ab
+        expected = (np.einsum("hwk,hwk->hw", off, off) <= np.float32(r * r)) & (t >= 0) & (t <= 1)
+        assert (got == expected).all()
+        v0, v1, u0, u1 = _cylinder_roi(a, b, r, camera, z_floor_m=float(depth.min()))
+        bounded += (v1 - v0) * (u1 - u0) < 160 * 120
+    assert bounded > 10  # cut at the nearest reading, most of these examine part of the frame only
