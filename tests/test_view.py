@@ -225,8 +225,8 @@ def test_server_runs_until_ctrl_c(collected):
         with urllib.request.urlopen(url, timeout=30) as response:
             assert response.status == 200 and b"meshcat" in response.read().lower()
         process.send_signal(signal.SIGINT)
-        assert process.wait(timeout=60) == 0
-        assert "stopped" in process.stdout.read()
+        rest, _ = process.communicate(timeout=60)  # reads its output meanwhile: a full pipe cannot stall its exit
+        assert process.returncode == 0 and "stopped" in rest
         with pytest.raises(OSError):  # the server went with it
             urllib.request.urlopen(url, timeout=5)
     finally:
