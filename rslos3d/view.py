@@ -20,6 +20,7 @@ WebGL) and refuses a blank result.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
@@ -60,6 +61,9 @@ def main(argv: list[str] | None = None) -> int:
             if args.screenshot is not None:
                 print(f"screenshot: {screenshot(html, args.screenshot, size)}")
             return 0
+        # Ctrl-C (SIGINT) stops the server even where the parent started us with SIGINT ignored (a background job of
+        # a non-interactive shell, some test runners): Python keeps an inherited SIG_IGN otherwise.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             with meshcat_server(args.port) as vis:
                 show(scene, vis)

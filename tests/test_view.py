@@ -211,8 +211,11 @@ def test_server_runs_until_ctrl_c(collected):
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
         port = probe.getsockname()[1]
+    # Started with SIGINT ignored, as a shell's background job is (and as this suite's process can pass on):
+    # Ctrl-C still stops the server.
     process = subprocess.Popen([sys.executable, "-m", "rslos3d.view", str(collected), "--port", str(port)],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         lines = []
         deadline = time.monotonic() + 120
@@ -225,7 +228,12 @@ def test_server_runs_until_ctrl_c(collected):
         with urllib.request.urlopen(url, timeout=30) as response:
             assert response.status == 200 and b"meshcat" in response.read().lower()
         process.send_signal(signal.SIGINT)
-        rest, _ = process.communicate(timeout=60)  # reads its output meanwhile: a full pipe cannot stall its exit
+        try:
+            rest, _ = process.communicate(timeout=60)  # reads its output meanwhile: a full pipe cannot stall its exit
+        except subprocess.TimeoutExpired:
+            process.kill()
+            rest, _ = process.communicate()
+            pytest.fail(f"view did not stop within 60 s of SIGINT; its output: {''.join(lines)}{rest}")
         assert process.returncode == 0 and "stopped" in rest
         with pytest.raises(OSError):  # the server went with it
             urllib.request.urlopen(url, timeout=5)
