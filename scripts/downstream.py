@@ -135,7 +135,7 @@ def earlier_runs(args: argparse.Namespace) -> dict[int, dict]:
     except InputError:
         return {}
     settings = earlier.get("settings", {}) if isinstance(earlier, dict) else {}
-    same = {"dataset": str(args.dataset), "labels": str(args.labels), "config": asdict(replace(config_from(args, 0))),
+    same = {"dataset": str(args.dataset), "labels": str(args.labels), "config": asdict(config_from(args, 0)),
             "weights": str(args.weights) if args.weights else None}
     if earlier.get("format") != RESULT_FORMAT or any(settings.get(k) != v for k, v in _jsonable(same).items()):
         return {}
