@@ -91,7 +91,8 @@ def boxes_of(masks: np.ndarray) -> np.ndarray:
     return boxes
 
 
-def crop_window(shape: tuple[int, int], boxes: np.ndarray, crop_px: int, rng: np.random.Generator) -> tuple[int, int, int, int]:
+def crop_window(shape: tuple[int, int], boxes: np.ndarray, crop_px: int,
+                rng: np.random.Generator) -> tuple[int, int, int, int]:
     """(y0, x0, y1, x1) of a square window of side ``crop_px`` (clipped to the frame) holding the centre of one of
     ``boxes`` (N, 4 x0 y0 x1 y1) drawn at random, placed at random around it; anywhere when there are none."""
     height, width = shape
@@ -130,12 +131,12 @@ def paste(rgb: np.ndarray, masks: np.ndarray, labels: np.ndarray, instance: Inst
     region[alpha] = patch[alpha]
     new = np.zeros((height, width), bool)
     new[top:top + h, left:left + w] = alpha
-    covered = masks & ~new[None] if len(masks) else masks
-    return out, np.concatenate([covered, new[None]]), np.append(labels, instance.label)
+    return out, np.concatenate([masks & ~new[None], new[None]]), np.append(labels, instance.label)
 
 
-def training_sample(rgb: np.ndarray, masks: np.ndarray, labels: np.ndarray, bank: list[Instance], config: CopyPasteConfig,
-            rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def training_sample(rgb: np.ndarray, masks: np.ndarray, labels: np.ndarray, bank: list[Instance],
+                    config: CopyPasteConfig, rng: np.random.Generator
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """One training sample: crop (``config.crop_px``), then 0..``paste_max`` instances from ``bank`` pasted.
 
     Args:

@@ -416,7 +416,8 @@ def sphere_roi(center_camera: np.ndarray, radius_m: float, camera: Camera) -> tu
     the hull of its corners); the whole image when the cube reaches behind the camera or the lens distorts."""
     if camera.has_distortion:
         return 0, camera.height, 0, camera.width
-    return _cylinder_roi(np.asarray(center_camera, float), np.asarray(center_camera, float), radius_m, camera)
+    center = np.asarray(center_camera, float)
+    return _cylinder_roi(center, center, radius_m, camera)
 
 
 def grasp_pixel(T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, gripper_link: str, camera: Camera,

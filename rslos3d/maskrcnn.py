@@ -78,8 +78,9 @@ class CocoMaskDataset(torch.utils.data.Dataset):
     def image_path(self, index: int) -> Path:
         return self.image_root / self.images[index]["file_name"]
 
-    def sample(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Image ``index`` as arrays: rgb (H, W, 3) uint8, masks (N, H, W) bool, labels (N,) int64, areas (N,)."""
+    def sample(self, index: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Image ``index`` as arrays: rgb (H, W, 3) uint8, masks (N, H, W) bool, labels (N,) int64, boxes (N, 4)
+        float32 x0 y0 x1 y1 px (the annotations' ``bbox``), areas (N,) float32."""
         info = self.images[index]
         path = self.image_path(index)
         rgb = read_rgb(path)
@@ -87,7 +88,7 @@ class CocoMaskDataset(torch.utils.data.Dataset):
         if rgb.shape[:2] != (height, width):
             raise InputError(self.json_path, f"images[id={info['id']}]", f"{path} of {width}x{height} px as the entry says",
                              f"{rgb.shape[1]}x{rgb.shape[0]}")
-        labels, masks, areas = [], [], []
+        labels, masks, boxes, areas = [], [], [], []
         for annotation in self.annotations[info["id"]]:
             x, y, w, h = (float(v) for v in annotation["bbox"])
             if w < self.min_box_px or h < self.min_box_px:
@@ -99,17 +100,15 @@ class CocoMaskDataset(torch.utils.data.Dataset):
                                  "a valid polygon list or RLE of the image's size", str(error)) from None
             labels.append(self.label_of_category_id[annotation["category_id"]])
             masks.append(mask.astype(bool))
+            boxes.append([x, y, x + w, y + h])
             areas.append(float(annotation.get("area", mask.sum())))
         masks_array = np.stack(masks) if masks else np.zeros((0, height, width), bool)
-        return rgb, masks_array, np.asarray(labels, np.int64), np.asarray(areas, np.float32)
+        return (rgb, masks_array, np.asarray(labels, np.int64), np.asarray(boxes, np.float32).reshape(-1, 4),
+                np.asarray(areas, np.float32))
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        rgb, masks, labels, areas = self.sample(index)
-        boxes = [[float(v) for v in a["bbox"]] for a in self.annotations[self.images[index]["id"]]
-                 if a["bbox"][2] >= self.min_box_px and a["bbox"][3] >= self.min_box_px]
-        boxes = [[x, y, x + w, y + h] for x, y, w, h in boxes]
-        return to_sample(rgb, masks, labels, np.asarray(boxes, np.float32).reshape(-1, 4), int(self.images[index]["id"]),
-                         areas)
+        rgb, masks, labels, boxes, areas = self.sample(index)
+        return to_sample(rgb, masks, labels, boxes, int(self.images[index]["id"]), areas)
 
 
 def to_sample(rgb: np.ndarray, masks: np.ndarray, labels: np.ndarray, boxes: np.ndarray, image_id: int,
@@ -143,14 +142,14 @@ class CopyPasteDataset(torch.utils.data.Dataset):
         self.bank: list[Instance] = []
         if config.paste_max:
             for index in range(len(dataset)):
-                rgb, masks, labels, _ = dataset.sample(index)
+                rgb, masks, labels, _, _ = dataset.sample(index)
                 self.bank += cut_instances(rgb, masks, labels)
 
     def __len__(self) -> int:
         return len(self.dataset)
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        rgb, masks, labels, _ = self.dataset.sample(index)
+        rgb, masks, labels, _, _ = self.dataset.sample(index)
         rgb, masks, labels, boxes = training_sample(rgb, masks, labels, self.bank, self.config, self.rng)
         return to_sample(rgb, masks, labels, boxes, int(self.dataset.images[index]["id"]))
 
@@ -287,11 +286,11 @@ def build_maskrcnn(num_classes: int, config: FinetuneConfig = FinetuneConfig()) 
     from torchvision.ops import misc as misc_nn_ops
     from torchvision.ops.feature_pyramid_network import LastLevelMaxPool
 
+    norm = "group" if config.norm == "auto" else config.norm
     group_norm = partial(torch.nn.GroupNorm, GROUPNORM_GROUPS)
-    norm_layer = {"frozen-bn": misc_nn_ops.FrozenBatchNorm2d, "batch": torch.nn.BatchNorm2d, "group": group_norm,
-                  "auto": group_norm}[config.norm]
+    norm_layer = {"frozen-bn": misc_nn_ops.FrozenBatchNorm2d, "batch": torch.nn.BatchNorm2d, "group": group_norm}[norm]
     body = getattr(resnet, config.backbone)(weights=None, norm_layer=norm_layer)
-    trainable = ["layer4", "layer3", "layer2", "layer1", "conv1", "bn1"][:3 if config.norm == "frozen-bn" else 6]
+    trainable = ["layer4", "layer3", "layer2", "layer1", "conv1", "bn1"][:3 if norm == "frozen-bn" else 6]
     for name, parameter in body.named_parameters():
         if all(not name.startswith(layer) for layer in trainable):
             parameter.requires_grad_(False)
@@ -299,7 +298,7 @@ def build_maskrcnn(num_classes: int, config: FinetuneConfig = FinetuneConfig()) 
     channels = config.fpn_channels
     backbone = BackboneWithFPN(body, {"layer1": "0", "layer2": "1", "layer3": "2", "layer4": "3"},
                                [width, width * 2, width * 4, width * 8], channels, extra_blocks=LastLevelMaxPool(),
-                               norm_layer=group_norm if config.norm in ("group", "auto") else None)
+                               norm_layer=group_norm if norm == "group" else None)
     anchors = AnchorGenerator(tuple((size,) for size in config.anchor_sizes_px), ((0.5, 1.0, 2.0),) * 5)
     heads = {}
     if (channels, config.box_head_dim) != (256, 1024):  # torchvision's own heads otherwise (same tensor names)
@@ -440,8 +439,8 @@ class NonFiniteLoss(RuntimeError):
 def finetune(model: torch.nn.Module, dataset: CocoMaskDataset, config: FinetuneConfig,
              progress: Callable[[EpochRecord], None] | None = None,
              step_progress: Callable[[int, int, float], None] | None = None) -> FinetuneResult:
-    """Trains ``model`` on ``dataset``: SGD, linear warm-up then cosine decay, horizontal flips, crops and copy-paste
-    when ``config.augment`` asks, seeded.
+    """Trains ``model`` on ``dataset``: SGD or AdamW (``config.optimizer``), linear warm-up then cosine decay,
+    horizontal flips, crops and copy-paste when ``config.augment`` asks, seeded.
 
     ``progress(record)`` after each epoch, ``step_progress(iteration, total, loss)`` after each step.
     Raises ``NonFiniteLoss`` when the loss is not finite (lower ``lr``).

@@ -1,4 +1,5 @@
-"""Benchmark of the foreground + refinement (640x480, 1280x720, ...): rslos3d's 3D pipeline against the paper's, side by side.
+"""Benchmark of the foreground + refinement (640x480, 1280x720, ...): rslos3d's 3D pipeline against the paper's,
+side by side.
 
 Both run in this process on the same frames of the demo dataset (arm and object sweeps):
 
@@ -75,6 +76,11 @@ def _worker(job):
     return len(frames)
 
 
+def _sampled(frames: tuple, count: int) -> tuple:
+    """``count`` frames evenly spread over a sweep (all when it has fewer)."""
+    return frames[:: max(1, len(frames) // count)][:count]
+
+
 def measure(dataset: Path, frames_per_sweep: int) -> dict:
     """Both pipelines over ``dataset``'s arm and object sweeps (one process), then rslos3d on 2 worker processes;
     prints the per-stage table and returns the figures of the side-by-side summary."""
@@ -90,14 +96,13 @@ def measure(dataset: Path, frames_per_sweep: int) -> dict:
     ious = {name: {"arm": [], "object": []} for name in timers}
     n = 0
     for sweep in sweeps:
-        frames = sweep.frames[:: max(1, len(sweep.frames) // frames_per_sweep)][:frames_per_sweep]
+        frames = _sampled(sweep.frames, frames_per_sweep)
         n += len(frames)
         for name, config in (("rslos3d", OURS), ("paper", PAPER)):
             ious[name][sweep.kind] += run(sweep, frames, config, timers[name], robot, volumes)
 
     # Two worker processes over the same frames: throughput on 2 cores.
-    jobs = [(s.root, {f.id for f in s.frames[:: max(1, len(s.frames) // frames_per_sweep)][:frames_per_sweep]})
-            for s in sweeps]
+    jobs = [(s.root, {f.id for f in _sampled(s.frames, frames_per_sweep)}) for s in sweeps]
     start = time.perf_counter()
     with ProcessPoolExecutor(2) as pool:
         done = sum(pool.map(_worker, jobs))

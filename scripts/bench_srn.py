@@ -20,11 +20,11 @@ import numpy as np
 import torch
 
 from rslos3d.errors import InputError
-from rslos3d.srn.augment import augment, procedural_crops, rendered_crops
+from rslos3d.foreground import ForegroundConfig
 from rslos3d.srn.data import load_arm_frames, load_backgrounds, split_by_frame
 from rslos3d.srn.model import build_model
-from rslos3d.srn.train import (CROPS_2D_SEED, CROPS_3D_SEED, TrainConfig, _loss, _uv, evaluate_iou, input_size,
-                               set_threads)
+from rslos3d.srn.train import (TrainConfig, _loss, augmented_batch, evaluate_iou, input_size, set_threads,
+                               superposition_crops)
 from rslos3d.sweep import read_dataset
 
 
@@ -38,23 +38,18 @@ def epoch_stages(dataset: Path, labels: Path, width: int) -> dict[str, float]:
     size = input_size(config.input_width_px, arm[0].camera.size)
     times: dict[str, float] = {}
     start = time.perf_counter()
-    data = load_arm_frames(sweeps, labels / "labels", size, 0.08)
+    data = load_arm_frames(sweeps, labels / "labels", size, ForegroundConfig().grasp_offset_m)
     times["load frames"] = time.perf_counter() - start
     train_index, val_index = split_by_frame(len(data), config.val_fraction, config.seed)
     backgrounds = load_backgrounds(sweeps, [], size, seed=config.seed)
     start = time.perf_counter()
-    crops = (procedural_crops(config.procedural_crops, np.random.default_rng([config.seed, CROPS_2D_SEED]))
-             + rendered_crops(config.rendered_crops, np.random.default_rng([config.seed, CROPS_3D_SEED])))
+    crops = superposition_crops(config)
     times["make crops"] = time.perf_counter() - start
     train, val = data.subset(train_index), data.subset(val_index)
     rng = np.random.default_rng(0)
     steps = config.samples_per_epoch // config.batch_size
     start = time.perf_counter()
-    batches = []
-    for _ in range(steps):
-        index = rng.integers(0, len(train), config.batch_size)
-        batches.append([augment(train.images[i], train.robot[i], _uv(train.gripper_uv[i]), rng, backgrounds, crops,
-                                config.augment) for i in index])
+    batches = [augmented_batch(train, rng, backgrounds, crops, config) for _ in range(steps)]
     times["augment / epoch"] = time.perf_counter() - start
     torch.manual_seed(0)
     model = build_model("fcn", size, config.fcn_width, None)

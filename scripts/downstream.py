@@ -7,8 +7,9 @@ DATASET is a synthetic dataset with in-context scenes (``synth --scenes N``: ``D
 resting on the table among clutter the detector never saw, same room, lighting and sensor as the sweeps); OUT is
 ``collect``'s output over its sweeps. The same frames are exported as COCO once per label source (``export_coco``:
 collect's ``labels/`` into ``OUT/coco_downstream/``, the sweeps' ``gt/`` into ``OUT/coco_downstream_gt/``, with
-``--pass1`` ``pass1/`` into ``OUT/coco_downstream_pass1/``; every labelled frame in train), then per seed the same Mask R-CNN (``--preset``, random weights or ``--weights``) is trained on
-each with the same schedule and scored on the scenes: box and mask AP, AP50, AP75 (pycocotools). Written to WORK:
+``--pass1`` ``pass1/`` into ``OUT/coco_downstream_pass1/``; every labelled frame in train), then per seed the same
+Mask R-CNN (``--preset``, random weights or ``--weights``) is trained on each with the same schedule and scored
+on the scenes: box and mask AP, AP50, AP75 (pycocotools). Written to WORK:
 ``result.md`` / ``result.json`` (the table, the ratio ours / ground truth per seed and its spread, per-epoch losses,
 settings, minutes) and ``predictions.png`` (detections of the first seed's models on four test scenes, a row per
 label source, kept in ``predictions/``).
@@ -43,10 +44,10 @@ from rslos3d.errors import InputError
 from rslos3d.imageio import read_json, read_rgb, write_json_atomic, write_png, write_text_atomic
 from rslos3d.maskrcnn import (
     BACKBONES,
-    CocoMaskDataset,
-    Evaluation,
     OPTIMIZERS,
     PRESETS,
+    CocoMaskDataset,
+    Evaluation,
     FinetuneConfig,
     build_maskrcnn,
     evaluate_model,
@@ -56,11 +57,12 @@ from rslos3d.maskrcnn import (
     resolve_device,
 )
 
-SOURCES = {"rslos3d": ("labels", "coco_downstream"), "rslos3d pass 1": ("pass1", "coco_downstream_pass1"),
-           "ground truth": ("gt", "coco_downstream_gt")}
-"""Label source -> (export_coco source, folder under OUT). ``rslos3d pass 1`` (the labels before the consistent-labels
-stage, ``OUT/pass1``) only with ``--pass1``."""
+PASS1 = "rslos3d pass 1"
 REFERENCE = "ground truth"
+SOURCES = {"rslos3d": ("labels", "coco_downstream"), PASS1: ("pass1", "coco_downstream_pass1"),
+           REFERENCE: ("gt", "coco_downstream_gt")}
+"""Label source -> (export_coco source, folder under OUT). ``PASS1`` (the labels before the consistent-labels stage,
+``OUT/pass1``) only with ``--pass1``; ratios are to ``REFERENCE``."""
 RESULT_FORMAT = "rslos3d.downstream/1"
 PICTURE_SCENES = 4
 PICTURE_MIN_SCORE = 0.5
@@ -110,7 +112,7 @@ def config_from(args: argparse.Namespace, seed: int) -> FinetuneConfig:
 
 
 def sources_of(args: argparse.Namespace) -> list[str]:
-    return [name for name in SOURCES if name != "rslos3d pass 1" or args.pass1]
+    return [name for name in SOURCES if name != PASS1 or args.pass1]
 
 
 def export_sources(labels: Path, dataset: Path, names: list[str]) -> dict[str, Path]:
@@ -135,11 +137,15 @@ def earlier_runs(args: argparse.Namespace) -> dict[int, dict]:
     except InputError:
         return {}
     settings = earlier.get("settings", {}) if isinstance(earlier, dict) else {}
-    same = {"dataset": str(args.dataset), "labels": str(args.labels), "config": asdict(config_from(args, 0)),
-            "weights": str(args.weights) if args.weights else None}
-    if earlier.get("format") != RESULT_FORMAT or any(settings.get(k) != v for k, v in _jsonable(same).items()):
+    if earlier.get("format") != RESULT_FORMAT or any(settings.get(k) != v for k, v in _jsonable(experiment(args)).items()):
         return {}
     return {int(seed): by_source for seed, by_source in earlier.get("runs", {}).items()}
+
+
+def experiment(args: argparse.Namespace) -> dict:
+    """What makes two calls' trainings the same experiment: data, schedule (seed apart), starting weights."""
+    return {"dataset": str(args.dataset), "labels": str(args.labels), "config": asdict(config_from(args, 0)),
+            "weights": str(args.weights) if args.weights else None}
 
 
 def _jsonable(value):
@@ -246,10 +252,8 @@ def markdown(runs: dict, settings: dict) -> str:
 def write_results(args: argparse.Namespace, runs: dict, start: float) -> str:
     """``result.md`` / ``result.json`` of the runs so far; returns the markdown."""
     first = next(r for by_source in runs.values() for r in by_source.values())
-    config = config_from(args, args.seeds[0])
-    settings = {"dataset": str(args.dataset), "labels": str(args.labels), "test": str(args.dataset / "scenes" / "coco.json"),
-                "test_images": first["test_images"], "preset": args.preset, "config": asdict(replace(config, seed=0)),
-                "weights": str(args.weights) if args.weights else None, "seeds": args.seeds,
+    settings = {**experiment(args), "test": str(args.dataset / "scenes" / "coco.json"),
+                "test_images": first["test_images"], "preset": args.preset, "seeds": args.seeds,
                 "device": str(resolve_device(args.device)), "minutes": (time.perf_counter() - start) / 60}
     args.work.mkdir(parents=True, exist_ok=True)
     text = markdown(runs, settings)

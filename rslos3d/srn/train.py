@@ -130,18 +130,23 @@ def train_from_sweeps(sweeps: Sequence[Sweep], labels_dir: Path, out: Path, conf
     train_index, val_index = split_by_frame(len(data), config.val_fraction, config.seed)
     backgrounds = load_backgrounds(sweeps, [Path(f) for f in config.background_folders], size,
                                    seed=config.seed)
-    if config.coco_annotations:
-        crops = coco_crops(Path(config.coco_annotations), Path(config.coco_images) if config.coco_images else None,
-                           seed=config.seed)
-    else:
-        crops = (procedural_crops(config.procedural_crops, np.random.default_rng([config.seed, CROPS_2D_SEED]))
-                 + rendered_crops(config.rendered_crops, np.random.default_rng([config.seed, CROPS_3D_SEED])))
+    crops = superposition_crops(config)
     train = data.subset(train_index)
     write_png(Path(out).with_name(Path(out).stem + "_augment.png"),
               preview(train.images, train.robot, train.gripper_uv, backgrounds, crops, config.augment, config.seed))
     summary = train_srn(train, data.subset(val_index), backgrounds, crops, out, config, progress)
     write_training_curve(summary, Path(out).with_name(Path(out).stem + "_curve.png"))
     return summary
+
+
+def superposition_crops(config: TrainConfig) -> list[Crop]:
+    """The crops foreground superposition lays over the gripper: the COCO instances of ``config.coco_annotations``,
+    else ``procedural_crops`` 2D and ``rendered_crops`` 3D ones, seeded by ``config.seed``."""
+    if config.coco_annotations:
+        return coco_crops(Path(config.coco_annotations), Path(config.coco_images) if config.coco_images else None,
+                          seed=config.seed)
+    return (procedural_crops(config.procedural_crops, np.random.default_rng([config.seed, CROPS_2D_SEED]))
+            + rendered_crops(config.rendered_crops, np.random.default_rng([config.seed, CROPS_3D_SEED])))
 
 
 def write_training_curve(summary: TrainSummary, path: Path) -> None:
@@ -280,18 +285,21 @@ def _augmented_batches(train: TrainingSet, rng: np.random.Generator, backgrounds
     One thread draws from ``rng`` in batch order, so the batches are those a plain loop makes: same seed, same weights.
     """
 
-    def make() -> list[tuple[np.ndarray, np.ndarray]]:
-        index = rng.integers(0, len(train), config.batch_size)
-        return [augment(train.images[i], train.robot[i], _uv(train.gripper_uv[i]), rng, backgrounds, crops,
-                        config.augment) for i in index]
-
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="srn-augment") as pool:
-        pending = pool.submit(make)
+        pending = pool.submit(augmented_batch, train, rng, backgrounds, crops, config)
         for step in range(steps):
             samples = pending.result()
             if step + 1 < steps:
-                pending = pool.submit(make)
+                pending = pool.submit(augmented_batch, train, rng, backgrounds, crops, config)
             yield samples
+
+
+def augmented_batch(train: TrainingSet, rng: np.random.Generator, backgrounds: list[np.ndarray], crops: list[Crop],
+                    config: TrainConfig) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``config.batch_size`` training frames drawn from ``rng``, each augmented (``augment.augment``): (image, robot)."""
+    index = rng.integers(0, len(train), config.batch_size)
+    return [augment(train.images[i], train.robot[i], _uv(train.gripper_uv[i]), rng, backgrounds, crops, config.augment)
+            for i in index]
 
 
 def _over_time(seconds: float, config: TrainConfig) -> bool:
