@@ -43,10 +43,11 @@ import numpy as np
 from pycocotools import mask as mask_utils
 
 from .camera import REFERENCE_AREA_PX
-from .errors import InputError
-from .evaluate import MIN_OBJECT_PX
+from .errors import ConfigError, InputError
+from .evaluation import MIN_OBJECT_PX
 from .imageio import read_json, read_label, read_rgb, write_json_atomic
 from .objectmask import LABEL_OBJECT, LABEL_ROBOT
+from .report import REPORT_FILE, FrameOutcome, read_report
 from .sweep import Sweep, find_sweeps, read_sweep
 
 COCO_FORMAT = "rslos3d.coco/1"
@@ -94,13 +95,13 @@ class CocoConfig:
         for name, allowed in (("mask_format", MASK_FORMATS), ("holes", HOLE_MODES), ("split_by", SPLITS),
                               ("images", IMAGE_MODES), ("source", SOURCES)):
             if getattr(self, name) not in allowed:
-                raise ValueError(f"{name}: expected one of {allowed}, got {getattr(self, name)!r}")
+                raise ConfigError(self, name, f"one of {allowed}", getattr(self, name))
         if not 0.0 <= self.val_fraction < 1.0:
-            raise ValueError(f"val_fraction: expected a number in [0, 1), got {self.val_fraction!r}")
+            raise ConfigError(self, "val_fraction", "a number in [0, 1)", self.val_fraction)
         if self.fill_holes_below_px < 0:
-            raise ValueError(f"fill_holes_below_px: expected >= 0, got {self.fill_holes_below_px!r}")
+            raise ConfigError(self, "fill_holes_below_px", ">= 0", self.fill_holes_below_px)
         if self.min_area_px < 0:
-            raise ValueError(f"min_area_px: expected >= 0, got {self.min_area_px!r}")
+            raise ConfigError(self, "min_area_px", ">= 0", self.min_area_px)
 
     @property
     def folder_name(self) -> str:
@@ -345,7 +346,7 @@ class _SweepEntry:
     root: str | None
     sweep: Sweep | None = None
     problem: str | None = None
-    outcomes: dict[str, dict] = field(default_factory=dict)
+    outcomes: dict[str, FrameOutcome] = field(default_factory=dict)
     frame_ids: list[str] = field(default_factory=list)
 
 
@@ -477,30 +478,21 @@ def gt_coco(out: str | Path, sweeps: Sequence[Sweep | str | Path] | None = None,
 
 def _sweep_entries(out: Path, given: dict[str, Sweep], notes: list[str]) -> list[_SweepEntry]:
     """The sweeps to consider, from report.json and ``given``, each with its folder or the problem finding it."""
-    report_path = out / "report.json"
+    report_path = out / REPORT_FILE
     report = None
     if report_path.exists() or not given:
         try:
-            report = read_json(report_path)
-            if not isinstance(report, dict) or not isinstance(report.get("sweeps"), dict):
-                raise InputError(report_path, "sweeps", "a collect report (rslos3d.report/1) with a 'sweeps' object",
-                                 type(report.get("sweeps") if isinstance(report, dict) else report).__name__)
+            report = read_report(report_path)
         except InputError as error:
             if not given:
-                if not report_path.exists():
-                    raise InputError(report_path, None, "a collect report (python -m rslos3d.collect --out OUT), "
-                                     "or sweeps given to locate the frames (--sweeps)", "no such file") from None
                 raise
             notes.append(f"report.json not used: {error}")
-            report = None
     if report is None and not notes:
         notes.append("no report.json: frames of the given sweeps are exported where label files exist")
     entries: dict[str, _SweepEntry] = {}
-    for name, item in (report or {}).get("sweeps", {}).items():
-        item = item if isinstance(item, dict) else {}
-        entry = _SweepEntry(name, item.get("kind"), item.get("object"), item.get("root"))
-        outcomes = item.get("outcomes") if isinstance(item.get("outcomes"), list) else []
-        entry.outcomes = {o["id"]: o for o in outcomes if isinstance(o, dict) and isinstance(o.get("id"), str)}
+    for name, item in (report.sweeps if report is not None else {}).items():
+        entry = _SweepEntry(name, item.kind, item.object, item.root)
+        entry.outcomes = {o.id: o for o in item.outcomes}
         if name in given:
             entry.sweep = given[name]
         elif isinstance(entry.root, str):
@@ -541,8 +533,8 @@ def _frame_labels(out: Path, entry: _SweepEntry, frame_id: str,
             return None, "missing gt file", str(path)
     else:
         outcome = entry.outcomes.get(frame_id)
-        if outcome is not None and outcome.get("status") == "skipped":
-            return None, "skipped by collect", str(outcome.get("reason"))
+        if outcome is not None and outcome.status == "skipped":
+            return None, "skipped by collect", str(outcome.reason)
         path = out / config.source / entry.name / f"{frame_id}.png"
         if not path.exists():
             detail = "collect labelled it" if outcome is not None else "no outcome in report.json"
@@ -657,6 +649,19 @@ def merged_document(paths: Sequence[str | Path]) -> dict:
     documents = [read_json(p) for p in paths]
     return coco_document([i for d in documents for i in d["images"]], [a for d in documents for a in d["annotations"]],
                          documents[0]["categories"], "merged")
+
+
+def score_against_gt(labels: CocoSummary, out: str | Path, config: CocoConfig,
+                     sweeps: Sequence[Sweep | str | Path] | None = None) -> dict[str, dict[str, float]]:
+    """``score_labels`` of the export ``labels`` (of collect output ``out``) against the same frames' gt/, exported
+    beside it as exact RLE whatever the labels' format (filled holes then count as errors); the scores are added to
+    the labels' ``export.json`` as ``against_gt``."""
+    gt = export_coco(out, replace(config, source="gt", folder=None, mask_format="rle"), sweeps)
+    scores = score_labels(labels, gt)
+    report = read_json(labels.export_json)
+    report["against_gt"] = {"gt_export": str(gt.folder), **scores}
+    write_json_atomic(labels.export_json, report)
+    return scores
 
 
 def score_labels(labels: CocoSummary, gt: CocoSummary) -> dict[str, dict[str, float]]:

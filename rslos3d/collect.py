@@ -15,12 +15,11 @@ from tqdm import tqdm
 
 from .coco import MASK_FORMATS, CocoConfig
 from .engines import ENGINES, EngineConfig, EngineUnavailable
-from .errors import InputError
+from .cli import EXIT_OK, add_training_arguments, run_cli, training_config, training_progress
 from .pipeline import ARM_MASKS, CALIBRATE, METHODS, PASSES, CollectConfig, collect
 from .refine import REFINE_MODES
 from .resources import DEMO_DATASET
 from .sweep import find_sweeps
-from .train_srn import add_training_arguments, training_config, training_progress
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -77,7 +76,7 @@ def ensure_demo_dataset() -> Path:
 
 
 def config_from_args(args: argparse.Namespace) -> CollectConfig:
-    """The CollectConfig the command line asks for (ValueError for engine settings out of range)."""
+    """The CollectConfig the command line asks for (``ConfigError`` for a setting out of range)."""
     config = CollectConfig()
     return replace(config, method=args.method, arm_mask=args.arm_mask, srn=training_config(args), passes=args.passes,
                    foreground=replace(config.foreground, segmenter=args.segmenter),
@@ -102,23 +101,21 @@ def _time_offset(text: str) -> float | str:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_cli(lambda: _collect(args), EngineUnavailable)
+
+
+def _collect(args: argparse.Namespace) -> int:
+    config = config_from_args(args)
+    inputs = args.inputs or [ensure_demo_dataset()]
+    sweeps = find_sweeps(inputs)
+    total = sum(len(s.frames) * (2 if config.relabels(s) else 1) for s in sweeps)  # pass 2 counts again
+    train_progress, close = training_progress()
     try:
-        config = config_from_args(args)
-    except ValueError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
-    try:
-        inputs = args.inputs or [ensure_demo_dataset()]
-        sweeps = find_sweeps(inputs)
-        total = sum(len(s.frames) * (2 if config.relabels(s) else 1) for s in sweeps)  # pass 2 counts again
-        train_progress, close = training_progress()
         with tqdm(total=total, unit="frame", desc="collect", file=sys.stderr) as bar:
             summary = collect(sweeps, args.out, config, progress=bar.update, force=args.force, srn_checkpoint=args.srn,
                               train_progress=train_progress)
+    finally:
         close()
-    except (InputError, EngineUnavailable) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
     print(f"{summary.labelled} frames labelled, {summary.skipped} skipped ({summary.resumed} resumed) -> {args.out}")
     if summary.time_offset:
         t = summary.time_offset
@@ -142,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     if summary.view_page == "view.html":
         print(f"3D view: {args.out / 'view.html'}")
     print(f"report: {args.out / 'report.md'}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .errors import ConfigError
+
 
 @dataclass(frozen=True)
 class CopyPasteConfig:
@@ -44,14 +46,14 @@ class CopyPasteConfig:
 
     def __post_init__(self) -> None:
         if self.crop_px is not None and self.crop_px < 16:
-            raise ValueError(f"crop_px: expected None or >= 16 px, got {self.crop_px!r}")
+            raise ConfigError(self, "crop_px", "None or >= 16 px", self.crop_px)
         if self.paste_max < 0:
-            raise ValueError(f"paste_max: expected >= 0, got {self.paste_max!r}")
+            raise ConfigError(self, "paste_max", ">= 0", self.paste_max)
         low, high = self.paste_scale_range
         if not 0 < low <= high:
-            raise ValueError(f"paste_scale_range: expected 0 < low <= high, got {self.paste_scale_range!r}")
+            raise ConfigError(self, "paste_scale_range", "0 < low <= high", self.paste_scale_range)
         if not 0 <= self.min_visible_fraction <= 1:
-            raise ValueError(f"min_visible_fraction: expected in [0, 1], got {self.min_visible_fraction!r}")
+            raise ConfigError(self, "min_visible_fraction", "in [0, 1]", self.min_visible_fraction)
 
     @property
     def active(self) -> bool:

@@ -19,6 +19,8 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
+from .errors import ConfigError
+
 ENGINES = ("local", "ray")
 
 
@@ -46,9 +48,9 @@ class EngineConfig:
 
     def __post_init__(self) -> None:
         if self.engine not in ENGINES:
-            raise ValueError(f"engine: expected one of {ENGINES}, got {self.engine!r}")
+            raise ConfigError(self, "engine", f"one of {ENGINES}", self.engine)
         if self.workers < 1:
-            raise ValueError(f"workers: expected >= 1, got {self.workers}")
+            raise ConfigError(self, "workers", ">= 1", self.workers)
 
     @property
     def threads(self) -> int:

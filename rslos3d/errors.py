@@ -1,4 +1,4 @@
-"""The one exception type for bad input: it names the file, the field and what was expected."""
+"""The exception types for bad input: they name the file (or config), the field and what was expected."""
 
 from __future__ import annotations
 
@@ -28,6 +28,17 @@ class InputError(ValueError):
         if got is not None:
             message += f", got {_short(got)}"
         super().__init__(message)
+
+
+class ConfigError(InputError):
+    """A config field out of its range, raised once when the config is built (a CLI flag's value, usually).
+
+    ``ForegroundConfig: field 'segmenter': expected one of ('region', 'felzenszwalb'), got 'regoin'``.
+    """
+
+    def __init__(self, config: object, field: str, expected: str, got: object = None):
+        name = config if isinstance(config, str) else type(config).__name__
+        super().__init__(name, field, expected, got)
 
 
 def _short(value: object, limit: int = 120) -> str:

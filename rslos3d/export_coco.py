@@ -13,12 +13,10 @@ from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import replace
 from pathlib import Path
 
-from .coco import HOLE_MODES, IMAGE_MODES, SOURCES, SPLITS, CocoConfig, export_coco, score_labels
-from .imageio import read_json, write_json_atomic
-from .errors import InputError
+from .cli import EXIT_OK, run_cli
+from .coco import HOLE_MODES, IMAGE_MODES, SOURCES, SPLITS, CocoConfig, export_coco, score_against_gt
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -58,29 +56,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        config = CocoConfig(mask_format="rle" if args.rle else "polygon", holes=args.holes,
-                            fill_holes_below_px=args.fill_holes_below, split_by=args.split_by,
-                            val_fraction=args.val_fraction, seed=args.seed, images=args.images,
-                            include_robot=args.include_robot, source=args.source, min_area_px=args.min_area,
-                            folder=args.folder)
-    except ValueError as error:
-        parser.error(str(error))
-    if args.score_gt and config.source != "labels":
+    if args.score_gt and args.source != "labels":
         parser.error("--score-gt scores collect's labels: leave out --source gt")
-    try:
-        summary = export_coco(args.out, config, args.sweeps)
-        scores = None
-        if args.score_gt:
-            # The truth in exact RLE whatever the labels' format: filled holes then count as errors.
-            gt_summary = export_coco(args.out, replace(config, source="gt", folder=None, mask_format="rle"), args.sweeps)
-            scores = score_labels(summary, gt_summary)
-            report = read_json(summary.export_json)
-            report["against_gt"] = {"gt_export": str(gt_summary.folder), **scores}
-            write_json_atomic(summary.export_json, report)
-    except InputError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    return run_cli(lambda: _export(args))
+
+
+def _export(args: argparse.Namespace) -> int:
+    config = CocoConfig(mask_format="rle" if args.rle else "polygon", holes=args.holes,
+                        fill_holes_below_px=args.fill_holes_below, split_by=args.split_by,
+                        val_fraction=args.val_fraction, seed=args.seed, images=args.images,
+                        include_robot=args.include_robot, source=args.source, min_area_px=args.min_area,
+                        folder=args.folder)
+    summary = export_coco(args.out, config, args.sweeps)
+    scores = score_against_gt(summary, args.out, config, args.sweeps) if args.score_gt else None
     print(f"{summary.train_images} train + {summary.val_images} val images, {summary.annotations} instances of "
           f"{len(summary.categories)} categories ({', '.join(summary.categories)}) -> {summary.folder}")
     if summary.rle_for_holes:
@@ -93,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{kind} AP {v['AP']:.3f} AP50 {v['AP50']:.3f} AP75 {v['AP75']:.3f}" for kind, v in
             (("box", scores["bbox"]), ("mask", scores["segm"]))))
     print(f"details: {summary.export_json}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera
+from .errors import ConfigError
 from .geometry import back_project
 from .raycast import mask_box
 from .transforms import inv_T
@@ -88,9 +89,10 @@ class FusionConfig:
 
     def __post_init__(self) -> None:
         if self.cloud_source not in CLOUD_SOURCES:
-            raise ValueError(f"cloud_source: expected one of {CLOUD_SOURCES}, got {self.cloud_source!r}")
+            raise ConfigError(self, "cloud_source", f"one of {CLOUD_SOURCES}", self.cloud_source)
         if self.voxel_size_m <= 0 or self.point_voxel_m <= 0 or self.trunc_voxels <= 0:
-            raise ValueError("voxel_size_m, point_voxel_m and trunc_voxels must be positive")
+            raise ConfigError(self, "voxel_size_m, point_voxel_m, trunc_voxels", "positive numbers",
+                              (self.voxel_size_m, self.point_voxel_m, self.trunc_voxels))
 
     @property
     def trunc_m(self) -> float:

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torchvision.models.detection.transform import GeneralizedRCNNTransform, _resize_image_and_masks, resize_boxes
 
+from .errors import ConfigError
 from .copy_paste import CopyPasteConfig, Instance, cut_instances, training_sample
 from .coco import annotation_mask, coco_eval, load_coco, rle_encode
 from .errors import InputError
@@ -244,24 +245,24 @@ class FinetuneConfig:
     def __post_init__(self) -> None:
         for name in ("epochs", "batch_size", "min_size_px", "max_size_px"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected at least 1, got {getattr(self, name)!r}")
+                raise ConfigError(self, name, "at least 1", getattr(self, name))
         if self.lr <= 0:
-            raise ValueError(f"lr: expected > 0, got {self.lr!r}")
+            raise ConfigError(self, "lr", "> 0", self.lr)
         if self.backbone not in BACKBONES:
-            raise ValueError(f"backbone: expected one of {BACKBONES}, got {self.backbone!r}")
+            raise ConfigError(self, "backbone", f"one of {BACKBONES}", self.backbone)
         if self.image_scale is not None and not 0 < self.image_scale <= 4:
-            raise ValueError(f"image_scale: expected None or in (0, 4], got {self.image_scale!r}")
+            raise ConfigError(self, "image_scale", "None or in (0, 4]", self.image_scale)
         for name in ("fpn_channels", "box_head_dim"):
             if getattr(self, name) < 8:
-                raise ValueError(f"{name}: expected at least 8, got {getattr(self, name)!r}")
+                raise ConfigError(self, name, "at least 8", getattr(self, name))
         if self.norm in ("group", "auto") and self.fpn_channels % GROUPNORM_GROUPS:
-            raise ValueError(f"fpn_channels: expected a multiple of {GROUPNORM_GROUPS} with group norm, got {self.fpn_channels}")
+            raise ConfigError(self, "fpn_channels", f"a multiple of {GROUPNORM_GROUPS} with group norm", self.fpn_channels)
         if self.optimizer not in OPTIMIZERS:
-            raise ValueError(f"optimizer: expected one of {OPTIMIZERS}, got {self.optimizer!r}")
+            raise ConfigError(self, "optimizer", f"one of {OPTIMIZERS}", self.optimizer)
         if self.norm not in NORMS:
-            raise ValueError(f"norm: expected one of {NORMS}, got {self.norm!r}")
+            raise ConfigError(self, "norm", f"one of {NORMS}", self.norm)
         if len(self.anchor_sizes_px) != 5 or any(a <= 0 for a in self.anchor_sizes_px):
-            raise ValueError(f"anchor_sizes_px: expected 5 positive sizes (one per FPN level), got {self.anchor_sizes_px!r}")
+            raise ConfigError(self, "anchor_sizes_px", "5 positive sizes (one per FPN level)", self.anchor_sizes_px)
 
     def with_weights(self, weights_given: bool) -> "FinetuneConfig":
         """``norm`` resolved: ``auto`` becomes ``frozen-bn`` with starting weights, ``group`` without."""

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +29,6 @@ from .raycast import grow_box, mask_box
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
 from .objectmask import LABEL_OBJECT
 from .relabel import (
-    ObjectModel,
     PassView,
     RelabelConfig,
     build_model,

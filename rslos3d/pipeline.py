@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import ConfigError, InputError
 from .browatzki import BrowatzkiConfig, browatzki_mask
 from .camera import write_camera
 from .clouds import cloud_names, fuse_outputs, fuse_sweep
@@ -58,6 +58,7 @@ from .imageio import (
 from .objectmask import LABEL_OBJECT, LABEL_ROBOT, ObjectConfig, compose_labels, object_mask
 from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .refine import RefineConfig, refine
+from .report import REPORT_FORMAT, CollectReport, FrameOutcome, sweep_report, write_report
 from .raycast import grow_box, mask_box
 from .relabel import RelabelConfig
 from .robot import RobotModel
@@ -70,7 +71,6 @@ from .time_offset import TimeOffsetConfig, estimate_time_offset, has_stamps, joi
 from .timing import StageTimer
 from .visualize import overlay_labels
 
-REPORT_FORMAT = "rslos3d.report/1"
 METHODS = ("rslos", "browatzki")
 ARM_MASKS = ("srn", "model")
 PASSES = (1, 2)
@@ -140,16 +140,16 @@ class CollectConfig:
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
-            raise ValueError(f"method: expected one of {METHODS}, got {self.method!r}")
+            raise ConfigError(self, "method", f"one of {METHODS}", self.method)
         if self.arm_mask not in ARM_MASKS:
-            raise ValueError(f"arm_mask: expected one of {ARM_MASKS}, got {self.arm_mask!r}")
+            raise ConfigError(self, "arm_mask", f"one of {ARM_MASKS}", self.arm_mask)
         if self.passes not in PASSES:
-            raise ValueError(f"passes: expected one of {PASSES}, got {self.passes!r}")
+            raise ConfigError(self, "passes", f"one of {PASSES}", self.passes)
         if self.time_offset != "auto" and not (isinstance(self.time_offset, (int, float))
                                                 and math.isfinite(self.time_offset)):
-            raise ValueError(f"time_offset: expected 'auto' or a number of seconds, got {self.time_offset!r}")
+            raise ConfigError(self, "time_offset", "'auto' or a number of seconds", self.time_offset)
         if self.calibrate not in CALIBRATE:
-            raise ValueError(f"calibrate: expected one of {CALIBRATE}, got {self.calibrate!r}")
+            raise ConfigError(self, "calibrate", f"one of {CALIBRATE}", self.calibrate)
 
     def pass1_foreground(self, sweep: Sweep) -> ForegroundConfig:
         """The foreground settings pass 1 labels ``sweep`` with: seeds along the approach axis too where pass 2
@@ -161,27 +161,6 @@ class CollectConfig:
     def relabels(self, sweep: Sweep) -> bool:
         """Whether pass 2 relabels ``sweep`` (object sweeps labelled by subtraction, with ``passes`` 2)."""
         return self.passes == 2 and self.method == "rslos" and sweep.kind == "object"
-
-
-@dataclass(frozen=True)
-class FrameOutcome:
-    """What happened to one frame: ``status`` 'labelled' or 'skipped' (then ``reason`` says why)."""
-
-    sweep: str
-    id: str
-    status: str
-    reason: str | None = None
-    seeded_links: tuple[str, ...] = ()
-    foreground_px: int = 0
-    object_px: int = 0
-    timings_ms: dict[str, float] = field(default_factory=dict)
-    pass1: dict | None = None
-    """Where pass 2 relabelled the frame: pass 1's ``status``, ``reason`` and ``object_px``."""
-    pass2: dict | None = None
-    """Pass 2's figures: ``depth_agreement`` (share of the visible model's pixels whose reading lies on it),
-    ``pass1_iou`` (object IoU with pass 1), ``amodal_px``, ``unexplained_px`` (foreground neither model explains)."""
-    model: dict | None = None
-    """Where the robot's meshes checked the frame: ``ModelResiduals`` (silhouette IoU, median depth residual, m)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -465,7 +444,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     metrics = cloud_scores = None
     with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
     if with_gt:
-        from .evaluate import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
+        from .evaluation import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
 
         try:
             evaluation = evaluate(out, with_gt)
@@ -673,7 +652,7 @@ def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, out
     for frame in frames:
         if frame.id in finished:
             record = done[frame.id]
-            outcome = FrameOutcome(**{**record, "seeded_links": tuple(record["seeded_links"])})
+            outcome = FrameOutcome.from_dict(record, journal.folder, "journal")
         else:
             outcome, seconds, frame_images = next(results)
             if handed is not None and frame_images is not None:
@@ -742,7 +721,7 @@ def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], 
     """``collect --calibrate auto``: the calibration check on each camera file's arm and object sweeps; a camera that
     fails it (with a model-based correction) is replaced, in every sweep that uses it, by the corrected camera, written
     to ``out/calib/<camera>.corrected.json``. Returns the sweeps to label and, per camera file, what was decided."""
-    from .calib import camera_source, check  # the check lives with its command for now
+    from .calibration_check import camera_source, check
 
     seen = [s for s in sweeps if s.kind != "background"]
     if not seen:
@@ -884,38 +863,17 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
     if summary.srn and not summary.srn["given"] and summary.srn.get("stopped_early"):
         notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
                      f"{summary.srn['epochs_run']} of {config.srn.epochs} epochs.")
-    report = {
-        "format": REPORT_FORMAT,
-        "sweeps": {
-            s.name: {
-                "root": str(s.root), "kind": s.kind, "object": s.object, "frames": len(s.frames),
-                "labelled": sum(o.status == "labelled" for o in by_sweep.get(s.name, [])),
-                "skipped": sum(o.status == "skipped" for o in by_sweep.get(s.name, [])),
-                "outcomes": [asdict(o) for o in by_sweep.get(s.name, [])],
-            }
-            for s in sweeps
-        },
-        "stage_ms_per_frame": summary.stage_ms,
-        "resumed_frames": summary.resumed,
-        "srn": summary.srn,
-        "metrics": summary.metrics,
-        "clouds": summary.clouds,
-        "coco": summary.coco,
-        "view_page": summary.view_page,
-        "cloud_scores": summary.cloud_scores,
-        "pass2": summary.pass2,
-        "model_check": model_check or None,
-        "calibration": summary.calibration,
-        "time_offset": summary.time_offset,
-        "notes": notes,
-        "config": _jsonable(asdict(config)),
-    }
-    write_json_atomic(summary.out / "report.json", report)
+    report = CollectReport(
+        {s.name: sweep_report(s.name, s.root, s.kind, s.object, len(s.frames), by_sweep.get(s.name, [])) for s in sweeps},
+        summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
+        summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
+        summary.time_offset, tuple(notes), _jsonable(asdict(config)))
+    write_report(summary.out, report)
     lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
              f" ({summary.resumed} taken from an earlier run).", "", "| sweep | kind | object | frames | labelled | skipped |",
              "|---|---|---|---|---|---|"]
-    for name, entry in report["sweeps"].items():
-        lines.append(f"| {name} | {entry['kind']} | {entry['object'] or ''} | {entry['frames']} | {entry['labelled']} | {entry['skipped']} |")
+    for name, entry in report.sweeps.items():
+        lines.append(f"| {name} | {entry.kind} | {entry.object or ''} | {entry.frames} | {entry.labelled} | {entry.skipped} |")
     if summary.metrics and "error" in summary.metrics:
         lines += ["", "## Against ground truth (gt/)", "", f"Not scored: {summary.metrics['error']}"]
     elif summary.metrics:
@@ -928,7 +886,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {fmt(m['contract']['object_miou'])} |"]
         lines += [f"| object IoU, {name} | {fmt(v)} |" for name, v in m["per_object_iou"].items()]
         if "pass1" in m:
-            from .evaluate import passes_markdown
+            from .evaluation import passes_markdown
 
             lines += [""] + passes_markdown({"overall": m}, {"overall": m["pass1"]})[:-1]
     if summary.pass2:
@@ -970,7 +928,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                 lines.append(f"| {name} | {entry['sweep']} | {entry['views_used']} of {entry['frames']} | {entry['points']} | "
                              f"{entry['cloud']} | {entry['mesh'] or '–'} |")
         if summary.cloud_scores:
-            from .evaluate import clouds_markdown
+            from .evaluation import clouds_markdown
 
             lines += [""] + clouds_markdown(summary.cloud_scores)[:-1]
     if summary.coco:

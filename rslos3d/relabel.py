@@ -38,6 +38,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera
+from .errors import ConfigError
 from .fusion import FusionConfig, TsdfFusion, View, usable_mask
 from .objectmask import LABEL_OBJECT, LABEL_ROBOT
 from .raycast import Box, MeshRender, cast_mesh, grow_box, mask_box, mesh_scene
@@ -153,20 +154,21 @@ class RelabelConfig:
 
     def __post_init__(self) -> None:
         if not self.carve_voxel_footprints >= 0:
-            raise ValueError(f"carve_voxel_footprints: expected a number of pixel footprints >= 0, "
-                             f"got {self.carve_voxel_footprints!r}")
+            raise ConfigError(self, "carve_voxel_footprints", "a number of pixel footprints >= 0",
+                              self.carve_voxel_footprints)
         for name in ("surface_margin_m", "free_margin_m", "carve_voxel_m", "occluder_margin_m", "see_through_margin_m",
                      "band_depth_margin_m"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: expected a positive length in metres, got {getattr(self, name)!r}")
+                raise ConfigError(self, name, "a positive length in metres", getattr(self, name))
         if not 0 <= self.carve_min_agreement <= 1:
-            raise ValueError(f"carve_min_agreement: expected a share in [0, 1], got {self.carve_min_agreement!r}")
+            raise ConfigError(self, "carve_min_agreement", "a share in [0, 1]", self.carve_min_agreement)
         if self.carve_min_views < 1 or self.band_px < 0 or self.grabcut_iterations < 1:
-            raise ValueError("carve_min_views and grabcut_iterations must be >= 1, band_px >= 0")
+            raise ConfigError(self, "carve_min_views, grabcut_iterations, band_px", ">= 1, >= 1, >= 0",
+                              (self.carve_min_views, self.grabcut_iterations, self.band_px))
         if self.carve_pass1_robot not in CARVE_PASS1_ROBOT:
-            raise ValueError(f"carve_pass1_robot: expected one of {CARVE_PASS1_ROBOT}, got {self.carve_pass1_robot!r}")
+            raise ConfigError(self, "carve_pass1_robot", f"one of {CARVE_PASS1_ROBOT}", self.carve_pass1_robot)
         if self.model_source not in MODEL_SOURCES:
-            raise ValueError(f"model_source: expected one of {MODEL_SOURCES}, got {self.model_source!r}")
+            raise ConfigError(self, "model_source", f"one of {MODEL_SOURCES}", self.model_source)
 
 
 @dataclass(frozen=True, eq=False)

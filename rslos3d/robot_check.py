@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .errors import ConfigError
 from .foreground import REFERENCE_WIDTH_PX
 from .refine import scaled_kernel
 from .robot_render import visible_silhouette
@@ -64,13 +65,13 @@ class ModelCheckConfig:
         for name in ("tolerance_px", "attached_reach_px", "agree_margin_m", "occluder_margin_m", "drift_iou_drop",
                      "drift_depth_m"):
             if not getattr(self, name) >= 0:
-                raise ValueError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
+                raise ConfigError(self, name, "a number >= 0", getattr(self, name))
         if self.attached_reach_px < self.tolerance_px:
-            raise ValueError(f"attached_reach_px: expected at least tolerance_px ({self.tolerance_px}), "
-                             f"got {self.attached_reach_px}")
+            raise ConfigError(self, "attached_reach_px", f"at least tolerance_px ({self.tolerance_px})",
+                              self.attached_reach_px)
         if self.min_attached_px < 1 or self.render_margin_px < 0:
-            raise ValueError("min_attached_px: expected >= 1 and render_margin_px >= 0, got "
-                             f"{self.min_attached_px}, {self.render_margin_px}")
+            raise ConfigError(self, "min_attached_px, render_margin_px", ">= 1 and >= 0",
+                              (self.min_attached_px, self.render_margin_px))
 
 
 @dataclass(frozen=True)

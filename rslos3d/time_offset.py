@@ -16,6 +16,7 @@ from types import MappingProxyType
 
 import numpy as np
 
+from .errors import ConfigError
 from .sweep import FrameRecord, Sweep
 
 
@@ -41,11 +42,11 @@ class TimeOffsetConfig:
 
     def __post_init__(self) -> None:
         if not (self.window_s > 0 and 0 < self.fine_step_s <= self.coarse_step_s <= self.window_s):
-            raise ValueError("window_s, coarse_step_s, fine_step_s: expected 0 < fine <= coarse <= window, got "
-                             f"{self.window_s}, {self.coarse_step_s}, {self.fine_step_s}")
+            raise ConfigError(self, "window_s, coarse_step_s, fine_step_s", "0 < fine <= coarse <= window",
+                              (self.window_s, self.coarse_step_s, self.fine_step_s))
         if self.max_frames < 1 or self.min_gain < 0 or self.rounds < 1:
-            raise ValueError(f"max_frames, rounds: expected >= 1 and min_gain >= 0, got {self.max_frames}, {self.rounds}, "
-                             f"{self.min_gain}")
+            raise ConfigError(self, "max_frames, rounds, min_gain", ">= 1, >= 1, >= 0",
+                              (self.max_frames, self.rounds, self.min_gain))
 
 
 @dataclass(frozen=True)

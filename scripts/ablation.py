@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 from rslos3d.collect import main as collect_main
-from rslos3d.evaluate import MIN_OBJECT_PX, evaluate, object_summary, paper_tables, plot_per_object
+from rslos3d.evaluation import MIN_OBJECT_PX, evaluate, object_summary, paper_tables, plot_per_object
 from rslos3d.imageio import read_label, write_json_atomic, write_text_atomic
 from rslos3d.metrics import CLASSES, class_scores
 from rslos3d.pipeline import CollectConfig, collect

@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "assets"
 sys.path.insert(0, str(REPO / "tests"))
 
-from rslos3d.calib import check  # noqa: E402
+from rslos3d.calibration_check import check  # noqa: E402
 from rslos3d.calibration import CalibConfig, rotation_angle_deg, twist_to_T  # noqa: E402
 from rslos3d.camera import read_camera, write_camera  # noqa: E402
 from rslos3d.geometry import back_project  # noqa: E402

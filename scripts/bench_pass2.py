@@ -18,7 +18,6 @@ Target (issue 13): the extra cost of pass 2 <= 15 ms per object frame at 640x480
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import sys
 import time
@@ -27,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rslos3d.evaluate import evaluate
+from rslos3d.evaluation import evaluate
 from rslos3d.imageio import write_json_atomic, write_text_atomic
 from rslos3d.pipeline import CollectConfig, collect
 from rslos3d.sweep import find_sweeps

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from rslos3d.calib import check
+from rslos3d.calibration_check import check
 from rslos3d.calibration import twist_to_T
 from rslos3d.imageio import write_json_atomic, write_text_atomic
 from rslos3d.objectmask import LABEL_ROBOT

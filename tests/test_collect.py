@@ -203,7 +203,7 @@ def test_browatzki_and_model_arm_mask_label_objects(dataset, tmp_path):
 
 
 def test_paper_tables_compare_runs(dataset, srn_checkpoint, tmp_path):
-    from rslos3d.evaluate import evaluate, paper_tables, plot_per_object
+    from rslos3d.evaluation import evaluate, paper_tables, plot_per_object
 
     runs = {"SRN": ["--srn", str(srn_checkpoint)], "Browatzki": ["--method", "browatzki"]}
     evaluations = {}

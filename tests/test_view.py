@@ -153,7 +153,7 @@ def test_points_are_subsampled_to_the_named_maximum(collected):
 
 
 def test_bad_input_is_named_or_left_out_with_a_note(collected, tmp_path):
-    with pytest.raises(InputError, match=r"report\.json: expected an existing file"):
+    with pytest.raises(InputError, match=r"report\.json: expected a collect report"):
         build_scene(tmp_path)
     with pytest.raises(InputError, match=r"field '--frame': expected a labelled frame of the report: object_mug/000000, "
                                          r"arm_00/000000, background_00/000000, got object_mug/999"):

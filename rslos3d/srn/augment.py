@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from ..imageio import read_rgb
 
 AUGMENT_MODES = ("orig", "fg", "bg", "fgbg", "all")
@@ -61,7 +61,7 @@ class AugmentConfig:
 
     def __post_init__(self) -> None:
         if self.mode not in AUGMENT_MODES:
-            raise ValueError(f"augment mode: expected one of {AUGMENT_MODES}, got {self.mode!r}")
+            raise ConfigError(self, "mode", f"one of {AUGMENT_MODES}", self.mode)
 
 
 @dataclass(frozen=True, eq=False)

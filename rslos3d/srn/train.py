@@ -28,7 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..errors import InputError
+from ..errors import ConfigError, InputError
 from ..foreground import ForegroundConfig
 from ..imageio import write_figure, write_png
 from ..sweep import Sweep
@@ -88,7 +88,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         for name in ("epochs", "samples_per_epoch", "batch_size", "input_width_px", "fcn_width"):
             if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
+                raise ConfigError(self, name, "a positive integer", getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -104,6 +104,14 @@ class TrainSummary:
     stopped_early: bool
     train_frames: int
     val_frames: int
+
+    def describe(self) -> str:
+        """One line: best validation IoU, epochs, frames, minutes, last loss."""
+        last = self.history[-1] if self.history else {}
+        return (f"SRN: best validation IoU {self.best_val_iou:.3f} at epoch {self.best_epoch} of {self.epochs_run}"
+                f" ({self.train_frames} train / {self.val_frames} validation frames, {self.seconds / 60:.1f} min"
+                f"{', stopped by --max-minutes' if self.stopped_early else ''}; last loss "
+                f"{last.get('loss', float('nan')):.3f})")
 
 
 def train_from_sweeps(sweeps: Sequence[Sweep], labels_dir: Path, out: Path, config: TrainConfig = TrainConfig(),

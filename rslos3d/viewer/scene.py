@@ -20,12 +20,10 @@ from ..camera import Camera
 from ..clouds import MESH_SUFFIX
 from ..errors import InputError
 from ..geometry import back_project
-from ..imageio import read_json, read_label
+from ..imageio import read_label
 from ..objectmask import LABEL_OBJECT, LABEL_ROBOT
+from ..report import REPORT_FILE, CollectReport, read_report
 from ..transforms import apply_T, make_T
-
-#: report.json's format string starts with this (``rslos3d.report/1`` today).
-REPORT_FORMAT_PREFIX = "rslos3d.report/"
 
 
 @dataclass(frozen=True)
@@ -213,17 +211,21 @@ def build_scene(out: str | Path, frame: str | None = None, config: ViewConfig = 
     (or whose images, URDF or label cannot be read) is left out with a note; so are unreadable clouds.
     """
     out = Path(out)
-    report_path = out / "report.json"
-    sweeps = _report_sweeps(report_path)
+    report_path = out / REPORT_FILE
+    report = read_report(report_path)
     notes: list[str] = []
-    chosen = _choose_frame(sweeps, frame, report_path)
+    chosen = _choose_frame(report, frame, report_path)
     frame_view = None
     if chosen is None:
         notes.append(f"no labelled frame in {report_path}: only the clouds are shown")
     else:
         name, frame_id = chosen
         try:
-            frame_view = frame_view_of(out, name, frame_id, Path(sweeps[name]["root"]), config)
+            root = report.sweeps[name].root
+            if root is None:
+                raise InputError(report_path, f"sweeps.{name}.root", "the sweep's folder (an older collect wrote none)",
+                                 None)
+            frame_view = frame_view_of(out, name, frame_id, Path(root), config)
         except InputError as error:
             notes.append(f"frame {name}/{frame_id} left out: {error}")
     clouds, cloud_notes = read_clouds(out / "clouds", config)
@@ -234,32 +236,8 @@ def build_scene(out: str | Path, frame: str | None = None, config: ViewConfig = 
     return Scene(layout_clouds(clouds, frame_box, config), frame_view, tuple(notes), config)
 
 
-def _report_sweeps(report_path: Path) -> dict[str, dict]:
-    report = read_json(report_path)
-    if not isinstance(report, dict):
-        raise InputError(report_path, None, "a JSON object (collect's report)", type(report).__name__)
-    fmt = report.get("format")
-    if not (isinstance(fmt, str) and fmt.startswith(REPORT_FORMAT_PREFIX)):
-        raise InputError(report_path, "format", f"'{REPORT_FORMAT_PREFIX}1' (a collect report)", fmt)
-    sweeps = report.get("sweeps")
-    if not isinstance(sweeps, dict):
-        raise InputError(report_path, "sweeps", "an object of sweeps by name", type(sweeps).__name__)
-    for name, entry in sweeps.items():
-        if not isinstance(entry, dict) or not isinstance(entry.get("root"), str) or not isinstance(entry.get("outcomes"), list):
-            raise InputError(report_path, f"sweeps.{name}", "an object with 'root' (the sweep folder) and 'outcomes'",
-                             entry if not isinstance(entry, dict) else sorted(entry))
-    return sweeps
-
-
-def labelled_frames(sweeps: Mapping[str, Mapping]) -> list[tuple[str, str]]:
-    """(sweep, id) of every labelled frame in report order, object sweeps first."""
-    ordered = sorted(sweeps, key=lambda name: sweeps[name].get("kind") != "object")  # stable: report order kept
-    return [(name, o["id"]) for name in ordered for o in sweeps[name]["outcomes"]
-            if isinstance(o, dict) and o.get("status") == "labelled" and isinstance(o.get("id"), str)]
-
-
-def _choose_frame(sweeps: Mapping[str, Mapping], frame: str | None, report_path: Path) -> tuple[str, str] | None:
-    valid = labelled_frames(sweeps)
+def _choose_frame(report: CollectReport, frame: str | None, report_path: Path) -> tuple[str, str] | None:
+    valid = report.labelled_frames()
     if frame is None:
         return valid[0] if valid else None
     parts = frame.split("/")
@@ -267,9 +245,9 @@ def _choose_frame(sweeps: Mapping[str, Mapping], frame: str | None, report_path:
         raise InputError(None, "--frame", "SWEEP/ID, e.g. " + ("/".join(valid[0]) if valid else "object_mug/000000"), frame)
     if tuple(parts) not in valid:
         shown = ", ".join("/".join(v) for v in valid[:5]) + (f" (and {len(valid) - 5} more)" if len(valid) > 5 else "")
-        skipped = next((o for o in sweeps.get(parts[0], {}).get("outcomes", [])
-                        if isinstance(o, dict) and o.get("id") == parts[1]), None)
-        got = frame if skipped is None else f"{frame} (skipped: {skipped.get('reason')})"
+        sweep = report.sweeps.get(parts[0])
+        skipped = sweep.outcome(parts[1]) if sweep is not None else None
+        got = frame if skipped is None else f"{frame} (skipped: {skipped.reason})"
         raise InputError(report_path, "--frame", f"a labelled frame of the report: {shown or 'none is labelled'}", got)
     return parts[0], parts[1]
 

@@ -1,0 +1,120 @@
+"""What the command-line modules share: one way to report bad input and exit, and the SRN training options.
+
+Every ``python -m rslos3d.<command>`` parses its arguments, then hands its work to ``run_cli``:
+bad input (``InputError``, a config field out of range) prints one ``error: ...`` line on
+stderr and exits ``EXIT_BAD_INPUT``; Ctrl-C prints how to resume and exits ``EXIT_INTERRUPTED``.
+Tracebacks are left for bugs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+from tqdm import tqdm
+
+from .errors import InputError
+from .srn.augment import AUGMENT_MODES
+from .srn.model import MODEL_KINDS
+from .srn.train import TrainConfig, TrainSummary, train_from_sweeps
+from .sweep import Sweep
+
+EXIT_OK = 0
+#: A check that ran and found a problem (``calib check``'s failing camera).
+EXIT_CHECK_FAILED = 1
+EXIT_BAD_INPUT = 2
+#: 128 + SIGINT, as shells report a Ctrl-C.
+EXIT_INTERRUPTED = 130
+
+
+def run_cli(body: Callable[[], int | None], *expected: type[Exception]) -> int:
+    """Runs a command's ``body`` and returns its exit code.
+
+    ``InputError`` (``ConfigError`` among them) and the ``expected`` exception types are the user's to fix:
+    one ``error:`` line on stderr, exit code ``EXIT_BAD_INPUT``. A Ctrl-C exits ``EXIT_INTERRUPTED``
+    (every command writes atomically and resumes, so nothing is lost).
+    """
+    try:
+        code = body()
+    except (InputError, *expected) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("interrupted: outputs written so far are whole; the same command resumes", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return EXIT_OK if code is None else code
+
+
+# ---------------------------------------------------------------------------------------------- SRN training
+
+
+def add_training_arguments(parser: argparse.ArgumentParser) -> None:
+    """The SRN options shared by ``train_srn`` and ``collect``; ``training_config`` reads them back."""
+    defaults = TrainConfig()
+    group = parser.add_argument_group("SRN training")
+    group.add_argument("--model", choices=MODEL_KINDS, default=defaults.model, help="SRN model (default: %(default)s)")
+    group.add_argument("--epochs", type=int, default=defaults.epochs, help="training epochs (default: %(default)s)")
+    group.add_argument("--samples-per-epoch", type=int, default=defaults.samples_per_epoch)
+    group.add_argument("--max-minutes", type=float, default=defaults.max_minutes,
+                       help="stop training after this many minutes (default: %(default)s)")
+    group.add_argument("--input-width", type=int, default=defaults.input_width_px,
+                       help="network input width in px, height by the images' aspect (default: %(default)s)")
+    group.add_argument("--augment", choices=AUGMENT_MODES, default=defaults.augment.mode,
+                       help="the paper's ablation: orig, fg, bg, fgbg or all (default: %(default)s)")
+    group.add_argument("--no-photometric", action="store_true", help="no photometric jitter")
+    group.add_argument("--no-flip", action="store_true", help="no horizontal flips")
+    group.add_argument("--backgrounds", type=Path, nargs="+", default=[], help="folders of background images")
+    group.add_argument("--coco", type=Path, help="COCO instances JSON: object crops for foreground superposition")
+    group.add_argument("--coco-images", type=Path, help="folder of the COCO images (default: the JSON's folder)")
+    group.add_argument("--weights", type=Path, help="Mask R-CNN state_dict to start from (no downloads)")
+    group.add_argument("--seed", type=int, default=defaults.seed)
+    group.add_argument("--device", default=defaults.device, help="auto, cpu or cuda (default: %(default)s)")
+
+
+def training_config(args: argparse.Namespace) -> TrainConfig:
+    """The ``TrainConfig`` of the options ``add_training_arguments`` added."""
+    base = TrainConfig()
+    return replace(base, model=args.model, epochs=args.epochs, samples_per_epoch=args.samples_per_epoch,
+                   max_minutes=args.max_minutes, input_width_px=args.input_width, seed=args.seed, device=args.device,
+                   augment=replace(base.augment, mode=args.augment, photometric=not args.no_photometric,
+                                   flip=not args.no_flip),
+                   background_folders=tuple(str(p.resolve()) for p in args.backgrounds),
+                   coco_annotations=str(args.coco.resolve()) if args.coco else None,
+                   coco_images=str(args.coco_images.resolve()) if args.coco_images else None,
+                   maskrcnn_weights=str(args.weights.resolve()) if args.weights else None)
+
+
+def training_progress() -> tuple[Callable[..., None], Callable[[], None]]:
+    """A progress callback for SRN training (bars on stderr, one line per epoch) and its closer."""
+    bars: dict[str, tqdm] = {}
+
+    def progress(stage: str, done: int, total: int, info: dict | None = None) -> None:
+        if stage == "epoch":
+            if "train" in bars:
+                bars.pop("train").close()
+            tqdm.write(f"SRN epoch {done}/{total}: loss {info['loss']:.3f}, validation IoU {info['val_iou']:.3f}",
+                       file=sys.stderr)
+            return
+        if stage not in bars:
+            bars[stage] = tqdm(total=total, unit="frame" if stage == "load" else "batch", file=sys.stderr,
+                               desc="SRN frames" if stage == "load" else "SRN epoch", leave=False)
+        bars[stage].update(done - bars[stage].n)
+        if stage == "load" and done >= total:
+            bars.pop("load").close()
+
+    def close() -> None:
+        for bar in bars.values():
+            bar.close()
+    return progress, close
+
+
+def run_training(sweeps: tuple[Sweep, ...], labels: Path, out: Path, config: TrainConfig) -> TrainSummary:
+    """``train_from_sweeps`` with progress bars on stderr."""
+    progress, close = training_progress()
+    try:
+        return train_from_sweeps(sweeps, labels, out, config, progress)
+    finally:
+        close()

@@ -1,0 +1,295 @@
+"""Scoring labels against ground truth: per image, per sweep, overall (the paper's mIoUs) and its tables and plots.
+
+Overall object mIoU is the mean of per-object mean IoUs, as the paper computes it; robot mIoU
+is the mean over arm sweeps; foreground mIoU (arm + object) the mean over object sweeps.
+DESIGN.md's rule (every frame with an object pixel scored, unlabelled frames as empty
+predictions) is ``contract``. ``python -m rslos3d.evaluate`` is the command line.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+from .imageio import read_label, write_figure
+from .metrics import image_scores, mean_scores
+from .sweep import Sweep, find_sweeps
+
+EVALUATION_FORMAT = "rslos3d.evaluation/1"
+MIN_OBJECT_PX = 100
+"""A ground-truth object smaller than this (px at 640x480, scaled by area) is all but hidden behind the
+arm: its pixels are ignored (255) instead of scored, and the frames are counted in ``tiny_objects``."""
+
+
+PASS1_FOLDER = "pass1"
+"""Pass 1's labels of the object sweeps pass 2 relabelled (``collect``'s ``OUT/pass1/<sweep>/``)."""
+
+
+def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = "labels") -> dict:
+    """The evaluation of ``out/labels`` against the ground truth of the sweeps (or dataset / sweep folders) ``gt_inputs``.
+
+    ``labels_folder="pass1"`` scores pass 1's labels instead, for the object sweeps that have them there (the other
+    sweeps' labels are pass 1's anyway).
+    """
+    out = Path(out)
+    if not (out / "labels").is_dir():
+        raise InputError(out, None, "a collect output folder with labels/", "no labels/ folder")
+    sweeps_out = {}
+    paths = [p for p in gt_inputs if not isinstance(p, Sweep)]
+    sweeps = [s for s in gt_inputs if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
+    for sweep in sweeps:
+        images, labelled, with_gt, tiny, visible, visible_labelled = [], 0, 0, 0, 0, 0
+        min_object_px = MIN_OBJECT_PX * sweep.camera.area_scale
+        for frame in sweep.frames:
+            gt = sweep.load_gt(frame)
+            if gt is None:
+                continue
+            with_gt += 1
+            object_px = int(np.sum(gt == 2))
+            folder = labels_folder if (out / labels_folder / sweep.name).is_dir() else "labels"
+            path = out / folder / sweep.name / f"{frame.id}.png"
+            prediction = read_label(path) if path.exists() else np.zeros_like(gt)  # unlabelled: an empty prediction
+            contract = image_scores(prediction, gt)  # DESIGN's rule: every frame with an object pixel is scored
+            if 0 < object_px < min_object_px:
+                gt = np.where(gt == 2, 255, gt).astype(np.uint8)
+                tiny += 1
+            labelled += path.exists()
+            if object_px >= min_object_px:  # the object in plain view: a frame that should have a label
+                visible += 1
+                visible_labelled += path.exists()
+            scores = image_scores(prediction, gt)
+            image = {"id": frame.id, "labelled": path.exists(), "scores": scores, "contract": contract}
+            if "object" in scores:  # what the paper plots per-object IoU against
+                try:
+                    image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == 2)
+                except InputError:  # an unreadable RGB frame: scored, but it has no colour to report
+                    image["object_saturation"] = float("nan")
+            images.append(image)
+        if with_gt == 0:
+            continue
+        sweeps_out[sweep.name] = {
+            "kind": sweep.kind, "object": sweep.object, "frames_with_gt": with_gt, "labelled": labelled,
+            "tiny_objects": tiny, "object_in_view": visible, "object_in_view_labelled": visible_labelled,
+            "mean": mean_scores(image["scores"] for image in images),
+            "contract_mean": mean_scores(image["contract"] for image in images), "images": images,
+        }
+    if not sweeps_out:
+        raise InputError(paths[0] if paths else None, "gt/", "sweeps with ground-truth label images", "none")
+
+    def sweep_mean(kind: str, cls: str) -> list[float]:
+        return [s["mean"][cls]["iou"] for s in sweeps_out.values() if s["kind"] == kind and cls in s["mean"]]
+
+    per_object: dict[str, list[float]] = {}
+    object_images: dict[str, list[dict]] = {}
+    for s in sweeps_out.values():
+        if s["kind"] == "object" and "object" in s["mean"]:
+            per_object.setdefault(s["object"], []).append(s["mean"]["object"]["iou"])
+            object_images.setdefault(s["object"], []).extend(i for i in s["images"] if "object" in i["scores"])
+    overall = {
+        "robot_miou_arm_sweeps": _mean(sweep_mean("arm", "robot")),
+        "foreground_miou_object_sweeps": _mean(sweep_mean("object", "foreground")),
+        "object_miou": _mean([_mean(v) for v in per_object.values()]),
+        "per_object_iou": {k: _mean(v) for k, v in per_object.items()},
+        "per_object": {name: {
+            "iou": _mean([i["scores"]["object"]["iou"] for i in images]),
+            "precision": _mean([i["scores"]["object"]["precision"] for i in images]),
+            "recall": _mean([i["scores"]["object"]["recall"] for i in images]),
+            "object_px": _mean([i["scores"]["object"]["gt_px"] for i in images]),
+            "saturation": _mean([i["object_saturation"] for i in images]),
+            "frames": len(images)} for name, images in object_images.items()},
+        "object_labels_present": any(image["scores"].get("object", {}).get("precision", 0) > 0
+                                     for s in sweeps_out.values() for image in s["images"]),
+        "frames": sum(s["frames_with_gt"] for s in sweeps_out.values()),
+        "labelled": sum(s["labelled"] for s in sweeps_out.values()),
+        "tiny_objects": sum(s["tiny_objects"] for s in sweeps_out.values()),
+        "contract": contract_scores(sweeps_out),
+        "object_in_view": sum(s["object_in_view"] for s in sweeps_out.values()),
+        "object_in_view_labelled": sum(s["object_in_view_labelled"] for s in sweeps_out.values()),
+    }
+    evaluation = {"format": EVALUATION_FORMAT, "labels": labels_folder, "overall": overall, "sweeps": sweeps_out}
+    if (out / "clouds").is_dir() and labels_folder == "labels":
+        from .clouds import score_clouds
+
+        evaluation["clouds"] = score_clouds(out, sweeps)
+    return evaluation
+
+
+def contract_scores(sweeps_out: dict[str, dict]) -> dict:
+    """The scores exactly as ``DESIGN.md`` ("How labels are scored") defines them, which held-back benchmarks use:
+    every frame whose ``gt/`` shows an object pixel is scored, however few (no floor), a skipped frame scores 0;
+    object mIoU is the mean of per-object means of the per-sweep frame means; robot mIoU the mean over arm sweeps.
+    Precision and recall are averaged the same way."""
+    per_object: dict[str, list[dict]] = {}
+    robot = []
+    for s in sweeps_out.values():
+        mean = s["contract_mean"]
+        if s["kind"] == "object" and "object" in mean:
+            per_object.setdefault(s["object"], []).append(mean["object"])
+        if s["kind"] == "arm" and "robot" in mean:
+            robot.append(mean["robot"]["iou"])
+    objects = {name: {key: _mean([m[key] for m in means]) for key in ("iou", "precision", "recall")}
+               for name, means in per_object.items()}
+    for name, means in per_object.items():
+        objects[name]["frames"] = int(sum(m["images"] for m in means))
+    return {"object_miou": _mean([o["iou"] for o in objects.values()]),
+            "object_precision": _mean([o["precision"] for o in objects.values()]),
+            "object_recall": _mean([o["recall"] for o in objects.values()]),
+            "robot_miou_arm_sweeps": _mean(robot), "per_object": objects}
+
+
+def object_saturation(rgb: np.ndarray, mask: np.ndarray) -> float:
+    """Mean HSV saturation in [0, 1] of the (H, W, 3) uint8 RGB pixels under the (H, W) bool mask."""
+    saturation = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[..., 1]
+    return float(saturation[mask].mean() / 255.0) if mask.any() else float("nan")
+
+
+def object_summary(evaluation: dict) -> dict[str, float | None]:
+    """The paper's Table III row: object mIoU, precision and recall, each the mean of per-object means."""
+    per_object = evaluation["overall"]["per_object"]
+    return {key: _mean([v[key] for v in per_object.values()]) for key in ("iou", "precision", "recall")}
+
+
+def paper_tables(evaluations: dict[str, dict]) -> str:
+    """Markdown of the paper's Table III (one row per method / ablation) and Table IV (per object, every method)."""
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = ["## Table III: object segmentation (means of per-object means)", "",
+             "mIoU, precision, recall: frames showing fewer than 100 object px (at 640x480) ignored, as before; "
+             "DESIGN mIoU: every frame with an object pixel scored, a skipped frame 0 (DESIGN.md, the held-back "
+             "benchmarks' rule).", "",
+             "| method | mIoU | precision | recall | DESIGN mIoU | DESIGN precision | DESIGN recall |",
+             "|---|---|---|---|---|---|---|"]
+    for name, evaluation in evaluations.items():
+        row = object_summary(evaluation)
+        contract = evaluation["overall"]["contract"]
+        lines.append(f"| {name} | {fmt(row['iou'])} | {fmt(row['precision'])} | {fmt(row['recall'])} | "
+                     f"{fmt(contract['object_miou'])} | {fmt(contract['object_precision'])} | "
+                     f"{fmt(contract['object_recall'])} |")
+    objects = sorted({o for e in evaluations.values() for o in e["overall"]["per_object"]})
+    names = list(evaluations)
+    lines += ["", "## Table IV: object mIoU per object", "",
+              "| object | px per frame | mean saturation | " + " | ".join(names) + " |",
+              "|---|---|---|" + "---|" * len(names)]
+    for obj in objects:
+        any_entry = next(e["overall"]["per_object"][obj] for e in evaluations.values() if obj in e["overall"]["per_object"])
+        cells = [fmt(e["overall"]["per_object"].get(obj, {}).get("iou")) for e in evaluations.values()]
+        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {fmt(any_entry['saturation'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_per_object(evaluations: dict[str, dict], folder: Path) -> list[Path]:
+    """PNG plots of per-object mIoU against pixels per object and against mean saturation (the paper's figures)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for key, label, name in (("object_px", "object pixels per frame (ground truth)", "miou_vs_pixels.png"),
+                             ("saturation", "mean HSV saturation of the object", "miou_vs_saturation.png")):
+        figure, axes = plt.subplots(figsize=(6, 4), dpi=120)
+        for method, evaluation in evaluations.items():
+            per_object = evaluation["overall"]["per_object"]
+            xs = [v[key] for v in per_object.values()]
+            ys = [v["iou"] for v in per_object.values()]
+            axes.scatter(xs, ys, label=method, s=24)
+            if method == next(iter(evaluations)):
+                for obj, x, y in zip(per_object, xs, ys):
+                    axes.annotate(obj, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        axes.set_xlabel(label)
+        axes.set_ylabel("object mIoU")
+        axes.set_ylim(0, 1)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize=7)
+        figure.tight_layout()
+        path = Path(folder) / name
+        write_figure(path, figure)
+        written.append(path)
+    return written
+
+
+def _mean(values: list[float]) -> float | None:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    return float(np.mean(values)) if values else None
+
+
+def passes_markdown(final: dict, pass1: dict) -> list[str]:
+    """Pass 1 and pass 2 side by side (object mIoU both ways, precision, recall, per object): markdown lines."""
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    rows = []
+    for name, e in (("pass 1 (each frame on its own)", pass1), ("pass 2 (from the sweep's object model)", final)):
+        o, c = e["overall"], e["overall"]["contract"]
+        rows.append(f"| {name} | {fmt(o['object_miou'])} | {fmt(c['object_miou'])} | {fmt(c['object_precision'])} | "
+                    f"{fmt(c['object_recall'])} | " + " | ".join(fmt(v["iou"]) for v in c["per_object"].values()) + " |")
+    objects = list(final["overall"]["contract"]["per_object"])
+    return ["## Pass 1 and pass 2", "",
+            "Object mIoU with the 100 px floor and by DESIGN.md's rule (every frame with an object pixel scored, "
+            "skipped frames 0); DESIGN precision and recall; DESIGN IoU per object.", "",
+            "| labels | object mIoU | DESIGN mIoU | precision | recall | " + " | ".join(objects) + " |",
+            "|---|---|---|---|---|" + "---|" * len(objects), *rows, ""]
+
+
+def markdown(evaluation: dict, pass1: dict | None = None) -> str:
+    """The evaluation as a markdown report (with pass 1's beside it, when given)."""
+    o = evaluation["overall"]
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = ["# rslos3d evaluation", "",
+             f"{o['labelled']} of {o['frames']} frames with ground truth were labelled (unlabelled frames score as empty). "
+             f"{o['tiny_objects']} frames show less than {MIN_OBJECT_PX} px (at 640x480) of the object: its pixels there "
+             "are ignored, not scored.", "",
+             "| metric | value |", "|---|---|",
+             f"| robot mIoU (arm sweeps) | {fmt(o['robot_miou_arm_sweeps'])} |",
+             f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",
+             f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |",
+             f"| object mIoU, every frame scored (DESIGN.md's rule, the held-back benchmarks') | "
+             f"{fmt(o['contract']['object_miou'])} |",
+             f"| object frames labelled, of those showing >= {MIN_OBJECT_PX} object px | "
+             f"{o['object_in_view_labelled']} of {o['object_in_view']} |", ""]
+    if pass1 is not None:
+        lines += passes_markdown(evaluation, pass1)
+    if o["object_miou"] is not None and not o["object_labels_present"]:
+        lines += ["No frame carries object labels (2) — an output of a version before the SRN, or every object frame "
+                  "skipped (see report.md) — so object mIoU is 0 and the foreground row is the one to read.", ""]
+    if o["per_object"]:
+        lines += ["| object | frames | px per frame | saturation | IoU | precision | recall |", "|---|---|---|---|---|---|---|"]
+        for name, v in o["per_object"].items():
+            lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {fmt(v['saturation'])} | {fmt(v['iou'])} | "
+                         f"{fmt(v['precision'])} | {fmt(v['recall'])} |")
+        lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`.", ""]
+    lines += clouds_markdown(evaluation.get("clouds") or {})
+    lines += [
+             "| sweep | kind | object | labelled | class | IoU | precision | recall |", "|---|---|---|---|---|---|---|---|"]
+    for name, s in evaluation["sweeps"].items():
+        for cls, m in s["mean"].items():
+            lines.append(f"| {name} | {s['kind']} | {s['object'] or ''} | {s['labelled']}/{s['frames_with_gt']} | {cls} | "
+                         f"{m['iou']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def clouds_markdown(clouds: dict[str, dict]) -> list[str]:
+    """The fused clouds' table (Chamfer, precision / recall / F at 5 mm), markdown lines; none without clouds."""
+    if not clouds:
+        return []
+    fmt = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
+    lines = ["## Fused object clouds against the true mesh", "",
+             "Gripper frame. Precision: fused points within 5 mm of the true surface. Recall: true-surface points "
+             "with a fused point within 5 mm, on the whole surface and on the part some view saw (observed). "
+             "Chamfer: Open3D's (the sum of both mean nearest-neighbour distances).", "",
+             "| object | points | precision@5mm | recall@5mm | F@5mm | Chamfer (mm) | observed share | recall@5mm observed | F@5mm observed |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for name, c in clouds.items():
+        if "reason" in c:
+            lines.append(f"| {name} | no cloud: {c['reason']} | | | | | | | |")
+            continue
+        s, o = c["surface"], c["observed"]
+        lines.append(f"| {name} | {s['points']} | {fmt(s['precision@5mm'])} | {fmt(s['recall@5mm'])} | {fmt(s['fscore@5mm'])} "
+                     f"| {fmt(s['chamfer_mm'], 2)} | {fmt(c['observed_fraction'], 2)} | {fmt(o['recall@5mm'])} | {fmt(o['fscore@5mm'])} |")
+    scored = [c for c in clouds.values() if "surface" in c]
+    if scored:
+        mean = lambda key: float(np.mean([c["surface"][key] for c in scored]))  # noqa: E731
+        lines.append(f"| mean of {len(scored)} | | {mean('precision@5mm'):.3f} | {mean('recall@5mm'):.3f} | "
+                     f"{mean('fscore@5mm'):.3f} | {mean('chamfer_mm'):.2f} | | | |")
+    return lines + [""]
