@@ -28,7 +28,7 @@ import numpy as np
 from .calibration import CalibConfig
 from .calibration_check import check, markdown
 from .camera import write_camera
-from .cli import EXIT_CHECK_FAILED, EXIT_OK, run_cli
+from .cli import EXIT_FAILED, EXIT_OK, run_cli
 from .errors import InputError
 from .imageio import write_json_atomic, write_text_atomic
 from .sweep import find_sweeps
@@ -72,7 +72,7 @@ def _check(args: argparse.Namespace) -> int:
     text = markdown(results)
     write_text_atomic(args.out / "calib.md", text)
     print(text)
-    return EXIT_OK if all(r["verdict"] == "pass" for r in results) else EXIT_CHECK_FAILED
+    return EXIT_OK if all(r["verdict"] == "pass" for r in results) else EXIT_FAILED
 
 
 if __name__ == "__main__":

@@ -23,8 +23,8 @@ from .srn.train import TrainConfig, TrainSummary, train_from_sweeps
 from .sweep import Sweep
 
 EXIT_OK = 0
-#: A check that ran and found a problem (``calib check``'s failing camera).
-EXIT_CHECK_FAILED = 1
+#: The command ran and failed: a check found a problem (``calib check``), a tool it needs could not run (the browser).
+EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 #: 128 + SIGINT, as shells report a Ctrl-C.
 EXIT_INTERRUPTED = 130

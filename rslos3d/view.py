@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from .cli import EXIT_FAILED, EXIT_OK, run_cli
 from .errors import InputError
 from .imageio import write_text_atomic
 from .viewer.browser import SCREENSHOT_SIZE_PX, screenshot
@@ -48,19 +49,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_cli(lambda: _view(args))
+
+
+def _view(args: argparse.Namespace) -> int:
+    size = _parse_size(args.size)
+    scene = build_scene(args.out, args.frame)
+    for note in scene.notes:
+        print(f"note: {note}")
+    print(_summary(scene))
     try:
-        size = _parse_size(args.size)
-        scene = build_scene(args.out, args.frame)
-        for note in scene.notes:
-            print(f"note: {note}")
-        print(_summary(scene))
         if args.html is not None or args.screenshot is not None:
             html = args.html or args.screenshot.with_suffix(".html")
             write_text_atomic(html, static_html(scene, args.port))
             print(f"page: {html}")
             if args.screenshot is not None:
                 print(f"screenshot: {screenshot(html, args.screenshot, size)}")
-            return 0
+            return EXIT_OK
         # Ctrl-C (SIGINT) stops the server even where the parent started us with SIGINT ignored (a background job of
         # a non-interactive shell, some test runners): Python keeps an inherited SIG_IGN otherwise.
         signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -72,13 +77,10 @@ def main(argv: list[str] | None = None) -> int:
                     time.sleep(3600)
         except KeyboardInterrupt:  # the server is gone with the context
             print("stopped")
-        return 0
-    except InputError as error:
+        return EXIT_OK
+    except (FileNotFoundError, RuntimeError) as error:  # no browser, the Meshcat server did not start
         print(f"error: {error}", file=sys.stderr)
-        return 2
-    except (FileNotFoundError, RuntimeError) as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
 
 
 def _parse_size(text: str) -> tuple[int, int]:

@@ -17,16 +17,31 @@ def colorize_depth(depth_m: np.ndarray, near_m: float = 0.4, far_m: float = 4.0)
     return colored
 
 
-def overlay_labels(rgb: np.ndarray, labels: np.ndarray, alpha: float = 0.55) -> np.ndarray:
-    """(H, W, 3) uint8: ``LABEL_COLORS`` blended over ``rgb`` (H, W, 3) where ``labels`` (H, W) has them, outlined."""
+#: Share of a label's colour in its fill: low enough that the object's texture and edges stay readable beneath.
+LABEL_FILL_ALPHA = 0.30
+#: A dark rim under each coloured outline, so the outline reads on bright and dark backgrounds alike.
+OUTLINE_RIM_COLOR = (0, 0, 0)
+
+
+def overlay_labels(rgb: np.ndarray, labels: np.ndarray, alpha: float = LABEL_FILL_ALPHA) -> np.ndarray:
+    """(H, W, 3) uint8: ``rgb`` (H, W, 3) with each label of ``labels`` (H, W) in ``LABEL_COLORS``, translucent
+    (``alpha`` of the colour) and outlined crisply (a colour line on a dark rim, holes outlined too)."""
     out = rgb.astype(np.float32).copy()
     thickness = max(1, rgb.shape[1] // 320)
+    outlines = []
     for value, color in LABEL_COLORS.items():
         mask = labels == value
+        if not mask.any():
+            continue
         out[mask] = (1 - alpha) * out[mask] + alpha * np.array(color, np.float32)
-        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-        cv2.drawContours(out, contours, -1, color, thickness)
-    return np.clip(out, 0, 255).astype(np.uint8)
+        contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+        outlines.append((contours, color))
+    out = np.clip(out, 0, 255).astype(np.uint8)
+    for contours, _ in outlines:  # every rim first: one label's rim never covers another's line
+        cv2.drawContours(out, contours, -1, OUTLINE_RIM_COLOR, thickness + 2, cv2.LINE_8)
+    for contours, color in outlines:
+        cv2.drawContours(out, contours, -1, color, thickness, cv2.LINE_8)
+    return out
 
 
 #: Colours (RGB) of the calibration overlay: model outline, measured robot outline, link axes x, y, z.

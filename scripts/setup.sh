@@ -45,7 +45,9 @@ if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
     for lock in "${locks[@]}"; do
         .venv/bin/python -m pip install -q --disable-pip-version-check -r "$lock" 2>&1 | grep -v '^WARNING: Location' || true
     done
-    .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e . 2>&1 | grep -v '^WARNING: Location' || true
+    # setuptools warns on every editable build that folders named like the package take precedence (they are
+    # this checkout): a banner a user cannot act on, silenced in the build backend only.
+    PYTHONWARNINGS=ignore .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e . 2>&1 | grep -v '^WARNING: Location' || true
     .venv/bin/python -c 'import open3d, cv2, torch, torchvision, pytorch_kinematics, trimesh, meshcat, pycocotools, rosbags, rslos3d' \
         || { echo "set-up failed: a package does not import (see above)" >&2; exit 1; }
     if [[ " $extras " == *" ray "* ]]; then

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from ..errors import InputError
+from ..cli import EXIT_OK, run_cli
 from ..resources import DEMO_OBJECTS
 from .dataset import SynthConfig, make_dataset
 from .noise import SENSORS
@@ -65,6 +65,10 @@ def main(argv: list[str] | None = None) -> int:
         build_parser().error("--held-clearance must be 0 or more")
     if args.scenes < 0:
         build_parser().error("--scenes must be 0 or more")
+    return run_cli(lambda: _make(args))
+
+
+def _make(args: argparse.Namespace) -> int:
     config = SynthConfig(
         robot_urdf=args.robot, profile_path=args.profile, camera_path=args.camera, objects=tuple(args.objects),
         frames_per_sweep=args.frames, arm_sweeps=args.arm_sweeps, background_frames=args.background_frames,
@@ -73,18 +77,14 @@ def main(argv: list[str] | None = None) -> int:
         lighting=lighting_preset(args.lighting), noise=SENSORS[args.sensor](),
     )
     total = args.frames * (args.arm_sweeps + len(args.objects)) + (args.background_frames or args.frames) + args.scenes
-    try:
-        with tqdm(total=total, unit="frame", desc="synth", file=sys.stderr) as bar:
-            summary = make_dataset(args.out, config, progress=bar.update)
-    except InputError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+    with tqdm(total=total, unit="frame", desc="synth", file=sys.stderr) as bar:
+        summary = make_dataset(args.out, config, progress=bar.update)
     print(f"wrote {summary.frames} frames in {len(summary.sweeps)} sweeps to {summary.root} "
           f"({summary.render_s / max(summary.frames, 1) * 1000:.0f} ms/frame)")
     if summary.scenes:
         print(f"{summary.scenes} in-context scenes: {summary.root / 'scenes'} (COCO: scenes/coco.json)")
     print(f"contact sheet: {summary.contact_sheet}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":
