@@ -3,15 +3,15 @@
 Architecture (one module per topic, one stage per module):
 
 - ``errors``     the one exception type for bad input, naming file, field and expectation
-- ``transforms`` 4x4 rigid transforms ``T_to_from`` (compose, invert, validate)
+- ``transforms`` SE(3) helpers: 4x4 transforms ``T_to_from`` (compose, invert, validate), twists, quaternions
 - ``camera``     ``Camera`` (intrinsics, distortion, mount) and ``rslos3d.camera/1`` I/O
 - ``geometry``   back-projection of depth and projection of points, Open3D helpers
 - ``imageio``    validated PNG reading and atomic writing
 - ``sweep``      ``Sweep`` / ``FrameRecord`` and ``rslos3d.sweep/1`` and dataset I/O
 - ``urdf``       URDF text clean-up, visual/material parsing, mesh path resolution
 - ``robot``      ``RobotModel``: pytorch-kinematics FK, camera pose, posed visual meshes
-- ``foreground``, ``refine``, ``objectmask``, ``robot_render``, ``fusion``, ``coco``, ``calibration``, ``bag``:
-  the stages (pure functions over arrays); ``srn/`` the self-recognition network
+- ``foreground``, ``refine``, ``objectmask``, ``robot_render``, ``fusion``, ``coco``, ``calibration``:
+  the stages (pure functions over arrays); ``srn/`` the self-recognition network; ``bag/`` the bag import
 - ``engines``    where per-frame work runs (this process, local workers, Ray actors)
 - ``pipeline``   ``collect``: the stages over sweeps, journal, reports; ``clouds`` its fusion step
 - ``collect``, ``train_srn``, ``evaluate``, ``export_coco``, ``view``, ``calib``, ``import_bag``, ``synth``: the CLIs

@@ -24,7 +24,7 @@ import numpy as np
 from .camera import Camera
 from .geometry import back_project, in_image, pixel_rays, project
 from .robot_render import RobotMesh, RobotRender, cast_robot, posed_vertices, robot_scene
-from .transforms import inv_T, make_T, rotation_angle_rad
+from .transforms import T_from_twist, inv_T, rotation_angle_deg
 
 
 @dataclass(frozen=True)
@@ -117,17 +117,6 @@ class Correction:
         return float(np.sqrt(np.mean(t ** 2)) / n), float(np.sqrt(np.mean(r ** 2)) / n)
 
 
-def rotation_angle_deg(T: np.ndarray) -> float:
-    """The rotation angle of rigid transform ``T`` (4, 4), degrees."""
-    return float(np.degrees(rotation_angle_rad(T)))
-
-
-def twist_to_T(xi: np.ndarray) -> np.ndarray:
-    """exp of a twist (rx, ry, rz, tx, ty, tz) (rotation as a rotation vector, rad; translation m) -> (4, 4)."""
-    R, _ = cv2.Rodrigues(np.asarray(xi[:3], dtype=np.float64))
-    return make_T(R, np.asarray(xi[3:], dtype=np.float64))
-
-
 THIN_FACTOR = 2
 """Readings near the posed model are thinned evenly to this many times ``max_points_per_frame`` before their
 closest model points are looked up (the gate then keeps about the limit)."""
@@ -195,7 +184,7 @@ def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: Calib
         xi, used = _icp_step(data, mesh, C, gate, config, scale)
         if xi is None:
             break
-        C = twist_to_T(xi[:6]) @ C
+        C = T_from_twist(xi[:6]) @ C
         if config.fit_depth_scale:
             scale *= float(np.exp(xi[6]))
         if gate <= config.gate_end_m * 1.01 and 1000 * np.linalg.norm(xi[3:6]) < config.convergence_step_mm \
@@ -210,7 +199,7 @@ def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: Calib
             xi, _ = _icp_step([one], mesh, C_i, config.gate_end_m, alone, scale)
             if xi is None:
                 break
-            C_i = twist_to_T(xi[:6]) @ C_i
+            C_i = T_from_twist(xi[:6]) @ C_i
         estimates.append(C_i)
     return Correction(C, 1000 * float(np.linalg.norm(C[:3, 3])), rotation_angle_deg(C), tuple(estimates), used, run, scale)
 

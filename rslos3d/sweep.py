@@ -29,6 +29,9 @@ SWEEP_KINDS = ("arm", "object", "background")
 FRAME_ID_PATTERN = re.compile(r"[A-Za-z0-9_.-]+")
 #: Longest frame id: ``<id>.png`` must fit the 255-byte file name limit of common file systems.
 MAX_FRAME_ID_LENGTH = 255 - len(".png")
+#: Order of a frame's keys in a written sweep.json: these (when present) first, then the rest of its extra
+#: fields in their order. ``stamp_ns`` (a bag import's exact header stamp, an extra field) sits next to ``stamp_s``.
+FRAME_KEY_ORDER = ("id", "stamp_s", "stamp_ns", "joints")
 
 
 @dataclass(frozen=True)
@@ -280,7 +283,9 @@ def sweep_to_dict(sweep: Sweep) -> dict:
     for frame in sweep.frames:
         entry = {"id": frame.id, "stamp_s": frame.stamp_s, "joints": dict(frame.joints)}
         entry.update(frame.extra)
-        frames.append(entry)
+        ordered = {key: entry[key] for key in FRAME_KEY_ORDER if key in entry}
+        ordered.update((key, value) for key, value in entry.items() if key not in ordered)
+        frames.append(ordered)
     data = {
         "format": SWEEP_FORMAT,
         "kind": sweep.kind,

@@ -31,20 +31,20 @@ SHARED = REPO.parent / "shared" / "assets"
 sys.path.insert(0, str(REPO / "tests"))
 
 from rslos3d.calib import check  # noqa: E402
-from rslos3d.calibration import CalibConfig, rotation_angle_deg, twist_to_T  # noqa: E402
+from rslos3d.calibration import CalibConfig  # noqa: E402
 from rslos3d.camera import read_camera, write_camera  # noqa: E402
 from rslos3d.geometry import back_project  # noqa: E402
 from rslos3d.robot import RobotModel  # noqa: E402
 from rslos3d.robot_render import posed_vertices, robot_mesh  # noqa: E402
 from rslos3d.sweep import find_sweeps  # noqa: E402
-from rslos3d.transforms import inv_T  # noqa: E402
+from rslos3d.transforms import T_from_twist, inv_T, rotation_angle_deg  # noqa: E402
 
 
 def _error(rotation_deg: float, translation_m: float, axis_seed: int) -> np.ndarray:
     """A rigid error of the given size about / along directions drawn from ``axis_seed``."""
     rng = np.random.default_rng(axis_seed)
     r, t = rng.normal(size=3), rng.normal(size=3)
-    return twist_to_T(np.concatenate([np.radians(rotation_deg) * r / np.linalg.norm(r), translation_m * t / np.linalg.norm(t)]))
+    return T_from_twist(np.concatenate([np.radians(rotation_deg) * r / np.linalg.norm(r), translation_m * t / np.linalg.norm(t)]))
 
 
 INJECTED = [(1.0, 0.01, 1), (2.0, 0.02, 2), (3.0, 0.03, 3), (1.0, 0.03, 4), (3.0, 0.01, 5)]
@@ -143,8 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_real and SHARED.exists():
         from real_med7 import write_med7_sweep
 
-        shifted = twist_to_T(np.array([np.radians(2) / np.sqrt(2), np.radians(2) / np.sqrt(2), 0,
-                                       0.02 / np.sqrt(3), 0.02 / np.sqrt(3), -0.02 / np.sqrt(3)]))
+        shifted = T_from_twist(np.array([np.radians(2) / np.sqrt(2), np.radians(2) / np.sqrt(2), 0,
+                                         0.02 / np.sqrt(3), 0.02 / np.sqrt(3), -0.02 / np.sqrt(3)]))
         for name, T_error in (("Med7 provided", np.eye(4)), ("Med7 provided + 2 cm / 2 deg", shifted)):
             sweep = write_med7_sweep(SHARED, args.work / _slug(name), T_correction=T_error)
             rows.append(_run(name, sweep, T_error, args.frames, args.work / "report"))

@@ -29,13 +29,13 @@ from pathlib import Path
 import numpy as np
 
 from rslos3d.calib import check
-from rslos3d.calibration import twist_to_T
 from rslos3d.imageio import write_json_atomic, write_text_atomic
 from rslos3d.objectmask import LABEL_ROBOT
 from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
 from rslos3d.robot_render import render_robot
 from rslos3d.sweep import Sweep, find_sweeps
 from rslos3d.timing import StageTimer
+from rslos3d.transforms import T_from_twist
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "assets"
@@ -49,7 +49,7 @@ def camera_error(mm: float, deg: float, seed: int) -> np.ndarray:
     rng = np.random.default_rng(seed)
     axis, direction = rng.normal(size=3), rng.normal(size=3)
     rotation = axis / np.linalg.norm(axis) * np.deg2rad(deg)
-    return twist_to_T(np.r_[rotation, direction / np.linalg.norm(direction) * mm / 1000.0])
+    return T_from_twist(np.r_[rotation, direction / np.linalg.norm(direction) * mm / 1000.0])
 
 
 def robot_ious(sweep: Sweep, config: CollectConfig | None, timer: StageTimer) -> list[float]:

@@ -11,14 +11,14 @@ import numpy as np
 import pytest
 
 from rslos3d.calib import main as calib_main
-from rslos3d.calibration import rotation_angle_deg, twist_to_T
 from rslos3d.camera import read_camera, write_camera
 from rslos3d.imageio import read_rgb
 from rslos3d.synth.__main__ import main as synth_main
+from rslos3d.transforms import T_from_twist, rotation_angle_deg
 from rslos3d.visualize import MODEL_COLOR
 
 #: 2 cm and 2 deg, spread over every axis.
-INJECTED = twist_to_T(np.array([np.radians(1.2), -np.radians(1.2), np.radians(1.0), 0.012, -0.011, 0.011]))
+INJECTED = T_from_twist(np.array([np.radians(1.2), -np.radians(1.2), np.radians(1.0), 0.012, -0.011, 0.011]))
 
 
 @pytest.fixture(scope="module")
@@ -119,8 +119,8 @@ def _med7_check(shared_assets, out, error):
 
 
 def test_real_med7_the_provided_calibration_and_an_injected_2cm_2deg_error_land_on_one_camera(shared_assets, tmp_path):
-    error = twist_to_T(np.array([np.radians(2) / np.sqrt(2), np.radians(2) / np.sqrt(2), 0,
-                                 0.02 / np.sqrt(3), 0.02 / np.sqrt(3), -0.02 / np.sqrt(3)]))
+    error = T_from_twist(np.array([np.radians(2) / np.sqrt(2), np.radians(2) / np.sqrt(2), 0,
+                                   0.02 / np.sqrt(3), 0.02 / np.sqrt(3), -0.02 / np.sqrt(3)]))
     _, provided = _med7_check(shared_assets, tmp_path / "provided", None)
     status, shifted = _med7_check(shared_assets, tmp_path / "shifted", error)
     assert status == 1 and shifted["verdict"] == "fail"

@@ -42,7 +42,7 @@ from rslos3d.errors import InputError
 from rslos3d.import_bag import main
 from rslos3d.imageio import read_depth_raw, read_rgb
 from rslos3d.robot import RobotModel
-from rslos3d.sweep import find_sweeps, read_sweep
+from rslos3d.sweep import find_sweeps, read_sweep, write_sweep_json
 from rslos3d.synth.__main__ import main as synth_main
 from rslos3d.transforms import inv_T, make_T
 
@@ -294,6 +294,29 @@ def test_round_trip_is_exact(synth, tmp_path, fmt, depth_encoding, rgb_mode, top
     assert report["mount_chain"] == [OPTICAL, "head_rgbd_sensor_rgb_frame", "head_rgbd_sensor_link"]
     assert f"{topics['joints']}: joints not movable in the URDF were dropped: odom_x" in report["notes"]
     assert report["topics"][topics["depth"]] == {"type": "sensor_msgs/msg/Image", "messages": 3}
+
+
+def test_sweep_json_has_the_import_layout_and_reads_back_to_the_same_bytes(synth, tmp_path):
+    """sweep.json is written by ``rslos3d.sweep.write_sweep_json``: byte for byte the document the importer always
+    wrote (each frame's stamp_ns next to its stamp_s, the source last), and a read and write back changes nothing."""
+    bag = standard_bag(synth, "sqlite3", HSR).write(tmp_path / "bag")
+    out = tmp_path / "sweep"
+    assert run([bag, "--out", out]) == 0
+    names = RobotModel(synth.urdf).joint_names
+    expected = {
+        "format": "rslos3d.sweep/1",
+        "kind": "arm",
+        "object": None,
+        "robot": {"urdf": "robot/robot.urdf", "gripper_link": "hand_palm_link"},
+        "camera": "camera.json",
+        "frames": [{"id": f"{i:06d}", "stamp_s": synth.stamps_ns[i] / 1e9, "stamp_ns": synth.stamps_ns[i],
+                    "joints": {name: synth.joints[i][name] for name in names}} for i in range(3)],
+        "source": {"bag": str(bag.resolve()), "import": "import.json"},
+    }
+    written = (out / "sweep.json").read_bytes()
+    assert written == (json.dumps(expected, indent=2) + "\n").encode()
+    write_sweep_json(read_sweep(out))
+    assert (out / "sweep.json").read_bytes() == written
 
 
 def test_a_storage_file_inside_a_ros2_bag_folder_opens_the_folder(synth, tmp_path):
