@@ -16,7 +16,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from .bag import PRESETS, BagImportConfig, SyncConfig, bag_topics, check_topics, import_bag, resolve_topics
-from .errors import InputError
+from .cli import EXIT_OK, run_cli
 from .sweep import SWEEP_KINDS
 
 INTRINSICS = {"auto": None, "raw": False, "rectified": True}
@@ -72,28 +72,28 @@ class LazyBar:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    return run_cli(lambda: _import(args))
+
+
+def _import(args: argparse.Namespace) -> int:
+    available = bag_topics(args.bag)
+    overrides = {"rgb": args.rgb_topic, "depth": args.depth_topic, "info": args.info_topic,
+                 "joints": args.joints_topic}
+    preset = None if args.preset == "none" else args.preset
+    topics, preset_name = resolve_topics(args.bag, available, preset, overrides, INTRINSICS[args.intrinsics],
+                                         need_info=args.camera is None)
+    gripper_link = args.gripper_link or (PRESETS[preset_name].gripper_link if preset_name else None)
+    config = BagImportConfig(
+        topics=topics, sync=SyncConfig(rgb_max_age_s=args.max_age_s, joints_max_age_s=args.joints_max_age_s),
+        kind=args.kind, object=args.object, robot_urdf=args.robot, gripper_link=gripper_link,
+        camera_file=args.camera, mount_link=args.mount_link, force=args.force,
+    )
+    check_topics(args.bag, available, config)
+    progress = LazyBar(available[topics.depth][1])
     try:
-        available = bag_topics(args.bag)
-        overrides = {"rgb": args.rgb_topic, "depth": args.depth_topic, "info": args.info_topic,
-                     "joints": args.joints_topic}
-        preset = None if args.preset == "none" else args.preset
-        topics, preset_name = resolve_topics(args.bag, available, preset, overrides, INTRINSICS[args.intrinsics],
-                                             need_info=args.camera is None)
-        gripper_link = args.gripper_link or (PRESETS[preset_name].gripper_link if preset_name else None)
-        config = BagImportConfig(
-            topics=topics, sync=SyncConfig(rgb_max_age_s=args.max_age_s, joints_max_age_s=args.joints_max_age_s),
-            kind=args.kind, object=args.object, robot_urdf=args.robot, gripper_link=gripper_link,
-            camera_file=args.camera, mount_link=args.mount_link, force=args.force,
-        )
-        check_topics(args.bag, available, config)
-        progress = LazyBar(available[topics.depth][1])
-        try:
-            summary = import_bag(args.bag, args.out, config, progress=progress)
-        finally:
-            progress.close()
-    except InputError as error:
-        print(f"error: {error}", file=sys.stderr)
-        return 2
+        summary = import_bag(args.bag, args.out, config, progress=progress)
+    finally:
+        progress.close()
     frames = len(summary.stamps_ns)
     print(f"{len(summary.kept)} of {frames} frames kept -> {summary.out}"
           + (f" (preset {preset_name})" if preset_name else ""))
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"robot: {summary.robot_source}")
     for note in summary.notes:
         print(f"note: {note}")
-    return 0
+    return EXIT_OK
 
 
 if __name__ == "__main__":
