@@ -276,3 +276,50 @@ def test_view_cli_makes_the_readme_screenshot(collected, chromium, tmp_path, cap
     assert view.main([str(collected), "--screenshot", str(png), "--size", "320x240"]) == 0
     assert read_rgb(png).shape == (240, 320, 3) and (tmp_path / "view.html").is_file()
     assert f"screenshot: {png}" in capsys.readouterr().out
+
+
+class _RecordingVisualizer:
+    """Stands in for ``meshcat.Visualizer``: records each path's object (geometry, material) and transform."""
+
+    def __init__(self, path: str = "", log: dict | None = None):
+        self.path, self.log = path, log if log is not None else {}
+
+    def __getitem__(self, name: str) -> "_RecordingVisualizer":
+        return _RecordingVisualizer(f"{self.path}/{name}" if not name.startswith("/") else name, self.log)
+
+    def set_object(self, geometry, material=None) -> None:
+        self.log.setdefault(self.path, {})["object"] = (geometry, material)
+
+    def set_transform(self, matrix) -> None:
+        self.log.setdefault(self.path, {})["transform"] = np.asarray(matrix)
+
+    def set_property(self, key, value) -> None:
+        pass
+
+    def delete(self) -> None:
+        self.log.clear()
+
+
+def test_robot_meshes_are_drawn_at_the_frame_pose_under_their_links(collected):
+    """The URDF's visual meshes, in link frames under each link's node (its FK pose), see-through."""
+    import meshcat.geometry as mg
+
+    from rslos3d.viewer.meshcat_scene import show
+
+    scene = build_scene(collected)
+    frame = scene.frame
+    sweep = read_sweep(json.loads((collected / "report.json").read_text())["sweeps"]["object_mug"]["root"])
+    robot = RobotModel(sweep.robot.urdf)
+    assert len(frame.robot_visuals) == len(robot.visual_meshes) > 0
+    posed = robot.posed_visual_meshes(frame.T_base_link)
+    for visual, (link, mesh) in zip(frame.robot_visuals, posed, strict=True):
+        assert visual.link == link
+        np.testing.assert_allclose(apply_T(frame.T_base_link[link], visual.vertices_link.astype(np.float64)),
+                                   mesh.vertices, atol=1e-5)
+    vis = _RecordingVisualizer()
+    show(scene, vis)
+    for index, visual in enumerate(frame.robot_visuals):
+        geometry, material = vis.log[f"/frame/links/{visual.link}/visual/{index}"]["object"]
+        assert isinstance(geometry, mg.TriangularMeshGeometry) and len(geometry.faces) == len(visual.faces)
+        assert material.transparent and material.opacity == scene.config.robot_mesh_opacity
+        np.testing.assert_allclose(vis.log[f"/frame/links/{visual.link}"]["transform"], frame.T_base_link[visual.link])

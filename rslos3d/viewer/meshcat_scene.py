@@ -51,7 +51,7 @@ def show(scene: Scene, vis) -> None:
     """Draws ``scene`` into the Meshcat visualizer ``vis`` (replacing what is under its path).
 
     Paths, under ``vis`` (``/meshcat``): ``clouds/<object>/points`` (+ ``mesh``), ``cloud_labels/<object>``,
-    ``frame/links/<link>`` (triads), ``frame/skeleton``, ``frame/camera/frustum`` (+ ``label``),
+    ``frame/links/<link>`` (triads; the link's URDF visual meshes under ``visual/<i>``), ``frame/skeleton``, ``frame/camera/frustum`` (+ ``label``),
     ``frame/points/robot``, ``frame/points/object`` and ``frame/held/<object>`` (the held object's
     fused cloud at the gripper pose) and ``floor`` (a grid on the base plane). The whole scene is
     shifted so its centre is at Meshcat's origin, where the camera orbits and first looks.
@@ -76,6 +76,11 @@ def show(scene: Scene, vis) -> None:
         for link, T_base_link in frame.T_base_link.items():
             node["links"][link].set_object(mg.triad(config.triad_length_m))
             node["links"][link].set_transform(np.asarray(T_base_link, dtype=np.float64))
+        for index, visual in enumerate(frame.robot_visuals):  # under its link's node: drawn at the link's pose
+            material = mg.MeshLambertMaterial(color=_hex(visual.rgb or config.robot_mesh_rgb), transparent=True,
+                                              opacity=config.robot_mesh_opacity, depthWrite=False)
+            geometry = mg.TriangularMeshGeometry(np.asarray(visual.vertices_link, np.float64), visual.faces)
+            node["links"][visual.link]["visual"][str(index)].set_object(geometry, material)
         if frame.link_pairs:
             segments = np.array([[frame.T_base_link[p][:3, 3], frame.T_base_link[c][:3, 3]] for p, c in frame.link_pairs])
             node["skeleton"].set_object(_line_segments(segments, config.skeleton_rgb, mg))

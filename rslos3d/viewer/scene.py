@@ -56,6 +56,10 @@ class ViewConfig:
     """Colour of the frame's object points (label 2)."""
     cloud_rgb: tuple[int, int, int] = (128, 128, 128)
     """Colour of a fused cloud whose PLY has no colours."""
+    robot_mesh_rgb: tuple[int, int, int] = (175, 180, 190)
+    """Colour of the robot's visual meshes where the URDF gives their link no material colour."""
+    robot_mesh_opacity: float = 0.45
+    """Opacity (0-1) of the robot's visual meshes: see-through, so the labelled points on them stay visible."""
     skeleton_rgb: tuple[int, int, int] = (60, 60, 60)
     """Colour of the lines joining each link's origin to its parent's."""
     frustum_rgb: tuple[int, int, int] = (20, 20, 20)
@@ -127,6 +131,27 @@ class Cloud:
 
 
 @dataclass(frozen=True, eq=False)
+class RobotVisual:
+    """One of the URDF's visual meshes, in its link's frame: drawn under the link's pose, as Meshcat users expect.
+
+    Attributes:
+        link: the link it belongs to (a key of ``FrameView.T_base_link``).
+        vertices_link: (V, 3) float32 metres, link frame.
+        faces: (F, 3) int32 vertex indices.
+        rgb: the URDF material colour (0-255), or None.
+    """
+
+    link: str
+    vertices_link: np.ndarray
+    faces: np.ndarray
+    rgb: tuple[int, int, int] | None = None
+
+    def __post_init__(self) -> None:
+        _check_array(self.vertices_link, (None, 3), "vertices_link")
+        _check_array(self.faces, (None, 3), "faces")
+
+
+@dataclass(frozen=True, eq=False)
 class FrameView:
     """One labelled frame in 3D, everything in the robot's base frame (the scene frame), metres.
 
@@ -154,6 +179,8 @@ class FrameView:
     robot_points_base: np.ndarray
     object_points_base: np.ndarray
     labelled_points: tuple[int, int]
+    robot_visuals: tuple[RobotVisual, ...] = ()
+    """The URDF's visual meshes (none when it has none), each drawn at ``T_base_link[visual.link]``."""
 
     def __post_init__(self) -> None:
         _check_array(self.T_base_camera, (4, 4), "T_base_camera")
@@ -165,6 +192,9 @@ class FrameView:
         for parent, child in self.link_pairs:
             if parent not in self.T_base_link or child not in self.T_base_link:
                 raise InputError(None, "link_pairs", "links with a pose in T_base_link", (parent, child))
+        for visual in self.robot_visuals:
+            if visual.link not in self.T_base_link:
+                raise InputError(None, "robot_visuals", "visuals of links with a pose in T_base_link", visual.link)
 
     @property
     def name(self) -> str:
@@ -288,7 +318,19 @@ def frame_view_of(out: Path, sweep_name: str, frame_id: str, sweep_root: Path, c
         robot_points_base=_frozen(subsample(robot_base, _share(len(robot_base), len(object_base), config.max_frame_points))),
         object_points_base=_frozen(subsample(object_base, _share(len(object_base), len(robot_base), config.max_frame_points))),
         labelled_points=(len(robot_base), len(object_base)),
+        robot_visuals=robot_visuals(robot, T_base_link),
     )
+
+
+def robot_visuals(robot, T_base_link: Mapping[str, np.ndarray]) -> tuple[RobotVisual, ...]:
+    """The visual meshes of ``robot`` (a ``RobotModel``) whose links have a pose in ``T_base_link``, link frames."""
+    visuals = []
+    for visual in robot.visual_meshes:
+        if visual.link in T_base_link:
+            rgb = None if visual.rgba is None else tuple(int(round(255 * c)) for c in np.asarray(visual.rgba)[:3])
+            visuals.append(RobotVisual(visual.link, _frozen(np.asarray(visual.mesh.vertices, np.float32)),
+                                       _frozen(np.asarray(visual.mesh.faces, np.int32)), rgb))
+    return tuple(visuals)
 
 
 def labelled_points_base(depth_m: np.ndarray, labels: np.ndarray, camera: Camera,
