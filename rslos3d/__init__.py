@@ -2,7 +2,8 @@
 
 Architecture (one module per topic, one stage per module):
 
-- ``errors``     the one exception type for bad input, naming file, field and expectation
+- ``contract``   the data contract's constants: label values, the 640 px reference width
+- ``errors``     the one exception type for bad input, naming file, field and expectation; config checks
 - ``transforms`` 4x4 rigid transforms ``T_to_from`` (compose, invert, validate)
 - ``camera``     ``Camera`` (intrinsics, distortion, mount) and ``rslos3d.camera/1`` I/O
 - ``geometry``   back-projection of depth and projection of points, Open3D helpers

@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .foreground import REFERENCE_WIDTH_PX
+from .contract import REFERENCE_WIDTH_PX
+from .errors import check_number
 
 
 @dataclass(frozen=True)
@@ -27,6 +28,12 @@ class BrowatzkiConfig:
     """Pixels of the inner box less likely than this under the ring's Gaussian are object (paper: 1e-15; RGB in 0..255)."""
     covariance_floor: float = 1.0
     """Added to the covariance's diagonal so a flat ring still gives a proper Gaussian, (8-bit units)^2."""
+
+    def __post_init__(self) -> None:
+        check_number("inner_box_px", self.inner_box_px, 0, low_open=True, integer=True)
+        check_number("outer_box_px", self.outer_box_px, self.inner_box_px, low_open=True, integer=True)  # the ring
+        for name in ("likelihood_threshold", "covariance_floor"):
+            check_number(name, getattr(self, name), 0, low_open=True)
 
 
 def browatzki_mask(rgb: np.ndarray, center_uv: tuple[float, float], config: BrowatzkiConfig = BrowatzkiConfig()) -> np.ndarray:

@@ -226,7 +226,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-translation-mm", type=float, default=CalibConfig().max_translation_mm)
     p.add_argument("--max-rotation-deg", type=float, default=CalibConfig().max_rotation_deg)
     args = parser.parse_args(argv)
-    config = replace(CalibConfig(), max_translation_mm=args.max_translation_mm, max_rotation_deg=args.max_rotation_deg)
+    try:
+        config = replace(CalibConfig(), max_translation_mm=args.max_translation_mm, max_rotation_deg=args.max_rotation_deg)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     try:
         sweeps = list(find_sweeps(args.inputs))
         results = check(sweeps, config, args.frames, args.out / "overlays")

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera
+from .errors import check_number
 from .geometry import back_project, in_image, pixel_rays, project
 from .robot_render import RobotMesh, RobotRender, cast_robot, posed_vertices, robot_scene
 from .transforms import inv_T, make_T, rotation_angle_rad
@@ -68,6 +69,17 @@ class CalibConfig:
     """Model outline pixels this close to the image border are not matched (the measured outline is cut there)."""
     convergence_step_mm: float = 0.01
     """The ICP stops once an iteration moves the camera less than this (and turns it less than 1e-4 rad)."""
+
+    def __post_init__(self) -> None:
+        for name in ("max_translation_mm", "max_rotation_deg", "silhouette_weight", "convergence_step_mm"):
+            check_number(name, getattr(self, name), 0)
+        for name in ("gate_end_m", "tukey_c", "residual_band_m", "robot_match_m"):
+            check_number(name, getattr(self, name), 0, low_open=True)
+        check_number("gate_start_m", self.gate_start_m, self.gate_end_m)  # the gate shrinks from start to end
+        check_number("min_silhouette_iou", self.min_silhouette_iou, 0, 1)
+        for name in ("icp_iterations", "refine_iterations", "max_points_per_frame", "outline_rounds"):
+            check_number(name, getattr(self, name), 1, integer=True)
+        check_number("border_px", self.border_px, 0, integer=True)
 
 
 @dataclass(frozen=True, eq=False)

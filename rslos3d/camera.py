@@ -9,14 +9,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from .contract import REFERENCE_AREA_PX
 from .errors import InputError
 from .imageio import read_json, write_text_atomic
 from .transforms import as_rigid_T
 
 CAMERA_FORMAT = "rslos3d.camera/1"
-
-REFERENCE_AREA_PX = 640 * 480
-"""Pixel counts in configs are given for 640x480 images (the paper's) and scale with the image area."""
 
 #: Lengths OpenCV accepts for a distortion vector (plumb_bob is 5, rational_polynomial 8).
 DISTORTION_LENGTHS = (4, 5, 8, 12, 14)

@@ -22,11 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
+from .contract import LABEL_OBJECT
 from .errors import InputError
 from .fusion import FusedObject, FusionConfig, View, fuse_views
 from .imageio import read_json, read_label, write_bytes_atomic, write_json_atomic
 from .metrics import surface_scores
-from .objectmask import LABEL_OBJECT
 from .robot import RobotModel
 from .robot_render import render_robot, robot_mesh
 from .sweep import Sweep, finite_joints

@@ -42,11 +42,10 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
-from .camera import REFERENCE_AREA_PX
+from .contract import LABEL_OBJECT, LABEL_ROBOT, REFERENCE_AREA_PX
 from .errors import InputError
 from .evaluate import MIN_OBJECT_PX
 from .imageio import read_json, read_label, read_rgb, write_json_atomic
-from .objectmask import LABEL_OBJECT, LABEL_ROBOT
 from .sweep import Sweep, find_sweeps, read_sweep
 
 COCO_FORMAT = "rslos3d.coco/1"

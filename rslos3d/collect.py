@@ -16,6 +16,7 @@ from tqdm import tqdm
 from .coco import MASK_FORMATS, CocoConfig
 from .engines import ENGINES, EngineConfig, EngineUnavailable
 from .errors import InputError
+from .foreground import SEGMENTERS
 from .pipeline import ARM_MASKS, CALIBRATE, METHODS, PASSES, CollectConfig, collect
 from .refine import REFINE_MODES
 from .resources import DEMO_DATASET
@@ -32,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--srn", type=Path, help="a trained SRN checkpoint (train_srn --out) instead of training one")
     parser.add_argument("--arm-mask", choices=ARM_MASKS, default="srn",
                         help="subtract the arm found by the SRN (default) or rendered from the URDF's meshes (model)")
-    parser.add_argument("--segmenter", choices=["region", "felzenszwalb"], default="region",
+    parser.add_argument("--segmenter", choices=SEGMENTERS, default=CollectConfig().foreground.segmenter,
                         help="3D region growing (default) or the paper's Felzenszwalb on depth")
     parser.add_argument("--refine", choices=REFINE_MODES, default=CollectConfig().refine.mode,
                         help="refinement of the foreground (default: %(default)s)")

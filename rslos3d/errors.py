@@ -1,7 +1,10 @@
-"""The one exception type for bad input: it names the file, the field and what was expected."""
+"""Bad input: the one exception type (it names the file, the field and what was expected) and configs' field checks."""
 
 from __future__ import annotations
 
+import math
+import numbers
+from collections.abc import Sequence
 from pathlib import Path
 
 
@@ -33,3 +36,27 @@ class InputError(ValueError):
 def _short(value: object, limit: int = 120) -> str:
     text = repr(value) if not isinstance(value, str) else value
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def check_choice(name: str, value: object, allowed: Sequence[object]) -> None:
+    """A config's ``__post_init__``: ValueError ``name: expected one of allowed, got value`` unless ``value`` is one."""
+    if value not in allowed:
+        raise ValueError(f"{name}: expected one of {tuple(allowed)}, got {value!r}")
+
+
+def check_number(name: str, value: object, low: float | None = None, high: float | None = None, *,
+                 low_open: bool = False, integer: bool = False) -> None:
+    """A config's ``__post_init__``: ValueError ``name: expected ..., got value`` unless ``value`` is a finite number
+    (an integer with ``integer``) in [``low``, ``high``] (``low_open``: above ``low``); None: no bound."""
+    kind = "an integer" if integer else "a finite number"
+    if low is not None and high is not None:
+        expected = f"{kind} in {'(' if low_open else '['}{low:g}, {high:g}]"
+    elif low is not None:
+        expected = f"{kind} {'>' if low_open else '>='} {low:g}"
+    else:
+        expected = kind if high is None else f"{kind} <= {high:g}"
+    ok = (isinstance(value, numbers.Integral if integer else numbers.Real) and not isinstance(value, bool)
+          and math.isfinite(value) and (low is None or (value > low if low_open else value >= low))
+          and (high is None or value <= high))
+    if not ok:
+        raise ValueError(f"{name}: expected {expected}, got {value!r}")

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .contract import LABEL_IGNORE, LABEL_OBJECT
 from .errors import InputError
 from .imageio import read_label, write_figure, write_json_atomic, write_text_atomic
 from .metrics import image_scores, mean_scores
@@ -50,13 +51,13 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
             if gt is None:
                 continue
             with_gt += 1
-            object_px = int(np.sum(gt == 2))
+            object_px = int(np.sum(gt == LABEL_OBJECT))
             folder = labels_folder if (out / labels_folder / sweep.name).is_dir() else "labels"
             path = out / folder / sweep.name / f"{frame.id}.png"
             prediction = read_label(path) if path.exists() else np.zeros_like(gt)  # unlabelled: an empty prediction
             contract = image_scores(prediction, gt)  # DESIGN's rule: every frame with an object pixel is scored
             if 0 < object_px < min_object_px:
-                gt = np.where(gt == 2, 255, gt).astype(np.uint8)
+                gt = np.where(gt == LABEL_OBJECT, LABEL_IGNORE, gt).astype(np.uint8)
                 tiny += 1
             labelled += path.exists()
             if object_px >= min_object_px:  # the object in plain view: a frame that should have a label
@@ -66,7 +67,7 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
             image = {"id": frame.id, "labelled": path.exists(), "scores": scores, "contract": contract}
             if "object" in scores:  # what the paper plots per-object IoU against
                 try:
-                    image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == 2)
+                    image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == LABEL_OBJECT)
                 except InputError:  # an unreadable RGB frame: scored, but it has no colour to report
                     image["object_saturation"] = float("nan")
             images.append(image)

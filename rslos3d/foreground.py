@@ -27,12 +27,14 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .camera import Camera
+from .contract import REFERENCE_WIDTH_PX
+from .errors import check_choice, check_number
 from .geometry import back_project, in_image, pixel_rays, project
 from .robot import RobotModel
 from .transforms import apply_T, inv_T
 
-#: Reference image width of the paper's pixel parameters (640x480).
-REFERENCE_WIDTH_PX = 640
+SEGMENTERS = ("region", "felzenszwalb")
+"""``ForegroundConfig.segmenter``: 3D region growing, or the paper's Felzenszwalb segmentation of the depth image."""
 
 
 @dataclass(frozen=True)
@@ -76,13 +78,28 @@ class ForegroundConfig:
     """Depth-proportional part of that step, in pixel footprints z / f (1.9 mm at 1 m for f = 525 px):
     a surface inclined up to ~80 degrees to the ray stays connected."""
     segmenter: str = "region"
-    """'region' (3D region growing) or 'felzenszwalb' (the paper's depth-image segmentation)."""
+    """One of ``SEGMENTERS``: 'region' (3D region growing) or 'felzenszwalb' (the paper's depth-image segmentation)."""
     felzenszwalb_sigma: float = 0.5
     """Gaussian pre-smoothing of the depth image, px (paper: 0.5)."""
     felzenszwalb_k: float = 800.0
     """Felzenszwalb's scale k (paper: 800), on depth in millimetres."""
     felzenszwalb_min_size_px: int = 50
     """Smallest Felzenszwalb segment, px."""
+
+    def __post_init__(self) -> None:
+        check_choice("segmenter", self.segmenter, SEGMENTERS)
+        for name in ("lambda_m", "link_radius_default_m", "held_object_radius_m", "felzenszwalb_k"):
+            check_number(name, getattr(self, name), 0, low_open=True)
+        for name in ("link_radius_margin_m", "grasp_seed_radius_m", "grasp_seed_reach_m", "grow_step_base_m",
+                     "grow_step_footprints", "felzenszwalb_sigma"):
+            check_number(name, getattr(self, name), 0)
+        for name in ("grasp_offset_m", "base_plane_margin_m"):  # signed: along the gripper's z, above the base plane
+            check_number(name, getattr(self, name))
+        check_number("seed_min_fraction", self.seed_min_fraction, 0, 1)
+        check_number("link_radius_percentile", self.link_radius_percentile, 0, 100)
+        check_number("seed_window_px", self.seed_window_px, 1, integer=True)
+        for name in ("axis_seed_points", "felzenszwalb_min_size_px"):
+            check_number(name, getattr(self, name), 0, integer=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -365,7 +382,7 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
         candidates = candidate_mask(points, T_camera_base, a, b, radii, camera, config)
         mask = grow_regions(points, candidates, seed_pixels, camera.fx, config)
     else:
-        raise ValueError(f"segmenter: expected 'region' or 'felzenszwalb', got {config.segmenter!r}")
+        raise ValueError(f"segmenter: expected one of {SEGMENTERS}, got {config.segmenter!r}")
     seeded_links = tuple(l for l, s in zip(links, seeded) if s)
     tested_links = tuple(l for l, t in zip(links, tested) if t)
     return Foreground(mask, seeded_links, tested_links, seed_pixels, held_region)

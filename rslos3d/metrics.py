@@ -11,8 +11,10 @@ from collections.abc import Iterable, Mapping
 
 import numpy as np
 
-CLASSES: dict[str, tuple[int, ...]] = {"robot": (1,), "object": (2,), "foreground": (1, 2)}
-IGNORE = 255
+from .contract import LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT
+
+CLASSES: dict[str, tuple[int, ...]] = {"robot": (LABEL_ROBOT,), "object": (LABEL_OBJECT,),
+                                       "foreground": (LABEL_ROBOT, LABEL_OBJECT)}
 
 
 def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) -> dict[str, float] | None:
@@ -21,7 +23,7 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
     ``prediction`` and ``gt`` are (H, W) uint8 label images. Precision is 0 when nothing was predicted.
     """
     values = tuple(values)
-    keep = gt != IGNORE
+    keep = gt != LABEL_IGNORE
     truth = np.isin(gt, values) & keep
     if not truth.any():
         return None

@@ -12,10 +12,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
+from .errors import check_number
 from .refine import scaled_kernel
-
-LABEL_ROBOT = 1
-LABEL_OBJECT = 2
 
 
 @dataclass(frozen=True)
@@ -32,6 +31,11 @@ class ObjectConfig:
     """Keep object pixels only where a held object can be (inside the foreground's held-object
     sphere in 3D). Beyond the paper: an arm pixel the SRN misses far from the hand is not object."""
 
+    def __post_init__(self) -> None:
+        for name in ("open_px", "min_object_px"):
+            check_number(name, getattr(self, name), 0, integer=True)
+        check_number("model_occluder_margin_m", self.model_occluder_margin_m, 0)
+
 
 def object_mask(foreground: np.ndarray, arm: np.ndarray, config: ObjectConfig = ObjectConfig(),
                 held_region: np.ndarray | None = None) -> np.ndarray:
@@ -46,6 +50,6 @@ def object_mask(foreground: np.ndarray, arm: np.ndarray, config: ObjectConfig = 
 
 def compose_labels(foreground: np.ndarray, obj: np.ndarray) -> np.ndarray:
     """(H, W) uint8 labels: 2 on ``obj``, 1 on the rest of ``foreground``, 0 elsewhere."""
-    labels = np.where(foreground, LABEL_ROBOT, 0).astype(np.uint8)
+    labels = np.where(foreground, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
     labels[obj] = LABEL_OBJECT
     return labels

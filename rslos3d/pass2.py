@@ -21,13 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .contract import LABEL_BACKGROUND, LABEL_OBJECT, REFERENCE_WIDTH_PX
 from .errors import InputError
 from .foreground import ForegroundConfig
 from .fusion import View
 from .geometry import pixel_rays
 from .raycast import grow_box, mask_box
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
-from .objectmask import LABEL_OBJECT
 from .relabel import (
     ObjectModel,
     PassView,
@@ -225,11 +225,11 @@ def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, o
     held, within = None, None
     if labels is not None:  # where a held object can be, among pass 1's foreground (the model's source)
         center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, foreground.grasp_offset_m]))
-        held = labels > 0
+        held = labels != LABEL_BACKGROUND
         points = pixel_rays(sweep.camera)[held] * depth_m[held][:, None]
         held[held] = np.sum((points - center) ** 2, axis=1) < foreground.held_object_radius_m ** 2
         # Pass 2 works where the held object is: the robot is rendered there (and a margin for the outline band).
-        within = grow_box(mask_box(held), round(RENDER_MARGIN_PX * sweep.camera.width / 640), sweep.camera)
+        within = grow_box(mask_box(held), round(RENDER_MARGIN_PX * sweep.camera.width / REFERENCE_WIDTH_PX), sweep.camera)
     robot_depth = None
     if mesh is not None:
         robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=within).depth_m
@@ -250,8 +250,8 @@ def _pass1_labels(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
 def _write_frame(out: Path, sweep: str, frame_id: str, result, rgb: np.ndarray | None) -> None:
     """Pass 2's label, amodal mask and (given ``rgb``) overlay of one frame, each written atomically."""
     write_png(out / "labels" / sweep / f"{frame_id}.png", result.labels, PNG_STRATEGY_LABELS)
-    write_png(out / AMODAL_FOLDER / sweep / f"{frame_id}.png", np.where(result.amodal, LABEL_OBJECT, 0).astype(np.uint8),
-              PNG_STRATEGY_LABELS)
+    write_png(out / AMODAL_FOLDER / sweep / f"{frame_id}.png",
+              np.where(result.amodal, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8), PNG_STRATEGY_LABELS)
     if rgb is not None:
         write_png(out / "overlays" / sweep / f"{frame_id}.png", overlay_labels(rgb, result.labels))
 

@@ -44,9 +44,10 @@ from .browatzki import BrowatzkiConfig, browatzki_mask
 from .camera import write_camera
 from .clouds import cloud_names, fuse_outputs, fuse_sweep
 from .coco import CocoConfig, export_coco
+from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from .engines import EngineConfig, make_engine
 from .fusion import FusionConfig
-from .foreground import REFERENCE_WIDTH_PX, ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
+from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
@@ -55,7 +56,7 @@ from .imageio import (
     write_png,
     write_text_atomic,
 )
-from .objectmask import LABEL_OBJECT, LABEL_ROBOT, ObjectConfig, compose_labels, object_mask
+from .objectmask import ObjectConfig, compose_labels, object_mask
 from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .refine import RefineConfig, refine
 from .raycast import grow_box, mask_box
@@ -270,7 +271,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     if pixels >= mask.size * config.max_foreground_fraction:
         return skip("foreground covers the whole image")
     if sweep.kind != "object":
-        labels = np.where(mask, LABEL_ROBOT, 0).astype(np.uint8)
+        labels = np.where(mask, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
         return (FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, model=residuals),
                 labels, data)
     with timer(f"arm_{config.arm_mask}"):
@@ -296,7 +297,7 @@ def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData,
         return FrameOutcome(sweep.name, frame.id, "skipped", "gripper out of view"), None, None
     with timer("browatzki"):
         obj = browatzki_mask(data.rgb, (float(uv[0]), float(uv[1])), config.browatzki)
-    labels = np.where(obj, LABEL_OBJECT, 0).astype(np.uint8)
+    labels = np.where(obj, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8)
     return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data
 
 

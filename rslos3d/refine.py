@@ -23,9 +23,11 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .foreground import REFERENCE_WIDTH_PX
+from .contract import REFERENCE_WIDTH_PX
+from .errors import check_choice, check_number
 
 REFINE_MODES = ("grabcut", "grabcut_depth", "depth_gated", "grabcut_fused", "morphology")
+"""``RefineConfig.mode``: the refinements this module's docstring describes."""
 
 
 @dataclass(frozen=True)
@@ -63,6 +65,15 @@ class RefineConfig:
     fill_holes: bool = True
     """Fill holes enclosed by the mask (the paper's first step)."""
 
+    def __post_init__(self) -> None:
+        check_choice("mode", self.mode, REFINE_MODES)
+        for name in ("open_px", "erode_px", "dilate_px", "crop_margin_px", "grabcut_min_width_px", "gate_band_px",
+                     "held_band_px"):
+            check_number(name, getattr(self, name), 0, integer=True)
+        check_number("grabcut_iterations", self.grabcut_iterations, 1, integer=True)
+        check_number("grabcut_scale", self.grabcut_scale, 0, 1, low_open=True)
+        check_number("depth_background_margin_m", self.depth_background_margin_m, 0)
+
 
 def scaled_kernel(size_px: int, width: int) -> np.ndarray:
     """An elliptical structuring element of ``size_px`` at 640 px, scaled to ``width``, made odd.
@@ -94,8 +105,6 @@ def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineC
     ``held_region`` (H, W) bool: where a held object can be (object sweeps); ``depth_gated`` lets
     GrabCut reach ``held_band_px`` into it instead of ``gate_band_px``.
     """
-    if config.mode not in REFINE_MODES:
-        raise ValueError(f"refine mode: expected one of {REFINE_MODES}, got {config.mode!r}")
     width = m0.shape[1]
     mask = fill_holes(m0) if config.fill_holes else m0.copy()
     mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, scaled_kernel(config.open_px, width)).astype(bool)

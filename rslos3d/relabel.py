@@ -38,8 +38,8 @@ import cv2
 import numpy as np
 
 from .camera import Camera
+from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from .fusion import FusionConfig, TsdfFusion, View, usable_mask
-from .objectmask import LABEL_OBJECT, LABEL_ROBOT
 from .raycast import Box, MeshRender, cast_mesh, grow_box, mask_box, mesh_scene
 from .refine import GRABCUT_SEED, scaled_kernel
 from .transforms import inv_T
@@ -199,7 +199,7 @@ class PassView:
         if self.labels is None:
             mask = np.zeros(self.depth_m.shape, bool)
         elif source == "foreground":
-            mask = (self.labels > 0) & (self.held_region if self.held_region is not None else True)
+            mask = (self.labels != LABEL_BACKGROUND) & (self.held_region if self.held_region is not None else True)
         else:
             mask = self.labels == LABEL_OBJECT
         return View(self.depth_m, self.rgb, mask, self.T_gripper_camera, self.camera, self.key, self.robot_depth_m)
@@ -412,7 +412,7 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     render = model.render(view.T_gripper_camera, camera)
     # Everything the object can become lies within the rendered box grown by the widest reach below.
     reach_px = max(config.confirm_reach_px, config.band_px, config.close_px) + config.crop_margin_px
-    v0, v1, u0, u1 = grow_box(mask_box(render.mask), round(reach_px * W / 640), camera)
+    v0, v1, u0, u1 = grow_box(mask_box(render.mask), round(reach_px * W / REFERENCE_WIDTH_PX), camera)
     c = (slice(v0, v1), slice(u0, u1))
     t, amodal = _close_render(render.depth_m[c], render.mask[c], config.close_px, W)
     depth = view.depth_m[c]
@@ -452,9 +452,9 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         obj = _fill_small_holes(obj, round(config.fill_holes_px * camera.area_scale))
     full_amodal = np.zeros((H, W), bool)
     full_amodal[c] = amodal
-    foreground = view.labels > 0 if view.labels is not None else np.zeros((H, W), bool)
+    foreground = view.labels != LABEL_BACKGROUND if view.labels is not None else np.zeros((H, W), bool)
     pass1_robot = view.labels == LABEL_ROBOT if view.labels is not None else np.zeros((H, W), bool)
-    labels = np.where(pass1_robot | robot_here, LABEL_ROBOT, 0).astype(np.uint8)
+    labels = np.where(pass1_robot | robot_here, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
     labels[obj] = LABEL_OBJECT
     unexplained = foreground & ~obj & ~robot_here
     pass1_iou = None
@@ -481,7 +481,7 @@ def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarra
     band's GrabCut models, ``colours``), where they join it: thin or dark parts no view reads depth on. No
     smoothing term, so a 2 px shaft survives."""
     camera = view.camera
-    reach_px = config.no_depth_reach_px * camera.width / 640
+    reach_px = config.no_depth_reach_px * camera.width / REFERENCE_WIDTH_PX
     v0, v1, u0, u1 = grow_box(mask_box(obj), int(np.ceil(reach_px)) + 1, camera)
     crop = (slice(v0, v1), slice(u0, u1))
     near = cv2.distanceTransform((~obj[crop]).astype(np.uint8), cv2.DIST_L2, 3) <= reach_px
@@ -560,7 +560,7 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     kernel = scaled_kernel(2 * config.band_px + 1, width)
     outer = cv2.dilate(visible.astype(np.uint8), kernel).astype(bool)
     inner = cv2.erode(visible.astype(np.uint8), kernel).astype(bool)
-    pad = round(config.crop_margin_px * width / 640)
+    pad = round(config.crop_margin_px * width / REFERENCE_WIDTH_PX)
     v0, v1, u0, u1 = mask_box(outer)
     v0, v1, u0, u1 = max(v0 - pad, 0), min(v1 + pad, visible.shape[0]), max(u0 - pad, 0), min(u1 + pad, visible.shape[1])
     crop = (slice(v0, v1), slice(u0, u1))

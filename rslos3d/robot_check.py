@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .foreground import REFERENCE_WIDTH_PX
+from .contract import REFERENCE_WIDTH_PX
 from .refine import scaled_kernel
 from .robot_render import visible_silhouette
 

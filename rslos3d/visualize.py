@@ -5,8 +5,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .contract import LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT
+
 #: Overlay colours (RGB) of the labels: robot blue, object orange, ignore grey.
-LABEL_COLORS = {1: (40, 110, 255), 2: (255, 140, 0), 255: (128, 128, 128)}
+LABEL_COLORS = {LABEL_ROBOT: (40, 110, 255), LABEL_OBJECT: (255, 140, 0), LABEL_IGNORE: (128, 128, 128)}
 
 
 def colorize_depth(depth_m: np.ndarray, near_m: float = 0.4, far_m: float = 4.0) -> np.ndarray:

@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from rslos3d.collect import main as collect_main
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_AREA_PX
 from rslos3d.evaluate import MIN_OBJECT_PX, evaluate, object_summary, paper_tables, plot_per_object
 from rslos3d.imageio import read_label, write_json_atomic, write_text_atomic
 from rslos3d.metrics import CLASSES, class_scores
@@ -70,21 +71,21 @@ def object_pixel_breakdown(out: Path, dataset: Path) -> dict[str, float]:
     labelled object, labelled robot, left background with / without a depth reading, or in a skipped frame."""
     counts = dict.fromkeys(("object", "robot", "background_no_depth", "background_with_depth", "skipped_frame"), 0)
     for sweep in (s for s in find_sweeps([dataset]) if s.kind == "object"):
-        min_px = MIN_OBJECT_PX * sweep.camera.width * sweep.camera.height / (640 * 480)
+        min_px = MIN_OBJECT_PX * sweep.camera.width * sweep.camera.height / REFERENCE_AREA_PX
         for frame in sweep.frames:
             gt = sweep.load_gt(frame)
-            if gt is None or (gt == 2).sum() < min_px:
+            if gt is None or (gt == LABEL_OBJECT).sum() < min_px:
                 continue
-            truth = gt == 2
+            truth = gt == LABEL_OBJECT
             path = out / "labels" / sweep.name / f"{frame.id}.png"
             if not path.exists():
                 counts["skipped_frame"] += int(truth.sum())
                 continue
             labels, valid = read_label(path), np.isfinite(sweep.load_depth_m(frame))
-            counts["object"] += int((truth & (labels == 2)).sum())
-            counts["robot"] += int((truth & (labels == 1)).sum())
-            counts["background_no_depth"] += int((truth & (labels == 0) & ~valid).sum())
-            counts["background_with_depth"] += int((truth & (labels == 0) & valid).sum())
+            counts["object"] += int((truth & (labels == LABEL_OBJECT)).sum())
+            counts["robot"] += int((truth & (labels == LABEL_ROBOT)).sum())
+            counts["background_no_depth"] += int((truth & (labels == LABEL_BACKGROUND) & ~valid).sum())
+            counts["background_with_depth"] += int((truth & (labels == LABEL_BACKGROUND) & valid).sum())
     total = max(sum(counts.values()), 1)
     return {k: v / total for k, v in counts.items()}
 

@@ -38,6 +38,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))  # the real Med7 conversion helper lives with the tests
 
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE  # noqa: E402
 from rslos3d.foreground import ForegroundConfig, link_volumes, segment_foreground  # noqa: E402
 from rslos3d.refine import RefineConfig, refine  # noqa: E402
 from rslos3d.robot import RobotModel  # noqa: E402
@@ -62,7 +63,7 @@ def run(sweep: Sweep, frames, config, timer: StageTimer, robot: RobotModel, volu
                                     sweep.robot.gripper_link, sweep.kind == "object", foreground_config)
         with timer("refine"):
             mask = refine(fg.mask, data.rgb, data.depth_m, refine_config)
-        truth = (data.gt > 0) & (data.gt != 255)
+        truth = (data.gt != LABEL_BACKGROUND) & (data.gt != LABEL_IGNORE)
         ious.append((mask & truth).sum() / max((mask | truth).sum(), 1))
     return ious
 

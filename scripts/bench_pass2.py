@@ -29,7 +29,7 @@ import numpy as np
 
 from rslos3d.evaluate import evaluate
 from rslos3d.imageio import write_json_atomic, write_text_atomic
-from rslos3d.pipeline import CollectConfig, collect
+from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect
 from rslos3d.sweep import find_sweeps
 
 PASS1_STAGES = ("read", "kinematics", "foreground", "refine", "arm_srn", "arm_model", "object")
@@ -65,7 +65,7 @@ def main() -> int:
     parser.add_argument("dataset", type=Path)
     parser.add_argument("--work", type=Path, required=True)
     parser.add_argument("--srn", type=Path, help="a trained SRN checkpoint (the arm mask of both runs)")
-    parser.add_argument("--arm-mask", choices=("srn", "model"), default="srn")
+    parser.add_argument("--arm-mask", choices=ARM_MASKS, default="srn")
     args = parser.parse_args()
     if args.arm_mask == "srn" and args.srn is None:
         parser.error("give --srn CKPT (training is not what is measured) or --arm-mask model")

@@ -30,8 +30,8 @@ import numpy as np
 
 from rslos3d.calib import check
 from rslos3d.calibration import twist_to_T
+from rslos3d.contract import LABEL_ROBOT
 from rslos3d.imageio import write_json_atomic, write_text_atomic
-from rslos3d.objectmask import LABEL_ROBOT
 from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
 from rslos3d.robot_render import render_robot
 from rslos3d.sweep import Sweep, find_sweeps

@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from rslos3d.camera import read_ros_camera_info, write_camera
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_ROBOT
 from rslos3d.geometry import meters_to_depth_raw
 from rslos3d.imageio import write_png
 
@@ -47,7 +48,7 @@ def write_med7_sweep(assets: Path, out: Path, extrinsic: str = "HT_left_dr.npy",
         depth_m = np.load(real / f"depth_{i}.npy").astype(np.float32)
         write_png(sweep / "depth" / f"{frame_id}.png", meters_to_depth_raw(np.where(depth_m > 0, depth_m, np.nan), 0.001))
         mask = cv2.imread(str(real / f"mask_sam2_left_image_{i}.png"), cv2.IMREAD_GRAYSCALE)
-        write_png(sweep / "gt" / f"{frame_id}.png", (mask > 127).astype(np.uint8))
+        write_png(sweep / "gt" / f"{frame_id}.png", np.where(mask > 127, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8))
         joints = np.load(real / f"joint_states_{i}.npy")
         frames.append({"id": frame_id, "stamp_s": float(i), "joints": {f"lbr_A{j + 1}": float(v) for j, v in enumerate(joints)}})
     data = {

@@ -13,6 +13,7 @@ import pytest
 from rslos3d.calib import main as calib_main
 from rslos3d.calibration import rotation_angle_deg, twist_to_T
 from rslos3d.camera import read_camera, write_camera
+from rslos3d.contract import LABEL_ROBOT
 from rslos3d.imageio import read_rgb
 from rslos3d.synth.__main__ import main as synth_main
 from rslos3d.visualize import MODEL_COLOR
@@ -147,7 +148,8 @@ def test_collect_calibrate_auto_labels_with_the_corrected_camera_where_the_check
     def robot_iou(out):
         ious = []
         for gt_path in sorted((sweep / "gt").glob("*.png")):
-            label, gt = read_label(out / "labels" / "arm_00" / gt_path.name) == 1, read_label(gt_path) == 1
+            label = read_label(out / "labels" / "arm_00" / gt_path.name) == LABEL_ROBOT
+            gt = read_label(gt_path) == LABEL_ROBOT
             ious.append((label & gt).sum() / (label | gt).sum())
         return float(np.mean(ious))
 

@@ -39,6 +39,7 @@ from rslos3d.coco import (
     rle_encode,
     split_val,
 )
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.errors import InputError
 from rslos3d.export_coco import main as export_main
 from rslos3d.imageio import read_label, read_rgb, write_png
@@ -155,13 +156,13 @@ def _camera() -> dict:
 def _frame_labels(kind: str, index: int) -> np.ndarray:
     yy, xx = np.mgrid[:H, :W]
     labels = np.zeros((H, W), np.uint8)
-    labels[60:, 50:80] = 1  # the arm, from below
+    labels[60:, 50:80] = LABEL_ROBOT  # the arm, from below
     if kind == "cup":
-        labels[(xx - 40 - 8 * index) ** 2 + (yy - 35) ** 2 < 15 ** 2] = 2
+        labels[(xx - 40 - 8 * index) ** 2 + (yy - 35) ** 2 < 15 ** 2] = LABEL_OBJECT
     elif kind == "box":
-        labels[20 + index:50 + index, 70:100] = 2
+        labels[20 + index:50 + index, 70:100] = LABEL_OBJECT
         if index == 2:  # a hole (seen through a handle): RLE in polygon mode
-            labels[30:38, 80:88] = 0
+            labels[30:38, 80:88] = LABEL_BACKGROUND
     return labels
 
 
@@ -170,11 +171,11 @@ def _write_sweep(root: Path, kind: str, obj: str | None, frames: int) -> Path:
     for i, frame_id in enumerate(ids):
         labels = _frame_labels(obj or kind, i)
         rgb = np.full((H, W, 3), 90, np.uint8)
-        rgb[labels == 1] = (200, 200, 200)
-        rgb[labels == 2] = (200, 40, 40) if obj == "cup" else (40, 40, 200)
+        rgb[labels == LABEL_ROBOT] = (200, 200, 200)
+        rgb[labels == LABEL_OBJECT] = (200, 40, 40) if obj == "cup" else (40, 40, 200)
         write_png(root / "rgb" / f"{frame_id}.png", rgb)
         gt = labels.copy()
-        gt[0, :] = 255  # an ignore band: never part of an instance
+        gt[0, :] = LABEL_IGNORE  # an ignore band: never part of an instance
         write_png(root / "gt" / f"{frame_id}.png", gt)
     data = {"format": "rslos3d.sweep/1", "kind": kind, "object": obj, "robot": {"urdf": "robot.urdf", "gripper_link": "tip"},
             "camera": _camera(), "frames": [{"id": f, "stamp_s": 0.0, "joints": {}} for f in ids]}
@@ -198,7 +199,7 @@ def _handmade(tmp_path: Path) -> tuple[Path, Path]:
                 continue
             labels = _frame_labels(obj or kind, i) if kind != "background" else np.zeros((H, W), np.uint8)
             if kind == "arm":
-                labels[labels == 2] = 0
+                labels[labels == LABEL_OBJECT] = LABEL_BACKGROUND
             write_png(out / "labels" / name / f"{frame_id}.png", labels)
             outcomes.append({"sweep": name, "id": frame_id, "status": "labelled", "reason": None})
         report["sweeps"][name] = {"root": str(root), "kind": kind, "object": obj, "frames": frames,
@@ -316,9 +317,9 @@ def test_dataset_class_maps_categories_by_name(tmp_path):
     expected = {"object_cup": 1, "object_box": 2}[info["sweep"]]
     assert target["labels"].tolist() == [expected] and target["masks"].shape == (1, H, W)
     labels = read_label(out / "labels" / info["sweep"] / f"{info['frame_id']}.png")
-    assert np.array_equal(target["masks"][0].numpy().astype(bool), labels == 2)
+    assert np.array_equal(target["masks"][0].numpy().astype(bool), labels == LABEL_OBJECT)
     x0, y0, x1, y1 = target["boxes"][0].tolist()
-    rows, cols = np.nonzero(labels == 2)
+    rows, cols = np.nonzero(labels == LABEL_OBJECT)
     assert (x0, y0, x1, y1) == (cols.min(), rows.min(), cols.max() + 1, rows.max() + 1)
     only_cup = CocoMaskDataset(out / "coco" / "renumbered.json", categories=("cup",))
     assert only_cup.unmapped == sum(i["sweep"] == "object_box" for i in data["images"])
@@ -360,7 +361,7 @@ def test_synth_scenes_write_coco_whose_masks_match_the_instance_gt(collected):
         gt = read_label(scenes / "gt" / f"{info['scene']}.png")
         assert instances.dtype == np.uint16 and (scenes / info["file_name"]).is_file()
         record = next(s for s in meta["scenes"] if s["id"] == info["scene"])
-        assert np.array_equal(instances > 0, gt == 2)  # every object pixel is one of the instances
+        assert np.array_equal(instances > 0, gt == LABEL_OBJECT)  # every object pixel is one of the instances
         for annotation in coco.imgToAnns[image_id]:
             name = coco.cats[annotation["category_id"]]["name"]
             number = next(i["instance"] for i in record["instances"] if i["object"] == name)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from rslos3d.collect import main as collect_main
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.evaluate import main as evaluate_main
 from rslos3d.imageio import read_label, write_png
 from rslos3d.sweep import read_dataset
@@ -50,7 +51,7 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert report["format"] == "rslos3d.report/1"
     assert report["sweeps"]["arm_00"]["labelled"] == 3
     labels = read_label(out / "labels" / "arm_00" / "000000.png")
-    assert set(np.unique(labels)) <= {0, 1} and (labels == 1).sum() > 500
+    assert set(np.unique(labels)) <= {LABEL_BACKGROUND, LABEL_ROBOT} and (labels == LABEL_ROBOT).sum() > 500
     assert (out / "report.md").read_text().startswith("# rslos3d collect report")
     assert any((out / "overlays" / "arm_00").iterdir())
     report_md = (out / "report.md").read_text()
@@ -197,7 +198,7 @@ def test_browatzki_and_model_arm_mask_label_objects(dataset, tmp_path):
         report = json.loads((out / "report.json").read_text())
         assert report["srn"] is None and not (out / "srn").exists()  # neither needs an SRN
         labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
-        assert labels and any((l == 2).any() for l in labels)
+        assert labels and any((l == LABEL_OBJECT).any() for l in labels)
         if method[0] == "--arm-mask":  # the URDF's own meshes subtract the arm well (the baseline need not)
             assert report["metrics"]["object_miou"] > 0.5
 
@@ -231,7 +232,7 @@ def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
     outcome, labels, _ = label_frame(context, sweep.frames[0], CollectConfig(), StageTimer())
     assert outcome.status == "skipped" and outcome.reason.startswith("all-robot foreground")
     # Its labels (all robot) go on to pass 2's model when pass 2 follows; label_and_write keeps them in pass1/ only.
-    assert labels is not None and (labels == 1).any() and not (labels == 2).any()
+    assert labels is not None and (labels == LABEL_ROBOT).any() and not (labels == LABEL_OBJECT).any()
 
 
 def test_train_srn_needs_arm_sweeps(dataset, tmp_path, capsys):

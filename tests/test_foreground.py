@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from rslos3d.camera import Camera
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE
 from rslos3d.foreground import ForegroundConfig, grow_regions, link_volumes, seed_links, segment_foreground
 from rslos3d.geometry import back_project
 from rslos3d.refine import REFINE_MODES, RefineConfig, fill_holes, refine, scaled_kernel
@@ -98,7 +99,7 @@ def _foreground_iou(sweep, refine_config=RefineConfig(), config=ForegroundConfig
         fg = segment_foreground(data.depth_m, T, robot.camera_pose(T, sweep.camera), robot, volumes, sweep.camera,
                                 sweep.robot.gripper_link, sweep.kind == "object", config)
         mask = refine(fg.mask, data.rgb, data.depth_m, refine_config)
-        ious.append(_iou(mask, (data.gt > 0) & (data.gt != 255)))
+        ious.append(_iou(mask, (data.gt != LABEL_BACKGROUND) & (data.gt != LABEL_IGNORE)))
     return np.array(ious)
 
 

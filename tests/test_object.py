@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from rslos3d.browatzki import BrowatzkiConfig, browatzki_mask
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.objectmask import compose_labels, object_mask
 from rslos3d.robot import RobotModel
 from rslos3d.robot_render import render_robot, robot_mesh, visible_robot_mask
@@ -21,7 +22,7 @@ def test_object_mask_subtracts_the_arm_and_opens_away_slivers():
     assert obj[21:29, 41:49].all()
     assert not obj[:, 30:32].any()
     labels = compose_labels(foreground, obj)
-    assert labels[25, 45] == 2 and labels[15, 15] == 1 and labels[0, 0] == 0
+    assert labels[25, 45] == LABEL_OBJECT and labels[15, 15] == LABEL_ROBOT and labels[0, 0] == LABEL_BACKGROUND
 
 
 def test_object_pixels_stay_in_the_held_region():

@@ -12,7 +12,7 @@ import pytest
 import trimesh
 
 from rslos3d.camera import Camera
-from rslos3d.objectmask import LABEL_OBJECT, LABEL_ROBOT
+from rslos3d.contract import LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.raycast import cast_mesh, mesh_scene
 from rslos3d.relabel import (
     ObjectModel,

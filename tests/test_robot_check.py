@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from rslos3d.contract import LABEL_ROBOT
 from rslos3d.robot_check import ModelCheckConfig, check_robot_mask, drift_flags, model_residuals, ModelResiduals
 
 H, W = 240, 320
@@ -107,7 +108,7 @@ def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_
         ious = []
         for frame in sweep.frames:
             outcome, labels, _ = label_frame(context, frame, config, StageTimer())
-            robot_px, gt = labels == 1, sweep.load_gt(frame) == 1
+            robot_px, gt = labels == LABEL_ROBOT, sweep.load_gt(frame) == LABEL_ROBOT
             ious.append((robot_px & gt).sum() / (robot_px | gt).sum())
             assert (outcome.model is not None) == (name == "checked")
         scores[name] = np.array(ious)

@@ -8,6 +8,7 @@ import pytest
 import trimesh
 
 from rslos3d.camera import Camera
+from rslos3d.contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.geometry import pixel_rays, project
 from rslos3d.robot import RobotModel
 from rslos3d.sweep import read_dataset
@@ -24,7 +25,8 @@ def _wall_at(z_m: float, size_m: float = 20.0) -> Placed:
     """A textured wall facing a camera at the origin (looking along +z), its front face at z = ``z_m``."""
     box = trimesh.creation.box(extents=(size_m, size_m, 0.02))
     box.apply_translation((0, 0, z_m + 0.01))
-    return Placed(surface_from_parts("wall", 0, [(box, Material((0.6, 0.5, 0.4), "paint", 0.5, 1.0))]), np.eye(4))
+    wall = surface_from_parts("wall", LABEL_BACKGROUND, [(box, Material((0.6, 0.5, 0.4), "paint", 0.5, 1.0))])
+    return Placed(wall, np.eye(4))
 
 
 def _noisy_depth(placed, seed=0, config=DepthNoiseConfig()):
@@ -73,7 +75,8 @@ def test_projector_shadow_lies_left_of_an_occluder_with_the_expected_width():
 def test_grazing_surfaces_lose_their_readings():
     floor = trimesh.creation.box(extents=(20, 0.02, 40))
     floor.apply_translation((0, 0.5, 10))  # a floor 0.5 m below the camera, seen ever more obliquely
-    view, depth = _noisy_depth([Placed(surface_from_parts("floor", 0, [(floor, Material((0.5, 0.5, 0.5)))]), np.eye(4))])
+    floor_surface = surface_from_parts("floor", LABEL_BACKGROUND, [(floor, Material((0.5, 0.5, 0.5)))])
+    view, depth = _noisy_depth([Placed(floor_surface, np.eye(4))])
     grazing = view.incidence_rad > np.deg2rad(80)
     assert grazing.any() and not np.isfinite(depth[grazing]).any()
 
@@ -113,9 +116,9 @@ def test_demo_frames_show_robot_and_object_near_the_centre(demo_dataset):
             assert grasp_camera[2] > DepthNoiseConfig().min_range_m + 0.1  # beyond the sensor's minimum range
             uv, _ = project(grasp_camera[None], sweep.camera)
             assert np.linalg.norm(uv[0] - [80, 60]) < 30  # the head aims at the gripper (or the object)
-            assert (gt == 1).sum() > 200
+            assert (gt == LABEL_ROBOT).sum() > 200
         if sweep.kind == "object":
-            assert sum((sweep.load_gt(f) == 2).sum() > 20 for f in sweep.frames) >= 2
+            assert sum((sweep.load_gt(f) == LABEL_OBJECT).sum() > 20 for f in sweep.frames) >= 2
 
 
 def test_background_frames_do_not_show_the_arm(demo_dataset):
@@ -148,7 +151,7 @@ def test_gt_robot_pixels_lie_on_the_robot_surface(demo_dataset):
         rays = np.concatenate([np.broadcast_to(T_base_camera[:3, 3], rays_camera.shape),
                                rays_camera @ T_base_camera[:3, :3].T], axis=1).astype(np.float32)
         robot_depth = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().reshape(120, 160)
-        robot_px = data.gt == 1
+        robot_px = data.gt == LABEL_ROBOT
         assert np.isfinite(robot_depth[robot_px]).all()
         measured = robot_px & np.isfinite(data.depth_m)
         assert measured.sum() > 0.5 * robot_px.sum()
@@ -164,7 +167,7 @@ def test_ycb_mesh_renders_with_its_texture(tmp_path, shared_assets):
                        "--background-frames", "1", "--objects", str(mesh)]) == 0
     sweep = [s for s in read_dataset(out).sweeps if s.kind == "object"][0]
     assert sweep.object == "mustard_bottle"
-    colors = np.concatenate([sweep.load_rgb(f)[sweep.load_gt(f) == 2] for f in sweep.frames])
+    colors = np.concatenate([sweep.load_rgb(f)[sweep.load_gt(f) == LABEL_OBJECT] for f in sweep.frames])
     assert len(colors) > 100
     # The mustard bottle is mostly yellow: red and green well above blue; its label adds variation.
     mean = colors.mean(axis=0)
@@ -180,9 +183,9 @@ def test_panda_renders_on_a_stand_camera(tmp_path, shared_assets):
     arm = dataset.by_kind("arm")[0]
     assert arm.camera.mount_link == "panda_link0" and arm.robot.gripper_link == "panda_hand"
     for frame in arm.frames:
-        assert (arm.load_gt(frame) == 1).sum() > 300
+        assert (arm.load_gt(frame) == LABEL_ROBOT).sum() > 300
     obj = dataset.by_kind("object")[0]
-    assert any((obj.load_gt(f) == 2).sum() > 10 for f in obj.frames)
+    assert any((obj.load_gt(f) == LABEL_OBJECT).sum() > 10 for f in obj.frames)
 
 
 def _stereo_edge(background_luma: float, texture: float, seed: int = 0):

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from rslos3d.collect import main as collect_main
+from rslos3d.contract import LABEL_ROBOT
 from rslos3d.imageio import write_png
-from rslos3d.objectmask import LABEL_ROBOT
 from rslos3d.robot import RobotModel
 from rslos3d.sweep import FrameRecord, read_sweep, write_sweep_json
 from rslos3d.synth.__main__ import main as synth_main

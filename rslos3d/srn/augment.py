@@ -126,7 +126,8 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
     from ..transforms import make_T
     from ..synth.objects import PROCEDURAL_OBJECTS
     from ..synth.render import LightingConfig, Placed, render
-    from ..synth.surfaces import LABEL_OBJECT, Material, surface_from_parts
+    from ..contract import LABEL_OBJECT
+    from ..synth.surfaces import Material, surface_from_parts
     from ..synth.textures import PATTERNS
 
     crops: list[Crop] = []

@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..contract import LABEL_ROBOT
 from ..errors import InputError
 from ..foreground import grasp_pixel
 from ..imageio import read_label, read_rgb
@@ -77,7 +78,8 @@ def load_arm_frames(sweeps: Sequence[Sweep], labels_dir: Path, input_size: tuple
             except InputError:
                 continue  # a label file damaged since collect wrote it: that frame is not training data
             images.append(cv2.resize(rgb, input_size, interpolation=cv2.INTER_AREA))
-            robots.append(cv2.resize((label == 1).astype(np.uint8), input_size, interpolation=cv2.INTER_NEAREST) > 0)
+            robot_px = (label == LABEL_ROBOT).astype(np.uint8)
+            robots.append(cv2.resize(robot_px, input_size, interpolation=cv2.INTER_NEAREST) > 0)
             scale = np.array([input_size[0] / sweep.camera.width, input_size[1] / sweep.camera.height])
             uvs.append(_grasp_pixel(robot, sweep, frame.joints, grasp_offset_m) * scale)
             keys.append(f"{sweep.name}/{frame.id}")

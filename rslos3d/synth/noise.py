@@ -40,6 +40,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ..contract import REFERENCE_WIDTH_PX
+
 
 @dataclass(frozen=True)
 class DepthNoiseConfig:
@@ -114,7 +116,7 @@ def apply_depth_noise(
         millimetre rounding happens when it is written as a 16-bit PNG).
     """
     height, width = depth_m.shape
-    scale = width / 640.0
+    scale = width / REFERENCE_WIDTH_PX
     valid = np.isfinite(depth_m) & projector_visible
     valid &= (depth_m >= config.min_range_m) & (depth_m <= config.max_range_m)
 
@@ -213,7 +215,7 @@ def apply_stereo_noise(
         (H, W) float32 noisy depth in metres, NaN = no reading.
     """
     height, width = depth_m.shape
-    scale = width / 640.0
+    scale = width / REFERENCE_WIDTH_PX
     luma = np.asarray(luma, np.float32)
     window = max(3, int(round(config.texture_window_px * scale)) | 1)
     mean = cv2.blur(luma, (window, window))

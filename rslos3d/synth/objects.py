@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from ..contract import LABEL_OBJECT
 from ..errors import InputError
 from ..robot import load_mesh_file
 from .surfaces import (
-    LABEL_OBJECT,
     Material,
     Surface,
     surface_from_parts,

@@ -11,7 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from .surfaces import LABEL_BACKGROUND, Material, Surface, surface_from_parts
+from ..contract import LABEL_BACKGROUND
+from .surfaces import Material, Surface, surface_from_parts
 
 
 @dataclass(frozen=True)

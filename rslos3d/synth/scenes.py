@@ -36,6 +36,7 @@ import numpy as np
 import trimesh
 
 from ..coco import CocoConfig, annotation_entry, categories_for, coco_document, mask_instance, rle_encode
+from ..contract import LABEL_BACKGROUND
 from ..geometry import meters_to_depth_raw
 from ..imageio import PNG_STRATEGY_LABELS, write_json_atomic, write_png
 from ..transforms import inv_T, look_at, make_T
@@ -43,7 +44,7 @@ from .noise import apply_sensor_noise
 from .objects import PROCEDURAL_OBJECTS, load_object
 from .poses import aim_camera
 from .render import Placed, render
-from .surfaces import LABEL_BACKGROUND, Material, Surface, surface_from_parts
+from .surfaces import Material, Surface, surface_from_parts
 
 SCENES_FORMAT = "rslos3d.scenes/1"
 

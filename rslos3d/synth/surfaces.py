@@ -8,10 +8,9 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from ..contract import LABEL_ROBOT
 from ..robot import RobotModel
 from .textures import pattern_index
-
-LABEL_BACKGROUND, LABEL_ROBOT, LABEL_OBJECT = 0, 1, 2
 
 
 @dataclass(frozen=True)

@@ -18,10 +18,10 @@ import numpy as np
 
 from ..camera import Camera
 from ..clouds import MESH_SUFFIX
+from ..contract import LABEL_OBJECT, LABEL_ROBOT
 from ..errors import InputError
 from ..geometry import back_project
 from ..imageio import read_json, read_label
-from ..objectmask import LABEL_OBJECT, LABEL_ROBOT
 from ..transforms import apply_T, make_T
 
 #: report.json's format string starts with this (``rslos3d.report/1`` today).
