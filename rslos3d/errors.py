@@ -1,7 +1,10 @@
-"""The exception types for bad input: they name the file (or config), the field and what was expected."""
+"""Bad input: the exception types (they name the file or config, the field and what was expected) and configs' field checks."""
 
 from __future__ import annotations
 
+import math
+import numbers
+from collections.abc import Sequence
 from pathlib import Path
 
 
@@ -38,9 +41,34 @@ class ConfigError(InputError):
 
     def __init__(self, config: object, field: str, expected: str, got: object = None):
         name = config if isinstance(config, str) else type(config).__name__
-        super().__init__(name, field, expected, got)
+        super().__init__(name, field, expected, repr(got))  # always said, strings quoted: got 'regoin', got None
 
 
 def _short(value: object, limit: int = 120) -> str:
     text = repr(value) if not isinstance(value, str) else value
     return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def check_choice(config: object, name: str, value: object, allowed: Sequence[object]) -> None:
+    """A config's ``__post_init__``: ``ConfigError`` naming ``config``'s field ``name`` unless ``value`` is one of
+    ``allowed``."""
+    if value not in allowed:
+        raise ConfigError(config, name, f"one of {tuple(allowed)}", value)
+
+
+def check_number(config: object, name: str, value: object, low: float | None = None, high: float | None = None, *,
+                 low_open: bool = False, integer: bool = False) -> None:
+    """A config's ``__post_init__``: ``ConfigError`` naming ``config``'s field ``name`` unless ``value`` is a finite number
+    (an integer with ``integer``) in [``low``, ``high``] (``low_open``: above ``low``); None: no bound."""
+    kind = "an integer" if integer else "a finite number"
+    if low is not None and high is not None:
+        expected = f"{kind} in {'(' if low_open else '['}{low:g}, {high:g}]"
+    elif low is not None:
+        expected = f"{kind} {'>' if low_open else '>='} {low:g}"
+    else:
+        expected = kind if high is None else f"{kind} <= {high:g}"
+    ok = (isinstance(value, numbers.Integral if integer else numbers.Real) and not isinstance(value, bool)
+          and math.isfinite(value) and (low is None or (value > low if low_open else value >= low))
+          and (high is None or value <= high))
+    if not ok:
+        raise ConfigError(config, name, expected, value)

@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .contract import REFERENCE_WIDTH_PX
 from .errors import ConfigError
-from .foreground import REFERENCE_WIDTH_PX
 from .refine import scaled_kernel
 from .robot_render import visible_silhouette
 

@@ -18,10 +18,10 @@ import numpy as np
 
 from ..camera import Camera
 from ..clouds import MESH_SUFFIX
+from ..contract import LABEL_OBJECT, LABEL_ROBOT
 from ..errors import InputError
 from ..geometry import back_project
 from ..imageio import read_label
-from ..objectmask import LABEL_OBJECT, LABEL_ROBOT
 from ..report import REPORT_FILE, CollectReport, read_report
 from ..transforms import apply_T, make_T
 
