@@ -14,12 +14,18 @@ from pathlib import Path
 
 import numpy as np
 
-from .calibration import (CalibConfig, CalibFrame, estimate_correction, frame_residuals, link_origin_residuals,
-                          render_in_nominal)
+from .calibration import (
+    CalibConfig,
+    CalibFrame,
+    estimate_correction,
+    frame_residuals,
+    link_origin_residuals,
+    render_in_nominal,
+)
 from .errors import InputError
 from .foreground import ForegroundConfig, link_volumes, seed_links, segment_foreground
-from .refine import refine
 from .imageio import write_png
+from .refine import refine
 from .robot import RobotModel
 from .robot_render import robot_mesh
 from .sweep import Sweep, finite_joints

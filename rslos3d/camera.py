@@ -95,7 +95,7 @@ class Camera:
     def has_distortion(self) -> bool:
         return bool(np.any(self.distortion != 0))
 
-    def resized(self, width: int, height: int) -> "Camera":
+    def resized(self, width: int, height: int) -> Camera:
         """The same camera with images resampled to ``width`` x ``height`` (intrinsics scaled)."""
         sx, sy = width / self.width, height / self.height
         K = self.K.copy()

@@ -13,9 +13,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from .cli import EXIT_OK, add_training_arguments, run_cli, training_config, training_progress
 from .coco import MASK_FORMATS, CocoConfig
 from .engines import ENGINES, EngineConfig, EngineUnavailable
-from .cli import EXIT_OK, add_training_arguments, run_cli, training_config, training_progress
 from .foreground import SEGMENTERS
 from .pipeline import ARM_MASKS, CALIBRATE, METHODS, PASSES, CollectConfig, collect
 from .refine import REFINE_MODES

@@ -22,10 +22,9 @@ import numpy as np
 import torch
 from torchvision.models.detection.transform import GeneralizedRCNNTransform, _resize_image_and_masks, resize_boxes
 
-from .errors import ConfigError
-from .copy_paste import CopyPasteConfig, Instance, cut_instances, training_sample
 from .coco import annotation_mask, coco_eval, load_coco, rle_encode
-from .errors import InputError
+from .copy_paste import CopyPasteConfig, Instance, cut_instances, training_sample
+from .errors import ConfigError, InputError
 from .imageio import read_json, read_rgb
 from .srn.train import resolve_device
 
@@ -264,7 +263,7 @@ class FinetuneConfig:
         if len(self.anchor_sizes_px) != 5 or any(a <= 0 for a in self.anchor_sizes_px):
             raise ConfigError(self, "anchor_sizes_px", "5 positive sizes (one per FPN level)", self.anchor_sizes_px)
 
-    def with_weights(self, weights_given: bool) -> "FinetuneConfig":
+    def with_weights(self, weights_given: bool) -> FinetuneConfig:
         """``norm`` resolved: ``auto`` becomes ``frozen-bn`` with starting weights, ``group`` without."""
         if self.norm != "auto":
             return self

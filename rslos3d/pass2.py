@@ -26,16 +26,16 @@ from .errors import InputError
 from .foreground import ForegroundConfig
 from .fusion import View
 from .geometry import pixel_rays
-from .raycast import grow_box, mask_box
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
+from .raycast import grow_box, mask_box
 from .relabel import (
     PassView,
     RelabelConfig,
     build_model,
     carve_model,
     carve_voxel,
-    model_voxel_m,
     model_votes,
+    model_voxel_m,
     pixel_footprint_m,
     relabel_frame,
 )

@@ -32,22 +32,22 @@ from __future__ import annotations
 import json
 import math
 import time
-from functools import lru_cache
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError, InputError
 from .browatzki import BrowatzkiConfig, browatzki_mask
 from .camera import write_camera
 from .clouds import cloud_names, fuse_outputs, fuse_sweep
 from .coco import CocoConfig, export_coco
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from .engines import EngineConfig, make_engine
-from .fusion import FusionConfig
+from .errors import ConfigError, InputError
 from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
+from .fusion import FusionConfig
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
@@ -58,10 +58,10 @@ from .imageio import (
 )
 from .objectmask import ObjectConfig, compose_labels, object_mask
 from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
-from .refine import RefineConfig, refine
-from .report import REPORT_FORMAT, CollectReport, FrameOutcome, sweep_report, write_report
 from .raycast import grow_box, mask_box
+from .refine import RefineConfig, refine
 from .relabel import RelabelConfig
+from .report import REPORT_FORMAT, CollectReport, FrameOutcome, sweep_report, write_report
 from .robot import RobotModel
 from .robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
 from .robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask

@@ -45,7 +45,6 @@ from .raycast import Box, MeshRender, cast_mesh, grow_box, mask_box, mesh_scene
 from .refine import GRABCUT_SEED, scaled_kernel
 from .transforms import inv_T
 
-
 CARVE_PASS1_ROBOT = ("always", "no_meshes", "never")
 MODEL_SOURCES = ("object", "foreground")
 

@@ -46,7 +46,7 @@ class FrameOutcome:
     """Where the robot's meshes checked the frame: ``ModelResiduals`` (silhouette IoU, median depth residual, m)."""
 
     @classmethod
-    def from_dict(cls, data: object, source: str | Path | None = None, where: str = "outcome") -> "FrameOutcome":
+    def from_dict(cls, data: object, source: str | Path | None = None, where: str = "outcome") -> FrameOutcome:
         """The outcome of a ``report.json`` / journal line; ``InputError`` naming ``where`` when it is not one."""
         if not isinstance(data, dict):
             raise InputError(source, where, "an object with 'sweep', 'id' and 'status'", type(data).__name__)

@@ -88,7 +88,7 @@ class ModelResiduals:
     model_px: int
 
     @classmethod
-    def from_dict(cls, data: dict) -> "ModelResiduals":
+    def from_dict(cls, data: dict) -> ModelResiduals:
         """The inverse of ``to_dict`` (report.json's per-frame ``model``)."""
         depth = data["depth_residual_m"]
         return cls(data["silhouette_iou"], float("nan") if depth is None else depth, data["model_px"])

@@ -28,10 +28,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "assets"
-sys.path.insert(0, str(REPO / "tests"))
 
-from rslos3d.calibration_check import check  # noqa: E402
 from rslos3d.calibration import CalibConfig  # noqa: E402
+from rslos3d.calibration_check import check  # noqa: E402
 from rslos3d.camera import read_camera, write_camera  # noqa: E402
 from rslos3d.geometry import back_project  # noqa: E402
 from rslos3d.robot import RobotModel  # noqa: E402
@@ -141,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(_run(f"synthetic {1000 * m:.0f} mm / {deg:g} deg", sweep, T_error, args.frames, args.work / "report"))
         print(_row(rows[-1]), flush=True)
     if not args.no_real and SHARED.exists():
-        from real_med7 import write_med7_sweep
+        from rslos3d.testing import write_med7_sweep
 
         shifted = T_from_twist(np.array([np.radians(2) / np.sqrt(2), np.radians(2) / np.sqrt(2), 0,
                                          0.02 / np.sqrt(3), 0.02 / np.sqrt(3), -0.02 / np.sqrt(3)]))

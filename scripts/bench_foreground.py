@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))  # the real Med7 conversion helper lives with the tests
 
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE  # noqa: E402
 from rslos3d.foreground import ForegroundConfig, link_volumes, segment_foreground  # noqa: E402
@@ -168,7 +167,7 @@ def main() -> int:
 
     assets = REPO.parent / "shared" / "assets"
     if assets.is_dir():
-        from real_med7 import write_med7_sweep
+        from rslos3d.testing import write_med7_sweep
 
         with tempfile.TemporaryDirectory() as tmp:
             real = find_sweeps([write_med7_sweep(assets, Path(tmp))])[0]

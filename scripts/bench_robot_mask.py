@@ -104,8 +104,7 @@ def main(argv: list[str] | None = None) -> int:
                      for i, s in enumerate(sweeps)]
             rows.append(run(f"{dataset.name}, camera off by {mm:g} mm / {deg:g} deg", moved))
     if SHARED.is_dir():
-        sys.path.insert(0, str(REPO / "tests"))  # the real Med7 conversion helper lives with the tests
-        from real_med7 import write_med7_sweep
+        from rslos3d.testing import write_med7_sweep
 
         with tempfile.TemporaryDirectory() as tmp:
             med7 = list(find_sweeps([write_med7_sweep(SHARED, Path(tmp))]))

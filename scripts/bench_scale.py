@@ -33,9 +33,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 
-sys.path.insert(0, str(REPO / "tests"))
 
-from outputs import comparable_outputs  # noqa: E402
+from rslos3d.testing import comparable_outputs  # noqa: E402
 
 from rslos3d.engines import limit_threads  # noqa: E402
 

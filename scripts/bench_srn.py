@@ -23,8 +23,15 @@ from rslos3d.errors import InputError
 from rslos3d.foreground import ForegroundConfig
 from rslos3d.srn.data import load_arm_frames, load_backgrounds, split_by_frame
 from rslos3d.srn.model import build_model
-from rslos3d.srn.train import (TrainConfig, _loss, augmented_batch, evaluate_iou, input_size, set_threads,
-                               superposition_crops)
+from rslos3d.srn.train import (
+    TrainConfig,
+    _loss,
+    augmented_batch,
+    evaluate_iou,
+    input_size,
+    set_threads,
+    superposition_crops,
+)
 from rslos3d.sweep import read_dataset
 
 

@@ -112,7 +112,7 @@ def test_a_urdf_without_visual_meshes_runs_the_model_free_part_and_says_what_was
 
 
 def _med7_check(shared_assets, out, error):
-    from real_med7 import write_med7_sweep
+    from rslos3d.testing import write_med7_sweep
 
     sweep = write_med7_sweep(shared_assets, out / "data", T_correction=error)
     status = calib_main(["check", str(sweep), "--out", str(out / "report")])

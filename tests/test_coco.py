@@ -40,11 +40,11 @@ from rslos3d.coco import (
     split_val,
 )
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT
+from rslos3d.copy_paste import CopyPasteConfig
 from rslos3d.errors import InputError
 from rslos3d.export_coco import main as export_main
 from rslos3d.imageio import read_label, read_rgb, write_png
-from rslos3d.copy_paste import CopyPasteConfig
-from rslos3d.maskrcnn import PRESETS, CopyPasteDataset, CocoMaskDataset, FinetuneConfig, build_maskrcnn, collate
+from rslos3d.maskrcnn import PRESETS, CocoMaskDataset, CopyPasteDataset, FinetuneConfig, build_maskrcnn, collate
 
 pytestmark = [pytest.mark.filterwarnings("error"),
               pytest.mark.filterwarnings("ignore::DeprecationWarning:pytorch_kinematics.*")]

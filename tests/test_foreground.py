@@ -118,7 +118,7 @@ def test_felzenszwalb_variant_runs(small_demo):
 
 @pytest.fixture(scope="module")
 def med7_sweep(tmp_path_factory, shared_assets):
-    from real_med7 import write_med7_sweep
+    from rslos3d.testing import write_med7_sweep
 
     return read_sweep(write_med7_sweep(shared_assets, tmp_path_factory.mktemp("med7")))
 

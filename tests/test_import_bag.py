@@ -39,8 +39,8 @@ from rslos3d.bag import (
     sample_at,
 )
 from rslos3d.errors import InputError
-from rslos3d.import_bag import main
 from rslos3d.imageio import read_depth_raw, read_rgb
+from rslos3d.import_bag import main
 from rslos3d.robot import RobotModel
 from rslos3d.sweep import find_sweeps, read_sweep, write_sweep_json
 from rslos3d.synth.__main__ import main as synth_main

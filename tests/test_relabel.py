@@ -20,8 +20,8 @@ from rslos3d.relabel import (
     RelabelConfig,
     build_model,
     carve_model,
-    model_voxel_m,
     model_votes,
+    model_voxel_m,
     pixel_footprint_m,
     relabel_frame,
 )

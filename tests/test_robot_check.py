@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rslos3d.contract import LABEL_ROBOT
-from rslos3d.robot_check import ModelCheckConfig, check_robot_mask, drift_flags, model_residuals, ModelResiduals
+from rslos3d.robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
 
 H, W = 240, 320
 
@@ -93,7 +93,7 @@ def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_
     """Real ZED 2i stereo depth, whose halo and holes the check is for; SAM2 masks as ground truth."""
     from dataclasses import replace
 
-    from real_med7 import write_med7_sweep
+    from rslos3d.testing import write_med7_sweep
 
     from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
     from rslos3d.sweep import read_sweep

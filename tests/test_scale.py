@@ -6,8 +6,7 @@ import json
 from pathlib import Path
 
 import pytest
-
-from outputs import comparable_outputs
+from rslos3d.testing import comparable_outputs
 
 from rslos3d.collect import main as collect_main
 from rslos3d.engines import EngineConfig, LocalProcesses, _ordered, make_engine
@@ -93,6 +92,6 @@ def test_engines_yield_in_input_order_with_a_bounded_window():
 
 def test_bad_engine_settings_are_refused(dataset, tmp_path, capsys):
     assert collect_main([str(dataset), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
-    assert "workers: expected >= 1" in capsys.readouterr().err
-    with pytest.raises(ValueError, match="engine: expected one of"):
+    assert "EngineConfig: field 'workers': expected >= 1, got 0" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="field 'engine': expected one of"):
         EngineConfig(engine="dask")

@@ -9,11 +9,26 @@ import pytest
 import torch
 
 from rslos3d.errors import InputError
-from rslos3d.srn.augment import (AugmentConfig, Crop, augment, coco_crops, procedural_crops, substitute_background,
-                                 superpose)
+from rslos3d.srn.augment import (
+    AugmentConfig,
+    Crop,
+    augment,
+    coco_crops,
+    procedural_crops,
+    substitute_background,
+    superpose,
+)
 from rslos3d.srn.data import TrainingSet, split_by_frame
-from rslos3d.srn.model import (CLASSES, ArmSegmenter, Checkpoint, CompactFCN, build_model, check_compatible,
-                               read_checkpoint, save_checkpoint)
+from rslos3d.srn.model import (
+    CLASSES,
+    ArmSegmenter,
+    Checkpoint,
+    CompactFCN,
+    build_model,
+    check_compatible,
+    read_checkpoint,
+    save_checkpoint,
+)
 from rslos3d.srn.train import TrainConfig, input_size, train_srn
 
 
@@ -96,7 +111,7 @@ def test_augmentation_is_reproducible_by_seed_and_switchable():
     plain = AugmentConfig(mode="orig", photometric=False, flip=False)
     c = augment(rgb, robot, (32, 24), np.random.default_rng(7), backgrounds, crops, plain)
     assert np.array_equal(c[0], rgb) and np.array_equal(c[1], robot)
-    with pytest.raises(ValueError, match="augment mode"):
+    with pytest.raises(ValueError, match="AugmentConfig: field 'mode'"):
         AugmentConfig(mode="everything")
 
 

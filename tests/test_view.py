@@ -284,7 +284,7 @@ class _RecordingVisualizer:
     def __init__(self, path: str = "", log: dict | None = None):
         self.path, self.log = path, log if log is not None else {}
 
-    def __getitem__(self, name: str) -> "_RecordingVisualizer":
+    def __getitem__(self, name: str) -> _RecordingVisualizer:
         return _RecordingVisualizer(f"{self.path}/{name}" if not name.startswith("/") else name, self.log)
 
     def set_object(self, geometry, material=None) -> None:

@@ -9,8 +9,16 @@ from pathlib import Path
 
 from ..errors import InputError
 from .decode import stamp_ns
-from .topics import (COMPRESSED_TYPE, IMAGE_TYPE, INFO_TYPE, JOINTS_TYPE, STRING_TYPE, TF_TYPES, BagImportConfig,
-                     describe_topics)
+from .topics import (
+    COMPRESSED_TYPE,
+    IMAGE_TYPE,
+    INFO_TYPE,
+    JOINTS_TYPE,
+    STRING_TYPE,
+    TF_TYPES,
+    BagImportConfig,
+    describe_topics,
+)
 
 
 def bag_location(path: str | Path) -> Path:

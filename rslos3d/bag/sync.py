@@ -25,7 +25,7 @@ class StampIndex:
     order: np.ndarray
 
     @classmethod
-    def from_stamps(cls, stamps_ns: Sequence[int] | np.ndarray) -> "StampIndex":
+    def from_stamps(cls, stamps_ns: Sequence[int] | np.ndarray) -> StampIndex:
         """Builds the index from (n,) stamps in nanoseconds given in bag order."""
         stamps = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
         order = np.argsort(stamps, kind="stable")

@@ -45,7 +45,7 @@ class TfEdge:
     max_translation_m: float = 0.0
     max_rotation_rad: float = 0.0
 
-    def with_sample(self, parent: str, T_parent_child: np.ndarray, static: bool) -> "TfEdge":
+    def with_sample(self, parent: str, T_parent_child: np.ndarray, static: bool) -> TfEdge:
         """This edge after one more message: a static one replaces it, a dynamic one widens the spread."""
         if static or parent != self.parent:
             return TfEdge(parent, self.child, T_parent_child, static)

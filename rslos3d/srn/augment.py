@@ -123,12 +123,12 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
     import trimesh
 
     from ..camera import Camera
-    from ..transforms import make_T
+    from ..contract import LABEL_OBJECT
     from ..synth.objects import PROCEDURAL_OBJECTS
     from ..synth.render import LightingConfig, Placed, render
-    from ..contract import LABEL_OBJECT
     from ..synth.surfaces import Material, surface_from_parts
     from ..synth.textures import PATTERNS
+    from ..transforms import make_T
 
     crops: list[Crop] = []
     big = 2 * size_px
@@ -236,9 +236,10 @@ def coco_crops(annotation_file: Path, image_root: Path | None = None, max_crops:
 
     ``image_root``: the folder ``file_name`` paths are relative to (default: the annotation file's).
     """
-    from pycocotools.coco import COCO
     import contextlib
     import io
+
+    from pycocotools.coco import COCO
 
     from ..coco import annotation_mask
 

@@ -43,7 +43,7 @@ class TrainingSet:
     def __len__(self) -> int:
         return len(self.keys)
 
-    def subset(self, index: np.ndarray) -> "TrainingSet":
+    def subset(self, index: np.ndarray) -> TrainingSet:
         return TrainingSet(self.images[index], self.robot[index], self.gripper_uv[index],
                            tuple(self.keys[i] for i in index), self.image_size)
 

@@ -34,8 +34,16 @@ from ..imageio import write_figure, write_png
 from ..sweep import Sweep
 from .augment import AugmentConfig, Crop, augment, coco_crops, preview, procedural_crops, rendered_crops
 from .data import TrainingSet, load_arm_frames, load_backgrounds, split_by_frame
-from .model import (CLASSES, Checkpoint, build_model, image_tensor, read_checkpoint, robot_instance_mask,
-                    save_checkpoint, to_input)
+from .model import (
+    CLASSES,
+    Checkpoint,
+    build_model,
+    image_tensor,
+    read_checkpoint,
+    robot_instance_mask,
+    save_checkpoint,
+    to_input,
+)
 
 #: Seeds of the crop generators and of torch per epoch derive from ``TrainConfig.seed`` with these
 #: fixed offsets, so each stream is distinct and reproducible.

@@ -61,7 +61,7 @@ class SynthProfile:
     stand_azimuth_rad: float = 0.6
     stand_elevation_rad: float = 0.35
 
-    def validate(self, robot: RobotModel, source: str | None) -> "SynthProfile":
+    def validate(self, robot: RobotModel, source: str | None) -> SynthProfile:
         """Checks every joint and link name against ``robot``; raises ``InputError`` naming ``source``."""
         if self.gripper_link not in robot.link_names:
             raise InputError(source, "gripper_link", f"a link of {robot.urdf_path.name}", self.gripper_link)

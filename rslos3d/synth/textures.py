@@ -67,7 +67,7 @@ def _wood(rng: np.random.Generator, size: int, x: np.ndarray, y: np.ndarray) -> 
     warp = 0.04 * _fractal_noise(rng, size, 4)
     rings = np.sin(2 * np.pi * (12 * x + warp * 10)) * 0.5 + 0.5
     planks = np.floor(y * 4)
-    plank_shade = 1 + 0.12 * np.sin(planks * 12.9898) 
+    plank_shade = 1 + 0.12 * np.sin(planks * 12.9898)
     seams = np.where((y * 4) % 1 < 0.02, 0.6, 1.0)
     return (0.85 + 0.25 * rings ** 3) * plank_shade * seams
 

@@ -1,9 +1,12 @@
-"""Test helper (not a product feature): the real LBR Med7 / ZED 2i frames of ../shared/assets as a sweep folder.
+"""Helpers for the tests and the benchmarks (not a product feature): comparable outputs, the real Med7 frames as a sweep.
 
-Conventions from ../shared/assets/README.md: ``HT_left_dr.npy`` is the pose, in the robot base
-frame ``lbr_link_0``, of a camera body frame (x forward, y left, z up); the optical frame is
-``R_opt @ body`` with ``R_opt = [[0,-1,0],[0,0,-1],[1,0,0]]``. Depth is float metres (0 = none),
-written here as 16-bit millimetres. SAM2 masks (255 = robot) become ``gt/`` labels (1 = robot).
+``comparable_outputs``: a collect output folder's files by path, without what differs between equal
+runs, for "identical outputs" checks. ``write_med7_sweep``: the real LBR Med7 / ZED 2i frames of
+``../shared/assets`` written as a sweep folder. Conventions from ../shared/assets/README.md:
+``HT_left_dr.npy`` is the pose, in the robot base frame ``lbr_link_0``, of a camera body frame
+(x forward, y left, z up); the optical frame is ``R_opt @ body`` with ``R_opt = [[0,-1,0],[0,0,-1],[1,0,0]]``.
+Depth is float metres (0 = none), written here as 16-bit millimetres. SAM2 masks (255 = robot)
+become ``gt/`` labels (1 = robot).
 """
 
 from __future__ import annotations
@@ -14,10 +17,27 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from rslos3d.camera import read_ros_camera_info, write_camera
-from rslos3d.contract import LABEL_BACKGROUND, LABEL_ROBOT
-from rslos3d.geometry import meters_to_depth_raw
-from rslos3d.imageio import write_png
+from .camera import read_ros_camera_info, write_camera
+from .contract import LABEL_BACKGROUND, LABEL_ROBOT
+from .geometry import meters_to_depth_raw
+from .imageio import write_png
+
+NOT_COMPARED = {"journal", "report.json", "report.md", "view.html"}
+"""Top-level entries that differ between equal runs: timings (journal, reports) and the viewer page's random ids."""
+
+
+def comparable_outputs(out: Path) -> dict[str, bytes]:
+    """Every output file's bytes by path under ``out``, without ``NOT_COMPARED``; fusion.json without its
+    per-view milliseconds."""
+    files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(Path(out).rglob("*"))
+             if p.is_file() and p.relative_to(out).parts[0] not in NOT_COMPARED}
+    if "clouds/fusion.json" in files:
+        fusion = json.loads(files["clouds/fusion.json"])
+        for entry in fusion["objects"].values():
+            entry.pop("stage_ms_per_view", None)
+        files["clouds/fusion.json"] = json.dumps(fusion, sort_keys=True).encode()
+    return files
+
 
 R_OPT = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=float)
 FRAMES = range(5)
