@@ -8,16 +8,19 @@ tf) on hand-made messages.
 from __future__ import annotations
 
 import json
+import shutil
+import signal
 import subprocess
 import sys
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from rosbags.rosbag1 import Writer as Writer1
-from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
@@ -190,7 +193,7 @@ class Bag:
     def string(self, topic, bag_ns, text):
         self.add(topic, "std_msgs/msg/String", bag_ns, self.T["std_msgs/msg/String"](data=text))
 
-    def write(self, path: Path) -> Path:
+    def write(self, path: Path, zstd_chunks: bool = False) -> Path:
         items = sorted(self.items, key=lambda item: item[0])
         if self.ros1:
             path = path.with_suffix(".bag")
@@ -199,6 +202,8 @@ class Bag:
         else:
             plugin = StoragePlugin.MCAP if self.fmt == "mcap" else StoragePlugin.SQLITE3
             writer = Writer2(path, version=9, storage_plugin=plugin)
+            if zstd_chunks:  # MCAP chunks compressed with zstd, as ros2 bag record's storage presets do
+                writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
             serialize = self.ts.serialize_cdr
         writer.open()
         connections = {}
@@ -507,7 +512,7 @@ def test_configuration_errors_exit_2_before_writing(synth, tmp_path, capsys):
            "with sweep.json, import.json" in capsys.readouterr().err
 
     assert run([tmp_path / "nothing.bag", "--out", out]) == 2
-    assert "nothing.bag: expected an existing ROS 1 .bag file or ROS 2 bag folder, got no such file or folder" in \
+    assert "nothing.bag: expected an existing ROS 1 .bag file, ROS 2 bag folder or .mcap file, got no such file or folder" in \
         capsys.readouterr().err
 
 
@@ -642,3 +647,94 @@ def test_resolve_topics_detects_presets_and_applies_overrides():
     assert name == "realsense" and topics.rgb == "/camera/color/image_raw/compressed" and not topics.rectified
     assert topics.depth == "/camera/aligned_depth_to_color/image_raw"  # the first candidate when none is present
     assert resolve_topics("bag", {}, None, dict(HSR_RECT))[0].depth == HSR_RECT["depth"]
+
+
+# --------------------------------------------------------------------------- feature: recordings cut short, plain .mcap
+def long_synth(synth: Synth, frames: int) -> Synth:
+    """``synth``'s 3 frames repeated to ``frames`` frames, 100 ms apart (a sweep long enough to cut in half)."""
+    pick = [i % len(synth.rgb) for i in range(frames)]
+    return replace(synth, rgb=[synth.rgb[i] for i in pick], depth_mm=[synth.depth_mm[i] for i in pick],
+                   joints=[synth.joints[i] for i in pick], stamps_ns=[T0_NS + k * 100 * MS for k in range(frames)])
+
+
+def _mcap_file(bag_folder: Path) -> Path:
+    (storage,) = bag_folder.glob("*.mcap")
+    return storage
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_a_half_mcap_imports_the_frames_before_the_cut_exactly(synth, tmp_path, compression, capsys):
+    """A ROS 2 MCAP bag cut at 50 % of its bytes (a crash mid-recording): the frames before the cut are imported,
+    identical to the same frames of the whole bag, and import.json / the console say what was lost."""
+    frames = 20
+    data = long_synth(synth, frames)
+    bag = standard_bag(data, "mcap", HSR).write(tmp_path / "whole", zstd_chunks=compression == "zstd")
+    assert run([bag, "--out", tmp_path / "whole_sweep"]) == 0
+    whole = read_sweep(tmp_path / "whole_sweep")
+    assert len(whole.frames) == frames
+
+    cut = tmp_path / "cut"
+    shutil.copytree(bag, cut)  # metadata.yaml and all: what the recorder left, rosbags refuses it (no end magic)
+    storage = _mcap_file(bag).read_bytes()
+    _mcap_file(cut).write_bytes(storage[: len(storage) // 2])
+    capsys.readouterr()
+    assert run([cut, "--out", tmp_path / "cut_sweep"]) == 0
+    console = capsys.readouterr().out
+    half = read_sweep(tmp_path / "cut_sweep")
+    assert len(half.frames) >= 0.45 * frames
+    assert [f.id for f in half.frames] == [f.id for f in whole.frames[: len(half.frames)]]
+    for mine, theirs in zip(half.frames, whole.frames):
+        assert mine.joints == theirs.joints and mine.stamp_s == theirs.stamp_s
+        assert np.array_equal(half.load_rgb(mine), whole.load_rgb(theirs))
+        assert np.array_equal(read_depth_raw(half.depth_path(mine.id)), read_depth_raw(whole.depth_path(theirs.id)))
+    assert np.array_equal(half.camera.K, whole.camera.K)
+    report = json.loads((tmp_path / "cut_sweep" / "import.json").read_text())
+    (recovered,) = report["recovered"]
+    assert recovered["file"] == str(_mcap_file(cut)) and "cut" in recovered["why"]
+    assert recovered["last_s"] < whole.frames[-1].stamp_s
+    assert "is cut short" in console and "frames after the cut are lost" in console
+
+
+def test_a_plain_mcap_file_imports_like_its_bag_folder(synth, tmp_path):
+    """A lone .mcap (as Foxglove and the mcap CLI write them, no metadata.yaml) is read front to back: the same sweep
+    as rosbags gives for the bag folder, with the same topic options."""
+    bag = standard_bag(synth, "mcap", REALSENSE).write(tmp_path / "bag")
+    lone = tmp_path / "recording.mcap"
+    shutil.copyfile(_mcap_file(bag), lone)
+    assert run([bag, "--out", tmp_path / "from_folder", "--gripper-link", "hand_palm_link"]) == 0
+    assert run([lone, "--out", tmp_path / "from_file", "--gripper-link", "hand_palm_link"]) == 0
+    folder, file = read_sweep(tmp_path / "from_folder"), read_sweep(tmp_path / "from_file")
+    for name in ("rgb", "depth"):
+        assert [p.read_bytes() for p in sorted((tmp_path / "from_folder" / name).iterdir())] == \
+               [p.read_bytes() for p in sorted((tmp_path / "from_file" / name).iterdir())]
+    assert [f.joints for f in folder.frames] == [f.joints for f in file.frames]
+    assert np.array_equal(folder.camera.T_link_camera, file.camera.T_link_camera)
+    report = json.loads((tmp_path / "from_file" / "import.json").read_text())
+    assert report["recovered"] == [] and report["topics"] == json.loads(
+        (tmp_path / "from_folder" / "import.json").read_text())["topics"]
+    assert run([lone, "--out", tmp_path / "x", "--rgb-topic", "/nope"]) == 2  # the same topic options and errors
+
+
+def test_an_import_killed_at_any_point_leaves_the_sweep_whole_or_absent(synth, tmp_path):
+    """kill -9 during an import (the bag read, frames written, the renames): the sweep folder is either absent or a
+    whole sweep equal to a finished import's, and the next run finishes (what the killed one left is cleared)."""
+    frames = 20
+    bag = standard_bag(long_synth(synth, frames), "mcap", HSR).write(tmp_path / "bag")
+    command = [sys.executable, "-m", "rslos3d.import_bag", str(bag), "--out"]
+    started = time.monotonic()
+    assert subprocess.run(command + [str(tmp_path / "whole")], capture_output=True).returncode == 0
+    duration_s = time.monotonic() - started
+    whole = read_sweep(tmp_path / "whole")
+    for k, fraction in enumerate((0.4, 0.6, 0.75, 0.9, 0.97)):
+        out = tmp_path / f"killed_{k}"
+        process = subprocess.Popen(command + [str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(fraction * duration_s)
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+        if out.exists():  # finished before the kill: whole
+            sweep = read_sweep(out)
+            assert [f.id for f in sweep.frames] == [f.id for f in whole.frames]
+            assert sorted(p.name for p in out.iterdir()) == sorted(p.name for p in (tmp_path / "whole").iterdir())
+        assert subprocess.run(command + [str(out), "--force"], capture_output=True).returncode == 0
+        assert len(read_sweep(out).frames) == frames
+        assert not list(tmp_path.glob(f".killed_{k}.*"))  # nothing of the killed run is left behind

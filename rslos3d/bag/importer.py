@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import shutil
 import tempfile
 from array import array
 from collections import Counter, defaultdict
@@ -17,7 +19,7 @@ from ..imageio import write_json_atomic, write_png, write_text_atomic
 from ..sweep import FrameRecord, RobotRef, Sweep, read_sweep, write_sweep_json
 from .camera_info import CameraInfoData, camera_from_info, camera_info_data, camera_info_difference
 from .decode import FrameDropped, decode_depth_raw, decode_rgb
-from .reader import check_topics, header_stamp, messages, open_bag, reader_topics
+from .reader import check_topics, header_stamp, messages, open_bag, reader_topics, recovery
 from .sync import FramePlan, JointSeries, StampIndex, plan_frames
 from .tf import TfEdge, add_tf_message, mount_from_tf
 from .topics import BagImportConfig, BagImportSummary, BagTopics, reason_kind
@@ -38,11 +40,36 @@ def import_bag(
     no URDF, no mount, no frame kept: import.json still says why).
     """
     bag, out = Path(bag), Path(out)
-    topics, sync = config.topics, config.sync
     _check_out(out, config.force)
+    stage = _stage_folder(out)
+    try:
+        summary = _import_into(bag, out, stage, config, progress)
+    except InputError:
+        if (stage / "import.json").is_file():  # no frame kept: out holds the reasons alone, no sweep (as --force asks)
+            for entry in stage.iterdir():
+                if entry.name != "import.json":
+                    shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
+            _publish(stage, out)
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    _publish(stage, out)
+    return summary
+
+
+def _import_into(bag: Path, out: Path, stage: Path, config: BagImportConfig,
+                 progress: Callable[[int], None] | None) -> BagImportSummary:
+    """The import, written into ``stage`` (a sibling of ``out``: relative paths are the same from both)."""
+    topics, sync = config.topics, config.sync
     notes: list[str] = []
     with open_bag(bag) as reader:
         available = reader_topics(reader)
+        recovered = tuple(recovery(reader))
+        for item in recovered:
+            notes.append(f"{item['file']} is cut short ({item['why']}): {item['messages']} messages read, "
+                         f"recorded {_span(item)}; frames after the cut are lost")
         present = check_topics(bag, available, config)
         has_description = present[topics.robot_description]
         used = {"rgb": topics.rgb, "depth": topics.depth, "joints": topics.joints}
@@ -117,10 +144,9 @@ def import_bag(
         for topic, count in sorted(zero_stamps.items()):
             notes.append(f"{topic}: {count} messages with a zero header stamp; their recording time was used")
 
-        # Read 3: images. An earlier sweep.json (--force) goes first: it would name overwritten images.
-        (out / "sweep.json").unlink(missing_ok=True)
+        # Read 3: images.
         reasons = {p.id: p.reason for p in plans if p.reason is not None}
-        written = _write_frames(reader, bag, out, topics, plans, camera, camera_source, reasons, progress)
+        written = _write_frames(reader, bag, stage, topics, plans, camera, camera_source, reasons, progress)
 
     kept = tuple(p.id for p in plans if p.id in written)
     summary = BagImportSummary(
@@ -128,28 +154,59 @@ def import_bag(
         stamps_ns=MappingProxyType({p.id: p.stamp_ns for p in plans}),
         topics=MappingProxyType(available), used=MappingProxyType(used),
         camera_source=camera_source, robot_source=robot_source, mount_chain=chain, notes=tuple(notes),
+        recovered=recovered,
     )
-    write_json_atomic(out / "import.json", summary.to_dict())
+    write_json_atomic(stage / "import.json", summary.to_dict())
     if not kept:
         counts = Counter(reason_kind(r) for r in reasons.values())
         raise InputError(bag, topics.depth, f"at least one depth frame with rgb and joint readings in time (reasons "
                          f"in {out / 'import.json'})", f"none of {len(plans)} kept: "
                          + ", ".join(f"{n} {kind}" for kind, n in counts.most_common()))
     if config.robot_urdf is None:
-        urdf_path = out / "robot" / "robot.urdf"
+        urdf_path = stage / "robot" / "robot.urdf"
         write_text_atomic(urdf_path, description)
     else:
         urdf_path = config.robot_urdf
-    write_camera(out / "camera.json", camera)
+    write_camera(stage / "camera.json", camera)
     # The exact header stamp rides along in each frame's extra fields (sweep.json keeps it next to stamp_s).
     frames = tuple(FrameRecord(p.id, p.stamp_ns / 1e9, p.joints, MappingProxyType({"stamp_ns": p.stamp_ns}))
                    for p in plans if p.id in written)
     source = MappingProxyType({"source": {"bag": str(bag.resolve()), "import": "import.json"}})
-    sweep = Sweep(out.resolve(), config.kind, config.object if config.kind == "object" else None,
+    sweep = Sweep(stage.resolve(), config.kind, config.object if config.kind == "object" else None,
                   RobotRef(Path(urdf_path).resolve(), gripper_link), camera, frames, "camera.json", source)
     write_sweep_json(sweep)  # written last: its presence marks a complete sweep
-    read_sweep(out)  # the contract reader accepts what was written
+    read_sweep(stage)  # the contract reader accepts what was written
     return summary
+
+
+def _stage_folder(out: Path) -> Path:
+    """The hidden sibling of ``out`` an import is written into; one a killed import left behind is removed first."""
+    stage = out.parent / f".{out.name}.importing"
+    shutil.rmtree(stage, ignore_errors=True)
+    shutil.rmtree(out.parent / f".{out.name}.replaced", ignore_errors=True)
+    stage.mkdir(parents=True)
+    return stage
+
+
+def _publish(stage: Path, out: Path) -> None:
+    """Puts the finished ``stage`` at ``out`` by renames, so the sweep folder appears whole or not at all.
+
+    An empty ``out`` is replaced in one rename; an earlier import (``--force``) is first moved aside, then deleted.
+    A crash between the two renames leaves no ``out`` and the earlier import in ``.<out>.replaced``.
+    """
+    if out.exists() and any(out.iterdir()):
+        aside = out.parent / f".{out.name}.replaced"
+        os.rename(out, aside)
+        os.rename(stage, out)
+        shutil.rmtree(aside, ignore_errors=True)
+    else:
+        os.replace(stage, out)  # POSIX: an empty folder is replaced
+
+
+def _span(item: dict) -> str:
+    if item["first_s"] is None:
+        return "nothing"
+    return f"{item['first_s']:.3f} s to {item['last_s']:.3f} s ({item['last_s'] - item['first_s']:.2f} s)"
 
 
 def _check_out(out: Path, force: bool) -> None:
@@ -159,6 +216,10 @@ def _check_out(out: Path, force: bool) -> None:
     if earlier and not force:
         raise InputError(out, "--out", "a new or empty folder (or --force to overwrite the earlier import)",
                          f"a folder with {', '.join(earlier)}")
+    others = sorted(p.name for p in out.iterdir()) if out.is_dir() and not earlier else []
+    if others:  # the finished sweep replaces the folder whole: other files there would be lost
+        raise InputError(out, "--out", "a new or empty folder (or an earlier import, with --force)",
+                         f"a folder with {', '.join(others[:5])}{' ...' if len(others) > 5 else ''}")
 
 
 def _robot(bag: Path, config: BagImportConfig, description: str | None, has_description: bool, notes: list):

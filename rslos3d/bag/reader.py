@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ..errors import InputError
 from .decode import stamp_ns
+from .mcap_stream import McapStreamReader
 from .topics import (
     COMPRESSED_TYPE,
     IMAGE_TYPE,
@@ -22,37 +23,54 @@ from .topics import (
 
 
 def bag_location(path: str | Path) -> Path:
-    """The path rosbags opens: a ROS 1 ``.bag`` file or a ROS 2 folder (a storage file inside one also works)."""
+    """The path to open: a ROS 1 ``.bag`` file, a ROS 2 bag folder (a storage file inside one opens the folder) or a
+    plain ``.mcap`` file (no ``metadata.yaml`` beside it, as Foxglove and the mcap CLI write them)."""
     path = Path(path)
     if not path.exists():
-        raise InputError(path, None, "an existing ROS 1 .bag file or ROS 2 bag folder", "no such file or folder")
+        raise InputError(path, None, "an existing ROS 1 .bag file, ROS 2 bag folder or .mcap file",
+                         "no such file or folder")
     if path.is_file() and path.suffix in (".db3", ".mcap") and (path.parent / "metadata.yaml").is_file():
         return path.parent
-    if path.is_file() and path.suffix != ".bag":
-        raise InputError(path, None, "a ROS 1 bag named *.bag, or a ROS 2 bag folder with metadata.yaml",
-                         f"a {path.suffix or 'suffixless'} file")
+    if path.is_file() and path.suffix not in (".bag", ".mcap"):
+        raise InputError(path, None, "a ROS 1 bag named *.bag, a ROS 2 bag folder with metadata.yaml, or an .mcap "
+                         "file", f"a {path.suffix or 'suffixless'} file")
     return path
 
 
 @contextmanager
 def open_bag(path: str | Path) -> Iterator[object]:
-    """An open rosbags ``AnyReader`` of ``path``; rosbags' errors become ``InputError`` naming the bag."""
+    """An open reader of ``path``: rosbags' ``AnyReader``, or for a plain ``.mcap`` file and a ROS 2 MCAP folder
+    rosbags cannot open (a recording cut off by a crash: no summary, no end magic, or no metadata.yaml) the
+    front-to-back ``McapStreamReader``, whose ``recovery`` says what was cut. Every failure is an ``InputError``
+    naming the bag."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
     location = bag_location(path)
-    try:
-        # The typestore serves old ROS 2 bags without embedded message definitions.
-        reader = AnyReader([location], default_typestore=get_typestore(Stores.LATEST))
-        reader.open()
-    except Exception as error:  # rosbags raises many types for an unreadable bag; all mean the same here
-        raise InputError(path, None, "a bag rosbags can open (ROS 1 .bag, ROS 2 sqlite3 or MCAP folder)",
-                         f"{type(error).__name__}: {error}") from None
+    storage = sorted(location.glob("*.mcap")) if location.is_dir() else [location] if location.suffix == ".mcap" else []
+    reader = None
+    if location.is_dir() or location.suffix == ".bag":
+        try:
+            # The typestore serves old ROS 2 bags without embedded message definitions.
+            reader = AnyReader([location], default_typestore=get_typestore(Stores.LATEST))
+            reader.open()
+        except Exception as error:  # rosbags raises many types for an unreadable bag; all mean the same here
+            if not storage:
+                raise InputError(path, None, "a bag rosbags can open (ROS 1 .bag, ROS 2 sqlite3 or MCAP folder)",
+                                 f"{type(error).__name__}: {error}") from None
+            reader = None  # an MCAP folder rosbags refuses: read its storage files front to back
+    if reader is None:
+        reader = McapStreamReader(storage)
     try:
         yield reader
     finally:
         with suppress(Exception):
             reader.close()
+
+
+def recovery(reader: object) -> list[dict]:
+    """What a reader recovered from storage files cut short (``McapStreamReader.recovery``); [] for whole bags."""
+    return list(getattr(reader, "recovery", []))
 
 
 def reader_topics(reader: object) -> dict[str, tuple[str | None, int]]:

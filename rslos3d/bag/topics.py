@@ -180,6 +180,8 @@ class BagImportSummary:
         camera_source, robot_source: where the camera and the URDF came from, in words.
         mount_chain: tf frames from the camera's optical frame up to the mount link (empty with a camera file).
         notes: things the user should know that did not stop the import.
+        recovered: per storage file cut short (a crash, a full disk): where the readable part ends, the messages
+            and time range read from it; empty for a whole bag.
     """
 
     bag: Path
@@ -193,6 +195,7 @@ class BagImportSummary:
     robot_source: str
     mount_chain: tuple[str, ...]
     notes: tuple[str, ...]
+    recovered: tuple[dict, ...] = ()
 
     def to_dict(self) -> dict:
         """The ``import.json`` object."""
@@ -209,6 +212,7 @@ class BagImportSummary:
             "mount_chain": list(self.mount_chain),
             "robot": self.robot_source,
             "notes": list(self.notes),
+            "recovered": list(self.recovered),
         }
 
 

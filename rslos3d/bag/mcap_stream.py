@@ -1,0 +1,339 @@
+"""MCAP read front to back, record by record: plain ``.mcap`` files and recordings cut off by a crash.
+
+MCAP (https://mcap.dev/spec) is a sequence of records, most messages inside (optionally
+compressed) chunks; the index at the end only speeds up reading. ``scan_mcap`` walks the
+records from the start without the index, so a file whose end is missing (a crash, a full disk,
+a pulled cable) still yields every message before the cut, including the complete messages of a
+chunk the cut went through (its compressed stream is decoded as far as it goes), the way
+``mcap recover`` does. What was lost is said in ``McapScan.recovery``.
+"""
+
+from __future__ import annotations
+
+import mmap
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ..errors import InputError
+
+MAGIC = b"\x89MCAP0\r\n"
+#: Record opcodes read (the spec's others, indexes and attachments, are skipped).
+OP_FOOTER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK = 0x02, 0x03, 0x04, 0x05, 0x06
+#: Chunk compressions read: none, and the two the MCAP spec names.
+COMPRESSIONS = ("", "lz4", "zstd")
+_RECORD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<HIQQ")
+_CHUNK = struct.Struct("<QQQI")
+
+
+@dataclass(frozen=True)
+class McapChannel:
+    """A channel: its topic, message encoding (``cdr`` for ROS 2) and schema (message type name, encoding, text)."""
+
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema_data: bytes
+
+
+@dataclass
+class McapScan:
+    """What a front-to-back read found: channels, message counts per channel, and whether the file was whole."""
+
+    path: Path
+    channels: dict[int, McapChannel] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    first_ns: int | None = None
+    last_ns: int | None = None
+    complete: bool = True
+    """The file ended as MCAP files end (a footer and the closing magic)."""
+    recovery: str | None = None
+    """Where the file is not complete: where the readable part ends and what was cut."""
+
+
+class _Cut(Exception):
+    """The data ends inside a record (a truncated file or chunk)."""
+
+
+def scan_mcap(path: str | Path) -> McapScan:
+    """Reads ``path`` front to back (channels, message counts and time range); ``InputError`` when it is no MCAP."""
+    scan = McapScan(Path(path))
+    for channel_id, log_ns, _ in _walk(scan):
+        scan.counts[channel_id] = scan.counts.get(channel_id, 0) + 1
+        scan.first_ns = log_ns if scan.first_ns is None else min(scan.first_ns, log_ns)
+        scan.last_ns = log_ns if scan.last_ns is None else max(scan.last_ns, log_ns)
+    return scan
+
+
+def mcap_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
+    """(channel id, log time ns, serialised message) of ``channel_ids`` in file order, up to the cut if any."""
+    scan = McapScan(Path(path))
+    for channel_id, log_ns, data in _walk(scan, channel_ids):
+        yield channel_id, log_ns, data
+
+
+def _walk(scan: McapScan, wanted: set[int] | None = None) -> Iterator[tuple[int, int, bytes]]:
+    path = scan.path
+    try:
+        handle = open(path, "rb")
+    except OSError as error:
+        raise InputError(path, None, "a readable MCAP file", f"{type(error).__name__}: {error}") from None
+    with handle:
+        size = path.stat().st_size
+        if size < len(MAGIC) or handle.read(len(MAGIC)) != MAGIC:
+            raise InputError(path, None, "an MCAP file (starting with the MCAP magic bytes)", "other bytes")
+        data = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+        try:
+            yield from _records(scan, memoryview(data), len(MAGIC), wanted)
+        finally:
+            data.close()
+
+
+def _records(scan: McapScan, data: memoryview, pos: int, wanted: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
+    schemas: dict[int, tuple[str, str, bytes]] = {}
+    ended = False
+    while pos < len(data):
+        if len(data) - pos < _RECORD.size:
+            if bytes(data[pos:]) == MAGIC[: len(data) - pos]:
+                break  # a cut inside the closing magic: nothing is missing but the magic
+            scan.complete, scan.recovery = False, f"cut {len(data) - pos} bytes into a record header at byte {pos}"
+            return
+        opcode, length = _RECORD.unpack_from(data, pos)
+        body_start, body_end = pos + _RECORD.size, pos + _RECORD.size + length
+        if body_end > len(data):
+            scan.complete = False
+            if opcode == OP_CHUNK:
+                recovered = yield from _partial_chunk(scan, schemas, data[body_start:], wanted)
+                scan.recovery = (f"cut inside a chunk at byte {len(data)} of a {body_end}-byte record run: "
+                                 f"{recovered} complete messages of that chunk recovered, the rest of the file lost")
+            else:
+                scan.recovery = f"cut inside a record (opcode 0x{opcode:02x}) at byte {pos}: the rest of the file lost"
+            return
+        body = data[body_start:body_end]
+        if opcode == OP_CHUNK:
+            try:
+                records = _chunk_records(scan.path, body, pos)
+            except _Cut:
+                records = None
+            if records is not None:
+                yield from _inner(scan, schemas, records, wanted, pos)
+        elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
+            yield from _inner(scan, schemas, data[pos:body_end], wanted, pos)
+        elif opcode == OP_FOOTER:
+            ended = True
+        pos = body_end
+        if ended and bytes(data[pos:pos + len(MAGIC)]) == MAGIC:
+            return
+    if not ended:
+        scan.complete = False
+        scan.recovery = scan.recovery or f"no footer: the file ends after byte {pos} (the summary and index were lost)"
+
+
+def _inner(scan: McapScan, schemas: dict, records: memoryview, wanted: set[int] | None, where: int,
+           partial: bool = False) -> Iterator[tuple[int, int, bytes]]:
+    """The schema, channel and message records of ``records``; stops at an incomplete last one when ``partial``."""
+    pos = 0
+    while pos < len(records):
+        if len(records) - pos < _RECORD.size:
+            if partial:
+                return
+            raise InputError(scan.path, f"record at byte {where}", "whole records inside a chunk", "a cut record")
+        opcode, length = _RECORD.unpack_from(records, pos)
+        end = pos + _RECORD.size + length
+        if end > len(records):
+            if partial:
+                return
+            raise InputError(scan.path, f"record at byte {where}", "whole records inside a chunk", "a cut record")
+        body = records[pos + _RECORD.size:end]
+        try:
+            if opcode == OP_SCHEMA:
+                schema_id, = struct.unpack_from("<H", body, 0)
+                name, at = _string(body, 2)
+                encoding, at = _string(body, at)
+                size, = struct.unpack_from("<I", body, at)
+                schemas[schema_id] = (name, encoding, bytes(body[at + 4:at + 4 + size]))
+            elif opcode == OP_CHANNEL:
+                channel_id, schema_id = struct.unpack_from("<HH", body, 0)
+                topic, at = _string(body, 4)
+                encoding, at = _string(body, at)
+                name, schema_encoding, schema_data = schemas.get(schema_id, ("", "", b""))
+                scan.channels[channel_id] = McapChannel(channel_id, topic, encoding, name, schema_encoding, schema_data)
+            elif opcode == OP_MESSAGE:
+                channel_id, _, log_ns, _ = _MESSAGE.unpack_from(body, 0)
+                if channel_id in scan.channels and (wanted is None or channel_id in wanted):
+                    yield channel_id, log_ns, bytes(body[_MESSAGE.size:])
+        except (struct.error, UnicodeDecodeError, _Cut):
+            if partial:
+                return
+            raise InputError(scan.path, f"record at byte {where}", f"a well-formed MCAP record (opcode 0x{opcode:02x})",
+                             "malformed fields") from None
+        pos = end
+
+
+def _chunk_records(path: Path, body: memoryview, where: int) -> memoryview:
+    """The decompressed records of a whole chunk record (its CRC checked where it has one)."""
+    _, _, uncompressed_size, crc = _CHUNK.unpack_from(body, 0)
+    compression, at = _string(body, _CHUNK.size)
+    if len(body) < at + 8:
+        raise _Cut
+    size, = struct.unpack_from("<Q", body, at)
+    compressed = body[at + 8:at + 8 + size]
+    records = _decompress(path, compression, compressed, where, uncompressed_size)
+    if len(records) != uncompressed_size or (crc and zlib.crc32(records) != crc):
+        raise InputError(path, f"chunk at byte {where}", "records matching the chunk's size and CRC",
+                         f"{len(records)} bytes, CRC {'ok' if not crc or zlib.crc32(records) == crc else 'wrong'}")
+    return memoryview(records)
+
+
+def _partial_chunk(scan: McapScan, schemas: dict, body: memoryview, wanted: set[int] | None):
+    """The complete messages at the start of a cut chunk; returns how many."""
+    count = 0
+    try:
+        _, _, _, _ = _CHUNK.unpack_from(body, 0)
+        compression, at = _string(body, _CHUNK.size)
+        at += 8  # the records' length: the cut makes it an upper bound
+    except (struct.error, _Cut, UnicodeDecodeError):
+        return 0
+    if at > len(body) or compression not in COMPRESSIONS:
+        return 0
+    records = _decompress(scan.path, compression, body[at:], None, None, partial=True)
+    for item in _inner(scan, schemas, memoryview(records), wanted, -1, partial=True):
+        count += 1
+        yield item
+    return count
+
+
+def _decompress(path: Path, compression: str, data: memoryview, where: int | None, size: int | None,
+                partial: bool = False) -> bytes:
+    if compression == "":
+        return bytes(data)
+    try:
+        if compression == "lz4":
+            import lz4.frame
+
+            decompressor = lz4.frame.LZ4FrameDecompressor()
+            return decompressor.decompress(bytes(data))
+        if compression == "zstd":
+            from backports import zstd  # rosbags' own zstd (the standard library's from Python 3.14)
+
+            if partial:
+                return zstd.ZstdDecompressor().decompress(bytes(data))
+            return zstd.decompress(bytes(data))
+    except Exception as error:  # the codecs raise their own types for corrupt input
+        if partial:
+            return b""
+        raise InputError(path, f"chunk at byte {where}", f"a {compression} stream that decompresses",
+                         f"{type(error).__name__}: {error}") from None
+    raise InputError(path, f"chunk at byte {where}", f"a chunk compression of {COMPRESSIONS}", compression)
+
+
+def _string(buffer: memoryview, at: int) -> tuple[str, int]:
+    if len(buffer) < at + 4:
+        raise _Cut
+    size, = struct.unpack_from("<I", buffer, at)
+    if len(buffer) < at + 4 + size:
+        raise _Cut
+    return bytes(buffer[at + 4:at + 4 + size]).decode("utf-8"), at + 4 + size
+
+
+# ---------------------------------------------------------------------------------------------- the reader
+
+
+@dataclass(frozen=True)
+class McapTopic:
+    """A topic as the importer sees it (rosbags' ``TopicInfo`` fields it uses)."""
+
+    msgtype: str | None
+    msgcount: int
+
+
+@dataclass(frozen=True)
+class McapConnection:
+    """A channel as the importer sees it (rosbags' ``Connection`` fields it uses)."""
+
+    id: int
+    topic: str
+    msgtype: str
+
+
+class McapStreamReader:
+    """An MCAP file (or the storage files of a ROS 2 bag folder, in order) read front to back, with rosbags'
+    reader interface as the importer uses it: ``topics``, ``connections``, ``messages``, ``deserialize``.
+
+    Messages come in file order (the recording order of ``ros2 bag record`` and rosbags' writer). ROS 2
+    messages (``cdr`` channels) are deserialised with rosbags' type store; a type it does not know is
+    registered from the channel's ``ros2msg`` schema. ``recovery`` says, per file cut short, what was read.
+    """
+
+    def __init__(self, paths: list[Path]):
+        from rosbags.typesys import Stores, get_typestore
+
+        self.paths = [Path(p) for p in paths]
+        self.typestore = get_typestore(Stores.LATEST)
+        self.scans = [scan_mcap(p) for p in self.paths]
+        self._ids: dict[tuple[int, int], int] = {}  # (file index, channel id) -> connection id
+        by_topic: dict[str, McapConnection] = {}
+        counts: dict[str, int] = {}
+        for index, scan in enumerate(self.scans):
+            for channel in scan.channels.values():
+                connection = by_topic.get(channel.topic)
+                if connection is None:
+                    connection = by_topic[channel.topic] = McapConnection(len(by_topic), channel.topic,
+                                                                          channel.schema_name)
+                    self._register(scan.path, channel)
+                self._ids[(index, channel.id)] = connection.id
+                counts[channel.topic] = counts.get(channel.topic, 0) + scan.counts.get(channel.id, 0)
+        self.connections = list(by_topic.values())
+        self.topics = {c.topic: McapTopic(c.msgtype, counts[c.topic]) for c in self.connections}
+        self._encodings = {(i, c.id): c.message_encoding for i, s in enumerate(self.scans) for c in s.channels.values()}
+
+    @property
+    def recovery(self) -> list[dict]:
+        """Per storage file cut short: its path, what ends it, messages read and their time range (s)."""
+        return [{"file": str(s.path), "why": s.recovery, "messages": sum(s.counts.values()),
+                 "first_s": None if s.first_ns is None else s.first_ns / 1e9,
+                 "last_s": None if s.last_ns is None else s.last_ns / 1e9} for s in self.scans if not s.complete]
+
+    def _register(self, path: Path, channel: McapChannel) -> None:
+        name = channel.schema_name
+        if name in self.typestore.types or channel.message_encoding != "cdr" or channel.schema_encoding != "ros2msg":
+            return
+        from rosbags.typesys import get_types_from_msg
+
+        try:
+            types = {}
+            parts = channel.schema_data.decode("utf-8").split("\n" + "=" * 80 + "\n")
+            types.update(get_types_from_msg(parts[0], name))
+            for part in parts[1:]:
+                header, _, text = part.partition("\n")
+                sub = header.removeprefix("MSG: ").strip()
+                sub = sub if "/msg/" in sub else sub.replace("/", "/msg/", 1)
+                types.update(get_types_from_msg(text, sub))
+            self.typestore.register(types)
+        except Exception as error:  # rosbags' parser raises its own types for a malformed definition
+            raise InputError(path, channel.topic, f"a ros2msg schema rosbags can parse for {name}",
+                             f"{type(error).__name__}: {error}") from None
+
+    def messages(self, connections: list[McapConnection]) -> Iterator[tuple[McapConnection, int, bytes]]:
+        """(connection, log time ns, serialised message) of ``connections``, file by file in file order."""
+        by_id = {c.id: c for c in connections}
+        for index, path in enumerate(self.paths):
+            wanted = {channel for (i, channel), cid in self._ids.items() if i == index and cid in by_id}
+            if not wanted:
+                continue
+            for channel, log_ns, data in mcap_messages(path, wanted):
+                if self._encodings[(index, channel)] != "cdr":
+                    raise InputError(path, by_id[self._ids[(index, channel)]].topic,
+                                     "cdr-encoded ROS 2 messages", self._encodings[(index, channel)])
+                yield by_id[self._ids[(index, channel)]], log_ns, data
+
+    def deserialize(self, raw: bytes, msgtype: str) -> object:
+        return self.typestore.deserialize_cdr(raw, msgtype)
+
+    def close(self) -> None:
+        pass
