@@ -62,12 +62,21 @@ class RobotModel:
         #: (n,) lower and upper joint limits (rad or m; -inf/inf for continuous joints).
         self.joint_lower = np.asarray(lower, dtype=float)
         self.joint_upper = np.asarray(upper, dtype=float)
+        for name, low, high in zip(self.joint_names, self.joint_lower, self.joint_upper):
+            if not low <= high:  # NaN compares false too
+                raise InputError(self.urdf_path, f"joint '{name}' limit", "numbers with lower <= upper", (low, high))
         self.joint_types: dict[str, str] = {j.get("name"): j.get("type") for j in root.findall("joint")}
         self.mimics = tuple(m for m in parse_mimics(root) if m.name in self._joint_index)
         self._frame_names = [self._chain.idx_to_frame[i] for i in range(len(self._chain.idx_to_frame))]
         self.link_names: tuple[str, ...] = tuple(self._frame_names)
         self.root_link: str = self._chain._root.name
-        self._parents = {j.find("child").get("link"): j.find("parent").get("link") for j in root.findall("joint")}
+        self._parents = {j.find("child").get("link"): j.find("parent").get("link") for j in root.findall("joint")
+                         if j.find("child") is not None and j.find("parent") is not None}
+        at_zero = self.forward_kinematics(np.zeros(len(self.joint_names)))
+        for link, T in at_zero.items():
+            if not np.isfinite(T).all():
+                raise InputError(self.urdf_path, f"link '{link}'", "finite joint origins and axes (xyz, rpy)",
+                                 "a NaN or infinite pose")
 
     # ------------------------------------------------------------------ joints
     def joint_vector(self, joints: Mapping[str, float], source: str | Path | None = None, field: str = "joints") -> np.ndarray:

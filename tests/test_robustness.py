@@ -47,9 +47,11 @@ from rslos3d.synth.__main__ import main as synth_main
 FAULTY = "000001"
 """The frame each fault case breaks; frames 000000, 000002 and 000003 must come out as in the clean run."""
 
-FUZZ = settings(max_examples=150, deadline=None, derandomize=True, database=None,
+FUZZ_EXAMPLES = 2000
+"""Generated cases per reader (the bad-input issue asks for >= 2,000 with a fixed seed, within CI's time)."""
+FUZZ = settings(max_examples=FUZZ_EXAMPLES, deadline=None, derandomize=True, database=None,
                 suppress_health_check=[HealthCheck.too_slow])
-"""The bounded fuzz run: the same 150 examples per reader on every machine (derandomized, no example database)."""
+"""The bounded fuzz run: the same examples per reader on every machine (derandomized, no example database)."""
 
 #: Report fields that time the run (they differ between any two runs) and how many frames a run took over.
 RUN_DEPENDENT_KEYS = ("timings_ms", "stage_ms_per_frame", "stage_ms_per_view", "resumed_frames")
@@ -633,6 +635,207 @@ def test_fuzz_image_readers(fuzz_dir, data):
         if image is not None:
             assert image.ndim == ndim and image.dtype == dtype and image.size > 0
             assert ndim == 2 or image.shape[2] == 3
+
+
+#: A valid two-joint URDF (revolute with limits, prismatic, a mimic, a box and a cylinder visual with a material).
+URDF_DOC = """<robot name="fuzz">
+  <material name="grey"><color rgba="0.5 0.5 0.5 1"/></material>
+  <link name="base"><visual><origin xyz="0 0 0.05" rpy="0 0 0"/><geometry><box size="0.1 0.1 0.1"/></geometry>
+    <material name="grey"/></visual></link>
+  <link name="arm"><visual><geometry><cylinder radius="0.02" length="0.3"/></geometry></visual></link>
+  <link name="tip"/>
+  <joint name="shoulder" type="revolute"><parent link="base"/><child link="arm"/><origin xyz="0 0 0.1" rpy="0 0.1 0"/>
+    <axis xyz="0 1 0"/><limit lower="-1.5" upper="1.5" effort="1" velocity="1"/></joint>
+  <joint name="slide" type="prismatic"><parent link="arm"/><child link="tip"/><origin xyz="0 0 0.3"/>
+    <axis xyz="0 0 1"/><limit lower="0" upper="0.1" effort="1" velocity="1"/><mimic joint="shoulder" multiplier="0.05"/>
+  </joint>
+  <transmission name="t"><joint name="shoulder"/><actuator name="m"><mechanicalReduction>50</mechanicalReduction>
+    </actuator></transmission>
+</robot>
+"""
+_URDF_ATTRIBUTES = [("link", "name"), ("joint", "name"), ("joint", "type"), ("parent", "link"), ("child", "link"),
+                    ("origin", "xyz"), ("origin", "rpy"), ("axis", "xyz"), ("limit", "lower"), ("limit", "upper"),
+                    ("box", "size"), ("cylinder", "radius"), ("cylinder", "length"), ("color", "rgba"),
+                    ("mimic", "joint"), ("mimic", "multiplier"), ("material", "name")]
+_URDF_VALUES = st.one_of(st.sampled_from(["", "nan", "inf", "-inf", "1e400", "0 0", "1 2 3 4", "a b c", "base", "arm",
+                                          "tip", "ghost", "continuous", "fixed", "floating", "planar", "revolute",
+                                          "-1", "0", "1e-300", "\u00e9", "1,2,3"]),
+                         st.text(max_size=8), st.floats(allow_nan=True, allow_infinity=True).map(repr))
+
+
+@st.composite
+def damaged_urdfs(draw) -> bytes:
+    """The valid URDF with attributes set to odd values or dropped, elements removed or repeated, then possibly cut
+    or with bytes overwritten."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(URDF_DOC)
+    elements = list(root.iter())
+    for _ in range(draw(st.integers(0, 4))):
+        how = draw(st.sampled_from(["attribute", "drop attribute", "remove", "repeat"]))
+        if how in ("attribute", "drop attribute"):
+            tag, name = draw(st.sampled_from(_URDF_ATTRIBUTES))
+            matches = [e for e in root.iter(tag)]
+            if not matches:
+                continue
+            element = matches[draw(st.integers(0, len(matches) - 1))]
+            if how == "attribute":
+                element.set(name, draw(_URDF_VALUES))
+            else:
+                element.attrib.pop(name, None)
+        else:
+            parents = [(p, c) for p in root.iter() for c in list(p)]
+            parent, child = parents[draw(st.integers(0, len(parents) - 1))]
+            if how == "remove":
+                parent.remove(child)
+            else:
+                parent.append(copy.deepcopy(child))
+    del elements
+    data = bytearray(ET.tostring(root))
+    cut = draw(st.sampled_from(["whole", "truncated", "bytes overwritten"]))
+    if cut == "truncated" and data:
+        data = data[: draw(st.integers(0, len(data) - 1))]
+    elif cut == "bytes overwritten" and data:
+        for _ in range(draw(st.integers(1, 3))):
+            data[draw(st.integers(0, len(data) - 1))] = draw(st.integers(0, 255))
+    return bytes(data)
+
+
+@FUZZ
+@given(data=st.one_of(damaged_urdfs(), st.binary(max_size=512),
+                      st.sampled_from([b"", b"<robot/>", b"<robot name='x'><link/></robot>", b"<urdf/>",
+                                       b"<robot><link name='a'/><link name='a'/></robot>",
+                                       b'<!DOCTYPE r [<!ENTITY a "aaaa">]><robot><link name="&a;"/></robot>'])))
+def test_fuzz_urdf_reader(fuzz_dir, data):
+    """A URDF either builds a robot whose FK at zero and whose visuals are usable, or fails naming the file."""
+    from rslos3d.robot import RobotModel
+
+    path = fuzz_dir / "robot.urdf"
+    path.write_bytes(data)
+
+    def read():
+        robot = RobotModel(path)
+        poses = robot.forward_kinematics(np.zeros(len(robot.joint_names)))
+        robot.visual_specs  # noqa: B018  (the visuals are parsed on first use)
+        return robot, poses
+
+    result = _only_input_errors(read, (path,), False)
+    if result is not None:
+        robot, poses = result
+        assert robot.link_names and set(poses) == set(robot.link_names)
+        assert all(T.shape == (4, 4) and np.isfinite(T).all() for T in poses.values())
+        assert np.all(robot.joint_lower <= robot.joint_upper)
+
+
+def _tiny_bag(folder: Path, fmt: str) -> Path:
+    """A 3-message bag (an 8x6 image, a joint state, a string) written by rosbags: ``fmt`` ros1, sqlite3 or mcap."""
+    from rosbags.rosbag1 import Writer as Writer1
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Writer2
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC if fmt == "ros1" else Stores.ROS2_HUMBLE)
+    T = store.types
+    header = {"stamp": T["builtin_interfaces/msg/Time"](sec=1, nanosec=5), "frame_id": "cam"}
+    if fmt == "ros1":
+        header["seq"] = 0
+    messages = [
+        ("/image", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
+            header=T["std_msgs/msg/Header"](**header), height=6, width=8, encoding="mono8", is_bigendian=0, step=8,
+            data=np.arange(48, dtype=np.uint8))),
+        ("/joint_states", "sensor_msgs/msg/JointState", T["sensor_msgs/msg/JointState"](
+            header=T["std_msgs/msg/Header"](**header), name=["a"], position=np.array([0.5]), velocity=np.array([]),
+            effort=np.array([]))),
+        ("/robot_description", "std_msgs/msg/String", T["std_msgs/msg/String"](data="<robot/>")),
+    ]
+    if fmt == "ros1":
+        path, writer, serialize = folder / "tiny.bag", Writer1(folder / "tiny.bag"), store.serialize_ros1
+    else:
+        plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
+        path, serialize = folder / f"tiny_{fmt}", store.serialize_cdr
+        writer = Writer2(path, version=9, storage_plugin=plugin)
+    with writer:
+        for k, (topic, msgtype, message) in enumerate(messages):
+            connection = writer.add_connection(topic, msgtype, typestore=store)
+            writer.write(connection, 10**9 + k, serialize(message, msgtype))
+    return path
+
+
+BAG_FORMATS = ("ros1", "sqlite3", "mcap")
+
+
+@pytest.fixture(scope="module")
+def tiny_bags(tmp_path_factory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("tiny_bags")
+    return {fmt: _tiny_bag(folder, fmt) for fmt in BAG_FORMATS}
+
+
+@st.composite
+def damaged_bytes(draw, size: int) -> tuple[str, int, list[tuple[int, int]]]:
+    """A damage to a file of ``size`` bytes: cut at a byte, or up to 4 bytes overwritten (position, value)."""
+    how = draw(st.sampled_from(["truncated", "bytes overwritten"]))
+    if how == "truncated":
+        return how, draw(st.integers(0, size - 1)), []
+    return how, size, [(draw(st.integers(0, size - 1)), draw(st.integers(0, 255))) for _ in range(draw(st.integers(1, 4)))]
+
+
+def _damage(data: bytes, damage: tuple[str, int, list]) -> bytes:
+    how, end, flips = damage
+    out = bytearray(data[:end])
+    for position, value in flips:
+        out[position] = value
+    return bytes(out)
+
+
+def _fuzz_bag(tiny_bags: dict[str, Path], fuzz_dir: Path, fmt: str, damage, as_plain_file: bool = False) -> None:
+    """One damaged copy of the tiny ``fmt`` bag read whole (topics, then every message): valid, or an InputError
+    naming the bag, never another exception or a hang."""
+    from rslos3d.bag import bag_topics, messages, open_bag
+
+    template = tiny_bags[fmt]
+    target = fuzz_dir / f"bag_{fmt}"
+    shutil.rmtree(target, ignore_errors=True)
+    if template.is_dir():
+        shutil.copytree(template, target)
+        (storage,) = [p for p in target.iterdir() if p.suffix in (".db3", ".mcap")]
+        if as_plain_file:
+            storage = storage.rename(fuzz_dir / "bag_plain.mcap")
+            target = storage
+        bag = target
+    else:
+        target.mkdir()
+        storage = bag = target / template.name
+        shutil.copyfile(template, storage)
+    storage.write_bytes(_damage(storage.read_bytes(), damage))
+
+    def read():
+        topics = bag_topics(bag)
+        with open_bag(bag) as reader:
+            for topic, _, message, msgtype in messages(reader, list(topics), bag):
+                assert isinstance(topic, str) and topics[topic][0] == msgtype
+        return topics
+
+    topics = _only_input_errors(read, (bag,), False)
+    if topics is not None:
+        assert all(isinstance(t, str) and count >= 0 for t, (_, count) in topics.items())
+
+
+@FUZZ
+@given(data=st.data())
+@pytest.mark.parametrize("fmt", BAG_FORMATS)
+def test_fuzz_bag_readers(tiny_bags, fuzz_dir, fmt, data):
+    """ROS 1 bags, ROS 2 sqlite3 and MCAP bag folders, truncated or with bytes overwritten."""
+    size = max(p.stat().st_size for p in ([tiny_bags[fmt]] if tiny_bags[fmt].is_file() else
+                                           [q for q in tiny_bags[fmt].iterdir() if q.suffix in (".db3", ".mcap")]))
+    _fuzz_bag(tiny_bags, fuzz_dir, fmt, data.draw(damaged_bytes(size)))
+
+
+@FUZZ
+@given(data=st.data())
+def test_fuzz_plain_mcap_reader(tiny_bags, fuzz_dir, data):
+    """A lone .mcap file (read front to back by rslos3d's own reader), truncated or with bytes overwritten."""
+    (storage,) = tiny_bags["mcap"].glob("*.mcap")
+    _fuzz_bag(tiny_bags, fuzz_dir, "mcap", data.draw(damaged_bytes(storage.stat().st_size)), as_plain_file=True)
 
 
 # -------------------------------------------- 4. the faults the fuzz found, pinned (fixed in the readers)

@@ -14,6 +14,7 @@ import mmap
 import struct
 import zlib
 from collections.abc import Iterator
+from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -87,11 +88,12 @@ def _walk(scan: McapScan, wanted: set[int] | None = None) -> Iterator[tuple[int,
         size = path.stat().st_size
         if size < len(MAGIC) or handle.read(len(MAGIC)) != MAGIC:
             raise InputError(path, None, "an MCAP file (starting with the MCAP magic bytes)", "other bytes")
-        data = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
+        data = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)  # a bag of any size, paged in as read
         try:
             yield from _records(scan, memoryview(data), len(MAGIC), wanted)
         finally:
-            data.close()
+            with suppress(BufferError):  # views of it still held by an exception's frames: closed when collected
+                data.close()
 
 
 def _records(scan: McapScan, data: memoryview, pos: int, wanted: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
@@ -118,10 +120,10 @@ def _records(scan: McapScan, data: memoryview, pos: int, wanted: set[int] | None
         if opcode == OP_CHUNK:
             try:
                 records = _chunk_records(scan.path, body, pos)
-            except _Cut:
-                records = None
-            if records is not None:
-                yield from _inner(scan, schemas, records, wanted, pos)
+            except (_Cut, struct.error, UnicodeDecodeError):
+                raise InputError(scan.path, f"chunk at byte {pos}", "a well-formed MCAP chunk record",
+                                 "malformed fields") from None
+            yield from _inner(scan, schemas, records, wanted, pos)
         elif opcode in (OP_SCHEMA, OP_CHANNEL, OP_MESSAGE):
             yield from _inner(scan, schemas, data[pos:body_end], wanted, pos)
         elif opcode == OP_FOOTER:
