@@ -25,18 +25,21 @@ class BrowatzkiConfig:
     outer_box_px: int = 300
     """Side of the outer box; the ring between the two is the background sample, px (paper: 300)."""
     likelihood_threshold: float = 1e-15
-    """Pixels of the inner box less likely than this under the ring's Gaussian are object (paper: 1e-15; RGB in 0..255)."""
+    """Pixels of the inner box less likely than this under the ring's Gaussian are object (paper: 1e-15; RGB in
+    0..255)."""
     covariance_floor: float = 1.0
     """Added to the covariance's diagonal so a flat ring still gives a proper Gaussian, (8-bit units)^2."""
 
     def __post_init__(self) -> None:
         check_number(self, "inner_box_px", self.inner_box_px, 0, low_open=True, integer=True)
-        check_number(self, "outer_box_px", self.outer_box_px, self.inner_box_px, low_open=True, integer=True)  # the ring
+        # the ring
+        check_number(self, "outer_box_px", self.outer_box_px, self.inner_box_px, low_open=True, integer=True)
         for name in ("likelihood_threshold", "covariance_floor"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
 
 
-def browatzki_mask(rgb: np.ndarray, center_uv: tuple[float, float], config: BrowatzkiConfig = BrowatzkiConfig()) -> np.ndarray:
+def browatzki_mask(rgb: np.ndarray, center_uv: tuple[float, float],
+                   config: BrowatzkiConfig = BrowatzkiConfig()) -> np.ndarray:
     """(H, W) bool object mask for (H, W, 3) uint8 RGB, boxes centred at pixel ``center_uv`` (u, v).
 
     Boxes are clipped to the image; an empty ring (boxes off-image) gives an empty mask.

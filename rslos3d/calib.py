@@ -61,7 +61,8 @@ def _check(args: argparse.Namespace) -> int:
     results = check(sweeps, config, args.frames, args.out / "overlays")
     if args.write is not None:
         if len(results) != 1 or not results[0].get("model_based"):
-            raise InputError(args.write, "--write", "one camera with a model-based correction", f"{len(results)} cameras")
+            raise InputError(args.write, "--write", "one camera with a model-based correction",
+                             f"{len(results)} cameras")
         original = sweeps[0].camera
         if original.source and Path(original.source).resolve() == args.write.resolve():
             raise InputError(args.write, "--write", "a new path (the original camera file is never overwritten)",

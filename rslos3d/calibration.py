@@ -64,7 +64,8 @@ class CalibConfig:
     The term pulls the model's outline onto the outline of the frame's measured robot pixels
     (``CalibFrame.foreground``): it sees lateral errors the depth alone confuses with stereo depth bias."""
     outline_rounds: int = 2
-    """Rounds of (segment the measured robot, estimate): later rounds segment where the corrected camera puts the arm."""
+    """Rounds of (segment the measured robot, estimate): later rounds segment where the corrected camera puts the
+    arm."""
     border_px: int = 2
     """Model outline pixels this close to the image border are not matched (the measured outline is cut there)."""
     convergence_step_mm: float = 0.01
@@ -134,7 +135,8 @@ THIN_FACTOR = 2
 closest model points are looked up (the gate then keeps about the limit)."""
 
 MAX_NEAR_PX = 100
-"""Cap of the band (px) around the model's silhouette whose readings are matched (the gate at the model's nearest depth)."""
+"""Cap of the band (px) around the model's silhouette whose readings are matched (the gate at the model's nearest
+depth)."""
 
 
 PER_FRAME_ITERATIONS = 5
@@ -174,7 +176,8 @@ def _frame_data(frame: CalibFrame, mesh: RobotMesh, config: CalibConfig) -> _Fra
     points = back_project(frame.depth_m, frame.camera).reshape(-1, 3)
     pixels = np.flatnonzero(np.all(np.isfinite(points), axis=1))
     vertices = posed_vertices(mesh, frame.T_camera_link)
-    return _FrameData(frame, robot_scene(mesh, vertices), vertices, pixels, points[pixels].astype(np.float64), sdf, grad)
+    return _FrameData(frame, robot_scene(mesh, vertices), vertices, pixels, points[pixels].astype(np.float64), sdf,
+                      grad)
 
 
 def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: CalibConfig = CalibConfig(),
@@ -213,7 +216,8 @@ def estimate_correction(frames: list[CalibFrame], mesh: RobotMesh, config: Calib
                 break
             C_i = T_from_twist(xi[:6]) @ C_i
         estimates.append(C_i)
-    return Correction(C, 1000 * float(np.linalg.norm(C[:3, 3])), rotation_angle_deg(C), tuple(estimates), used, run, scale)
+    return Correction(C, 1000 * float(np.linalg.norm(C[:3, 3])), rotation_angle_deg(C), tuple(estimates), used, run,
+                      scale)
 
 
 def _depth_rows(one: _FrameData, render: RobotRender, C: np.ndarray, gate_m: float, config: CalibConfig, scale: float):
@@ -236,7 +240,8 @@ def _depth_rows(one: _FrameData, render: RobotRender, C: np.ndarray, gate_m: flo
     c = closest["points"].numpy().astype(np.float64)
     n = closest["primitive_normals"].numpy().astype(np.float64)
     near = np.flatnonzero(np.linalg.norm(q - c, axis=1) < gate_m)
-    near = near[np.linspace(0, len(near) - 1, min(len(near), config.max_points_per_frame)).astype(int)] if len(near) else near
+    near = (near[np.linspace(0, len(near) - 1, min(len(near), config.max_points_per_frame)).astype(int)] if len(near)
+            else near)
     q, c, n = q[near], c[near], n[near]
     row = [np.cross(q, n), n, np.einsum("ij,ij->i", n, q - C[:3, 3])[:, None]]
     return np.hstack(row), -np.einsum("ij,ij->i", n, q - c)
@@ -291,7 +296,8 @@ def _icp_step(data: list[_FrameData], mesh: RobotMesh, C: np.ndarray, gate_m: fl
     outlines = [_silhouette_rows(one, render, C, gate_m, config) for one, render in zip(data, renders)
                 if one.outline_sdf_px is not None]
     if outlines and sum(len(r) for _, r in outlines) >= 7:
-        A_s, b_s = _tukey_whitened(np.concatenate([a for a, _ in outlines]), np.concatenate([r for _, r in outlines]), config)
+        A_s, b_s = _tukey_whitened(np.concatenate([a for a, _ in outlines]), np.concatenate([r for _, r in outlines]),
+                                   config)
         weight = np.sqrt(config.silhouette_weight)
         A, b = np.vstack([A, weight * A_s]), np.concatenate([b, weight * b_s])
     if not config.fit_depth_scale:
@@ -335,7 +341,8 @@ def frame_residuals(mesh: RobotMesh, frame: CalibFrame, T_nominal_true: np.ndarr
     diff = depth - render.depth_m
     close = model & np.isfinite(diff) & (np.abs(diff) < config.residual_band_m)
     residual = float(1000 * np.median(np.abs(diff[close]))) if close.any() else float("nan")
-    measured = foreground if foreground is not None else (model & (np.abs(np.nan_to_num(diff, nan=1.0)) < config.robot_match_m))
+    measured = (foreground if foreground is not None
+                else (model & (np.abs(np.nan_to_num(diff, nan=1.0)) < config.robot_match_m)))
     union = (model | measured).sum()
     iou = float((model & measured).sum() / union) if union else float("nan")
     return FrameResiduals(residual, iou, _boundary_distance_px(model, measured), int(model.sum()))

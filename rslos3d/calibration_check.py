@@ -63,7 +63,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
     mesh = robot_mesh(robot)
     camera = sweeps[0].camera
     candidates = [(s, f) for s in sweeps for f in s.frames]
-    picked = [candidates[i] for i in np.unique(np.linspace(0, len(candidates) - 1, min(max_frames, len(candidates))).astype(int))]
+    picked = [candidates[i]
+              for i in np.unique(np.linspace(0, len(candidates) - 1, min(max_frames, len(candidates))).astype(int))]
     frames, left_out, model_free, inputs, renders = [], {}, {}, {}, {}
     min_px = MIN_MODEL_PX * camera.area_scale
     timer = StageTimer()
@@ -83,7 +84,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
         T_camera_base = inv_T(T_base_camera)
         origins = robot.link_origins_camera(T_base_link, T_base_camera, robot.link_names)
         tested, seeded, _ = seed_links(depth_m, origins, sweep.camera, ForegroundConfig())
-        frame = CalibFrame(key, depth_m, sweep.camera, {link: T_camera_base @ T_base_link[link] for link in robot.link_names})
+        frame = CalibFrame(key, depth_m, sweep.camera,
+                           {link: T_camera_base @ T_base_link[link] for link in robot.link_names})
         if mesh is not None:
             with timer("render"):
                 renders[key] = render_in_nominal(mesh, frame, np.eye(4))
@@ -108,7 +110,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
         return result
     if mesh is None:
         result.update(model_based=None, verdict="unknown", skipped=["model residuals", "silhouette IoU", "correction"],
-                      reason=f"{robot.urdf_path} has no visual meshes: the model-based check and the correction were skipped")
+                      reason=f"{robot.urdf_path} has no visual meshes: the model-based check and the "
+                             "correction were skipped")
         return result
     volumes = link_volumes(robot)
 
@@ -122,7 +125,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
     for round in range(1, config.outline_rounds):  # the robot segmented again where the corrected camera puts it
         corrected = measured(correction.T_nominal_true)
         with timer("ICP"):
-            correction = estimate_correction(corrected, mesh, config, correction, per_frame=round == config.outline_rounds - 1)
+            correction = estimate_correction(corrected, mesh, config, correction,
+                                             per_frame=round == config.outline_rounds - 1)
     C = correction.T_nominal_true
     spread_mm, spread_deg = correction.spread()
     per_frame = {}
@@ -130,7 +134,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
         with timer("residuals"):
             render_after = render_in_nominal(mesh, after, C)
             per_frame[before.key] = {
-                "before": asdict(frame_residuals(mesh, before, np.eye(4), before.foreground, config, renders[before.key])),
+                "before": asdict(frame_residuals(mesh, before, np.eye(4), before.foreground, config,
+                                                 renders[before.key])),
                 "after": asdict(frame_residuals(mesh, after, C, after.foreground, config, render_after))}
         if overlays is not None:
             sweep, record = inputs[before.key][:2]
@@ -148,7 +153,8 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
                 write_png(path, calibration_overlay(rgb, before.camera, panels))
             per_frame[before.key]["overlay"] = str(path)
     mean = lambda when, key: float(np.nanmean([v[when][key] for v in per_frame.values()]))  # noqa: E731
-    passed = (correction.translation_mm <= config.max_translation_mm and correction.rotation_deg <= config.max_rotation_deg
+    passed = (correction.translation_mm <= config.max_translation_mm
+              and correction.rotation_deg <= config.max_rotation_deg
               and mean("before", "silhouette_iou") >= config.min_silhouette_iou)
     result["model_based"] = {
         "T_nominal_true": C.tolist(), "translation_mm": correction.translation_mm,
@@ -192,16 +198,20 @@ def markdown(results: list[dict]) -> str:
         if m:
             t = r["thresholds"]
             lines += ["", f"Estimated correction of T_link_camera: {m['translation_mm']:.1f} mm "
-                      f"(± {m['translation_spread_mm']:.1f}), {m['rotation_deg']:.2f} deg (± {m['rotation_spread_deg']:.2f}); "
-                      f"thresholds {t['max_translation_mm']:g} mm, {t['max_rotation_deg']:g} deg; depth scale {m['depth_scale']:.4f}.",
-                      "", "| frame | depth residual mm before | after | silhouette IoU before | after | boundary px before | after |",
+                      f"(± {m['translation_spread_mm']:.1f}), {m['rotation_deg']:.2f} deg (± "
+                      f"{m['rotation_spread_deg']:.2f}); thresholds {t['max_translation_mm']:g} mm, "
+                      f"{t['max_rotation_deg']:g} deg; depth scale {m['depth_scale']:.4f}.",
+                      "", "| frame | depth residual mm before | after | silhouette IoU before | after | "
+                          "boundary px before | after |",
                       "|---|---|---|---|---|---|---|"]
             for key, v in m["per_frame"].items():
                 b, a = v["before"], v["after"]
-                lines.append(f"| {key} | {b['depth_residual_mm']:.1f} | {a['depth_residual_mm']:.1f} | {b['silhouette_iou']:.3f} | "
-                             f"{a['silhouette_iou']:.3f} | {b['boundary_px']:.1f} | {a['boundary_px']:.1f} |")
+                lines.append(f"| {key} | {b['depth_residual_mm']:.1f} | {a['depth_residual_mm']:.1f} | "
+                             f"{b['silhouette_iou']:.3f} | {a['silhouette_iou']:.3f} | {b['boundary_px']:.1f} | "
+                             f"{a['boundary_px']:.1f} |")
         if r.get("stage_s"):
-            lines += ["", "Time: " + ", ".join(f"{stage} {seconds:.1f} s" for stage, seconds in r["stage_s"].items()) + "."]
+            lines += ["",
+                      "Time: " + ", ".join(f"{stage} {seconds:.1f} s" for stage, seconds in r["stage_s"].items()) + "."]
         if r["frames_left_out"]:
             lines += ["", "Left out: " + "; ".join(f"{k}: {v}" for k, v in r["frames_left_out"].items())]
         lines.append("")

@@ -179,13 +179,15 @@ def read_ros_camera_info(
         raise InputError(path, None, "a UTF-8 CameraInfo YAML file", f"byte {error.object[error.start]:#04x} at offset "
                          f"{error.start} is not UTF-8") from None
     except (OSError, ValueError) as error:  # a folder, permissions, a name too long
-        raise InputError(path, None, "a readable CameraInfo YAML file", getattr(error, "strerror", None) or str(error)) from None
+        raise InputError(path, None, "a readable CameraInfo YAML file",
+                         getattr(error, "strerror", None) or str(error)) from None
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as error:
         raise InputError(path, None, "valid YAML", str(error).splitlines()[0]) from None
     except RecursionError:
-        raise InputError(path, None, "YAML nested less deeply than Python's recursion limit", "deeper nesting") from None
+        raise InputError(path, None, "YAML nested less deeply than Python's recursion limit",
+                         "deeper nesting") from None
     if not isinstance(data, dict):
         raise InputError(path, None, "a YAML mapping of CameraInfo fields", type(data).__name__)
     if "camera_matrix" in data:  # ROS 1 camera_calibration file
@@ -193,7 +195,8 @@ def read_ros_camera_info(
                   "distortion": "distortion_coefficients.data"}
         width, height = data.get("image_width"), data.get("image_height")
         K = _ros_matrix(data["camera_matrix"], path, "camera_matrix")
-        distortion = _ros_matrix(data.get("distortion_coefficients", {"data": [0] * 5}), path, "distortion_coefficients")
+        distortion = _ros_matrix(data.get("distortion_coefficients", {"data": [0] * 5}), path,
+                                 "distortion_coefficients")
     elif "k" in data or "K" in data:  # ROS 2 sensor_msgs/CameraInfo dump
         k_key, d_key = ("k" if "k" in data else "K"), ("d" if "d" in data else "D")
         fields = {"width/height": "width/height", "K": k_key, "distortion": d_key}

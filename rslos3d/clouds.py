@@ -108,7 +108,8 @@ def true_surface(sweep: Sweep) -> tuple[np.ndarray, np.ndarray] | None:
     return vertices, np.asarray(mesh.faces)
 
 
-def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig = FusionConfig(), source: str = "labels",
+def fuse_outputs(out: str | Path, sweeps: Sequence[Sweep], config: FusionConfig = FusionConfig(),
+                 source: str = "labels",
                  progress: Callable[[int], None] | None = None, folder: str = "clouds",
                  fused: Mapping[str, dict] | None = None) -> dict:
     """Fuses every object sweep into ``out/<folder>/``; returns (and writes as ``fusion.json``) the report.
@@ -210,7 +211,8 @@ def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
     if truth is None:
         return None
     samples = np.asarray(trimesh.Trimesh(*truth, process=False).sample(SURFACE_SAMPLES, seed=0))
-    gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt") if isinstance(v, View))  # streamed: one view at a time
+    # streamed: one view at a time
+    gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt") if isinstance(v, View))
     return SurfaceTruth(*truth, samples, samples[observed_surface(samples, gt_views)])
 
 

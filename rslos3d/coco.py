@@ -229,7 +229,8 @@ def mask_instance(mask: np.ndarray, config: CocoConfig) -> Instance:
     if pixels == 0:
         return Instance(None, 0.0, (0.0, 0.0, 0.0, 0.0), dropped="empty mask")
     if pixels < min_px:
-        return Instance(None, float(pixels), (0.0, 0.0, 0.0, 0.0), dropped=f"below min_area_px ({pixels} < {min_px:.0f} px)")
+        return Instance(None, float(pixels), (0.0, 0.0, 0.0, 0.0),
+                        dropped=f"below min_area_px ({pixels} < {min_px:.0f} px)")
     rle_for_holes, filled_px = False, 0
     if config.mask_format == "rle":
         segmentation: list | dict = rle_encode(mask)
@@ -268,7 +269,8 @@ def categories_for(object_names: Sequence[str], include_robot: bool = False) -> 
     """COCO categories: the objects sorted by name (ids 1..K), then ``robot`` (K + 1) when asked."""
     names = sorted(set(object_names))
     if include_robot and ROBOT_CATEGORY in names:
-        raise InputError(None, "object", f"object names other than '{ROBOT_CATEGORY}' with include_robot", ROBOT_CATEGORY)
+        raise InputError(None, "object", f"object names other than '{ROBOT_CATEGORY}' with include_robot",
+                         ROBOT_CATEGORY)
     categories = [{"id": i + 1, "name": name, "supercategory": "object"} for i, name in enumerate(names)]
     if include_robot:
         categories.append({"id": len(names) + 1, "name": ROBOT_CATEGORY, "supercategory": "robot"})
@@ -449,7 +451,8 @@ def export_coco(out: str | Path, config: CocoConfig = CocoConfig(),
     dropped_counts = Counter(d["reason"] for d in dropped)
     skipped_counts = Counter(d["reason"] for d in not_exported)
     for entry in exported:
-        sweep_report[entry.name]["split"] = sorted({"val" if (entry.name, f) in val else "train" for f in entry.frame_ids})
+        sweep_report[entry.name]["split"] = sorted({"val" if (entry.name, f) in val else "train"
+                                                    for f in entry.frame_ids})
     report = {
         "format": EXPORT_FORMAT, "source": config.source, "config": asdict(config),
         "categories": categories,
@@ -471,7 +474,8 @@ def export_coco(out: str | Path, config: CocoConfig = CocoConfig(),
 
 def gt_coco(out: str | Path, sweeps: Sequence[Sweep | str | Path] | None = None,
             config: CocoConfig = CocoConfig()) -> CocoSummary:
-    """``export_coco`` from the sweeps' ``gt/`` (label 2; 255 ignored) into ``out/coco_gt``: same frames, ids and split."""
+    """``export_coco`` from the sweeps' ``gt/`` (label 2; 255 ignored) into ``out/coco_gt``: same frames, ids and
+    split."""
     return export_coco(out, replace(config, source="gt"), sweeps)
 
 
@@ -512,7 +516,8 @@ def _sweep_entries(out: Path, given: dict[str, Sweep], notes: list[str]) -> list
     for entry in entries.values():
         if entry.sweep is not None:
             if entry.kind is not None and entry.sweep.kind != entry.kind:
-                entry.problem = f"sweep folder {entry.sweep.root} is a '{entry.sweep.kind}' sweep, report.json says '{entry.kind}'"
+                entry.problem = (f"sweep folder {entry.sweep.root} is a '{entry.sweep.kind}' sweep, report.json "
+                                 f"says '{entry.kind}'")
             entry.kind, entry.object, entry.root = entry.sweep.kind, entry.sweep.object, str(entry.sweep.root)
             entry.frame_ids = [f.id for f in entry.sweep.frames]
         else:

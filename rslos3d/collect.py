@@ -51,13 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help="do not check the depth foreground against the robot's rendered meshes (the paper's "
                              "robot mask; without visual meshes in the URDF it is never checked)")
     parser.add_argument("--coco-masks", choices=MASK_FORMATS, default=CocoConfig().mask_format,
-                        help="COCO export masks as polygons (default) or RLE (python -m rslos3d.export_coco for more options)")
+                        help="COCO export masks as polygons (default) or RLE (python -m rslos3d.export_coco "
+                             "for more options)")
     parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
     parser.add_argument("--workers", type=int, default=1,
                         help="label frames in N worker processes (local) or N Ray actors (default: 1, this process)")
     parser.add_argument("--engine", choices=ENGINES, default="local",
                         help="where the per-frame stages run: local processes (default) or Ray (needs the ray extra)")
-    parser.add_argument("--address", help="with --engine ray: the Ray cluster to join (default: a local one for this run)")
+    parser.add_argument("--address",
+                        help="with --engine ray: the Ray cluster to join (default: a local one for this run)")
     parser.add_argument("--threads-per-worker", type=int,
                         help="threads each worker's libraries may use (default: the cores divided by the workers)")
     add_training_arguments(parser)

@@ -1,4 +1,5 @@
-"""Bad input: the exception types (they name the file or config, the field and what was expected) and configs' field checks."""
+"""Bad input: the exception types (they name the file or config, the field and what was expected) and configs' field
+checks."""
 
 from __future__ import annotations
 
@@ -58,8 +59,8 @@ def check_choice(config: object, name: str, value: object, allowed: Sequence[obj
 
 def check_number(config: object, name: str, value: object, low: float | None = None, high: float | None = None, *,
                  low_open: bool = False, integer: bool = False) -> None:
-    """A config's ``__post_init__``: ``ConfigError`` naming ``config``'s field ``name`` unless ``value`` is a finite number
-    (an integer with ``integer``) in [``low``, ``high``] (``low_open``: above ``low``); None: no bound."""
+    """A config's ``__post_init__``: ``ConfigError`` naming ``config``'s field ``name`` unless ``value`` is a finite
+    number (an integer with ``integer``) in [``low``, ``high``] (``low_open``: above ``low``); None: no bound."""
     kind = "an integer" if integer else "a finite number"
     if low is not None and high is not None:
         expected = f"{kind} in {'(' if low_open else '['}{low:g}, {high:g}]"

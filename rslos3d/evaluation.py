@@ -31,7 +31,8 @@ PASS1_FOLDER = "pass1"
 
 
 def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = "labels") -> dict:
-    """The evaluation of ``out/labels`` against the ground truth of the sweeps (or dataset / sweep folders) ``gt_inputs``.
+    """The evaluation of ``out/labels`` against the ground truth of the sweeps (or dataset / sweep folders)
+    ``gt_inputs``.
 
     ``labels_folder="pass1"`` scores pass 1's labels instead, for the object sweeps that have them there (the other
     sweeps' labels are pass 1's anyway).
@@ -175,9 +176,11 @@ def paper_tables(evaluations: dict[str, dict]) -> str:
               "| object | px per frame | mean saturation | " + " | ".join(names) + " |",
               "|---|---|---|" + "---|" * len(names)]
     for obj in objects:
-        any_entry = next(e["overall"]["per_object"][obj] for e in evaluations.values() if obj in e["overall"]["per_object"])
+        any_entry = next(e["overall"]["per_object"][obj] for e in evaluations.values()
+                         if obj in e["overall"]["per_object"])
         cells = [fmt(e["overall"]["per_object"].get(obj, {}).get("iou")) for e in evaluations.values()]
-        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {fmt(any_entry['saturation'])} | " + " | ".join(cells) + " |")
+        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {fmt(any_entry['saturation'])} | " + " | ".join(cells)
+                     + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -224,7 +227,8 @@ def passes_markdown(final: dict, pass1: dict) -> list[str]:
     for name, e in (("pass 1 (each frame on its own)", pass1), ("pass 2 (from the sweep's object model)", final)):
         o, c = e["overall"], e["overall"]["contract"]
         rows.append(f"| {name} | {fmt(o['object_miou'])} | {fmt(c['object_miou'])} | {fmt(c['object_precision'])} | "
-                    f"{fmt(c['object_recall'])} | " + " | ".join(fmt(v["iou"]) for v in c["per_object"].values()) + " |")
+                    f"{fmt(c['object_recall'])} | " + " | ".join(fmt(v["iou"]) for v in c["per_object"].values())
+                    + " |")
     objects = list(final["overall"]["contract"]["per_object"])
     return ["## Pass 1 and pass 2", "",
             "Object mIoU with the 100 px floor and by DESIGN.md's rule (every frame with an object pixel scored, "
@@ -238,9 +242,9 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
     o = evaluation["overall"]
     fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["# rslos3d evaluation", "",
-             f"{o['labelled']} of {o['frames']} frames with ground truth were labelled (unlabelled frames score as empty). "
-             f"{o['tiny_objects']} frames show less than {MIN_OBJECT_PX} px (at 640x480) of the object: its pixels there "
-             "are ignored, not scored.", "",
+             f"{o['labelled']} of {o['frames']} frames with ground truth were labelled (unlabelled frames score as "
+             f"empty). {o['tiny_objects']} frames show less than {MIN_OBJECT_PX} px (at 640x480) of the object: its "
+             "pixels there are ignored, not scored.", "",
              "| metric | value |", "|---|---|",
              f"| robot mIoU (arm sweeps) | {fmt(o['robot_miou_arm_sweeps'])} |",
              f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",
@@ -255,18 +259,20 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
         lines += ["No frame carries object labels (2) — an output of a version before the SRN, or every object frame "
                   "skipped (see report.md) — so object mIoU is 0 and the foreground row is the one to read.", ""]
     if o["per_object"]:
-        lines += ["| object | frames | px per frame | saturation | IoU | precision | recall |", "|---|---|---|---|---|---|---|"]
+        lines += ["| object | frames | px per frame | saturation | IoU | precision | recall |",
+                  "|---|---|---|---|---|---|---|"]
         for name, v in o["per_object"].items():
-            lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {fmt(v['saturation'])} | {fmt(v['iou'])} | "
-                         f"{fmt(v['precision'])} | {fmt(v['recall'])} |")
+            lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {fmt(v['saturation'])} | "
+                         f"{fmt(v['iou'])} | {fmt(v['precision'])} | {fmt(v['recall'])} |")
         lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`.", ""]
     lines += clouds_markdown(evaluation.get("clouds") or {})
     lines += [
-             "| sweep | kind | object | labelled | class | IoU | precision | recall |", "|---|---|---|---|---|---|---|---|"]
+             "| sweep | kind | object | labelled | class | IoU | precision | recall |",
+             "|---|---|---|---|---|---|---|---|"]
     for name, s in evaluation["sweeps"].items():
         for cls, m in s["mean"].items():
-            lines.append(f"| {name} | {s['kind']} | {s['object'] or ''} | {s['labelled']}/{s['frames_with_gt']} | {cls} | "
-                         f"{m['iou']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} |")
+            lines.append(f"| {name} | {s['kind']} | {s['object'] or ''} | {s['labelled']}/{s['frames_with_gt']} | "
+                         f"{cls} | {m['iou']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -279,15 +285,17 @@ def clouds_markdown(clouds: dict[str, dict]) -> list[str]:
              "Gripper frame. Precision: fused points within 5 mm of the true surface. Recall: true-surface points "
              "with a fused point within 5 mm, on the whole surface and on the part some view saw (observed). "
              "Chamfer: Open3D's (the sum of both mean nearest-neighbour distances).", "",
-             "| object | points | precision@5mm | recall@5mm | F@5mm | Chamfer (mm) | observed share | recall@5mm observed | F@5mm observed |",
+             "| object | points | precision@5mm | recall@5mm | F@5mm | Chamfer (mm) | observed share | "
+             "recall@5mm observed | F@5mm observed |",
              "|---|---|---|---|---|---|---|---|---|"]
     for name, c in clouds.items():
         if "reason" in c:
             lines.append(f"| {name} | no cloud: {c['reason']} | | | | | | | |")
             continue
         s, o = c["surface"], c["observed"]
-        lines.append(f"| {name} | {s['points']} | {fmt(s['precision@5mm'])} | {fmt(s['recall@5mm'])} | {fmt(s['fscore@5mm'])} "
-                     f"| {fmt(s['chamfer_mm'], 2)} | {fmt(c['observed_fraction'], 2)} | {fmt(o['recall@5mm'])} | {fmt(o['fscore@5mm'])} |")
+        lines.append(f"| {name} | {s['points']} | {fmt(s['precision@5mm'])} | {fmt(s['recall@5mm'])} | "
+                     f"{fmt(s['fscore@5mm'])} | {fmt(s['chamfer_mm'], 2)} | {fmt(c['observed_fraction'], 2)} | "
+                     f"{fmt(o['recall@5mm'])} | {fmt(o['fscore@5mm'])} |")
     scored = [c for c in clouds.values() if "surface" in c]
     if scored:
         mean = lambda key: float(np.mean([c["surface"][key] for c in scored]))  # noqa: E731

@@ -65,7 +65,8 @@ class ForegroundConfig:
     """Object sweeps: readings within this of the gripper's approach axis (its z), from the grasp point out to
     ``grasp_seed_reach_m`` beyond it, seed too, m: a held object need not touch the visible arm in depth (a thin
     handle without readings inside the fingers, fingertips hiding the contact, an object held a few cm clear).
-    0 = link seeds only (the paper's); collect's pass 1 sets ``RelabelConfig.grasp_seed_radius_m`` when pass 2 follows."""
+    0 = link seeds only (the paper's); collect's pass 1 sets ``RelabelConfig.grasp_seed_radius_m`` when pass 2
+    follows."""
     grasp_seed_reach_m: float = 0.25
     """How far beyond the grasp point along the approach axis readings may seed the held object, m: most of the
     held-object sphere (a spoon held 3 cm clear of the fingers has readings only on its bowl, 20 cm out; 0.10 m
@@ -193,7 +194,8 @@ def seed_links(depth_m: np.ndarray, origins_camera: np.ndarray, camera: Camera,
             pixels.append(np.zeros((0, 2), int))
             continue
         tested[i] = True
-        v0, v1, u0, u1 = max(v - half, 0), min(v + half + 1, camera.height), max(u - half, 0), min(u + half + 1, camera.width)
+        v0, v1, u0, u1 = (max(v - half, 0), min(v + half + 1, camera.height), max(u - half, 0),
+                          min(u + half + 1, camera.width))
         window = depth_m[v0:v1, u0:u1]
         valid = np.isfinite(window)
         passing = valid & (window <= depth + config.lambda_m)
@@ -321,7 +323,8 @@ def grow_regions(points_camera: np.ndarray, candidates: np.ndarray, seeds: np.nd
     return out
 
 
-def felzenszwalb_foreground(depth_m: np.ndarray, seeds: np.ndarray, config: ForegroundConfig = ForegroundConfig()) -> np.ndarray:
+def felzenszwalb_foreground(depth_m: np.ndarray, seeds: np.ndarray,
+                            config: ForegroundConfig = ForegroundConfig()) -> np.ndarray:
     """The paper's variant: Felzenszwalb segments of the depth image (mm, missing = 0) that contain a seed."""
     from skimage.segmentation import felzenszwalb
 
@@ -353,7 +356,8 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
     # link whose origin reading is missing or occluded (an elbow nearer than the sensor's range) still seeds.
     T_camera_link = np.stack([T_camera_base @ T_base_link[link] for link in volumes.links])
     fractions = np.linspace(0.0, 1.0, config.axis_seed_points)
-    axis_link = volumes.starts_link[:, None] + fractions[None, :, None] * (volumes.ends_link - volumes.starts_link)[:, None]
+    axis_link = (volumes.starts_link[:, None]
+                 + fractions[None, :, None] * (volumes.ends_link - volumes.starts_link)[:, None])
     axis_camera = np.einsum("sij,snj->sni", T_camera_link[:, :3, :3], axis_link) + T_camera_link[:, None, :3, 3]
     _, _, axis_windows = seed_links(depth_m, axis_camera.reshape(-1, 3), camera, config)
     windows = windows + axis_windows
@@ -383,8 +387,8 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
         mask = grow_regions(points, candidates, seed_pixels, camera.fx, config)
     else:
         raise ConfigError(config, "segmenter", f"one of {SEGMENTERS}", config.segmenter)
-    seeded_links = tuple(l for l, s in zip(links, seeded) if s)
-    tested_links = tuple(l for l, t in zip(links, tested) if t)
+    seeded_links = tuple(link for link, s in zip(links, seeded) if s)
+    tested_links = tuple(link for link, t in zip(links, tested) if t)
     return Foreground(mask, seeded_links, tested_links, seed_pixels, held_region)
 
 

@@ -227,7 +227,8 @@ class TsdfFusion:
         mesh = self.grid.extract_triangle_mesh(threshold)
         vertices = _attribute(mesh.vertex, "positions", 3)
         vertex_colors = np.clip(_attribute(mesh.vertex, "colors", 3), 0, 1)
-        faces = mesh.triangle.indices.numpy().astype(np.int64) if "indices" in mesh.triangle else np.zeros((0, 3), np.int64)
+        faces = (mesh.triangle.indices.numpy().astype(np.int64) if "indices" in mesh.triangle
+                 else np.zeros((0, 3), np.int64))
         return points, colors, vertices, faces, vertex_colors
 
 
@@ -279,7 +280,8 @@ def _canonical(points: np.ndarray, colors: np.ndarray, vertices: np.ndarray, fac
     return points[order], colors[order], vertices[vertex_order], faces, vertex_colors[vertex_order]
 
 
-def fuse_views(views, config: FusionConfig = FusionConfig(), progress=None) -> tuple[FusedObject | None, dict[str, str]]:
+def fuse_views(views, config: FusionConfig = FusionConfig(),
+               progress=None) -> tuple[FusedObject | None, dict[str, str]]:
     """Fuses ``views`` (an iterable of ``View``); returns (the fused object or None, skipped view key -> reason).
 
     None when fewer than ``config.min_views`` views are usable; the reason is under key ``""``.

@@ -92,7 +92,8 @@ def temporaries(folder: str | Path) -> list[Path]:
     folder = Path(folder)
     if not folder.is_dir():
         return []
-    return sorted(p for p in folder.rglob(f"{TEMP_PREFIX}*{TEMP_SUFFIX}") if p.is_file() and TEMP_NAME_PATTERN.match(p.name))
+    return sorted(p for p in folder.rglob(f"{TEMP_PREFIX}*{TEMP_SUFFIX}")
+                  if p.is_file() and TEMP_NAME_PATTERN.match(p.name))
 
 
 def remove_temporaries(folder: str | Path) -> list[Path]:
@@ -143,7 +144,8 @@ def read_json(path: str | Path) -> object:
     except IsADirectoryError:
         raise InputError(path, None, "a UTF-8 JSON file", "a folder") from None
     except UnicodeDecodeError as error:
-        raise InputError(path, None, "a UTF-8 JSON file", f"byte {error.object[error.start]:#04x} at offset {error.start}"
+        raise InputError(path, None, "a UTF-8 JSON file",
+                         f"byte {error.object[error.start]:#04x} at offset {error.start}"
                          " is not UTF-8") from None
     except (OSError, ValueError) as error:  # permissions, a name too long, an embedded NUL
         raise InputError(path, None, "a readable file", getattr(error, "strerror", None) or str(error)) from None

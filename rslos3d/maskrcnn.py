@@ -86,7 +86,8 @@ class CocoMaskDataset(torch.utils.data.Dataset):
         rgb = read_rgb(path)
         height, width = int(info["height"]), int(info["width"])
         if rgb.shape[:2] != (height, width):
-            raise InputError(self.json_path, f"images[id={info['id']}]", f"{path} of {width}x{height} px as the entry says",
+            raise InputError(self.json_path, f"images[id={info['id']}]",
+                             f"{path} of {width}x{height} px as the entry says",
                              f"{rgb.shape[1]}x{rgb.shape[0]}")
         labels, masks, boxes, areas = [], [], [], []
         for annotation in self.annotations[info["id"]]:
@@ -255,7 +256,8 @@ class FinetuneConfig:
             if getattr(self, name) < 8:
                 raise ConfigError(self, name, "at least 8", getattr(self, name))
         if self.norm in ("group", "auto") and self.fpn_channels % GROUPNORM_GROUPS:
-            raise ConfigError(self, "fpn_channels", f"a multiple of {GROUPNORM_GROUPS} with group norm", self.fpn_channels)
+            raise ConfigError(self, "fpn_channels", f"a multiple of {GROUPNORM_GROUPS} with group norm",
+                              self.fpn_channels)
         if self.optimizer not in OPTIMIZERS:
             raise ConfigError(self, "optimizer", f"one of {OPTIMIZERS}", self.optimizer)
         if self.norm not in NORMS:
@@ -372,7 +374,8 @@ class WeightsLoad:
         total = len(self.loaded) + len(self.shape_mismatch) + len(self.missing)
         line = f"{self.path}: loaded {len(self.loaded)} of {total} tensors"
         if self.shape_mismatch:
-            line += f"; {len(self.shape_mismatch)} of another shape left fresh ({', '.join(self.shape_mismatch[:4])}" + \
+            line += (f"; {len(self.shape_mismatch)} of another shape left fresh "
+                     f"({', '.join(self.shape_mismatch[:4])}") + \
                     (", ..." if len(self.shape_mismatch) > 4 else "") + ")"
         if self.missing:
             line += f"; {len(self.missing)} not in the file"
@@ -403,7 +406,8 @@ def load_matching_weights(model: torch.nn.Module, path: str | Path) -> WeightsLo
     loaded = tuple(k for k, v in state.items() if k in own and torch.is_tensor(v) and own[k].shape == v.shape)
     mismatch = tuple(k for k, v in state.items() if k in own and torch.is_tensor(v) and own[k].shape != v.shape)
     if not loaded:
-        raise InputError(path, None, "a torchvision Mask R-CNN R50-FPN state_dict", "no tensor of matching name and shape")
+        raise InputError(path, None, "a torchvision Mask R-CNN R50-FPN state_dict",
+                         "no tensor of matching name and shape")
     model.load_state_dict({k: state[k] for k in loaded}, strict=False)
     return WeightsLoad(path, loaded, mismatch, tuple(k for k in own if k not in state),
                        tuple(k for k in state if k not in own))
@@ -457,7 +461,8 @@ def finetune(model: torch.nn.Module, dataset: CocoMaskDataset, config: FinetuneC
     if config.optimizer == "adamw":
         optimiser = torch.optim.AdamW(parameters, lr=config.lr, weight_decay=config.weight_decay)
     else:
-        optimiser = torch.optim.SGD(parameters, lr=config.lr, momentum=config.momentum, weight_decay=config.weight_decay)
+        optimiser = torch.optim.SGD(parameters, lr=config.lr, momentum=config.momentum,
+                                    weight_decay=config.weight_decay)
     total = config.epochs * len(loader)
     if config.max_iterations is not None:
         total = min(total, config.max_iterations)
@@ -478,7 +483,8 @@ def finetune(model: torch.nn.Module, dataset: CocoMaskDataset, config: FinetuneC
         steps = 0
         for images, targets in loader:
             if config.hflip_probability > 0:
-                pairs = [hflip(i, t) if rng.uniform() < config.hflip_probability else (i, t) for i, t in zip(images, targets)]
+                pairs = [hflip(i, t) if rng.uniform() < config.hflip_probability else (i, t)
+                         for i, t in zip(images, targets)]
                 images, targets = [p[0] for p in pairs], [p[1] for p in pairs]
             images = [i.to(device) for i in images]
             targets = [{k: v.to(device) for k, v in t.items()} for t in targets]
@@ -487,7 +493,8 @@ def finetune(model: torch.nn.Module, dataset: CocoMaskDataset, config: FinetuneC
             value = float(loss.detach())
             if not math.isfinite(value):
                 raise NonFiniteLoss(f"loss is {value} at iteration {iteration + 1} "
-                                    f"({', '.join(f'{k} {float(v.detach()):.3g}' for k, v in losses.items())}); lower --lr")
+                                    f"({', '.join(f'{k} {float(v.detach()):.3g}' for k, v in losses.items())}); lower "
+                                    "--lr")
             optimiser.zero_grad(set_to_none=True)
             loss.backward()
             if config.clip_grad_norm > 0:

@@ -39,7 +39,8 @@ class ObjectConfig:
 
 def object_mask(foreground: np.ndarray, arm: np.ndarray, config: ObjectConfig = ObjectConfig(),
                 held_region: np.ndarray | None = None) -> np.ndarray:
-    """(H, W) bool Mobject from the foreground Mfg, the arm mask Marm and (optionally) the held region, all (H, W) bool."""
+    """(H, W) bool Mobject from the foreground Mfg, the arm mask Marm and (optionally) the held region, all (H, W)
+    bool."""
     width = foreground.shape[1]
     remainder = foreground & ~arm
     if config.held_region_only and held_region is not None:

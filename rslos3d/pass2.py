@@ -188,7 +188,8 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         with timer("pass2_fusion"):
             fusion = fuse(final_views())
         # The relabelling done while fusion pulled the views is counted under its own names, not twice.
-        timer.seconds["pass2_fusion"] -= timer.seconds.get("pass2_relabel", 0.0) + timer.seconds.get("pass2_write", 0.0) - start
+        timer.seconds["pass2_fusion"] -= (timer.seconds.get("pass2_relabel", 0.0)
+                                          + timer.seconds.get("pass2_write", 0.0) - start)
     else:
         for _ in final_views():
             pass
@@ -228,7 +229,8 @@ def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, o
         points = pixel_rays(sweep.camera)[held] * depth_m[held][:, None]
         held[held] = np.sum((points - center) ** 2, axis=1) < foreground.held_object_radius_m ** 2
         # Pass 2 works where the held object is: the robot is rendered there (and a margin for the outline band).
-        within = grow_box(mask_box(held), round(RENDER_MARGIN_PX * sweep.camera.width / REFERENCE_WIDTH_PX), sweep.camera)
+        within = grow_box(mask_box(held), round(RENDER_MARGIN_PX * sweep.camera.width / REFERENCE_WIDTH_PX),
+                          sweep.camera)
     robot_depth = None
     if mesh is not None:
         robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=within).depth_m

@@ -108,9 +108,9 @@ class CollectConfig:
     srn: TrainConfig = field(default_factory=TrainConfig)
     """How the SRN is trained when no checkpoint is given."""
     calibrate: str = "off"
-    """``auto``: the calibration check (``calib check``) runs on each camera's arm and object sweeps first; a camera that
-    fails it is replaced by its correction, written to ``OUT/calib/<camera>.corrected.json`` (the original file is never
-    touched), and every sweep of that camera is labelled with it. ``off``: the cameras as recorded."""
+    """``auto``: the calibration check (``calib check``) runs on each camera's arm and object sweeps first; a camera
+    that fails it is replaced by its correction, written to ``OUT/calib/<camera>.corrected.json`` (the original file is
+    never touched), and every sweep of that camera is labelled with it. ``off``: the cameras as recorded."""
     time_offset: float | str = 0.0
     """Camera-joint clock offset, s: an image stamped t shows the joints at t + offset (every frame's joints are
     interpolated there; sweeps with increasing stamps only). ``"auto"``: estimated by aligning the robot's rendered
@@ -182,7 +182,8 @@ def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
         raise InputError(sweep.camera.source or sweep.json_path, "mount.link",
                          f"a link of {robot.urdf_path.name}", sweep.camera.mount_link)
     if sweep.robot.gripper_link not in robot.link_names:
-        raise InputError(sweep.json_path, "robot.gripper_link", f"a link of {robot.urdf_path.name}", sweep.robot.gripper_link)
+        raise InputError(sweep.json_path, "robot.gripper_link", f"a link of {robot.urdf_path.name}",
+                         sweep.robot.gripper_link)
     for index, frame in enumerate(sweep.frames):
         robot.joint_vector(frame.joints, sweep.json_path, f"frames[{index}].joints")
     for frame in sweep.frames:  # the first readable image tells the sweep's size; a broken one is a frame's problem
@@ -223,7 +224,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return _label_browatzki(context, frame, data, T_base_link, T_base_camera, config, timer)
     with timer("foreground"):
         foreground = segment_foreground(data.depth_m, T_base_link, T_base_camera, robot, context.volumes, sweep.camera,
-                                        sweep.robot.gripper_link, sweep.kind == "object", config.pass1_foreground(sweep))
+                                        sweep.robot.gripper_link, sweep.kind == "object",
+                                        config.pass1_foreground(sweep))
     if sweep.kind == "background" and (not foreground.tested_links or len(foreground.seed_pixels) == 0):
         # The robot's view with the arm out of sight: all background, as it should be.
         empty = np.zeros(data.depth_m.shape, np.uint8)
@@ -271,7 +273,8 @@ def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData,
                      T_base_camera: np.ndarray, config: CollectConfig, timer: StageTimer):
     """The baseline on one object frame: boxes at the projected grasp point, object = 2, the rest 0."""
     sweep = context.sweep
-    uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera, config.foreground.grasp_offset_m)
+    uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera,
+                     config.foreground.grasp_offset_m)
     if uv is None:
         return FrameOutcome(sweep.name, frame.id, "skipped", "gripper out of view"), None, None
     with timer("browatzki"):
@@ -394,7 +397,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     checkpoint = None
     if needs_srn and srn_checkpoint is None and not any(s.kind == "arm" for s in sweeps):
         raise InputError(object_sweeps[0].json_path, "kind", "arm sweeps among the inputs to train the SRN on, "
-                         "or a trained SRN (--srn CKPT)", f"only object/background sweeps ({len(object_sweeps)} object)")
+                         "or a trained SRN (--srn CKPT)",
+                         f"only object/background sweeps ({len(object_sweeps)} object)")
     if needs_srn and srn_checkpoint is not None:
         checkpoint, _ = read_checkpoint(srn_checkpoint)
         for sweep in object_sweeps:
@@ -410,7 +414,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "model":
         for context in contexts:
             if context.sweep.kind == "object" and not context.robot.visual_meshes:
-                raise InputError(context.robot.urdf_path, "visual", "visual meshes (needed by --arm-mask model)", "none")
+                raise InputError(context.robot.urdf_path, "visual", "visual meshes (needed by --arm-mask model)",
+                                 "none")
 
     out.mkdir(parents=True, exist_ok=True)
     remove_temporaries(out)  # what a killed run's writer left half-way (before any worker of this run starts)
@@ -463,7 +468,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
             export = export_coco(out, config.coco, sweeps)
             summary = replace(summary, coco={
                 "folder": str(export.folder.relative_to(out)), "train_images": export.train_images,
-                "val_images": export.val_images, "annotations": export.annotations, "categories": list(export.categories),
+                "val_images": export.val_images, "annotations": export.annotations,
+                "categories": list(export.categories),
                 "rle_for_holes": export.rle_for_holes, "dropped": dict(export.dropped),
                 "not_exported": dict(export.not_exported)})
         except (InputError, OSError) as error:  # made from the labels, never worth them
@@ -529,8 +535,9 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
                 result = relabel_sweep(context.sweep, context.robot, _worker_mesh(context.robot), out, config.relabel,
                                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
-                                       lambda views: fuse_sweep(out, context.sweep, views, config.fusion,
-                                                                names[context.sweep.name]))
+                                       lambda views, context=context: fuse_sweep(out, context.sweep, views,
+                                                                                 config.fusion,
+                                                                                 names[context.sweep.name]))
                 handed.clear()
                 fused[context.sweep.name] = result.fusion
                 outcomes[first_of_sweep:] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:]]
@@ -671,8 +678,9 @@ def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, out
 def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str = "none",
                srn_checkpoint: Path | None = None) -> SweepJob:
     sweep = context.sweep
-    ids = [sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
-                                                   min(config.overlays_per_sweep, len(sweep.frames))).astype(int)] if sweep.frames else []
+    ids = ([sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
+                                                    min(config.overlays_per_sweep, len(sweep.frames))).astype(int)]
+           if sweep.frames else [])
     relabels = config.relabels(sweep)
     return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
                     str(resolve_device(config.srn.device)), frozenset(ids),
@@ -767,8 +775,8 @@ def apply_time_offset(sweeps: Sequence[Sweep], config: CollectConfig) -> tuple[l
             offset = found.offset_s
             report.update(frames=found.frames, iou_by_offset={f"{k:+.3f}": v for k, v in found.iou_by_offset.items()},
                           gain=found.gain)
-            report["why"] = (f"mean silhouette IoU {found.iou_by_offset[round(offset, 6)]:.4f} at {offset * 1000:+.0f} ms "
-                             f"against {found.iou_by_offset[0.0]:.4f} at 0 over {found.frames} frames")
+            report["why"] = (f"mean silhouette IoU {found.iou_by_offset[round(offset, 6)]:.4f} at {offset * 1000:+.0f} "
+                             f"ms against {found.iou_by_offset[0.0]:.4f} at 0 over {found.frames} frames")
     report["offset_s"] = offset
     if offset == 0:
         return list(sweeps), report
@@ -786,7 +794,8 @@ def estimate_sweeps_time_offset(sweeps: Sequence[Sweep], config: CollectConfig):
         return f"{robot.urdf_path.name} has no visual meshes to align with"
     candidates = [(s, f) for s in sweeps for f in s.frames if all(math.isfinite(v) for v in f.joints.values())]
     picks = [candidates[i] for i in np.unique(np.linspace(0, len(candidates) - 1,
-                                                          min(config.time_search.max_frames, len(candidates))).astype(int))]
+                                                          min(config.time_search.max_frames,
+                                                              len(candidates))).astype(int))]
     loaded = []
     for sweep, frame in picks:
         try:
@@ -845,18 +854,19 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
     if any(s.kind == "object" for s in sweeps):
         if config.method == "browatzki":
             notes.append("Object sweeps: the Browatzki baseline (one Gaussian of the ring between the "
-                         f"{config.browatzki.outer_box_px} and {config.browatzki.inner_box_px} px boxes around the grasp "
-                         f"point; likelihood < {config.browatzki.likelihood_threshold:g} is object, 2); no robot label.")
+                         f"{config.browatzki.outer_box_px} and {config.browatzki.inner_box_px} px boxes around the "
+                         f"grasp point; likelihood < {config.browatzki.likelihood_threshold:g} is object, "
+                         "2); no robot label.")
         else:
             source = "the SRN" if config.arm_mask == "srn" else "the URDF's meshes rendered at FK"
-            notes.append(f"Object sweeps: object (2) = open(Mfg AND NOT Marm, J{config.objects.open_px}) with Marm from "
-                         f"{source}; the rest of the foreground is robot (1).")
+            notes.append(f"Object sweeps: object (2) = open(Mfg AND NOT Marm, J{config.objects.open_px}) with Marm "
+                         f"from {source}; the rest of the foreground is robot (1).")
     model_check = model_check_summary(by_sweep, config.model_check)
     if model_check:
         notes.append(f"Robot mask: the refined depth foreground bounded by the robot's rendered silhouette grown by "
                      f"{config.model_check.tolerance_px:g} px, unmodelled parts reaching beyond "
-                     f"{config.model_check.attached_reach_px:g} px kept, the silhouette filled where depth is missing or "
-                     "on the model (robot_check).")
+                     f"{config.model_check.attached_reach_px:g} px kept, the silhouette filled where depth is missing "
+                     "or on the model (robot_check).")
     elif config.model_check.enabled:
         notes.append("Robot mask: the depth foreground as it is (the URDF has no visual meshes to check it against).")
     else:
@@ -865,16 +875,19 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
                      f"{summary.srn['epochs_run']} of {config.srn.epochs} epochs.")
     report = CollectReport(
-        {s.name: sweep_report(s.name, s.root, s.kind, s.object, len(s.frames), by_sweep.get(s.name, [])) for s in sweeps},
+        {s.name: sweep_report(s.name, s.root, s.kind, s.object, len(s.frames), by_sweep.get(s.name, []))
+         for s in sweeps},
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
         summary.time_offset, tuple(notes), _jsonable(asdict(config)))
     write_report(summary.out, report)
     lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
-             f" ({summary.resumed} taken from an earlier run).", "", "| sweep | kind | object | frames | labelled | skipped |",
+             f" ({summary.resumed} taken from an earlier run).", "",
+             "| sweep | kind | object | frames | labelled | skipped |",
              "|---|---|---|---|---|---|"]
     for name, entry in report.sweeps.items():
-        lines.append(f"| {name} | {entry.kind} | {entry.object or ''} | {entry.frames} | {entry.labelled} | {entry.skipped} |")
+        lines.append(f"| {name} | {entry.kind} | {entry.object or ''} | {entry.frames} | {entry.labelled} | "
+                     f"{entry.skipped} |")
     if summary.metrics and "error" in summary.metrics:
         lines += ["", "## Against ground truth (gt/)", "", f"Not scored: {summary.metrics['error']}"]
     elif summary.metrics:
@@ -898,14 +911,15 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         t = summary.time_offset
         moved = ", ".join(t["sweeps_shifted"]) or "none"
         lines += ["", "## Camera-joint time offset", "",
-                  f"{t['mode']}: {t['offset_s'] * 1000:+.1f} ms applied (joints read at each image's stamp + the offset); "
-                  f"sweeps moved: {moved}." + (f" {t['why']}." if t.get("why") else "")]
+                  f"{t['mode']}: {t['offset_s'] * 1000:+.1f} ms applied (joints read at each image's stamp + the "
+                  f"offset); sweeps moved: {moved}." + (f" {t['why']}." if t.get("why") else "")]
     if summary.calibration:
         lines += ["", "## Cameras (collect --calibrate auto)", "",
                   "| camera file | check | correction mm / deg | silhouette IoU before / after | labelled with | why |",
                   "|---|---|---|---|---|---|"]
         for source, entry in summary.calibration.items():
-            size = (f"{entry['translation_mm']:.1f} / {entry['rotation_deg']:.2f}" if "translation_mm" in entry else "–")
+            size = (f"{entry['translation_mm']:.1f} / {entry['rotation_deg']:.2f}" if "translation_mm" in entry
+                    else "–")
             iou = (f"{entry['silhouette_iou_before']:.3f} / {entry['silhouette_iou_after']:.3f}"
                    if "silhouette_iou_before" in entry else "–")
             lines.append(f"| {source} | {entry['verdict']} | {size} | {iou} | {entry['used']} | {entry['why']} |")
@@ -918,7 +932,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             frames = f" on {srn['train_frames']} arm frames" if srn["train_frames"] is not None else ""
             held_out = f", {srn['val_frames']} held-out frames" if srn["val_frames"] is not None else ""
             lines.append(f"Trained {srn['epochs_run']} epochs in {srn['minutes']:.1f} min{frames}; best validation IoU "
-                         f"{srn['val_iou']:.3f} (epoch {srn['epoch']}{held_out}, against collect's labels) -> {srn['checkpoint']}.")
+                         f"{srn['val_iou']:.3f} (epoch {srn['epoch']}{held_out}, against collect's labels) -> "
+                         f"{srn['checkpoint']}.")
     if summary.clouds:
         lines += ["", "## Fused object clouds (clouds/, gripper frame)", "",
                   "| object | sweep | views fused | points | cloud | mesh |", "|---|---|---|---|---|---|"]
@@ -926,8 +941,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             if entry["cloud"] is None:
                 lines.append(f"| {name} | {entry['sweep']} | no cloud: {entry['reason']} | | | |")
             else:
-                lines.append(f"| {name} | {entry['sweep']} | {entry['views_used']} of {entry['frames']} | {entry['points']} | "
-                             f"{entry['cloud']} | {entry['mesh'] or '–'} |")
+                lines.append(f"| {name} | {entry['sweep']} | {entry['views_used']} of {entry['frames']} | "
+                             f"{entry['points']} | {entry['cloud']} | {entry['mesh'] or '–'} |")
         if summary.cloud_scores:
             from .evaluation import clouds_markdown
 
@@ -939,12 +954,15 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
             lines.append(f"Not exported: {c['error']}")
         else:
             dropped = ", ".join(f"{n} {why}" for why, n in c["dropped"].items()) or "none"
-            lines.append(f"{c['annotations']} instances of {len(c['categories'])} categories in {c['train_images']} train + "
-                         f"{c['val_images']} val images ({c['rle_for_holes']} with holes written as RLE); dropped: {dropped}; "
-                         f"{sum(c['not_exported'].values())} frames not exported (coco/export.json says why).")
+            lines.append(f"{c['annotations']} instances of {len(c['categories'])} categories in {c['train_images']} "
+                         f"train + {c['val_images']} val images ({c['rle_for_holes']} with holes written as RLE); "
+                         f"dropped: {dropped}; {sum(c['not_exported'].values())} frames not exported "
+                         "(coco/export.json says why).")
     if summary.view_page:
-        lines += ["", "## 3D view", "", f"[{summary.view_page}]({summary.view_page}): the fused clouds, one frame's robot, "
-                  "camera and labelled points in Meshcat (open it in a browser; `python -m rslos3d.view OUT` serves it live)."
+        lines += ["", "## 3D view", "",
+                  f"[{summary.view_page}]({summary.view_page}): the fused clouds, one frame's robot, "
+                  "camera and labelled points in Meshcat (open it in a browser; `python -m rslos3d.view OUT` "
+                  "serves it live)."
                   if summary.view_page == VIEW_PAGE else f"view.html {summary.view_page}"]
     skipped = [o for o in summary.outcomes if o.status == "skipped"]
     if skipped:
@@ -952,7 +970,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         lines += [f"| {o.sweep} | {o.id} | {o.reason} |" for o in skipped]
     if summary.stage_ms:
         lines += ["", "## Time per frame (ms)", "", "| " + " | ".join(summary.stage_ms) + " |",
-                  "|" + "---|" * len(summary.stage_ms), "| " + " | ".join(f"{v:.1f}" for v in summary.stage_ms.values()) + " |"]
+                  "|" + "---|" * len(summary.stage_ms),
+                  "| " + " | ".join(f"{v:.1f}" for v in summary.stage_ms.values()) + " |"]
     lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
     write_text_atomic(summary.out / "report.md", "\n".join(lines) + "\n")
 
@@ -977,12 +996,13 @@ def model_check_summary(by_sweep: dict[str, list[FrameOutcome]], config: ModelCh
 def model_check_markdown(model_check: dict, config: ModelCheckConfig) -> list[str]:
     """report.md's section on the robot model against the measurement: medians per sweep and the frames flagged."""
     lines = ["", "## Robot model against measurement (drift monitor)", "",
-             "Per frame: IoU of the robot's rendered silhouette (at FK, with the camera it was labelled with) with the measured depth "
-             "foreground near it, and the median of measured minus rendered depth on it. Frames whose IoU is "
-             f"{config.drift_iou_drop:g} below their sweep's median, or whose depth residual is "
+             "Per frame: IoU of the robot's rendered silhouette (at FK, with the camera it was labelled with) with the "
+             "measured depth foreground near it, and the median of measured minus rendered depth on it. Frames whose "
+             f"IoU is {config.drift_iou_drop:g} below their sweep's median, or whose depth residual is "
              f"{config.drift_depth_m * 1000:g} mm from it, are flagged: a bumped camera, a wrong joint reading, a "
              "time offset.", "",
-             "| sweep | frames checked | median silhouette IoU | median depth residual mm | flagged |", "|---|---|---|---|---|"]
+             "| sweep | frames checked | median silhouette IoU | median depth residual mm | flagged |",
+             "|---|---|---|---|---|"]
     flagged = []
     for name, entry in model_check.items():
         iou = "–" if entry["median_silhouette_iou"] is None else f"{entry['median_silhouette_iou']:.3f}"
@@ -1006,7 +1026,8 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
         outcomes = [o for o in summary.outcomes if o.sweep == name]
         before = sum(o.pass1 is not None and o.pass1["status"] == "labelled" for o in outcomes)
         ious = [o.pass2["pass1_iou"] for o in outcomes if o.pass2 and o.pass2.get("pass1_iou") is not None]
-        agreements = [o.pass2["depth_agreement"] for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None]
+        agreements = [o.pass2["depth_agreement"] for o in outcomes
+                      if o.pass2 and o.pass2.get("depth_agreement") is not None]
         flagged += [o for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None
                     and o.pass2["depth_agreement"] < config.flag_depth_agreement]
         if entry["reason"]:

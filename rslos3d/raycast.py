@@ -38,7 +38,8 @@ class MeshRender:
 
 
 def mesh_scene(vertices: np.ndarray, triangles: np.ndarray, threads: int = 0) -> o3d.t.geometry.RaycastingScene:
-    """An Open3D ray casting scene of the mesh ``vertices`` (V, 3) m, ``triangles`` (T, 3): for rays and closest points."""
+    """An Open3D ray casting scene of the mesh ``vertices`` (V, 3) m, ``triangles`` (T, 3): for rays and closest
+    points."""
     scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
     scene.add_triangles(o3d.core.Tensor.from_numpy(np.ascontiguousarray(vertices, np.float32)),
                         o3d.core.Tensor.from_numpy(np.ascontiguousarray(triangles, np.uint32)))

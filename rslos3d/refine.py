@@ -55,7 +55,8 @@ class RefineConfig:
     grabcut_min_width_px: int = 48
     """Crops that would be narrower than this after resampling run at full resolution (they are cheap)."""
     depth_background_margin_m: float = 0.05
-    """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background, m."""
+    """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background,
+    m."""
     gate_band_px: int = 9
     """``depth_gated``: only pixels without a reading this close to M0 are left to GrabCut, px at 640 wide."""
     held_band_px: int = 41
@@ -116,7 +117,8 @@ def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineC
         # parts such as fingers); GrabCut decides the pixels without one in a band around the mask.
         band = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.gate_band_px, width)).astype(bool)
         if held_region is not None:
-            band |= held_region & cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.held_band_px, width)).astype(bool)
+            band |= held_region & cv2.dilate(mask.astype(np.uint8),
+                                             scaled_kernel(config.held_band_px, width)).astype(bool)
         codes = np.full(m0.shape, cv2.GC_BGD, np.uint8)
         codes[band & ~valid] = cv2.GC_PR_BGD
         codes[mask & ~valid] = cv2.GC_PR_FGD
@@ -169,7 +171,8 @@ def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: Ref
         size = (max(1, round((u1 - u0) * scale)), max(1, round((v1 - v0) * scale)))
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         crop = cv2.resize(crop, size, interpolation=cv2.INTER_NEAREST)
-    if not np.any((crop == cv2.GC_BGD) | (crop == cv2.GC_PR_BGD)) or not np.any((crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)):
+    if (not np.any((crop == cv2.GC_BGD) | (crop == cv2.GC_PR_BGD))
+            or not np.any((crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD))):
         foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
     else:
         bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
@@ -177,7 +180,8 @@ def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: Ref
         cv2.grabCut(image, crop, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
         foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
     if scale != 1.0:
-        foreground = cv2.resize(foreground.astype(np.uint8), (u1 - u0, v1 - v0), interpolation=cv2.INTER_NEAREST).astype(bool)
+        foreground = cv2.resize(foreground.astype(np.uint8), (u1 - u0, v1 - v0),
+                                interpolation=cv2.INTER_NEAREST).astype(bool)
     out = np.zeros((H, W), bool)
     out[v0:v1, u0:u1] = foreground
     return out

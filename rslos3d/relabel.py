@@ -293,7 +293,8 @@ class CarveStats:
     triangles_unconfirmed: int = 0
 
 
-def model_votes(model: ObjectModel, view: PassView, config: RelabelConfig = RelabelConfig()) -> tuple[np.ndarray, np.ndarray]:
+def model_votes(model: ObjectModel, view: PassView,
+                config: RelabelConfig = RelabelConfig()) -> tuple[np.ndarray, np.ndarray]:
     """One view's evidence on the model: (voxel keys (K,) int64 it confirms, voxel keys (M,) int64 it contradicts),
     each voxel once (see the module docstring)."""
     render = model.render(view.T_gripper_camera, view.camera)
@@ -310,7 +311,8 @@ def model_votes(model: ObjectModel, view: PassView, config: RelabelConfig = Rela
         against |= on_model & (np.abs(depth - view.robot_depth_m) <= config.surface_margin_m)  # NaN: not on the robot
     confirm = np.zeros_like(hit)
     if view.labels is not None:
-        if config.carve_pass1_robot == "always" or (config.carve_pass1_robot == "no_meshes" and view.robot_depth_m is None):
+        if config.carve_pass1_robot == "always" or (config.carve_pass1_robot == "no_meshes"
+                                                    and view.robot_depth_m is None):
             against |= on_model & (view.labels == LABEL_ROBOT)
         confirm = on_model & (view.labels == LABEL_OBJECT) & ~against
     keys = _hit_voxels(render, view, model, config.carve_voxel_m)
@@ -437,7 +439,8 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         pass1_object = (labels1 == LABEL_OBJECT) & ~robot_here[c] & ~visible
         # Pass 1's object pixels next to the rendered outline whose reading lies on the model's nearby surface: the
         # model confirms them (its outline is a voxel short of a view's own silhouette).
-        near = cv2.erode(np.where(visible, t, np.inf).astype(np.float32), scaled_kernel(2 * config.confirm_reach_px + 1, W))
+        near = cv2.erode(np.where(visible, t, np.inf).astype(np.float32),
+                         scaled_kernel(2 * config.confirm_reach_px + 1, W))
         visible = visible | (pass1_object & valid & (np.abs(depth - near) <= config.surface_margin_m))
         if config.keep_pass1_without_depth:
             # Where no view reads depth (a dark mug, a black handle) the model knows nothing: pass 1's colour
@@ -467,7 +470,8 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
 
 
 def _fill_small_holes(mask: np.ndarray, max_px: int) -> np.ndarray:
-    """``mask`` (H, W) bool with its holes of at most ``max_px`` pixels filled (a larger hole, a mug's handle, stays)."""
+    """``mask`` (H, W) bool with its holes of at most ``max_px`` pixels filled (a larger hole, a mug's handle,
+    stays)."""
     count, components, stats, _ = cv2.connectedComponentsWithStats((~mask).astype(np.uint8), connectivity=4)
     border = np.unique(np.concatenate([components[0], components[-1], components[:, 0], components[:, -1]]))
     small = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] <= max_px)
@@ -563,7 +567,8 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     inner = cv2.erode(visible.astype(np.uint8), kernel).astype(bool)
     pad = round(config.crop_margin_px * width / REFERENCE_WIDTH_PX)
     v0, v1, u0, u1 = mask_box(outer)
-    v0, v1, u0, u1 = max(v0 - pad, 0), min(v1 + pad, visible.shape[0]), max(u0 - pad, 0), min(u1 + pad, visible.shape[1])
+    v0, v1, u0, u1 = (max(v0 - pad, 0), min(v1 + pad, visible.shape[0]), max(u0 - pad, 0),
+                      min(u1 + pad, visible.shape[1]))
     crop = (slice(v0, v1), slice(u0, u1))
     depth = depth_m[crop]
     # The nearest model depth around each band pixel (the rendered depth min-filtered over the band).

@@ -183,7 +183,8 @@ def read_report(path: str | Path) -> CollectReport:
     if not isinstance(stage_ms, dict):
         raise InputError(path, "stage_ms_per_frame", "an object of milliseconds by stage", type(stage_ms).__name__)
     view_page = data.get("view_page")
-    return CollectReport(MappingProxyType(sweeps), MappingProxyType(dict(stage_ms)), int(data.get("resumed_frames") or 0),
+    return CollectReport(MappingProxyType(sweeps), MappingProxyType(dict(stage_ms)),
+                         int(data.get("resumed_frames") or 0),
                          view_page=view_page if isinstance(view_page, str) else None,
                          notes=tuple(str(n) for n in data.get("notes") or ()),
                          config=data.get("config") if isinstance(data.get("config"), dict) else {}, **sections)

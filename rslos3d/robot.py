@@ -70,7 +70,8 @@ class RobotModel:
         self._parents = {j.find("child").get("link"): j.find("parent").get("link") for j in root.findall("joint")}
 
     # ------------------------------------------------------------------ joints
-    def joint_vector(self, joints: Mapping[str, float], source: str | Path | None = None, field: str = "joints") -> np.ndarray:
+    def joint_vector(self, joints: Mapping[str, float], source: str | Path | None = None,
+                     field: str = "joints") -> np.ndarray:
         """(n,) joint vector in ``joint_names`` order from a name → value mapping.
 
         Unlisted joints keep the URDF zero; mimic joints not listed follow their master.
@@ -149,7 +150,8 @@ class RobotModel:
     def moving_joints_above(self, link: str) -> list[str]:
         """Movable joints between the root and ``link`` (for a camera: what moves it)."""
         child_to_joint = {j.find("child").get("link"): j.get("name") for j in self._xml.findall("joint")}
-        return [child_to_joint[l] for l in self.chain_to(link)[1:] if child_to_joint[l] in self._joint_index]
+        return [child_to_joint[chain_link] for chain_link in self.chain_to(link)[1:]
+                if child_to_joint[chain_link] in self._joint_index]
 
     def moving_joints_below(self, link: str) -> list[str]:
         """Movable joints whose parent is ``link`` or one of its descendants (for a gripper: its fingers)."""
@@ -169,7 +171,8 @@ class RobotModel:
         for element in self._xml.findall("joint"):
             if element.get("name") == joint:
                 axis = element.find("axis")
-                vector = np.array([float(v) for v in axis.get("xyz").split()]) if axis is not None else np.array([1.0, 0, 0])
+                vector = (np.array([float(v) for v in axis.get("xyz").split()]) if axis is not None
+                          else np.array([1.0, 0, 0]))
                 return vector / np.linalg.norm(vector)
         raise InputError(self.urdf_path, "joint", f"a joint of {self.urdf_path.name}", joint)
 

@@ -180,7 +180,8 @@ def drift_flags(residuals: dict[str, ModelResiduals], config: ModelCheckConfig =
         if np.isfinite(r.silhouette_iou) and r.silhouette_iou < median_iou - config.drift_iou_drop:
             why.append(f"silhouette IoU {r.silhouette_iou:.2f} (sweep median {median_iou:.2f})")
         if np.isfinite(r.depth_residual_m) and abs(r.depth_residual_m - median_depth) > config.drift_depth_m:
-            why.append(f"depth residual {r.depth_residual_m * 1000:+.1f} mm (sweep median {median_depth * 1000:+.1f} mm)")
+            why.append(f"depth residual {r.depth_residual_m * 1000:+.1f} mm (sweep median "
+                       f"{median_depth * 1000:+.1f} mm)")
         if why:
             flags[frame_id] = "; ".join(why)
     return flags

@@ -67,7 +67,8 @@ class RobotRender:
 
 
 def posed_vertices(mesh: RobotMesh, T_frame_link: dict[str, np.ndarray]) -> np.ndarray:
-    """(V, 3) float32: the mesh's vertices in the frame ``T_frame_link`` ((4, 4) per link of ``mesh.links``) maps into."""
+    """(V, 3) float32: the mesh's vertices in the frame ``T_frame_link`` ((4, 4) per link of ``mesh.links``) maps
+    into."""
     T = np.stack([T_frame_link[link] for link in mesh.links]).astype(np.float32)
     return np.einsum("vij,vj->vi", T[mesh.vertex_link, :3, :3], mesh.vertices_link) + T[mesh.vertex_link, :3, 3]
 

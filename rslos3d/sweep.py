@@ -177,7 +177,8 @@ def read_sweep(folder: str | Path) -> Sweep:
         raise InputError(path, "robot", "an object with strings 'urdf' and 'gripper_link'", robot)
     robot_ref = RobotRef(_resolve(root, robot["urdf"], path, "robot.urdf"), robot["gripper_link"])
     if _is_dir(robot_ref.urdf):
-        raise InputError(path, "robot.urdf", "the path of a URDF file (relative to sweep.json)", f"{robot['urdf']!r}, a folder")
+        raise InputError(path, "robot.urdf", "the path of a URDF file (relative to sweep.json)",
+                         f"{robot['urdf']!r}, a folder")
 
     camera_field = data.get("camera")
     if isinstance(camera_field, str):
@@ -200,7 +201,8 @@ def read_sweep(folder: str | Path) -> Sweep:
     seen: dict[str, int] = {}
     for i, frame in enumerate(frames):
         if frame.id in seen:
-            raise InputError(path, f"frames[{i}].id", "ids unique within the sweep", f"{frame.id!r} again (first at frames[{seen[frame.id]}])")
+            raise InputError(path, f"frames[{i}].id", "ids unique within the sweep",
+                             f"{frame.id!r} again (first at frames[{seen[frame.id]}])")
         seen[frame.id] = i
 
     known = {"format", "kind", "object", "robot", "camera", "frames"}
@@ -263,7 +265,8 @@ def _json_spelling(value: object) -> str:
 
 
 def _resolve(root: Path, reference: str, path: Path, field_name: str) -> Path:
-    """``reference`` (relative to ``root`` unless absolute) as an absolute path; a malformed one is an ``InputError``."""
+    """``reference`` (relative to ``root`` unless absolute) as an absolute path; a malformed one is an
+    ``InputError``."""
     if not reference or "\x00" in reference:
         raise InputError(path, field_name, "a non-empty file path without NUL characters", reference)
     try:
@@ -339,7 +342,8 @@ def find_sweeps(paths: Iterable[str | Path]) -> tuple[Sweep, ...]:
         elif (path / "sweeps").is_dir():
             sweeps.extend(read_dataset(path).sweeps)
         else:
-            raise InputError(path, None, "a sweep folder (with sweep.json) or a dataset folder (with sweeps/)", "neither")
+            raise InputError(path, None, "a sweep folder (with sweep.json) or a dataset folder (with sweeps/)",
+                             "neither")
     return tuple(sweeps)
 
 

@@ -1,4 +1,5 @@
-"""Helpers for the tests and the benchmarks (not a product feature): comparable outputs, the real Med7 frames as a sweep.
+"""Helpers for the tests and the benchmarks (not a product feature): comparable outputs, the real Med7 frames as a
+sweep.
 
 ``comparable_outputs``: a collect output folder's files by path, without what differs between equal
 runs, for "identical outputs" checks. ``write_med7_sweep``: the real LBR Med7 / ZED 2i frames of
@@ -66,11 +67,14 @@ def write_med7_sweep(assets: Path, out: Path, extrinsic: str = "HT_left_dr.npy",
         rgb = cv2.cvtColor(cv2.imread(str(real / f"left_image_{i}.png"), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
         write_png(sweep / "rgb" / f"{frame_id}.png", rgb)
         depth_m = np.load(real / f"depth_{i}.npy").astype(np.float32)
-        write_png(sweep / "depth" / f"{frame_id}.png", meters_to_depth_raw(np.where(depth_m > 0, depth_m, np.nan), 0.001))
+        write_png(sweep / "depth" / f"{frame_id}.png",
+                  meters_to_depth_raw(np.where(depth_m > 0, depth_m, np.nan), 0.001))
         mask = cv2.imread(str(real / f"mask_sam2_left_image_{i}.png"), cv2.IMREAD_GRAYSCALE)
-        write_png(sweep / "gt" / f"{frame_id}.png", np.where(mask > 127, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8))
+        write_png(sweep / "gt" / f"{frame_id}.png",
+                  np.where(mask > 127, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8))
         joints = np.load(real / f"joint_states_{i}.npy")
-        frames.append({"id": frame_id, "stamp_s": float(i), "joints": {f"lbr_A{j + 1}": float(v) for j, v in enumerate(joints)}})
+        frames.append({"id": frame_id, "stamp_s": float(i),
+                       "joints": {f"lbr_A{j + 1}": float(v) for j, v in enumerate(joints)}})
     data = {
         "format": "rslos3d.sweep/1", "kind": "arm", "object": None,
         "robot": {"urdf": str((assets / "robots" / "lbr_med7" / "med7.urdf").resolve()), "gripper_link": "lbr_link_ee"},

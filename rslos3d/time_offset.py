@@ -71,7 +71,8 @@ def has_stamps(sweep: Sweep) -> bool:
 
 
 def joints_at(frames: Sequence[FrameRecord], times_s: np.ndarray) -> list[dict[str, float]]:
-    """The joint readings of ``frames`` (stamps increasing) interpolated linearly at ``times_s`` (N,), held at the ends."""
+    """The joint readings of ``frames`` (stamps increasing) interpolated linearly at ``times_s`` (N,), held at the
+    ends."""
     stamps = np.array([f.stamp_s for f in frames], float)
     names = list(frames[0].joints)
     values = np.array([[f.joints[n] for n in names] for f in frames], float)  # (F, J)

@@ -23,7 +23,8 @@ from .sweep import find_sweeps
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m rslos3d.train_srn", description=__doc__)
-    parser.add_argument("inputs", nargs="+", type=Path, help="dataset or sweep folders (arm sweeps train, background sweeps augment)")
+    parser.add_argument("inputs", nargs="+", type=Path,
+                        help="dataset or sweep folders (arm sweeps train, background sweeps augment)")
     parser.add_argument("--out", type=Path, required=True, help="checkpoint file to write (e.g. srn.pt)")
     parser.add_argument("--labels", type=Path, help="a collect output folder holding the arm sweeps' labels")
     add_training_arguments(parser)

@@ -160,7 +160,8 @@ def resolve_mesh_path(filename: str, urdf_path: Path, package_paths: tuple[Path,
     path = Path(filename)
     path = path if path.is_absolute() else urdf_path.parent / path
     if not path.is_file():
-        raise InputError(urdf_path, "mesh.filename", f"an existing mesh file for '{filename}'", f"{path} does not exist")
+        raise InputError(urdf_path, "mesh.filename", f"an existing mesh file for '{filename}'",
+                         f"{path} does not exist")
     return path.resolve()
 
 

@@ -1,4 +1,5 @@
-"""``python -m rslos3d.view OUT``: a collect output in Meshcat — fused object clouds, one frame's robot, camera and labels in 3D.
+"""``python -m rslos3d.view OUT``: a collect output in Meshcat — fused object clouds, one frame's robot, camera and
+labels in 3D.
 
 The scene (``build_scene``, pure apart from reading ``OUT``) is a frozen ``Scene`` of numpy arrays
 in one frame, the *scene frame*: the robot's base frame (its URDF root link) for the shown frame.
@@ -38,7 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("out", type=Path, help="a collect output folder (report.json, labels/, clouds/)")
     parser.add_argument("--frame", help="the frame to show in 3D, SWEEP/ID (default: the first labelled frame of "
                                         "the first object sweep)")
-    parser.add_argument("--html", type=Path, help="write the self-contained page to FILE and exit (no server left running)")
+    parser.add_argument("--html", type=Path,
+                        help="write the self-contained page to FILE and exit (no server left running)")
     parser.add_argument("--screenshot", type=Path, metavar="PNG",
                         help="also render the page with headless Chromium to PNG (with --html, or beside PNG as .html)")
     parser.add_argument("--size", default=f"{SCREENSHOT_SIZE_PX[0]}x{SCREENSHOT_SIZE_PX[1]}",
@@ -97,8 +99,8 @@ def _summary(scene: Scene) -> str:
         frame = "none"
     else:
         robot, obj = scene.frame.labelled_points
-        frame = (f"{scene.frame.name}: {len(scene.frame.T_base_link)} link frames, {robot} robot and {obj} object points "
-                 f"(drawn {len(scene.frame.robot_points_base)} + {len(scene.frame.object_points_base)})")
+        frame = (f"{scene.frame.name}: {len(scene.frame.T_base_link)} link frames, {robot} robot and {obj} object "
+                 f"points (drawn {len(scene.frame.robot_points_base)} + {len(scene.frame.object_points_base)})")
     return f"clouds: {clouds}\nframe: {frame}"
 
 

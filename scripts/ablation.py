@@ -101,7 +101,8 @@ def main() -> int:
     parser.add_argument("--report-only", action="store_true",
                         help="score the runs already in --out again (no labelling): rewrites the tables and plots")
     parser.add_argument("--paper-subtraction", action="store_true",
-                        help="also label with the last SRN as the paper does: no held-region restriction, 9 px GrabCut band")
+                        help="also label with the last SRN as the paper does: no held-region restriction, "
+                             "9 px GrabCut band")
     args = parser.parse_args()
     torch.set_num_threads(2)
     runs: dict[str, Path] = {}
@@ -109,7 +110,8 @@ def main() -> int:
     for mode in args.modes:
         out = args.out / f"srn_{mode}"
         print(f"== SRN {mode}", flush=True)
-        if not args.report_only and collect_main([str(args.dataset), "--out", str(out), "--augment", mode, "--epochs", str(args.epochs),
+        if not args.report_only and collect_main([str(args.dataset), "--out", str(out), "--augment", mode,
+                                                  "--epochs", str(args.epochs),
                          "--max-minutes", str(args.max_minutes)]) != 0:
             return 1
         runs[ROW_NAMES[mode]] = out
@@ -143,15 +145,18 @@ def main() -> int:
     evaluations = {name: evaluate(out, [args.dataset]) for name, out in runs.items()}
     lines = [f"# Object segmentation on {args.dataset.name}", "", paper_tables(evaluations),
              "## SRN on its held-out arm frames", "",
-             "| run | frames | robot IoU vs gt | validation IoU vs collect labels | inference ms/frame | training min | epochs |",
+             "| run | frames | robot IoU vs gt | validation IoU vs collect labels | inference ms/frame | "
+             "training min | epochs |",
              "|---|---|---|---|---|---|---|"]
     for name, entry in srn.items():
         lines.append(f"| {name} | {entry['held_out_frames']} | {entry['robot_iou_vs_gt']:.3f} | "
-                     f"{entry['val_iou_vs_collect_labels']:.3f} | {entry['inference_ms']:.1f} | {entry['minutes']:.1f} | "
+                     f"{entry['val_iou_vs_collect_labels']:.3f} | {entry['inference_ms']:.1f} | "
+                     f"{entry['minutes']:.1f} | "
                      f"{entry['epochs_run']}{' (time limit)' if entry['stopped_early'] else ''} |")
     breakdown = {name: object_pixel_breakdown(out, args.dataset) for name, out in runs.items()}
     lines += ["", "## Where the ground-truth object pixels went (fraction of all of them)", "",
-              "| run | labelled object | labelled robot | background, no depth | background, with depth | skipped frame |",
+              "| run | labelled object | labelled robot | background, no depth | "
+              "background, with depth | skipped frame |",
               "|---|---|---|---|---|---|"]
     for name, b in breakdown.items():
         lines.append(f"| {name} | {b['object']:.3f} | {b['robot']:.3f} | {b['background_no_depth']:.3f} | "
@@ -166,7 +171,8 @@ def main() -> int:
     write_text_atomic(args.out / "tables.md", text)
     write_json_atomic(args.out / "ablation.json", {"runs": {n: str(p) for n, p in runs.items()}, "srn": srn,
                                                    "table3": {n: object_summary(e) for n, e in evaluations.items()},
-                                                   "per_object": {n: e["overall"]["per_object"] for n, e in evaluations.items()},
+                                                   "per_object": {n: e["overall"]["per_object"]
+                                                                  for n, e in evaluations.items()},
                                                    "object_pixels": breakdown})
     plot_per_object(evaluations, args.out)
     print(text)

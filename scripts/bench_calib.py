@@ -43,7 +43,8 @@ def _error(rotation_deg: float, translation_m: float, axis_seed: int) -> np.ndar
     """A rigid error of the given size about / along directions drawn from ``axis_seed``."""
     rng = np.random.default_rng(axis_seed)
     r, t = rng.normal(size=3), rng.normal(size=3)
-    return T_from_twist(np.concatenate([np.radians(rotation_deg) * r / np.linalg.norm(r), translation_m * t / np.linalg.norm(t)]))
+    return T_from_twist(np.concatenate([np.radians(rotation_deg) * r / np.linalg.norm(r),
+                                        translation_m * t / np.linalg.norm(t)]))
 
 
 INJECTED = [(1.0, 0.01, 1), (2.0, 0.02, 2), (3.0, 0.03, 3), (1.0, 0.03, 4), (3.0, 0.01, 5)]
@@ -81,7 +82,8 @@ def reference_icp(sweep_dir: Path, config: CalibConfig, max_frames: int) -> tupl
     for i in range(config.icp_iterations):
         gate = config.gate_start_m * (config.gate_end_m / config.gate_start_m) ** (i / (config.icp_iterations - 1))
         estimation = reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k=gate / 2))
-        C = reg.registration_icp(src, tgt, gate, C, estimation, reg.ICPConvergenceCriteria(max_iteration=1)).transformation
+        C = reg.registration_icp(src, tgt, gate, C, estimation,
+                                 reg.ICPConvergenceCriteria(max_iteration=1)).transformation
     return np.asarray(C), time.perf_counter() - start
 
 
@@ -98,7 +100,8 @@ def _run(name: str, sweep_dir: Path, T_error: np.ndarray, max_frames: int, out: 
     ours = _apart(T_error @ np.array(result["model_based"]["T_nominal_true"]))
     C_ref, ref_seconds = reference_icp(sweep_dir, config, max_frames)
     reference = _apart(T_error @ C_ref)
-    return {"name": name, "injected": _apart(T_error), "ours": ours, "reference": reference, "verdict": result["verdict"],
+    return {"name": name, "injected": _apart(T_error), "ours": ours, "reference": reference,
+            "verdict": result["verdict"],
             "seconds": seconds, "reference_seconds": ref_seconds, "frames": len(result["frames_used"]),
             "stage_s": dict(result["stage_s"])}
 
@@ -115,7 +118,8 @@ def _camera_copy(dataset: Path, work: Path, T_error: np.ndarray) -> Path:
     sweep = work / "sweeps" / "arm_00"
     camera_path = (sweep / json.loads((sweep / "sweep.json").read_text())["camera"]).resolve()
     camera = read_camera(camera_path)
-    write_camera(camera_path, type(camera)(camera.width, camera.height, camera.K, camera.distortion, camera.depth_unit_m,
+    write_camera(camera_path,
+                 type(camera)(camera.width, camera.height, camera.K, camera.distortion, camera.depth_unit_m,
                                           camera.mount_link, camera.T_link_camera @ T_error))
     return sweep
 
@@ -137,7 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     for deg, m, seed in INJECTED:
         T_error = _error(deg, m, seed)
         sweep = _camera_copy(dataset, args.work / "injected", T_error)
-        rows.append(_run(f"synthetic {1000 * m:.0f} mm / {deg:g} deg", sweep, T_error, args.frames, args.work / "report"))
+        rows.append(_run(f"synthetic {1000 * m:.0f} mm / {deg:g} deg", sweep, T_error, args.frames,
+                         args.work / "report"))
         print(_row(rows[-1]), flush=True)
     if not args.no_real and SHARED.exists():
         from rslos3d.testing import write_med7_sweep
@@ -148,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
             sweep = write_med7_sweep(SHARED, args.work / _slug(name), T_correction=T_error)
             rows.append(_run(name, sweep, T_error, args.frames, args.work / "report"))
             print(_row(rows[-1]), flush=True)
-    lines = ["| case | frames | injected mm / deg | ours: left mm / deg | reference: left mm / deg | verdict | ours s | reference s |",
+    lines = ["| case | frames | injected mm / deg | ours: left mm / deg | reference: left mm / deg | verdict | "
+             "ours s | reference s |",
              "|---|---|---|---|---|---|---|---|"] + [_row(r) for r in rows]
     stages = sorted({s for r in rows for s in r["stage_s"]}, key=lambda s: list(rows[0]["stage_s"]).index(s)
                     if s in rows[0]["stage_s"] else 99)

@@ -45,7 +45,8 @@ from rslos3d.sweep import Sweep, find_sweeps  # noqa: E402
 from rslos3d.timing import StageTimer  # noqa: E402
 
 OURS = (ForegroundConfig(), RefineConfig())
-PAPER = (ForegroundConfig(segmenter="felzenszwalb"), RefineConfig(mode="grabcut", grabcut_crop=False, grabcut_scale=1.0))
+PAPER = (ForegroundConfig(segmenter="felzenszwalb"),
+         RefineConfig(mode="grabcut", grabcut_crop=False, grabcut_scale=1.0))
 
 
 def run(sweep: Sweep, frames, config, timer: StageTimer, robot: RobotModel, volumes) -> list[float]:
@@ -139,7 +140,8 @@ def main() -> int:
     args = parser.parse_args()
     results = [measure(dataset, args.frames) for dataset in args.dataset]
     if len(results) > 1:
-        print("\n| frames | rslos3d ms | paper ms | ratio | rslos3d frames/s, 1 process | 2 workers | IoU rslos3d | paper |")
+        print("\n| frames | rslos3d ms | paper ms | ratio | rslos3d frames/s, 1 process | 2 workers | "
+              "IoU rslos3d | paper |")
         print("|---|---|---|---|---|---|---|---|")
         for r in results:
             print(f"| {r['size']} ({r['frames']}) | {r['ours_ms']:.1f} | {r['paper_ms']:.1f} | {r['ratio']:.1f}x | "
@@ -155,15 +157,17 @@ def main() -> int:
         fg = segment_foreground(data.depth_m, T, robot.camera_pose(T, sweep.camera), robot, volumes, sweep.camera,
                                 sweep.robot.gripper_link, False)
         t0 = time.perf_counter()
-        full = refine(fg.mask, data.rgb, data.depth_m, RefineConfig(mode="grabcut", grabcut_crop=False, grabcut_scale=1.0))
+        full = refine(fg.mask, data.rgb, data.depth_m,
+                      RefineConfig(mode="grabcut", grabcut_crop=False, grabcut_scale=1.0))
         t1 = time.perf_counter()
-        crop = refine(fg.mask, data.rgb, data.depth_m, RefineConfig(mode="grabcut", grabcut_crop=True, grabcut_scale=1.0))
+        crop = refine(fg.mask, data.rgb, data.depth_m,
+                      RefineConfig(mode="grabcut", grabcut_crop=True, grabcut_scale=1.0))
         t2 = time.perf_counter()
         full_ms += (t1 - t0) * 250
         crop_ms += (t2 - t1) * 250
         agreement.append((full & crop).sum() / max((full | crop).sum(), 1))
-    print(f"paper GrabCut, crop around Mr vs full frame: mask IoU {np.mean(agreement):.4f} (min {np.min(agreement):.4f}), "
-          f"{crop_ms:.0f} ms vs {full_ms:.0f} ms per frame")
+    print(f"paper GrabCut, crop around Mr vs full frame: mask IoU {np.mean(agreement):.4f} (min "
+          f"{np.min(agreement):.4f}), {crop_ms:.0f} ms vs {full_ms:.0f} ms per frame")
 
     assets = REPO.parent / "shared" / "assets"
     if assets.is_dir():

@@ -48,7 +48,8 @@ def reference_fusion(views: list[View], masks: list[np.ndarray], config: FusionC
     start = time.perf_counter()
     for view, mask in zip(views, masks):
         camera = view.camera
-        intrinsic = o3d.camera.PinholeCameraIntrinsic(camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy)
+        intrinsic = o3d.camera.PinholeCameraIntrinsic(camera.width, camera.height, camera.fx, camera.fy, camera.cx,
+                                                      camera.cy)
         depth = np.where(mask, view.depth_m, 0).astype(np.float32)
         rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
             o3d.geometry.Image(np.ascontiguousarray(view.rgb)), o3d.geometry.Image(depth), depth_scale=1.0,
@@ -73,7 +74,8 @@ def main(argv: list[str] | None = None) -> int:
             meshes = sorted(str(p) for p in YCB.glob("*/textured.obj"))
             subprocess.run([sys.executable, "-m", "rslos3d.synth", "--out", str(dataset), "--objects", *meshes,
                             "--frames", "20", "--arm-sweeps", "0", "--background-frames", "1"], check=True)
-    sweeps = [s for s in find_sweeps([dataset]) if s.kind == "object" and (not args.objects or s.object in args.objects)]
+    sweeps = [s for s in find_sweeps([dataset]) if s.kind == "object"
+              and (not args.objects or s.object in args.objects)]
     config = FusionConfig()
     sources = ["gt"] + (["labels"] if args.labels else [])
     rows, stage_ms, reference_ms = [], [], []
@@ -96,18 +98,21 @@ def main(argv: list[str] | None = None) -> int:
             for method, points in clouds.items():
                 scores = cloud_scores(points, truth)
                 rows.append({"object": sweep.object, "source": source, "method": method, "views": len(views),
-                             **{f"{k}": scores["surface"][k] for k in ("precision@5mm", "recall@5mm", "fscore@5mm", "chamfer_mm")},
+                             **{f"{k}": scores["surface"][k]
+                                for k in ("precision@5mm", "recall@5mm", "fscore@5mm", "chamfer_mm")},
                              "recall@5mm_observed": scores["observed"]["recall@5mm"],
                              "fscore@5mm_observed": scores["observed"]["fscore@5mm"]})
             print(f"{sweep.object:16s} {source:6s} " + "  ".join(
                 f"{r['method']} F {r['fscore@5mm']:.3f} CD {r['chamfer_mm']:.2f}" for r in rows[-3:]), flush=True)
     lines = ["# bench_fusion", "", f"Dataset `{dataset}`; {len(sweeps)} object sweeps; FusionConfig defaults "
              f"(voxel {1000 * config.voxel_size_m:g} mm, truncation {1000 * config.trunc_m:g} mm).", "",
-             "| object | masks | method | views | P@5mm | R@5mm | F@5mm | Chamfer mm | R@5mm observed | F@5mm observed |",
+             "| object | masks | method | views | P@5mm | R@5mm | F@5mm | Chamfer mm | R@5mm observed | "
+             "F@5mm observed |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "fscore@5mm" not in r:
-            lines.append(f"| {r['object']} | {r['source']} | – | {r['views']} | fewer than {config.min_views} usable views | | | | | |")
+            lines.append(f"| {r['object']} | {r['source']} | – | {r['views']} | "
+                         f"fewer than {config.min_views} usable views | | | | | |")
             continue
         lines.append(f"| {r['object']} | {r['source']} | {r['method']} | {r['views']} | {r['precision@5mm']:.3f} | "
                      f"{r['recall@5mm']:.3f} | {r['fscore@5mm']:.3f} | {r['chamfer_mm']:.2f} | "
@@ -119,21 +124,23 @@ def main(argv: list[str] | None = None) -> int:
             group = [r for r in rows if r["source"] == source and r["method"] == method and "fscore@5mm" in r]
             if not group:
                 continue
-            mean = lambda key: np.mean([r[key] for r in group])  # noqa: E731
-            lines.append(f"| {source} | {method} | {len(group)} | {mean('precision@5mm'):.3f} | {mean('recall@5mm'):.3f} | "
-                         f"{mean('fscore@5mm'):.3f} | {mean('chamfer_mm'):.2f} | "
-                         f"{sum(r['precision@5mm'] >= 0.9 for r in group)} | {sum(r['fscore@5mm'] >= 0.8 for r in group)} | "
-                         f"{sum(r['chamfer_mm'] <= 3 for r in group)} |")
+            mean = lambda key, group=group: np.mean([r[key] for r in group])  # noqa: E731
+            lines.append(f"| {source} | {method} | {len(group)} | {mean('precision@5mm'):.3f} | "
+                         f"{mean('recall@5mm'):.3f} | {mean('fscore@5mm'):.3f} | {mean('chamfer_mm'):.2f} | "
+                         f"{sum(r['precision@5mm'] >= 0.9 for r in group)} | "
+                         f"{sum(r['fscore@5mm'] >= 0.8 for r in group)} | {sum(r['chamfer_mm'] <= 3 for r in group)} |")
     ours = {k: float(np.mean([t[k] for t in stage_ms])) for k in stage_ms[0]} if stage_ms else {}
     reference = float(np.mean(reference_ms)) if reference_ms else float("nan")
     lines += ["", "Milliseconds per view (mean over sweeps): " + ", ".join(f"{k} {v:.1f}" for k, v in ours.items()),
               f"Integration: ours (VoxelBlockGrid) {ours.get('integrate', float('nan')):.1f} ms/view, reference "
-              f"(UniformTSDFVolume) {reference:.1f} ms/view, ratio reference/ours {reference / ours.get('integrate', float('nan')):.1f}x."]
+              f"(UniformTSDFVolume) {reference:.1f} ms/view, ratio reference/ours "
+              f"{reference / ours.get('integrate', float('nan')):.1f}x."]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.report:
         write_text_atomic(args.report / "bench_fusion.md", text)
-        write_json_atomic(args.report / "bench_fusion.json", {"rows": rows, "stage_ms": ours, "reference_integrate_ms": reference})
+        write_json_atomic(args.report / "bench_fusion.json",
+                          {"rows": rows, "stage_ms": ours, "reference_integrate_ms": reference})
     return 0
 
 

@@ -98,7 +98,8 @@ def main() -> int:
                      f"{r['labelled_object_frames']} of {r['object_frames']} | {fmt(r['clouds_f5mm'])} |")
     lines += ["", "| object | " + " | ".join(one["per_object"]) + " |", "|---|" + "---|" * len(one["per_object"])]
     for passes, r in results.items():
-        lines.append(f"| --passes {passes} | " + " | ".join(fmt(r["per_object"].get(k)) for k in one["per_object"]) + " |")
+        lines.append(f"| --passes {passes} | " + " | ".join(fmt(r["per_object"].get(k)) for k in one["per_object"])
+                     + " |")
     text = "\n".join(lines) + "\n"
     write_text_atomic(args.work / "bench_pass2.md", text)
     write_json_atomic(args.work / "bench_pass2.json", {"runs": {str(k): v for k, v in results.items()},

@@ -10,8 +10,9 @@ Both run in this process on the same frames (``label_frame``, collect's per-fram
 On every dataset given (synthetic, with ``gt/``), each with the camera as recorded and with a calibration error
 injected (a fixed random direction per sweep, ``--errors MM:DEG ...``), and on the real LBR Med7 frames against their
 SAM2 masks when ../shared/assets is present, once with the provided camera and once with the camera the
-calibration check corrects it to (what ``collect --calibrate auto`` labels with when the check fails). Printed (and written to ``WORK/bench_robot_mask.md`` / ``.json``): robot
-IoU (mean and worst frame) of both, and milliseconds per frame of each stage.
+calibration check corrects it to (what ``collect --calibrate auto`` labels with when the check fails). Printed (and
+written to ``WORK/bench_robot_mask.md`` / ``.json``): robot IoU (mean and worst frame) of both, and milliseconds per
+frame of each stage.
 
     .venv/bin/python scripts/bench_robot_mask.py DATASET [DATASET ...] --work WORK [--errors 0:0 2:0.2 4:0.4]
 
@@ -100,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         sweeps = [s for s in find_sweeps([dataset]) if s.kind == "arm"]
         for error in args.errors:
             mm, deg = (float(x) for x in error.split(":"))
-            moved = [replace(s, camera=replace(s.camera, T_link_camera=s.camera.T_link_camera @ camera_error(mm, deg, i)))
+            moved = [replace(s,
+                             camera=replace(s.camera, T_link_camera=s.camera.T_link_camera @ camera_error(mm, deg, i)))
                      for i, s in enumerate(sweeps)]
             rows.append(run(f"{dataset.name}, camera off by {mm:g} mm / {deg:g} deg", moved))
     if SHARED.is_dir():

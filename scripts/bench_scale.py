@@ -34,9 +34,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-from rslos3d.testing import comparable_outputs  # noqa: E402
-
 from rslos3d.engines import limit_threads  # noqa: E402
+from rslos3d.testing import comparable_outputs  # noqa: E402
 
 
 def child(out: Path, result_path: Path, argv: list[str]) -> int:
@@ -55,7 +54,8 @@ def child(out: Path, result_path: Path, argv: list[str]) -> int:
     end = time.perf_counter()
     labelled = [t - start for t in stamps]
     skip = min(len(labelled) - 1, 2 * config.engine.workers)
-    steady = (len(labelled) - 1 - skip) / (labelled[-1] - labelled[skip]) if labelled[-1] > labelled[skip] else float("nan")
+    steady = ((len(labelled) - 1 - skip) / (labelled[-1] - labelled[skip]) if labelled[-1] > labelled[skip]
+              else float("nan"))
     result = {"frames": len(labelled), "labelled": summary.labelled, "label_s": labelled[-1], "total_s": end - start,
               "steady_fps": steady, "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
               "peak_rss_children_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024,

@@ -90,7 +90,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return 2
     stages = list(next(iter(rows.values())))
-    print("| input width | " + " | ".join(f"{s} s" for s in stages) + f" | min for {default_epochs} epochs | min for 40 |")
+    print("| input width | " + " | ".join(f"{s} s" for s in stages)
+          + f" | min for {default_epochs} epochs | min for 40 |")
     print("|---" * (len(stages) + 3) + "|")
     for width, t in rows.items():
         epoch = t["augment / epoch"] + t["forward + backward / epoch"] + t["validation / epoch"]

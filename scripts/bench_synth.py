@@ -58,7 +58,8 @@ def worker(robot: str, frames: int, one_core: bool) -> dict:
             placed, T_base_camera = scene_renderer.placed(model.joint_vector(frame.joints))
             bare = render_module.build_scene(placed)
             directions = pixel_rays(sweep.camera).reshape(-1, 3) @ T_base_camera[:3, :3].T.astype(np.float32)
-            rays = np.concatenate([np.broadcast_to(T_base_camera[:3, 3].astype(np.float32), directions.shape), directions], 1)
+            rays = np.concatenate([np.broadcast_to(T_base_camera[:3, 3].astype(np.float32), directions.shape),
+                                   directions], 1)
             bare.cast_rays(o3d.core.Tensor(rays), nthreads=render_module.RAYCAST_THREADS)
         reference_ms = (time.perf_counter() - start) / len(sweep.frames) * 1000
     return {

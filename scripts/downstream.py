@@ -76,8 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--work", type=Path, required=True, help="folder for result.md, result.json, predictions.png")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="default: %(default)s")
     parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu",
-                        help="schedule (rslos3d.maskrcnn.PRESETS): cpu (ResNet-18 FPN from random weights, about 6 min a "
-                             "training on 2 cores) or paper (R50-FPN at 640x480; a GPU). Default: %(default)s")
+                        help="schedule (rslos3d.maskrcnn.PRESETS): cpu (ResNet-18 FPN from random weights, about 6 min "
+                             "a training on 2 cores) or paper (R50-FPN at 640x480; a GPU). Default: %(default)s")
     parser.add_argument("--weights", type=Path, help="state_dict to start from (matching tensors; default random)")
     parser.add_argument("--pass1", action="store_true",
                         help="also train on pass 1's labels (OUT/pass1: the labels before the consistent-labels stage)")
@@ -137,7 +137,8 @@ def earlier_runs(args: argparse.Namespace) -> dict[int, dict]:
     except InputError:
         return {}
     settings = earlier.get("settings", {}) if isinstance(earlier, dict) else {}
-    if earlier.get("format") != RESULT_FORMAT or any(settings.get(k) != v for k, v in _jsonable(experiment(args)).items()):
+    if earlier.get("format") != RESULT_FORMAT or any(settings.get(k) != v
+                                                     for k, v in _jsonable(experiment(args)).items()):
         return {}
     return {int(seed): by_source for seed, by_source in earlier.get("runs", {}).items()}
 
@@ -217,18 +218,19 @@ def markdown(runs: dict, settings: dict) -> str:
     c = settings["config"]
     lines = ["# Downstream: the same detector trained on rslos3d's labels and on the ground truth", "",
              f"Preset {settings['preset']}: {c['backbone']} FPN ({c['norm']}, {c['fpn_channels']} channels), "
-             f"{c['epochs']} epochs, batch {c['batch_size']}, {c['optimizer']} lr {c['lr']}, images x{c['image_scale']}, "
-             f"crops {c['augment']['crop_px']} px, up to {c['augment']['paste_max']} pasted instances; weights "
-             f"{settings['weights'] or 'random'}; {settings['device']}. Test: {settings['test_images']} in-context "
-             f"scenes ({settings['test']}).", "",
-             "| seed | labels | train images | box AP | box AP50 | box AP75 | mask AP | mask AP50 | mask AP75 | minutes |",
+             f"{c['epochs']} epochs, batch {c['batch_size']}, {c['optimizer']} lr {c['lr']}, images "
+             f"x{c['image_scale']}, crops {c['augment']['crop_px']} px, up to {c['augment']['paste_max']} pasted "
+             f"instances; weights {settings['weights'] or 'random'}; {settings['device']}. Test: "
+             f"{settings['test_images']} in-context scenes ({settings['test']}).", "",
+             "| seed | labels | train images | box AP | box AP50 | box AP75 | mask AP | mask AP50 | "
+             "mask AP75 | minutes |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for seed, by_source in runs.items():
         for name in (n for n in SOURCES if n in by_source):
             r = by_source[name]
             b, m = r["bbox"], r["segm"]
-            lines.append(f"| {seed} | {name} | {r['train_images']} | {b['AP']:.3f} | {b['AP50']:.3f} | {b['AP75']:.3f} | "
-                         f"{m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {r['minutes']:.1f} |")
+            lines.append(f"| {seed} | {name} | {r['train_images']} | {b['AP']:.3f} | {b['AP50']:.3f} | "
+                         f"{b['AP75']:.3f} | {m['AP']:.3f} | {m['AP50']:.3f} | {m['AP75']:.3f} | {r['minutes']:.1f} |")
     names = [name for name in SOURCES if name != REFERENCE and any(name in by_source for by_source in runs.values())]
     lines += ["", "| seed | labels | mask AP ratio to ground truth | box AP ratio |", "|---|---|---|---|"]
     spreads = []
@@ -245,7 +247,8 @@ def markdown(runs: dict, settings: dict) -> str:
                            f"{max(finite) - min(finite):.3f}")
     if spreads:
         lines += ["", "Mask AP ratio " + "; ".join(spreads) + "."]
-    lines += ["", f"Wall time of this call {settings['minutes']:.1f} min (trainings kept from an earlier call not counted)."]
+    lines += ["", f"Wall time of this call {settings['minutes']:.1f} min (trainings kept from an earlier "
+                  "call not counted)."]
     return "\n".join(lines) + "\n"
 
 

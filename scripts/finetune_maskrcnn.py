@@ -50,17 +50,23 @@ def build_parser() -> argparse.ArgumentParser:
     d = FinetuneConfig()
     parser = argparse.ArgumentParser(prog="scripts/finetune_maskrcnn.py", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--train", type=Path, required=True, help="COCO instances JSON to train on (OUT/coco/train.json)")
+    parser.add_argument("--train", type=Path, required=True,
+                        help="COCO instances JSON to train on (OUT/coco/train.json)")
     parser.add_argument("--test", type=Path, help="held-out COCO JSON to score (e.g. DATASET/scenes/coco.json)")
-    parser.add_argument("--test-images", type=Path, help="folder the test file_name paths are relative to (default: its folder)")
+    parser.add_argument("--test-images", type=Path,
+                        help="folder the test file_name paths are relative to (default: its folder)")
     parser.add_argument("--out", type=Path, required=True, help="folder for result.json, result.md, maskrcnn.pt")
-    parser.add_argument("--weights", type=Path, help="state_dict to start from (matching tensors loaded; default random)")
+    parser.add_argument("--weights", type=Path,
+                        help="state_dict to start from (matching tensors loaded; default random)")
     parser.add_argument("--epochs", type=int, default=d.epochs, help="default: %(default)s")
     parser.add_argument("--batch", type=int, default=d.batch_size, help="images per step (default: %(default)s)")
     parser.add_argument("--lr", type=float, default=d.lr, help="SGD learning rate (default: %(default)s)")
-    parser.add_argument("--min-size", type=int, default=d.min_size_px, help="short side after resizing, px (default: %(default)s)")
-    parser.add_argument("--max-size", type=int, default=d.max_size_px, help="long side at most, px (default: %(default)s)")
-    parser.add_argument("--device", default=d.device, help="auto (cuda when available), cpu or cuda (default: %(default)s)")
+    parser.add_argument("--min-size", type=int, default=d.min_size_px,
+                        help="short side after resizing, px (default: %(default)s)")
+    parser.add_argument("--max-size", type=int, default=d.max_size_px,
+                        help="long side at most, px (default: %(default)s)")
+    parser.add_argument("--device", default=d.device,
+                        help="auto (cuda when available), cpu or cuda (default: %(default)s)")
     parser.add_argument("--max-minutes", type=float, default=d.max_minutes,
                         help="stop training after this many minutes, then evaluate (default: %(default)s)")
     parser.add_argument("--max-iterations", type=int, help="stop training after this many steps in all")
@@ -146,7 +152,8 @@ def main(argv: list[str] | None = None) -> int:
                     "state_dict": {k: v.cpu() for k, v in model.state_dict().items()}}, buffer)
         write_bytes_atomic(args.out / "maskrcnn.pt", buffer.getvalue())
     report = {
-        "format": RESULT_FORMAT, "train": str(args.train.resolve()), "test": str(args.test.resolve()) if args.test else None,
+        "format": RESULT_FORMAT, "train": str(args.train.resolve()),
+        "test": str(args.test.resolve()) if args.test else None,
         "classes": list(train.categories), "train_images": len(train), "device": str(device),
         "config": asdict(config),
         "weights": None if weights is None else {"path": str(weights.path), "loaded": len(weights.loaded),

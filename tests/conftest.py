@@ -28,7 +28,8 @@ def shared_assets() -> Path:
 def small_camera() -> Camera:
     """A 64x48 pinhole camera (f = 50 px) mounted at a link's origin, looking along the link's +x."""
     T_link_camera = np.array([[0, 0, 1, 0], [-1, 0, 0, 0], [0, -1, 0, 0], [0, 0, 0, 1]], dtype=float)
-    return Camera(64, 48, np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]]), np.zeros(5), 0.001, "base", T_link_camera)
+    return Camera(64, 48, np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]]), np.zeros(5), 0.001, "base",
+                  T_link_camera)
 
 
 TWO_LINK_URDF = """<?xml version="1.0"?>

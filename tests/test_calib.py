@@ -37,7 +37,8 @@ def _with_camera(sweep, tmp_path, T_error):
     data = json.loads((copy / "sweep.json").read_text())
     camera_path = (copy / data["camera"]).resolve()
     camera = read_camera(camera_path)
-    write_camera(camera_path, type(camera)(camera.width, camera.height, camera.K, camera.distortion, camera.depth_unit_m,
+    write_camera(camera_path,
+                 type(camera)(camera.width, camera.height, camera.K, camera.distortion, camera.depth_unit_m,
                                           camera.mount_link, camera.T_link_camera @ T_error))
     return copy, camera.T_link_camera, camera_path
 

@@ -21,7 +21,8 @@ def test_bad_input_and_bad_config_are_one_line_and_exit_2(capsys):
     assert run_cli(_raise(InputError("sweep.json", "frames[0].id", "a string", 3))) == EXIT_BAD_INPUT
     err = capsys.readouterr().err
     assert err == "error: sweep.json: field 'frames[0].id': expected a string, got 3\n"
-    assert run_cli(_raise(ConfigError(ForegroundConfig(), "segmenter", "one of ('region',)", "regoin"))) == EXIT_BAD_INPUT
+    assert run_cli(_raise(ConfigError(ForegroundConfig(), "segmenter", "one of ('region',)",
+                                      "regoin"))) == EXIT_BAD_INPUT
     assert capsys.readouterr().err.startswith("error: ForegroundConfig: field 'segmenter': expected one of")
 
 

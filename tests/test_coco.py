@@ -177,7 +177,8 @@ def _write_sweep(root: Path, kind: str, obj: str | None, frames: int) -> Path:
         gt = labels.copy()
         gt[0, :] = LABEL_IGNORE  # an ignore band: never part of an instance
         write_png(root / "gt" / f"{frame_id}.png", gt)
-    data = {"format": "rslos3d.sweep/1", "kind": kind, "object": obj, "robot": {"urdf": "robot.urdf", "gripper_link": "tip"},
+    data = {"format": "rslos3d.sweep/1", "kind": kind, "object": obj,
+            "robot": {"urdf": "robot.urdf", "gripper_link": "tip"},
             "camera": _camera(), "frames": [{"id": f, "stamp_s": 0.0, "joints": {}} for f in ids]}
     (root / "sweep.json").write_text(json.dumps(data))
     return root
@@ -313,7 +314,8 @@ def test_dataset_class_maps_categories_by_name(tmp_path):
     dataset = CocoMaskDataset(out / "coco" / "renumbered.json", categories=("cup", "box"))
     image, target = dataset[0]
     info = dataset.images[0]
-    assert image.shape == (3, H, W) and image.dtype == torch.float32 and 0 <= float(image.min()) <= float(image.max()) <= 1
+    assert (image.shape == (3, H, W) and image.dtype == torch.float32
+            and 0 <= float(image.min()) <= float(image.max()) <= 1)
     expected = {"object_cup": 1, "object_box": 2}[info["sweep"]]
     assert target["labels"].tolist() == [expected] and target["masks"].shape == (1, H, W)
     labels = read_label(out / "labels" / info["sweep"] / f"{info['frame_id']}.png")
@@ -340,7 +342,8 @@ def collected(tmp_path_factory):
     dataset, out = root / "data", root / "out"
     assert synth_main(["--out", str(dataset), "--frames", "3", "--size", "320x240", "--objects", "mug", "banana",
                        "--arm-sweeps", "1", "--background-frames", "1", "--scenes", "2"]) == 0
-    run = subprocess.run([sys.executable, "-m", "rslos3d.collect", str(dataset), "--out", str(out), "--arm-mask", "model"],
+    run = subprocess.run([sys.executable, "-m", "rslos3d.collect", str(dataset), "--out", str(out),
+                          "--arm-mask", "model"],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 0, run.stderr[-2000:]
     return dataset, out
@@ -431,7 +434,8 @@ def test_downstream_script_trains_on_both_label_sources_and_reports_the_ratio(co
     downstream = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(downstream)
     work = tmp_path / "downstream"
-    quick = ["--labels", str(out), "--work", str(work), "--seeds", "0", "--epochs", "1", "--crop", "64", "--device", "cpu"]
+    quick = ["--labels", str(out), "--work", str(work), "--seeds", "0", "--epochs", "1", "--crop", "64",
+             "--device", "cpu"]
     assert downstream.main([str(dataset), *quick]) == 0
     result = json.loads((work / "result.json").read_text())
     runs = result["runs"]["0"]
@@ -439,7 +443,8 @@ def test_downstream_script_trains_on_both_label_sources_and_reports_the_ratio(co
     assert runs["rslos3d"]["train_images"] == runs["ground truth"]["train_images"] >= 4  # the same frames
     assert runs["rslos3d"]["classes"] == ["banana", "mug"]
     config = result["settings"]["config"]
-    assert (config["backbone"], config["norm"], config["epochs"], config["augment"]["crop_px"]) == ("resnet18", "group", 1, 64)
+    assert ((config["backbone"], config["norm"], config["epochs"], config["augment"]["crop_px"])
+            == ("resnet18", "group", 1, 64))
     for run in runs.values():
         assert 0.0 <= run["segm"]["AP"] <= 1.0 and np.isfinite(run["epochs"][0]["loss"])
     text = (work / "result.md").read_text()
@@ -472,7 +477,8 @@ def test_detector_norm_anchors_and_heads_follow_the_config():
     assert light.backbone.out_channels == 64 and light.roi_heads.box_head.fc7.out_features == 256
     assert light.rpn.anchor_generator.sizes == ((8,), (16,), (32,), (64,), (128,))
     assert all(p.requires_grad for p in light.backbone.body.parameters())  # from scratch: every stage trains
-    # The paper's R50-FPN with --weights: the tensors of torchvision's model by name and shape (a COCO file loads whole).
+    # The paper's R50-FPN with --weights: the tensors of torchvision's model by name and shape
+    # (a COCO file loads whole).
     paper = build_maskrcnn(3, PRESETS["paper"].with_weights(True))
     reference = maskrcnn_resnet50_fpn(weights=None, weights_backbone=None, num_classes=3).state_dict()
     own = paper.state_dict()

@@ -59,8 +59,9 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert (out / "srn" / "srn.pt").is_file() and report["srn"]["epochs_run"] == 8
     assert report["metrics"]["object_miou"] is not None
     object_labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
-    assert object_labels and all(set(np.unique(l)) <= {0, 1, 2} for l in object_labels)
-    assert report["coco"]["annotations"] > 0 and (out / "coco" / "train.json").is_file() and "## COCO export" in report_md
+    assert object_labels and all(set(np.unique(label)) <= {0, 1, 2} for label in object_labels)
+    assert (report["coco"]["annotations"] > 0 and (out / "coco" / "train.json").is_file()
+            and "## COCO export" in report_md)
     assert report["view_page"] == "view.html" and "three" in (out / "view.html").read_text()[:200_000].lower()
     fusion = json.loads((out / "clouds" / "fusion.json").read_text())["objects"]["mug"]
     assert fusion["sweep"] == "object_mug" and fusion["frames"] == 3
@@ -96,7 +97,8 @@ def test_collect_resumes_and_loses_nothing(dataset, srn_checkpoint, tmp_path):
     (out / "labels" / "arm_00" / "000001.png").unlink()
     journal = out / "journal" / "arm_00.jsonl"
     lines = journal.read_text().splitlines()
-    journal.write_text("\n".join(l for l in lines if '"000001"' not in l) + '\n{"sweep": "arm_00", "id": "0000')
+    journal.write_text("\n".join(line for line in lines if '"000001"' not in line)
+                       + '\n{"sweep": "arm_00", "id": "0000')
     assert collect_main([str(dataset), "--out", str(out), "--srn", str(srn_checkpoint)]) == 0
     report = json.loads((out / "report.json").read_text())
     assert report["resumed_frames"] == sum(len(s.frames) for s in read_dataset(dataset).sweeps) - 1
@@ -171,7 +173,8 @@ def test_resume_refuses_other_settings(dataset, tmp_path, capsys):
 def test_object_sweeps_need_arm_sweeps_or_a_checkpoint(dataset, srn_checkpoint, tmp_path, capsys):
     out = tmp_path / "out"
     assert collect_main([str(dataset / "sweeps" / "object_mug"), "--out", str(out)]) == 2
-    assert "expected arm sweeps among the inputs to train the SRN on, or a trained SRN (--srn CKPT)" in capsys.readouterr().err
+    assert ("expected arm sweeps among the inputs to train the SRN on, or a trained "
+            "SRN (--srn CKPT)") in capsys.readouterr().err
     assert not out.exists()
     # A checkpoint trained for other images: a clear error before any work.
     data = _copy(dataset, tmp_path)
@@ -198,7 +201,7 @@ def test_browatzki_and_model_arm_mask_label_objects(dataset, tmp_path):
         report = json.loads((out / "report.json").read_text())
         assert report["srn"] is None and not (out / "srn").exists()  # neither needs an SRN
         labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
-        assert labels and any((l == LABEL_OBJECT).any() for l in labels)
+        assert labels and any((label == LABEL_OBJECT).any() for label in labels)
         if method[0] == "--arm-mask":  # the URDF's own meshes subtract the arm well (the baseline need not)
             assert report["metrics"]["object_miou"] > 0.5
 
@@ -252,7 +255,8 @@ def test_clouds_from_ground_truth_score_well_and_too_few_views_leave_no_cloud(da
     sweeps = [s for s in find_sweeps([data]) if s.kind == "object"]
     report = fuse_outputs(tmp_path / "out", sweeps, source="gt")
     mug = report["objects"]["mug"]
-    assert mug["cloud"] == "mug.ply" and mug["views_used"] == 3 and (tmp_path / "out" / "clouds" / "mug_mesh.ply").is_file()
+    assert (mug["cloud"] == "mug.ply" and mug["views_used"] == 3
+            and (tmp_path / "out" / "clouds" / "mug_mesh.ply").is_file())
     scores = score_clouds(tmp_path / "out", sweeps)["mug"]
     assert scores["surface"]["precision@5mm"] > 0.9 and scores["observed"]["recall@5mm"] > 0.7
     (data / "sweeps" / "object_mug" / "gt" / "000001.png").unlink()

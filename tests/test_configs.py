@@ -88,7 +88,8 @@ def test_defaults_construct(config):
 
 @pytest.mark.parametrize("config, name, value", CASES)
 def test_a_bad_field_fails_naming_it(config, name, value):
-    with pytest.raises(ConfigError, match=rf"^{config.__name__}: field '{name}': expected .+, got {re.escape(repr(value))}$"):
+    with pytest.raises(ConfigError,
+                       match=rf"^{config.__name__}: field '{name}': expected .+, got {re.escape(repr(value))}$"):
         config(**{name: value})
 
 
@@ -111,7 +112,8 @@ def test_edge_values_that_stay_valid():
 
 def test_a_bad_segmenter_fails_once_when_the_collect_config_is_built():
     """Before: a CollectConfig with segmenter 'bogus' was built, then every frame failed ('failed', per frame)."""
-    with pytest.raises(ConfigError, match=r"^ForegroundConfig: field 'segmenter': expected one of \('region', 'felzenszwalb'\), got 'bogus'$"):
+    with pytest.raises(ConfigError, match=r"^ForegroundConfig: field 'segmenter': expected one of \('region', "
+                                          r"'felzenszwalb'\), got 'bogus'$"):
         replace(CollectConfig(), foreground=replace(CollectConfig().foreground, segmenter="bogus"))
     with pytest.raises(ConfigError, match=r"^RefineConfig: field 'mode': expected one of"):
         CollectConfig(refine=RefineConfig(mode="bogus"))
@@ -138,11 +140,13 @@ def test_cli_choices_are_the_config_tuples():
 def test_calib_cli_refuses_a_bad_threshold(tmp_path, capsys):
     assert calib_main(["check", str(tmp_path / "no_such_sweep"), "--out", str(tmp_path / "r"),
                        "--max-translation-mm", "-1"]) == 2
-    assert capsys.readouterr().err.startswith("error: CalibConfig: field 'max_translation_mm': expected a finite number >= 0, got -1.0")
+    assert capsys.readouterr().err.startswith("error: CalibConfig: field 'max_translation_mm': expected a finite "
+                                              "number >= 0, got -1.0")
     assert not (tmp_path / "r").exists()
 
 
 def test_contract_values():
-    """DESIGN.md's data contract: 0 background, 1 robot, 2 object, 255 ignore; the metrics' classes are built on them."""
+    """DESIGN.md's data contract: 0 background, 1 robot, 2 object, 255 ignore; the metrics' classes are built on
+    them."""
     assert (LABEL_BACKGROUND, LABEL_ROBOT, LABEL_OBJECT, LABEL_IGNORE, REFERENCE_WIDTH_PX) == (0, 1, 2, 255, 640)
     assert CLASSES == {"robot": (1,), "object": (2,), "foreground": (1, 2)}

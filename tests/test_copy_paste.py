@@ -58,23 +58,23 @@ def test_training_sample_crops_pastes_and_drops_instances_mostly_covered_or_cut(
     rng = np.random.default_rng(2)
     pasted = 0
     for _ in range(40):
-        image, m, l, b = training_sample(rgb, masks, labels, bank, config, rng)
-        assert image.shape == (64, 64, 3) and m.shape[1:] == (64, 64) and len(m) == len(l) == len(b)
+        image, m, out_labels, b = training_sample(rgb, masks, labels, bank, config, rng)
+        assert image.shape == (64, 64, 3) and m.shape[1:] == (64, 64) and len(m) == len(out_labels) == len(b)
         assert (b == boxes_of(m)).all() and all(mask.any() for mask in m)
         assert ((b[:, 2] - b[:, 0]) >= config.min_box_px).all()
-        pasted += max(len(l) - 2, 0)
+        pasted += max(len(out_labels) - 2, 0)
     assert pasted > 0
     # an instance left with a sliver after cropping loses its label
     sliver = CopyPasteConfig(crop_px=16, min_visible_fraction=0.9)
     for _ in range(20):
-        _, m, l, _ = training_sample(rgb, masks, labels, [], sliver, rng)
-        assert all(mask.sum() >= 0.9 * masks[label - 1].sum() for mask, label in zip(m, l))
+        _, m, out_labels, _ = training_sample(rgb, masks, labels, [], sliver, rng)
+        assert all(mask.sum() >= 0.9 * masks[label - 1].sum() for mask, label in zip(m, out_labels))
 
 
 def test_training_sample_without_crop_or_paste_returns_the_frame():
     rgb, masks, labels = _frame()
-    image, m, l, b = training_sample(rgb, masks, labels, [], CopyPasteConfig(), np.random.default_rng(0))
-    assert (image == rgb).all() and (m == masks).all() and l.tolist() == [1, 2]
+    image, m, out_labels, b = training_sample(rgb, masks, labels, [], CopyPasteConfig(), np.random.default_rng(0))
+    assert (image == rgb).all() and (m == masks).all() and out_labels.tolist() == [1, 2]
     assert not CopyPasteConfig().active and CopyPasteConfig(paste_max=1).active
 
 
@@ -90,7 +90,8 @@ def test_a_frame_without_instances_gets_a_crop_and_pastes():
     bank = cut_instances(rgb, masks, labels)
     rng = np.random.default_rng(3)
     for _ in range(10):
-        image, m, l, b = training_sample(rgb, masks[:0], labels[:0], bank, CopyPasteConfig(crop_px=64, paste_max=2), rng)
-        assert image.shape == (64, 64, 3) and m.shape[1:] == (64, 64) and len(m) == len(l) == len(b)
-    image, m, l, b = training_sample(rgb, masks[:0], labels[:0], [], CopyPasteConfig(crop_px=64), rng)
+        image, m, out_labels, b = training_sample(rgb, masks[:0], labels[:0], bank,
+                                                  CopyPasteConfig(crop_px=64, paste_max=2), rng)
+        assert image.shape == (64, 64, 3) and m.shape[1:] == (64, 64) and len(m) == len(out_labels) == len(b)
+    image, m, out_labels, b = training_sample(rgb, masks[:0], labels[:0], [], CopyPasteConfig(crop_px=64), rng)
     assert m.shape == (0, 64, 64) and b.shape == (0, 4)

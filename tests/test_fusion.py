@@ -26,7 +26,8 @@ def _views(n: int, noise_m: float = 0.0, seed: int = 0) -> list[View]:
     """Ray-cast z-depth of a sphere at the gripper origin from ``n`` cameras on a circle 0.4 m away."""
     mesh = _sphere()
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
     rng = np.random.default_rng(seed)
     views = []
     for i, angle in enumerate(np.linspace(0, 2 * np.pi, n, endpoint=False)):
@@ -48,7 +49,8 @@ def test_views_of_a_known_sphere_fuse_onto_its_surface():
     for points in (fused.tsdf_points_m, fused.fused_points_m):
         radius = np.linalg.norm(points, axis=1)
         assert np.median(np.abs(radius - RADIUS_M)) < 0.001  # 1 mm noise per view, averaged
-    assert len(fused.mesh_faces) > 100 and np.all(np.abs(np.linalg.norm(fused.mesh_vertices_m, axis=1) - RADIUS_M) < 0.004)
+    assert (len(fused.mesh_faces) > 100
+            and np.all(np.abs(np.linalg.norm(fused.mesh_vertices_m, axis=1) - RADIUS_M) < 0.004))
     mesh = _sphere()
     scores = surface_scores(fused.points_m, mesh.vertices, mesh.faces, (0.002, 0.005))
     assert scores["precision@5mm"] > 0.99 and scores["fscore@5mm"] > 0.8  # the poles are seen by no camera
@@ -60,8 +62,10 @@ def test_views_of_a_known_sphere_fuse_onto_its_surface():
 
 def test_too_few_usable_views_give_no_cloud_and_say_why():
     views = _views(4)
-    views[1] = View(views[1].depth_m, views[1].rgb, np.zeros_like(views[1].mask), views[1].T_gripper_camera, CAMERA, "s/1")
-    views[2] = View(np.zeros_like(views[2].depth_m), views[2].rgb, views[2].mask, views[2].T_gripper_camera, CAMERA, "s/2")
+    views[1] = View(views[1].depth_m, views[1].rgb, np.zeros_like(views[1].mask), views[1].T_gripper_camera, CAMERA,
+                    "s/1")
+    views[2] = View(np.zeros_like(views[2].depth_m), views[2].rgb, views[2].mask, views[2].T_gripper_camera, CAMERA,
+                    "s/2")
     fused, skipped = fuse_views(views)
     assert fused is None
     assert skipped[""] == "2 usable views (at least 3 needed)"
@@ -115,8 +119,10 @@ def test_readings_on_the_robot_models_surface_are_not_object():
     config = FusionConfig()
     left = np.zeros_like(view.mask)
     left[:, : CAMERA.width // 2] = True
-    on_model = np.where(left, view.depth_m + 0.005, np.nan).astype(np.float32)  # the model 5 mm behind: within the margin
-    kept = usable_mask(View(view.depth_m, view.rgb, view.mask, view.T_gripper_camera, CAMERA, robot_depth_m=on_model), config)
+    # the model 5 mm behind: within the margin
+    on_model = np.where(left, view.depth_m + 0.005, np.nan).astype(np.float32)
+    kept = usable_mask(View(view.depth_m, view.rgb, view.mask, view.T_gripper_camera, CAMERA, robot_depth_m=on_model),
+                       config)
     assert not (kept & left).any() and (kept & ~left).sum() == (usable_mask(view, config) & ~left).sum()
     behind = np.where(left, view.depth_m + 0.05, np.nan).astype(np.float32)  # the object held 5 cm before the fingers
     assert np.array_equal(usable_mask(View(view.depth_m, view.rgb, view.mask, view.T_gripper_camera, CAMERA,

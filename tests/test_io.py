@@ -40,7 +40,8 @@ def _write_sweep(root: Path, urdf: Path, n_frames: int = 2, size=(64, 48), depth
     for i in range(n_frames):
         frame_id = f"{i:06d}"
         write_png(sweep_dir / "rgb" / f"{frame_id}.png", np.full((48, 64, 3), 100 + i, np.uint8))
-        write_png(sweep_dir / "depth" / f"{frame_id}.png", np.full((size[1], size[0]), (1000 + i) % np.iinfo(depth_dtype).max, depth_dtype))
+        write_png(sweep_dir / "depth" / f"{frame_id}.png",
+                  np.full((size[1], size[0]), (1000 + i) % np.iinfo(depth_dtype).max, depth_dtype))
         frames.append({"id": frame_id, "stamp_s": i * 0.1, "joints": joints or {"shoulder": 0.1 * i}})
     data = {"format": "rslos3d.sweep/1", "kind": "arm", "object": None,
             "robot": {"urdf": str(urdf), "gripper_link": "tip"}, "camera": "../../calib/cam.json", "frames": frames}
@@ -184,7 +185,8 @@ def test_corrupt_png(tmp_path, two_link_urdf):
 def test_unknown_joint_name_in_a_sweep(tmp_path, two_link_urdf):
     sweep = read_sweep(_write_sweep(tmp_path, two_link_urdf, joints={"wrist_roll_joint": 1.0}))
     robot = RobotModel(sweep.robot.urdf)
-    with pytest.raises(InputError, match=r"sweep.json: field 'frames\[0\].joints.wrist_roll_joint': expected a movable joint"):
+    with pytest.raises(InputError,
+                       match=r"sweep.json: field 'frames\[0\].joints.wrist_roll_joint': expected a movable joint"):
         robot.joint_vector(sweep.frames[0].joints, sweep.json_path, "frames[0].joints")
 
 
@@ -196,7 +198,8 @@ def test_unknown_joint_name_in_a_sweep(tmp_path, two_link_urdf):
         (lambda d: d.pop("robot"), r"field 'robot': expected an object with strings 'urdf' and 'gripper_link'"),
         (lambda d: d["frames"][1].update(id="000000"), r"field 'frames\[1\].id': expected ids unique"),
         (lambda d: d["frames"][0].update(id="../x"), r"field 'frames\[0\].id': expected a string of letters"),
-        (lambda d: d["frames"][0]["joints"].update(shoulder="fast"), r"field 'frames\[0\].joints.shoulder': expected a number"),
+        (lambda d: d["frames"][0]["joints"].update(shoulder="fast"),
+         r"field 'frames\[0\].joints.shoulder': expected a number"),
         (lambda d: d.update(camera=3), r"field 'camera': expected a camera file path or an inline camera object"),
     ],
 )

@@ -59,7 +59,8 @@ def test_held_region_widens_the_grabcut_band_only_there():
     # held_object_region: points inside the sphere, and missing readings whose ray passes through it
     from rslos3d.camera import Camera
 
-    camera = Camera(640, 480, np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]]), np.zeros(5), 0.001, "base", np.eye(4))
+    camera = Camera(640, 480, np.array([[525.0, 0, 319.5], [0, 525.0, 239.5], [0, 0, 1]]), np.zeros(5), 0.001, "base",
+                    np.eye(4))
     depth = np.full((480, 640), 3.0, np.float32)
     depth[240, 320] = 1.0
     depth[0, 0] = np.nan

@@ -68,7 +68,8 @@ def _views(count: int = 10, seed: int = 0):
         rgb[truth] = (200, 40, 40)
         rgb[robot] = (90, 90, 90)
         rgb = np.clip(rgb + rng.normal(0, 4, rgb.shape), 0, 255).astype(np.uint8)
-        views.append(PassView(depth, rgb, None, inv_T(T_camera_gripper), CAMERA, robot_depth.astype(np.float32), f"s/{i:06d}"))
+        views.append(PassView(depth, rgb, None, inv_T(T_camera_gripper), CAMERA, robot_depth.astype(np.float32),
+                              f"s/{i:06d}"))
         truths.append(truth)
     return views, truths
 
@@ -87,7 +88,8 @@ def _pass1(views, truths, rng, plant_in: int | None = None):
         labels[v[kept], u[kept]] = LABEL_OBJECT
         if i == plant_in:
             labels[10:50, 10:60] = LABEL_OBJECT  # a patch of wall pass 1 took for object
-        out.append(PassView(view.depth_m, view.rgb, labels, view.T_gripper_camera, view.camera, view.robot_depth_m, view.key))
+        out.append(PassView(view.depth_m, view.rgb, labels, view.T_gripper_camera, view.camera, view.robot_depth_m,
+                            view.key))
     return out
 
 

@@ -41,7 +41,8 @@ def test_camera_pose_through_mount_and_link_origins(two_link_urdf):
     robot = RobotModel(two_link_urdf)
     T_link_camera = np.eye(4)
     T_link_camera[:3, 3] = [0.0, 0.0, 0.1]
-    camera = Camera(64, 48, np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]), mount_link="tip", T_link_camera=T_link_camera)
+    camera = Camera(64, 48, np.array([[50.0, 0, 32], [0, 50, 24], [0, 0, 1]]), mount_link="tip",
+                    T_link_camera=T_link_camera)
     T = robot.forward_kinematics(robot.joint_vector({"shoulder": 0.3}))
     T_base_camera = robot.camera_pose(T, camera)
     np.testing.assert_allclose(T_base_camera, T["tip"] @ T_link_camera)
@@ -63,7 +64,8 @@ def test_limits_and_violations(two_link_urdf):
 
 
 def test_transmission_with_reduction_is_stripped():
-    text = "<robot name='r'><link name='a'/><transmission name='t'><actuator><mechanicalReduction>5</mechanicalReduction></actuator></transmission></robot>"
+    text = ("<robot name='r'><link name='a'/><transmission "
+            "name='t'><actuator><mechanicalReduction>5</mechanicalReduction></actuator></transmission></robot>")
     assert b"transmission" not in clean_urdf(text) and b"<link name='a'/>" in clean_urdf(text)
 
 
@@ -115,7 +117,8 @@ def test_panda_loads_with_all_meshes(shared_assets):
     q = robot.joint_vector({"panda_finger_joint1": 0.03})
     assert q[robot.joint_names.index("panda_finger_joint2")] == pytest.approx(0.03)
     # The asset README: panda_hand at (0.088, 0, 0.926) m at zero configuration.
-    np.testing.assert_allclose(robot.forward_kinematics(robot.joint_vector({}))["panda_hand"][:3, 3], [0.088, 0, 0.926], atol=1e-3)
+    np.testing.assert_allclose(robot.forward_kinematics(robot.joint_vector({}))["panda_hand"][:3, 3], [0.088, 0, 0.926],
+                               atol=1e-3)
 
 
 def test_med7_loads_dae_meshes(shared_assets):

@@ -93,17 +93,17 @@ def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_
     """Real ZED 2i stereo depth, whose halo and holes the check is for; SAM2 masks as ground truth."""
     from dataclasses import replace
 
-    from rslos3d.testing import write_med7_sweep
-
     from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
     from rslos3d.sweep import read_sweep
+    from rslos3d.testing import write_med7_sweep
     from rslos3d.timing import StageTimer
 
     sweep = read_sweep(write_med7_sweep(shared_assets, tmp_path))
     robot, volumes = robot_and_volumes(sweep.robot.urdf, CollectConfig().foreground)
     scores = {}
     for name, config, mesh in (("checked", CollectConfig(), _worker_mesh(robot)),
-                               ("unchecked", replace(CollectConfig(), model_check=ModelCheckConfig(enabled=False)), None)):
+                               ("unchecked", replace(CollectConfig(), model_check=ModelCheckConfig(enabled=False)),
+                                None)):
         context = SweepContext(sweep, robot, volumes, None, mesh)
         ious = []
         for frame in sweep.frames:

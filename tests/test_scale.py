@@ -6,11 +6,11 @@ import json
 from pathlib import Path
 
 import pytest
-from rslos3d.testing import comparable_outputs
 
 from rslos3d.collect import main as collect_main
 from rslos3d.engines import EngineConfig, LocalProcesses, _ordered, make_engine
 from rslos3d.synth.__main__ import main as synth_main
+from rslos3d.testing import comparable_outputs
 from rslos3d.train_srn import main as train_srn_main
 
 FAST_SRN = ["--epochs", "8", "--samples-per-epoch", "32", "--input-width", "160"]

@@ -172,7 +172,8 @@ def _toy_set(count: int, seed: int) -> TrainingSet:
         images.append(image)
         robots.append(robot > 0)
         uvs.append(tip)
-    return TrainingSet(np.stack(images), np.stack(robots), np.array(uvs, float), tuple(map(str, range(count))), (64, 48))
+    return TrainingSet(np.stack(images), np.stack(robots), np.array(uvs, float), tuple(map(str, range(count))),
+                       (64, 48))
 
 
 def _toy_config(**changes) -> TrainConfig:
@@ -222,7 +223,8 @@ def test_training_learns_keeps_the_best_and_resumes_to_the_same_weights(tmp_path
 def test_mask_rcnn_option_trains_a_step_and_runs(tmp_path):
     torch.set_num_threads(2)
     train, val = _toy_set(2, 0), _toy_set(1, 1)
-    config = _toy_config(model="maskrcnn", epochs=1, samples_per_epoch=2, batch_size=2, augment=AugmentConfig(mode="orig"))
+    config = _toy_config(model="maskrcnn", epochs=1, samples_per_epoch=2, batch_size=2,
+                         augment=AugmentConfig(mode="orig"))
     summary = train_srn(train, val, [], [], tmp_path / "srn.pt", config)
     assert summary.epochs_run == 1
     checkpoint, _ = read_checkpoint(tmp_path / "srn.pt")

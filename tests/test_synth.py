@@ -156,7 +156,8 @@ def test_gt_robot_pixels_lie_on_the_robot_surface(demo_dataset):
         measured = robot_px & np.isfinite(data.depth_m)
         assert measured.sum() > 0.5 * robot_px.sum()
         z = robot_depth[measured]
-        bound = 4.5 * axial_sigma_m(z.astype(np.float32), np.float32(np.deg2rad(75))) + z**2 * 0.125 / (sweep.camera.fx * 0.075)
+        bound = (4.5 * axial_sigma_m(z.astype(np.float32), np.float32(np.deg2rad(75)))
+                 + z**2 * 0.125 / (sweep.camera.fx * 0.075))
         assert np.all(np.abs(data.depth_m[measured] - z) <= bound + 0.001)
 
 
@@ -240,8 +241,8 @@ def test_stereo_noise_grows_with_depth_squared_and_holes_follow_texture():
 
 def test_synth_stereo_sensor_option(tmp_path):
     data = tmp_path / "stereo"
-    assert synth_main(["--out", str(data), "--frames", "1", "--size", "160x120", "--objects", "mug", "--arm-sweeps", "1",
-                       "--background-frames", "1", "--sensor", "stereo"]) == 0
+    assert synth_main(["--out", str(data), "--frames", "1", "--size", "160x120", "--objects", "mug",
+                       "--arm-sweeps", "1", "--background-frames", "1", "--sensor", "stereo"]) == 0
     dataset = read_dataset(data)
     sweep = dataset.by_kind("arm")[0]
     depth = sweep.load_depth_m(sweep.frames[0])

@@ -27,11 +27,12 @@ FRAMES, STEP_S, SHIFT_S = 10, 0.1, 0.06
 def shifted_sweep(tmp_path_factory) -> tuple[Path, Path]:
     """(an arm sweep turning its arm smoothly whose joints lead the images by SHIFT_S, the same with true joints)."""
     root = tmp_path_factory.mktemp("offset")
-    assert synth_main(["--out", str(root), "--frames", "2", "--size", "320x240", "--objects", "mug", "--arm-sweeps", "1",
-                       "--background-frames", "1"]) == 0
+    assert synth_main(["--out", str(root), "--frames", "2", "--size", "320x240", "--objects", "mug",
+                       "--arm-sweeps", "1", "--background-frames", "1"]) == 0
     template = read_sweep(root / "sweeps" / "arm_00")
     robot = RobotModel(template.robot.urdf)
-    renderer = SceneRenderer(robot, template.camera, SynthConfig(), np.random.default_rng(0), template.robot.gripper_link)
+    renderer = SceneRenderer(robot, template.camera, SynthConfig(), np.random.default_rng(0),
+                             template.robot.gripper_link)
     q0 = robot.joint_vector(template.frames[0].joints)
     names = list(robot.joint_names)
     speed = np.zeros(len(names))  # rad/s: the arm flexes and the wrist turns while the camera stays

@@ -117,7 +117,8 @@ def test_scene_shows_the_first_object_frame_in_the_base_frame(collected):
     np.testing.assert_allclose(spokes_camera[:, 1, 2], config.frustum_depth_m, atol=1e-12)
     corners_uv, _ = project(spokes_camera[:, 1], sweep.camera)
     w, h = sweep.camera.width, sweep.camera.height
-    np.testing.assert_allclose(corners_uv, [[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]], atol=1e-9)
+    np.testing.assert_allclose(corners_uv, [[-0.5, -0.5], [w - 0.5, -0.5], [w - 0.5, h - 0.5], [-0.5, h - 0.5]],
+                               atol=1e-9)
     np.testing.assert_allclose(frame.frustum_base[4:, 0], frame.frustum_base[:4, 1])  # the rim joins the corners
 
 
@@ -129,7 +130,8 @@ def test_clouds_lie_side_by_side_with_the_named_gaps(collected):
     assert [c.name for c in scene.clouds] == ["brick", "mug"]
     brick, mug = scene.clouds
     assert brick.mesh_faces is not None and len(brick.mesh_faces) == 12 and mug.mesh_faces is None
-    np.testing.assert_allclose(mug.points_gripper, np.asarray(o3d.io.read_point_cloud(str(collected / "clouds" / "mug.ply")).points),
+    np.testing.assert_allclose(mug.points_gripper,
+                               np.asarray(o3d.io.read_point_cloud(str(collected / "clouds" / "mug.ply")).points),
                                atol=1e-6)  # drawn as fused: only the slot moves them
     assert np.all(mug.colors_rgb == MUG_RGB)
     (b_lo, b_hi), (m_lo, m_hi) = brick.bounds_scene(), mug.bounds_scene()
@@ -155,7 +157,8 @@ def test_points_are_subsampled_to_the_named_maximum(collected):
 def test_bad_input_is_named_or_left_out_with_a_note(collected, tmp_path):
     with pytest.raises(InputError, match=r"report\.json: expected a collect report"):
         build_scene(tmp_path)
-    with pytest.raises(InputError, match=r"field '--frame': expected a labelled frame of the report: object_mug/000000, "
+    with pytest.raises(InputError,
+                       match=r"field '--frame': expected a labelled frame of the report: object_mug/000000, "
                                          r"arm_00/000000, background_00/000000, got object_mug/999"):
         build_scene(collected, "object_mug/999")
     with pytest.raises(InputError, match=r"field '--frame': expected SWEEP/ID, e.g. object_mug/000000, got mug"):
@@ -175,7 +178,8 @@ def test_bad_input_is_named_or_left_out_with_a_note(collected, tmp_path):
 
     # No clouds (fusion not run): the frame alone, and the CLI says so.
     shutil.rmtree(out / "clouds")
-    report["sweeps"]["object_mug"]["root"] = json.loads((collected / "report.json").read_text())["sweeps"]["object_mug"]["root"]
+    report["sweeps"]["object_mug"]["root"] = (json.loads((collected / "report.json").read_text())
+                                              ["sweeps"]["object_mug"]["root"])
     (out / "report.json").write_text(json.dumps(report))
     scene = build_scene(out)
     assert scene.clouds == () and scene.frame is not None
@@ -219,11 +223,11 @@ def test_server_runs_until_ctrl_c(collected):
     try:
         lines = []
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and not any(l.startswith("meshcat: ") for l in lines):
+        while time.monotonic() < deadline and not any(logged.startswith("meshcat: ") for logged in lines):
             line = process.stdout.readline()
             assert line, f"view exited early: {''.join(lines)}"
             lines.append(line)
-        url = next(l for l in lines if l.startswith("meshcat: ")).split()[1]
+        url = next(logged for logged in lines if logged.startswith("meshcat: ")).split()[1]
         assert url == f"http://127.0.0.1:{port}/static/"
         with urllib.request.urlopen(url, timeout=30) as response:
             assert response.status == 200 and b"meshcat" in response.read().lower()
@@ -265,7 +269,8 @@ def test_chromium_renders_the_page_and_an_empty_page_shows_nothing(collected, ch
     assert counts["scene"]["object"] > 3 and counts["scene"]["robot"] > 50
     assert all(v <= 2 for v in counts["empty"].values())  # only the background: nothing of the scene's colours
     # A blank canvas is refused: the flags Chromium 156 draws no WebGL with give one flat colour.
-    monkeypatch.setattr(browser, "CHROMIUM_FLAGS", ("--headless", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader"))
+    monkeypatch.setattr(browser, "CHROMIUM_FLAGS",
+                        ("--headless", "--no-sandbox", "--disable-gpu", "--use-gl=swiftshader"))
     with pytest.raises(RuntimeError, match=r"one flat colour .* WebGL did not draw"):
         screenshot(tmp_path / "scene.html", tmp_path / "blank.png", (400, 300), chromium=chromium)
     assert not (tmp_path / "blank.png").exists()

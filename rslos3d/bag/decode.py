@@ -79,7 +79,8 @@ def decode_depth_raw(message: object, msgtype: str, depth_unit_m: float) -> np.n
             valid = np.isfinite(depth_m) & (depth_m > 0)
             return meters_to_depth_raw(np.where(valid, depth_m, np.nan), depth_unit_m)
         if encoding not in DEPTH_ENCODINGS:
-            raise FrameDropped(f"depth: unsupported encoding {encoding!r} (expected one of {', '.join(DEPTH_ENCODINGS)})")
+            raise FrameDropped(f"depth: unsupported encoding {encoding!r} (expected one of "
+                               f"{', '.join(DEPTH_ENCODINGS)})")
         depth_mm = _pixels(message, np.dtype(np.uint16), 1, "depth")[:, :, 0]
     if depth_unit_m == ROS_DEPTH_UNIT_M:
         return np.ascontiguousarray(depth_mm, dtype=np.uint16)
@@ -88,7 +89,8 @@ def decode_depth_raw(message: object, msgtype: str, depth_unit_m: float) -> np.n
 
 
 def _pixels(message: object, dtype: np.dtype, channels: int, role: str) -> np.ndarray:
-    """(H, W, channels) array of ``dtype`` (native byte order) from a sensor_msgs/Image, honouring step and endianness."""
+    """(H, W, channels) array of ``dtype`` (native byte order) from a sensor_msgs/Image, honouring step and
+    endianness."""
     height, width, step = int(message.height), int(message.width), int(message.step)
     data = np.asarray(message.data, dtype=np.uint8).reshape(-1)
     row_bytes = width * channels * dtype.itemsize

@@ -45,7 +45,8 @@ class StampIndex:
         return int(self.order[i]), int(query_ns - self.stamps_ns[i])
 
 
-def sample_at(index: StampIndex, query_ns: int, max_age_s: float, kind: str, what: str) -> tuple[int | None, str | None]:
+def sample_at(index: StampIndex, query_ns: int, max_age_s: float, kind: str,
+              what: str) -> tuple[int | None, str | None]:
     """(bag index, None) of the message to use at ``query_ns``, or (None, reason).
 
     The reason reads ``'<kind>: ...'`` and names ``what`` (e.g. 'rgb', 'image').
@@ -130,7 +131,8 @@ def plan_frames(
     return tuple(plans)
 
 
-def _sample_joints(joints: Mapping[str, JointSeries], stamp_ns: int, max_age_s: float) -> tuple[dict | None, str | None]:
+def _sample_joints(joints: Mapping[str, JointSeries], stamp_ns: int,
+                   max_age_s: float) -> tuple[dict | None, str | None]:
     values: dict[str, float] = {}
     failures: list[str] = []
     for name, series in joints.items():

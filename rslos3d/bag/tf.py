@@ -70,7 +70,8 @@ def add_tf_message(edges: dict[str, TfEdge], message: object, static: bool) -> N
 
 @dataclass(frozen=True, eq=False)
 class Mount:
-    """The camera's mount: ``T_link_camera`` (4, 4) maps optical-frame points into ``link``; ``chain`` the tf frames crossed."""
+    """The camera's mount: ``T_link_camera`` (4, 4) maps optical-frame points into ``link``; ``chain`` the tf frames
+    crossed."""
 
     link: str
     T_link_camera: np.ndarray
@@ -103,9 +104,10 @@ def mount_from_tf(
                              f"the chain {' -> '.join(chain)} ends there; tf frames: {known}")
         if not edge.static and (edge.max_translation_m > sync.moving_tf_tolerance_m
                                 or edge.max_rotation_rad > sync.moving_tf_tolerance_rad):
-            raise InputError(source, "tf", f"rigid edges between the camera frame and the mount link (moving_tf_tolerance "
-                             f"{sync.moving_tf_tolerance_m} m / {sync.moving_tf_tolerance_rad} rad); pass a --mount-link "
-                             f"below '{edge.parent}'",
+            raise InputError(source, "tf",
+                             f"rigid edges between the camera frame and the mount link (moving_tf_tolerance "
+                             f"{sync.moving_tf_tolerance_m} m / {sync.moving_tf_tolerance_rad} rad); pass a "
+                             f"--mount-link below '{edge.parent}'",
                              f"/tf edge {edge.parent} -> {edge.child} moved by {edge.max_translation_m:.4g} m / "
                              f"{edge.max_rotation_rad:.4g} rad")
         T_frame_camera = edge.T_parent_child @ T_frame_camera

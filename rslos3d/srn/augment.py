@@ -94,7 +94,8 @@ def procedural_crops(count: int, rng: np.random.Generator, size_px: int = 128) -
 
 
 def _trimmed(rgb: np.ndarray, alpha: np.ndarray, threshold: float = 0.01, min_px: int = 16) -> Crop | None:
-    """The crop of ``rgb`` (h, w, 3) and ``alpha`` (h, w) to the box of alpha > ``threshold``; None below ``min_px`` pixels."""
+    """The crop of ``rgb`` (h, w, 3) and ``alpha`` (h, w) to the box of alpha > ``threshold``; None below ``min_px``
+    pixels."""
     ys, xs = np.nonzero(alpha > threshold)
     if len(ys) < min_px:
         return None
@@ -145,14 +146,16 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
             mesh = trimesh.creation.cylinder(radius=rng.uniform(*CYLINDER_RADIUS_M),
                                              height=rng.uniform(*CYLINDER_LENGTH_M), sections=24)
         elif kind == len(names) + 2:
-            mesh = trimesh.creation.capsule(radius=rng.uniform(*CAPSULE_RADIUS_M), height=rng.uniform(*CAPSULE_LENGTH_M))
+            mesh = trimesh.creation.capsule(radius=rng.uniform(*CAPSULE_RADIUS_M),
+                                            height=rng.uniform(*CAPSULE_LENGTH_M))
         else:
             mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
             mesh.apply_scale(rng.uniform(*ELLIPSOID_AXIS_M, 3))
         mesh.apply_translation(-mesh.bounding_box.centroid)
         rgb = _texture(rng, 1)[0, 0].astype(np.float32) / 255.0
         pattern = PATTERNS[int(rng.integers(0, len(PATTERNS)))] if rng.random() < 0.6 else None
-        material = Material(tuple(float(c) for c in rgb), pattern, float(rng.uniform(0.03, 0.2)), float(rng.uniform(0.2, 1.0)))
+        material = Material(tuple(float(c) for c in rgb), pattern, float(rng.uniform(0.03, 0.2)),
+                            float(rng.uniform(0.2, 1.0)))
         surface = surface_from_parts("crop", LABEL_OBJECT, [(mesh, material)])
         R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
         radius = float(np.max(np.linalg.norm(mesh.vertices, axis=1)))
@@ -163,8 +166,10 @@ def rendered_crops(count: int, rng: np.random.Generator, size_px: int = 96) -> l
         lighting = LightingConfig(ambient=float(rng.uniform(0.15, 0.45)), key_intensity=float(rng.uniform(0.4, 1.0)),
                                   key_direction_world=tuple(float(v) for v in direction / np.linalg.norm(direction)),
                                   fill_intensity=float(rng.uniform(0.0, 0.6)), fill_position_world_m=(0.5, -0.5, -1.0))
-        view = render([Placed(surface, make_T(R, None))], camera, make_T(None, np.array([0, 0, -distance_m])), rng, lighting)
-        alpha = cv2.resize((view.label == LABEL_OBJECT).astype(np.float32), (size_px, size_px), interpolation=cv2.INTER_AREA)
+        view = render([Placed(surface, make_T(R, None))], camera, make_T(None, np.array([0, 0, -distance_m])), rng,
+                      lighting)
+        alpha = cv2.resize((view.label == LABEL_OBJECT).astype(np.float32), (size_px, size_px),
+                           interpolation=cv2.INTER_AREA)
         image = cv2.resize(view.rgb, (size_px, size_px), interpolation=cv2.INTER_AREA)
         crop = _trimmed(image, alpha)
         if crop is not None:
@@ -269,7 +274,8 @@ def coco_crops(annotation_file: Path, image_root: Path | None = None, max_crops:
         mask = annotation_mask(annotation, info["height"], info["width"]).astype(np.float32)
         if mask.shape != rgb.shape[:2]:
             raise InputError(annotation_file, f"annotations[id={annotation.get('id')}]",
-                             f"a mask of the image's size {rgb.shape[1]}x{rgb.shape[0]}", f"{mask.shape[1]}x{mask.shape[0]}")
+                             f"a mask of the image's size {rgb.shape[1]}x{rgb.shape[0]}",
+                             f"{mask.shape[1]}x{mask.shape[0]}")
         crop = _trimmed(rgb, mask, threshold=0.0, min_px=1)
         if crop is not None:
             crops.append(Crop(crop.rgb, cv2.GaussianBlur(crop.alpha, (3, 3), 0)))
@@ -336,7 +342,8 @@ def augment(rgb: np.ndarray, robot: np.ndarray, gripper_uv: tuple[float, float] 
             center = (cu + rng.normal(0, config.crop_jitter * width), cv + rng.normal(0, config.crop_jitter * width))
             size = np.exp(rng.uniform(*np.log(config.crop_size_range))) * height
             behind = bool(rng.random() < config.behind_probability)
-            rgb, robot = superpose(rgb, robot, crops[rng.integers(0, len(crops))], center, size, rng.uniform(0, 360), behind)
+            rgb, robot = superpose(rgb, robot, crops[rng.integers(0, len(crops))], center, size, rng.uniform(0, 360),
+                                   behind)
     if config.photometric:
         rgb = photometric(rgb, rng, config)
     if config.flip and rng.random() < 0.5:

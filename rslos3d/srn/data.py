@@ -59,7 +59,8 @@ def load_arm_frames(sweeps: Sequence[Sweep], labels_dir: Path, input_size: tuple
     images, robots, uvs, keys = [], [], [], []
     sizes = {s.camera.size for s in arm}
     if len(sizes) > 1:
-        raise InputError(arm[0].json_path, "camera", "one image size across the arm sweeps", ", ".join(f"{w}x{h}" for w, h in sizes))
+        raise InputError(arm[0].json_path, "camera", "one image size across the arm sweeps",
+                         ", ".join(f"{w}x{h}" for w, h in sizes))
     models: dict[Path, RobotModel] = {}
     for sweep in arm:
         robot = models.setdefault(sweep.robot.urdf, RobotModel(sweep.robot.urdf))

@@ -53,7 +53,8 @@ class CompactFCN(nn.Module):
         self.enc1 = _block(3, w, 2)
         self.enc2 = nn.Sequential(_block(w, 2 * w, 2), _block(2 * w, 2 * w))
         self.enc3 = nn.Sequential(_block(2 * w, 4 * w, 2), _block(4 * w, 4 * w))
-        self.enc4 = nn.Sequential(_block(4 * w, 6 * w, 2), _block(6 * w, 6 * w, dilation=2), _block(6 * w, 6 * w, dilation=4))
+        self.enc4 = nn.Sequential(_block(4 * w, 6 * w, 2), _block(6 * w, 6 * w, dilation=2),
+                                  _block(6 * w, 6 * w, dilation=4))
         self.lat3 = nn.Conv2d(6 * w, 4 * w, 1)
         self.dec3 = _block(4 * w, 4 * w)
         self.lat2 = nn.Conv2d(4 * w, 2 * w, 1)
@@ -98,7 +99,8 @@ def build_model(kind: str, input_size: tuple[int, int], fcn_width: int = 16,
             own = model.state_dict()
             compatible = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
             if not compatible:
-                raise InputError(weights_path, None, "a torchvision Mask R-CNN R50-FPN state_dict", "no matching weights")
+                raise InputError(weights_path, None, "a torchvision Mask R-CNN R50-FPN state_dict",
+                                 "no matching weights")
             model.load_state_dict(compatible, strict=False)
         return model
     raise ValueError(f"model kind: expected one of {MODEL_KINDS}, got {kind!r}")
@@ -159,7 +161,8 @@ def read_checkpoint(path: str | Path) -> tuple[Checkpoint, dict]:
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001
-        raise InputError(path, None, f"an SRN checkpoint ({SRN_FORMAT})", f"unreadable ({type(error).__name__})") from None
+        raise InputError(path, None, f"an SRN checkpoint ({SRN_FORMAT})",
+                         f"unreadable ({type(error).__name__})") from None
     if not isinstance(payload, dict) or payload.get("format") != SRN_FORMAT:
         got = payload.get("format") if isinstance(payload, dict) else type(payload).__name__
         raise InputError(path, "format", SRN_FORMAT, got)

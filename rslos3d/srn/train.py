@@ -285,7 +285,8 @@ def train_srn(train: TrainingSet, val: TrainingSet, backgrounds: list[np.ndarray
         stopped_early = stopped_early or (over_time and epoch + 1 < config.epochs)
         state["stopped_early"] = stopped_early
         state["finished"] = epoch + 1 >= config.epochs or over_time
-        save_checkpoint(resume_path, checkpoint, {"fingerprint": key, "val_keys": list(val.keys), "optimizer": optimizer.state_dict(),
+        save_checkpoint(resume_path, checkpoint,
+                        {"fingerprint": key, "val_keys": list(val.keys), "optimizer": optimizer.state_dict(),
                                                   "schedule": schedule.state_dict(), "progress": json.dumps(state)})
         if progress:
             progress("epoch", epoch + 1, config.epochs, state["history"][-1])
@@ -312,7 +313,8 @@ def _augmented_batches(train: TrainingSet, rng: np.random.Generator, backgrounds
 
 def augmented_batch(train: TrainingSet, rng: np.random.Generator, backgrounds: list[np.ndarray], crops: list[Crop],
                     config: TrainConfig) -> list[tuple[np.ndarray, np.ndarray]]:
-    """``config.batch_size`` training frames drawn from ``rng``, each augmented (``augment.augment``): (image, robot)."""
+    """``config.batch_size`` training frames drawn from ``rng``, each augmented (``augment.augment``): (image,
+    robot)."""
     index = rng.integers(0, len(train), config.batch_size)
     return [augment(train.images[i], train.robot[i], _uv(train.gripper_uv[i]), rng, backgrounds, crops, config.augment)
             for i in index]
@@ -345,7 +347,8 @@ def _loss(model: torch.nn.Module, samples: list[tuple[np.ndarray, np.ndarray]], 
         inputs.append(image_tensor(image, device))
         ys, xs = np.nonzero(mask)
         if len(ys) == 0:
-            targets.append({"boxes": torch.zeros((0, 4), device=device), "labels": torch.zeros(0, dtype=torch.int64, device=device),
+            targets.append({"boxes": torch.zeros((0, 4), device=device),
+                            "labels": torch.zeros(0, dtype=torch.int64, device=device),
                             "masks": torch.zeros((0, *mask.shape), dtype=torch.uint8, device=device)})
             continue
         box = torch.tensor([[xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]], dtype=torch.float32, device=device)

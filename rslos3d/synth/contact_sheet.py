@@ -25,7 +25,8 @@ def write_contact_sheet(dataset: Path, path: Path, per_sweep: int = 2, tile_widt
             height = round(frame.rgb.shape[0] * tile_width / frame.rgb.shape[1])
             tiles = [cv2.resize(t, (tile_width, height), interpolation=cv2.INTER_AREA) for t in tiles]
             row = np.concatenate(tiles, axis=1)
-            cv2.putText(row, f"{sweep.name}/{frame.record.id}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 2)
+            cv2.putText(row, f"{sweep.name}/{frame.record.id}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255),
+                        2)
             cv2.putText(row, f"{sweep.name}/{frame.record.id}", (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1)
             rows.append(row)
     width = max(r.shape[1] for r in rows)

@@ -133,7 +133,8 @@ class SceneRenderer:
         with self.timer("kinematics"):
             placed, T_base_camera = self.placed(q, held)
         with self.timer("render"):
-            view = render(placed, self.camera, T_base_camera, self.rng, self.config.lighting, self.config.noise.baseline_m)
+            view = render(placed, self.camera, T_base_camera, self.rng, self.config.lighting,
+                          self.config.noise.baseline_m)
         with self.timer("depth_noise"):
             depth_m = apply_sensor_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
                                          view.rgb, self.camera.fx, self.rng, self.config.noise)
@@ -172,7 +173,8 @@ def sweep_plans(config: SynthConfig, objects: list[Surface]) -> list[SweepPlan]:
     plans = [SweepPlan(f"arm_{i:02d}", "arm", variant=i) for i in range(config.arm_sweeps)]
     plans.append(SweepPlan("background_00", "background"))
     for i, (name, surface) in enumerate(zip(config.objects, objects)):
-        plans.append(SweepPlan(f"object_{object_name(name)}", "object", object_name(name), surface, config.arm_sweeps + i))
+        plans.append(SweepPlan(f"object_{object_name(name)}", "object", object_name(name), surface,
+                               config.arm_sweeps + i))
     return plans
 
 
@@ -218,7 +220,8 @@ def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
             if progress is not None:
                 progress(1)
         # sweep.json last: a sweep folder is complete once it has one.
-        write_sweep_json(Sweep(root.resolve(), plan.kind, plan.object_name, RobotRef(urdf_in_dataset, profile.gripper_link),
+        write_sweep_json(Sweep(root.resolve(), plan.kind, plan.object_name,
+                               RobotRef(urdf_in_dataset, profile.gripper_link),
                                camera, tuple(frames), f"../../calib/{camera_file.name}", MappingProxyType(extra)))
     elapsed = time.perf_counter() - frame_start
     synth_json = {
@@ -315,7 +318,8 @@ def _background_config(renderer: SceneRenderer, robot: RobotModel, profile: Synt
         for name in movable:
             i = robot.joint_names.index(name)
             lower, upper = robot.joint_lower[i], robot.joint_upper[i]
-            lower, upper = (max(lower, -2.5), min(upper, 2.5)) if name not in head_joints else (max(lower, -2.5), min(upper, 1.5))
+            lower, upper = ((max(lower, -2.5), min(upper, 2.5)) if name not in head_joints
+                            else (max(lower, -2.5), min(upper, 1.5)))
             if name in head_joints and robot.joint_types.get(name) == "revolute" and "tilt" in name:
                 lower, upper = max(lower, -0.4), min(upper, 0.7)
             q[i] = rng.uniform(lower, upper)

@@ -64,7 +64,8 @@ class DepthNoiseConfig:
     disparity_step_px: float = 0.125
     """Disparity quantisation step, px (1/8 px sub-pixel disparity, Khoshelham & Elberink 2012)."""
     max_incidence_deg: float = 80.0
-    """Beyond this angle between ray and surface normal no reading is returned, degrees (Nguyen 2012: model valid to ~70-80)."""
+    """Beyond this angle between ray and surface normal no reading is returned, degrees (Nguyen 2012: model valid to
+    ~70-80)."""
     grazing_start_deg: float = 70.0
     """From this angle on, readings drop out with a probability rising linearly to 1 at max_incidence_deg, degrees."""
     edge_jump_fraction: float = 0.04
@@ -83,12 +84,14 @@ class DepthNoiseConfig:
     """Radius range of those holes, px at 640x480."""
 
 
-def axial_sigma_m(depth_m: np.ndarray, incidence_rad: np.ndarray, config: DepthNoiseConfig = DepthNoiseConfig()) -> np.ndarray:
+def axial_sigma_m(depth_m: np.ndarray, incidence_rad: np.ndarray,
+                  config: DepthNoiseConfig = DepthNoiseConfig()) -> np.ndarray:
     """Nguyen et al.'s axial standard deviation (metres) at depth ``depth_m`` and incidence ``incidence_rad``."""
     f32 = np.float32
     theta = np.minimum(incidence_rad, f32(np.deg2rad(89.0)))
     angle_term = theta**2 / (f32(np.pi / 2) - theta) ** 2 / np.sqrt(np.maximum(depth_m, f32(1e-3)))
-    return (f32(config.sigma_base_m) + f32(config.sigma_quadratic_m_per_m2) * (depth_m - f32(config.sigma_reference_m)) ** 2
+    return (f32(config.sigma_base_m)
+            + f32(config.sigma_quadratic_m_per_m2) * (depth_m - f32(config.sigma_reference_m)) ** 2
             + f32(config.sigma_angle_m) * angle_term)
 
 
@@ -224,8 +227,10 @@ def apply_stereo_noise(
 
     # Holes where matching has no peak: textureless blobs, the second camera's occlusions, grazing incidence.
     cells = (max(2, int(width / (config.hole_blob_px * scale))), max(2, int(height / (config.hole_blob_px * scale))))
-    field_ = cv2.resize(rng.random((cells[1], cells[0])).astype(np.float32), (width, height), interpolation=cv2.INTER_CUBIC)
-    blobs = field_ < np.quantile(field_, config.hole_fraction) if config.hole_fraction > 0 else np.zeros_like(field_, bool)
+    field_ = cv2.resize(rng.random((cells[1], cells[0])).astype(np.float32), (width, height),
+                        interpolation=cv2.INTER_CUBIC)
+    blobs = (field_ < np.quantile(field_, config.hole_fraction) if config.hole_fraction > 0
+             else np.zeros_like(field_, bool))
     valid = np.isfinite(depth_m) & second_camera_visible
     valid &= ~((poverty > config.hole_poverty) & blobs)
     valid &= incidence_rad < np.deg2rad(config.max_incidence_deg)

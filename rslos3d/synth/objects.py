@@ -58,7 +58,8 @@ def mug() -> Surface:
     """Dark ceramic mug with a handle (dark like the robot's joints)."""
     body = _revolved([(0, 0), (0.04, 0), (0.041, 0.095), (0.037, 0.095), (0.036, 0.006), (0, 0.006)])
     t = np.linspace(-np.pi / 2, np.pi / 2, 20)
-    handle = tube(np.stack([0.04 + 0.028 * np.cos(t), np.zeros_like(t), 0.05 + 0.03 * np.sin(t)], 1), np.full(20, 0.007))
+    handle = tube(np.stack([0.04 + 0.028 * np.cos(t), np.zeros_like(t), 0.05 + 0.03 * np.sin(t)], 1),
+                  np.full(20, 0.007))
     material = Material((0.1, 0.11, 0.14), "speckle", 0.08, 0.3)
     return surface_from_parts("mug", LABEL_OBJECT, [(body, material), (handle, material)])
 
@@ -147,7 +148,8 @@ def _box(extents: tuple[float, float, float], center: tuple[float, float, float]
 def fork() -> Surface:
     """Steel table fork lying along y: a flat handle 4 mm thick, a neck and four tines 1.8 mm wide (a thin object)."""
     steel = Material((0.62, 0.63, 0.66), "grain", 0.02, 0.25)
-    parts = [(_box((0.014, 0.11, 0.004), (0, -0.045, 0.002)), steel), (_box((0.008, 0.03, 0.003), (0, 0.025, 0.0015)), steel),
+    parts = [(_box((0.014, 0.11, 0.004), (0, -0.045, 0.002)), steel),
+             (_box((0.008, 0.03, 0.003), (0, 0.025, 0.0015)), steel),
              (_box((0.024, 0.012, 0.003), (0, 0.046, 0.0015)), steel)]
     for x in (-0.0105, -0.0035, 0.0035, 0.0105):
         parts.append((_box((0.0018, 0.038, 0.0025), (x, 0.071, 0.00125)), steel))
@@ -160,7 +162,8 @@ def spoon() -> Surface:
     bowl = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     bowl.apply_scale((0.019, 0.028, 0.005))
     bowl.apply_translation((0, 0.06, 0.005))
-    return surface_from_parts("spoon", LABEL_OBJECT, [(_box((0.01, 0.12, 0.003), (0, -0.028, 0.0015)), steel), (bowl, steel)])
+    return surface_from_parts("spoon", LABEL_OBJECT,
+                              [(_box((0.01, 0.12, 0.003), (0, -0.028, 0.0015)), steel), (bowl, steel)])
 
 
 def screwdriver() -> Surface:

@@ -50,7 +50,8 @@ def set_fingers(robot: RobotModel, profile: SynthProfile, q: np.ndarray, gap_m: 
         q[i] = np.clip((gap_m - profile.finger_gap_at_zero_m) / 2, robot.joint_lower[i], robot.joint_upper[i])
     for mimic in robot.mimics:
         if mimic.joint in profile.finger_joints:
-            q[robot.joint_names.index(mimic.name)] = mimic.multiplier * q[robot.joint_names.index(mimic.joint)] + mimic.offset
+            q[robot.joint_names.index(mimic.name)] = (mimic.multiplier * q[robot.joint_names.index(mimic.joint)]
+                                                      + mimic.offset)
     return q
 
 
@@ -138,4 +139,5 @@ def stand_camera(template: Camera, robot: RobotModel, profile: SynthProfile, tar
 def grasp_point_base(robot: RobotModel, profile: SynthProfile, configs: np.ndarray) -> np.ndarray:
     """(N, 3) grasp point in the base frame for joint vectors ``configs`` (N, n)."""
     T_base_gripper = robot.forward_kinematics(configs)[profile.gripper_link]
-    return np.einsum("nij,j->ni", T_base_gripper[:, :3, :3], np.asarray(profile.grasp_point_gripper_m)) + T_base_gripper[:, :3, 3]
+    return (np.einsum("nij,j->ni", T_base_gripper[:, :3, :3], np.asarray(profile.grasp_point_gripper_m))
+            + T_base_gripper[:, :3, 3])

@@ -112,12 +112,12 @@ def derive_profile(robot: RobotModel) -> SynthProfile:
     T_gripper_base = inv_T(fk[gripper])
     mimic_names = {m.name for m in robot.mimics}
     finger_joints = [j for j in robot.moving_joints_below(gripper) if robot.joint_types.get(j) == "prismatic"]
-    grasp_links = [l for l in below if any(h in l.lower() for h in GRASP_NAME_HINTS)]
+    grasp_links = [link for link in below if any(h in link.lower() for h in GRASP_NAME_HINTS)]
     finger_links = [robot.joint_child(j) for j in finger_joints]
     if grasp_links:
         grasp = apply_T(T_gripper_base, fk[grasp_links[0]][:3, 3])
     elif finger_links:
-        grasp = apply_T(T_gripper_base, np.mean([fk[l][:3, 3] for l in finger_links], axis=0)) + [0, 0, 0.04]
+        grasp = apply_T(T_gripper_base, np.mean([fk[link][:3, 3] for link in finger_links], axis=0)) + [0, 0, 0.04]
     else:
         grasp = np.array([0.0, 0.0, 0.08])
     approach = grasp / np.linalg.norm(grasp) if np.linalg.norm(grasp) > 1e-6 else np.array([0.0, 0.0, 1.0])
@@ -181,4 +181,4 @@ def _find_gripper(robot: RobotModel) -> str:
             if hint in link.lower() and "finger" not in link.lower():
                 return link
     # The deepest link of the tree.
-    return max(robot.link_names, key=lambda l: len(robot.chain_to(l)))
+    return max(robot.link_names, key=lambda link: len(robot.chain_to(link)))

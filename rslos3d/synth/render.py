@@ -143,7 +143,8 @@ def render(
     distance = np.sqrt(np.einsum("ij,ij->i", to_lamp, to_lamp))
     fill = np.clip(np.einsum("ij,ij->i", normals, to_lamp) / distance, 0.0, None)
     fill /= 1 + (distance / np.float32(lighting.fill_falloff_m)) ** 2
-    shade = np.float32(lighting.ambient) + np.float32(lighting.key_intensity) * key + np.float32(lighting.fill_intensity) * fill
+    shade = (np.float32(lighting.ambient) + np.float32(lighting.key_intensity) * key
+             + np.float32(lighting.fill_intensity) * fill)
     srgb = albedo * (shade ** np.float32(1 / 2.2))[:, None]
     rgb = np.zeros((H * W, 3), np.uint8)
     rgb[idx] = np.clip(srgb * 255.0 + 0.5, 0, 255).astype(np.uint8)

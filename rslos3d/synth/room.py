@@ -58,7 +58,8 @@ def build_room(rng: np.random.Generator, config: RoomConfig = RoomConfig()) -> l
     surfaces = [
         surface_from_parts("floor", LABEL_BACKGROUND, [(_box((length, 2 * c.y_half_m, 0.02), (cx, 0, -0.01)),
                                                         Material((0.55, 0.38, 0.24), "wood", 1.2, 1.0))]),
-        surface_from_parts("ceiling", LABEL_BACKGROUND, [(_box((length, 2 * c.y_half_m, 0.02), (cx, 0, c.height_m + 0.01)),
+        surface_from_parts("ceiling", LABEL_BACKGROUND,
+                           [(_box((length, 2 * c.y_half_m, 0.02), (cx, 0, c.height_m + 0.01)),
                                                           Material((0.92, 0.92, 0.9), "paint", 1.0, 0.5))]),
         surface_from_parts("walls", LABEL_BACKGROUND, [
             (_box((0.02, 2 * c.y_half_m, c.height_m), (c.x_max_m + 0.01, 0, c.height_m / 2)), wall),
@@ -70,11 +71,13 @@ def build_room(rng: np.random.Generator, config: RoomConfig = RoomConfig()) -> l
         ]),
         # A white door: white robot against white doors is a real trap for colour models.
         surface_from_parts("door", LABEL_BACKGROUND, [
-            (_box((0.9, 0.04, 2.05), (rng.uniform(0.0, 2.0), c.y_half_m - 0.02, 1.025)), Material((0.94, 0.94, 0.92), "paint", 0.5, 0.6)),
+            (_box((0.9, 0.04, 2.05), (rng.uniform(0.0, 2.0), c.y_half_m - 0.02, 1.025)),
+             Material((0.94, 0.94, 0.92), "paint", 0.5, 0.6)),
             (_box((0.12, 0.06, 0.03), (0.0, c.y_half_m - 0.06, 1.0)), Material((0.6, 0.6, 0.62))),
         ]),
         surface_from_parts("picture", LABEL_BACKGROUND, [
-            (_box((0.02, 0.9, 0.6), (c.x_max_m - 0.01, rng.uniform(-1.5, 1.5), 1.6)), Material(_random_color(rng), "checker", 0.6, 0.8)),
+            (_box((0.02, 0.9, 0.6), (c.x_max_m - 0.01, rng.uniform(-1.5, 1.5), 1.6)),
+             Material(_random_color(rng), "checker", 0.6, 0.8)),
         ]),
     ]
     # Table in front of the robot.
@@ -84,11 +87,13 @@ def build_room(rng: np.random.Generator, config: RoomConfig = RoomConfig()) -> l
     legs = [(_box((0.05, 0.05, top_z - 0.04), (x, y, (top_z - 0.04) / 2)), Material((0.15, 0.15, 0.15)))
             for x in (x0 + 0.05, x1 - 0.05) for y in (-c.table_width_m / 2 + 0.05, c.table_width_m / 2 - 0.05)]
     surfaces.append(surface_from_parts("table", LABEL_BACKGROUND,
-                                       [(_box((c.table_depth_m, c.table_width_m, 0.04), ((x0 + x1) / 2, 0, top_z - 0.02)), wood)] + legs))
+                                       [(_box((c.table_depth_m, c.table_width_m, 0.04),
+                                              ((x0 + x1) / 2, 0, top_z - 0.02)), wood)] + legs))
     # Shelf against the far wall, with boxes on it.
     shelf_parts = [(_box((0.35, 1.6, 0.03), (c.x_max_m - 0.2, -1.6, z)), Material((0.8, 0.78, 0.74), "grain", 0.5, 0.5))
                    for z in (0.4, 0.9, 1.4, 1.9)]
-    shelf_parts += [(_box((0.35, 0.03, 1.95), (c.x_max_m - 0.2, y, 0.975)), Material((0.8, 0.78, 0.74), "grain", 0.5, 0.5))
+    shelf_parts += [(_box((0.35, 0.03, 1.95), (c.x_max_m - 0.2, y, 0.975)),
+                     Material((0.8, 0.78, 0.74), "grain", 0.5, 0.5))
                     for y in (-2.4, -0.8)]
     for z in (0.4, 0.9, 1.4):
         for y in np.arange(-2.3, -0.9, 0.28):
@@ -102,13 +107,15 @@ def build_room(rng: np.random.Generator, config: RoomConfig = RoomConfig()) -> l
     for _ in range(c.clutter_count):
         on_table = rng.uniform() < 0.6
         if on_table:
-            x, y, z0 = rng.uniform(x0 + 0.1, x1 - 0.1), rng.uniform(-c.table_width_m / 2 + 0.1, c.table_width_m / 2 - 0.1), top_z
+            x, y, z0 = (rng.uniform(x0 + 0.1, x1 - 0.1),
+                        rng.uniform(-c.table_width_m / 2 + 0.1, c.table_width_m / 2 - 0.1), top_z)
         else:
             x, y, z0 = rng.uniform(1.0, c.x_max_m - 0.5), rng.uniform(-c.y_half_m + 0.3, c.y_half_m - 0.3) * 0.9, 0.0
             if abs(y) < 1.0 and x < x1 + 0.2:
                 y = np.sign(y or 1.0) * (1.0 + abs(y))
         size = rng.uniform(0.06, 0.25 if on_table else 0.45)
-        material = Material(_random_color(rng, (0.1, 0.9)), rng.choice(["label", "stripes", "dots", "fabric", "paint"]), 0.25, 0.8)
+        material = Material(_random_color(rng, (0.1, 0.9)), rng.choice(["label", "stripes", "dots", "fabric", "paint"]),
+                            0.25, 0.8)
         if rng.uniform() < 0.5:
             part = _box((size, size * rng.uniform(0.5, 1.5), size * rng.uniform(0.5, 1.5)), (x, y, 0))
         else:

@@ -190,7 +190,8 @@ def make_scenes(folder: Path, renderer, profile, objects: Sequence[Surface], obj
                 pose = resting_pose(surface, xy, rng.uniform(0, 2 * np.pi), table.table_height_m)
                 placed_things.append((k < len(chosen), name, surface, pose))
         targets = [t for t in placed_things if t[0]]
-        center_xy = np.mean([t[3][:2, 3] for t in targets] if targets else [np.mean(np.reshape(bounds, (2, 2)), 1)], axis=0)
+        center_xy = np.mean([t[3][:2, 3] for t in targets] if targets else [np.mean(np.reshape(bounds, (2, 2)), 1)],
+                            axis=0)
         target_world = np.array([center_xy[0], center_xy[1], table.table_height_m + 0.05])
 
         yaw = rng.uniform(*config.yaw_rad)

@@ -35,7 +35,8 @@ def texture_atlas() -> np.ndarray:
         "checker": np.where((np.floor(x * 8) + np.floor(y * 8)) % 2 == 0, 1.3, 0.7),
         "dots": np.where(((x * 8) % 1 - 0.5) ** 2 + ((y * 8) % 1 - 0.5) ** 2 < 0.07, 0.45, 1.1),
         "speckle": 1 + 0.35 * np.clip(rng.standard_normal((size, size)), -2, 2) * 0.5,
-        "tiles": np.where(((x * 4) % 1 < 0.03) | ((y * 4) % 1 < 0.03), 0.55, 1.03 + 0.05 * _fractal_noise(rng, size, 4)),
+        "tiles": np.where(((x * 4) % 1 < 0.03) | ((y * 4) % 1 < 0.03), 0.55,
+                          1.03 + 0.05 * _fractal_noise(rng, size, 4)),
         "grain": 1 + 0.25 * _fractal_noise(rng, size, 7),
         "label": np.where((y > 0.3) & (y < 0.7), 0.35 + 0.4 * (np.sin(2 * np.pi * 12 * x) > 0.6), 1.15),
     }

@@ -1,1 +1,2 @@
-"""The 3D viewer: ``scene`` (what is drawn, numpy), ``meshcat_scene`` (drawing, server, page), ``browser`` (Chromium screenshots)."""
+"""The 3D viewer: ``scene`` (what is drawn, numpy), ``meshcat_scene`` (drawing, server, page), ``browser`` (Chromium
+screenshots)."""

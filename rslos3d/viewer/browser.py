@@ -75,7 +75,7 @@ def screenshot(html: str | Path, png: str | Path, size_px: tuple[int, int] = SCR
             raise RuntimeError(f"Chromium (exit {process.returncode}) wrote no screenshot of {html}: {tail}")
         canvas = read_rgb(partial)[SCREENSHOT_GUI_BAR_PX:]
         if np.all(canvas == canvas[0, 0]):
-            raise RuntimeError(f"Chromium's screenshot of {html} is one flat colour {tuple(canvas[0, 0])} below Meshcat's "
-                               f"controls bar: WebGL did not draw (flags: {' '.join(CHROMIUM_FLAGS)})")
+            raise RuntimeError(f"Chromium's screenshot of {html} is one flat colour {tuple(canvas[0, 0])} below "
+                               f"Meshcat's controls bar: WebGL did not draw (flags: {' '.join(CHROMIUM_FLAGS)})")
         write_bytes_atomic(png, partial.read_bytes())
     return png

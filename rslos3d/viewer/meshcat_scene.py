@@ -51,9 +51,9 @@ def show(scene: Scene, vis) -> None:
     """Draws ``scene`` into the Meshcat visualizer ``vis`` (replacing what is under its path).
 
     Paths, under ``vis`` (``/meshcat``): ``clouds/<object>/points`` (+ ``mesh``), ``cloud_labels/<object>``,
-    ``frame/links/<link>`` (triads; the link's URDF visual meshes under ``visual/<i>``), ``frame/skeleton``, ``frame/camera/frustum`` (+ ``label``),
-    ``frame/points/robot``, ``frame/points/object`` and ``frame/held/<object>`` (the held object's
-    fused cloud at the gripper pose) and ``floor`` (a grid on the base plane). The whole scene is
+    ``frame/links/<link>`` (triads; the link's URDF visual meshes under ``visual/<i>``), ``frame/skeleton``,
+    ``frame/camera/frustum`` (+ ``label``), ``frame/points/robot``, ``frame/points/object`` and ``frame/held/<object>``
+    (the held object's fused cloud at the gripper pose) and ``floor`` (a grid on the base plane). The whole scene is
     shifted so its centre is at Meshcat's origin, where the camera orbits and first looks.
     """
     mg = _meshcat().geometry
@@ -82,10 +82,12 @@ def show(scene: Scene, vis) -> None:
             geometry = mg.TriangularMeshGeometry(np.asarray(visual.vertices_link, np.float64), visual.faces)
             node["links"][visual.link]["visual"][str(index)].set_object(geometry, material)
         if frame.link_pairs:
-            segments = np.array([[frame.T_base_link[p][:3, 3], frame.T_base_link[c][:3, 3]] for p, c in frame.link_pairs])
+            segments = np.array([[frame.T_base_link[p][:3, 3], frame.T_base_link[c][:3, 3]]
+                                 for p, c in frame.link_pairs])
             node["skeleton"].set_object(_line_segments(segments, config.skeleton_rgb, mg))
         node["camera"]["frustum"].set_object(_line_segments(frame.frustum_base, config.frustum_rgb, mg))
-        _draw_label(node["camera"]["label"], frame.name, frame.T_base_camera[:3, 3] + [0, 0, config.label_size_m / 3], config, mg)
+        _draw_label(node["camera"]["label"], frame.name, frame.T_base_camera[:3, 3] + [0, 0, config.label_size_m / 3],
+                    config, mg)
         for name, points, rgb in (("robot", frame.robot_points_base, config.robot_rgb),
                                   ("object", frame.object_points_base, config.object_rgb)):
             if len(points):
@@ -121,7 +123,8 @@ def _draw_cloud(node, cloud: Cloud, config: ViewConfig, mg) -> None:
         colors = None if cloud.mesh_colors_rgb is None else np.asarray(cloud.mesh_colors_rgb, np.float32) / 255.0
         material = mg.MeshLambertMaterial(vertexColors=colors is not None,
                                           color=0xFFFFFF if colors is not None else _hex(config.cloud_rgb))
-        node["mesh"].set_object(mg.TriangularMeshGeometry(cloud.mesh_vertices_gripper, cloud.mesh_faces, colors), material)
+        node["mesh"].set_object(mg.TriangularMeshGeometry(cloud.mesh_vertices_gripper, cloud.mesh_faces, colors),
+                                material)
 
 
 def _line_segments(segments: np.ndarray, rgb: tuple[int, int, int], mg):
@@ -208,8 +211,8 @@ def _server_urls(process: subprocess.Popen, log) -> tuple[str, str] | None:
     while time.monotonic() < deadline:
         log.seek(0)
         lines = log.read().decode("utf-8", "replace").splitlines()
-        zmq_url = next((l.split("=", 1)[1] for l in lines if l.startswith("zmq_url=")), None)
-        web_url = next((l.split("=", 1)[1] for l in lines if l.startswith("web_url=")), None)
+        zmq_url = next((line.split("=", 1)[1] for line in lines if line.startswith("zmq_url=")), None)
+        web_url = next((line.split("=", 1)[1] for line in lines if line.startswith("web_url=")), None)
         if zmq_url and web_url:
             return zmq_url, web_url
         if process.poll() is not None:

@@ -272,7 +272,8 @@ def _choose_frame(report: CollectReport, frame: str | None, report_path: Path) -
         return valid[0] if valid else None
     parts = frame.split("/")
     if len(parts) != 2 or not all(parts):
-        raise InputError(None, "--frame", "SWEEP/ID, e.g. " + ("/".join(valid[0]) if valid else "object_mug/000000"), frame)
+        raise InputError(None, "--frame", "SWEEP/ID, e.g. " + ("/".join(valid[0]) if valid else "object_mug/000000"),
+                         frame)
     if tuple(parts) not in valid:
         shown = ", ".join("/".join(v) for v in valid[:5]) + (f" (and {len(valid) - 5} more)" if len(valid) > 5 else "")
         sweep = report.sweeps.get(parts[0])
@@ -282,7 +283,8 @@ def _choose_frame(report: CollectReport, frame: str | None, report_path: Path) -
     return parts[0], parts[1]
 
 
-def frame_view_of(out: Path, sweep_name: str, frame_id: str, sweep_root: Path, config: ViewConfig = ViewConfig()) -> FrameView:
+def frame_view_of(out: Path, sweep_name: str, frame_id: str, sweep_root: Path,
+                  config: ViewConfig = ViewConfig()) -> FrameView:
     """The frame ``sweep_name/frame_id`` of collect output ``out`` in 3D (sweep read from ``sweep_root``).
 
     Raises ``InputError`` when the sweep folder, its images or URDF, or the label file cannot be read.
@@ -301,12 +303,14 @@ def frame_view_of(out: Path, sweep_name: str, frame_id: str, sweep_root: Path, c
     q = robot.joint_vector(record.joints, sweep.json_path, f"frames[{index}].joints")
     T_base_link = robot.forward_kinematics(q)
     if sweep.robot.gripper_link not in T_base_link:
-        raise InputError(sweep.json_path, "robot.gripper_link", f"a link of {robot.urdf_path.name}", sweep.robot.gripper_link)
+        raise InputError(sweep.json_path, "robot.gripper_link", f"a link of {robot.urdf_path.name}",
+                         sweep.robot.gripper_link)
     T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
     labels = read_label(out / "labels" / sweep_name / f"{frame_id}.png")
     if labels.shape != (sweep.camera.height, sweep.camera.width):
         raise InputError(out / "labels" / sweep_name / f"{frame_id}.png", None,
-                         f"{sweep.camera.width}x{sweep.camera.height} labels (the camera's size)", f"{labels.shape[1]}x{labels.shape[0]}")
+                         f"{sweep.camera.width}x{sweep.camera.height} labels (the camera's size)",
+                         f"{labels.shape[1]}x{labels.shape[0]}")
     robot_base, object_base = labelled_points_base(sweep.load_depth_m(record), labels, sweep.camera, T_base_camera)
     pairs = tuple((parent, child) for parent, children in robot.children.items() for child in children
                   if parent in T_base_link and child in T_base_link)
@@ -315,8 +319,10 @@ def frame_view_of(out: Path, sweep_name: str, frame_id: str, sweep_root: Path, c
         T_base_link=MappingProxyType({k: _frozen(v) for k, v in T_base_link.items()}), link_pairs=pairs,
         T_base_camera=_frozen(T_base_camera), gripper_link=sweep.robot.gripper_link,
         frustum_base=_frozen(frustum_lines_base(sweep.camera, T_base_camera, config.frustum_depth_m)),
-        robot_points_base=_frozen(subsample(robot_base, _share(len(robot_base), len(object_base), config.max_frame_points))),
-        object_points_base=_frozen(subsample(object_base, _share(len(object_base), len(robot_base), config.max_frame_points))),
+        robot_points_base=_frozen(subsample(robot_base,
+                                            _share(len(robot_base), len(object_base), config.max_frame_points))),
+        object_points_base=_frozen(subsample(object_base,
+                                             _share(len(object_base), len(robot_base), config.max_frame_points))),
         labelled_points=(len(robot_base), len(object_base)),
         robot_visuals=robot_visuals(robot, T_base_link),
     )
