@@ -54,7 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 class LazyBar:
-    """A tqdm bar over the depth messages that appears with the first image read, so errors found before stay alone on stderr."""
+    """A tqdm bar over the depth messages that appears with the first image read, so errors found before stay alone
+    on stderr."""
 
     def __init__(self, total: int):
         self.total = total

@@ -54,7 +54,8 @@ T0_NS = 1_700_000_000 * 10**9  # a realistic epoch: stamps must survive being la
 MS = 1_000_000
 OPTICAL = "head_rgbd_sensor_rgb_optical_frame"
 
-HSR = {"rgb": "/hsrb/head_rgbd_sensor/rgb/image_rect_color", "depth": "/hsrb/head_rgbd_sensor/depth_registered/image_raw",
+HSR = {"rgb": "/hsrb/head_rgbd_sensor/rgb/image_rect_color",
+       "depth": "/hsrb/head_rgbd_sensor/depth_registered/image_raw",
        "info": "/hsrb/head_rgbd_sensor/rgb/camera_info", "joints": "/hsrb/joint_states"}
 HSR_RECT = dict(HSR, depth="/hsrb/head_rgbd_sensor/depth_registered/image_rect_raw")
 REALSENSE = {"rgb": "/camera/color/image_raw", "depth": "/camera/aligned_depth_to_color/image_raw",
@@ -116,7 +117,8 @@ class Bag:
         self.ros1 = fmt == "ros1"
         self.ts = get_typestore(Stores.ROS1_NOETIC if self.ros1 else Stores.ROS2_HUMBLE)
         if self.ros1:  # Noetic's store lacks tf2_msgs
-            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
+            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
+                                                "tf2_msgs/msg/TFMessage"))
         self.T = self.ts.types
         self.items: list[tuple[int, str, str, object]] = []
 
@@ -216,7 +218,8 @@ class Bag:
 
 
 def mount_edges(synth: Synth) -> list:
-    """/tf_static: the camera's driver frames under head_rgbd_sensor_link, plus URDF fixed joints (robot_state_publisher)."""
+    """/tf_static: the camera's driver frames under head_rgbd_sensor_link, plus URDF fixed joints
+    (robot_state_publisher)."""
     return [("head_rgbd_sensor_link", "head_rgbd_sensor_rgb_frame", synth.T_link_mid),
             ("head_rgbd_sensor_rgb_frame", OPTICAL, synth.T_mid_camera),
             ("head_tilt_link", "head_rgbd_sensor_link", make_T(t=[0.07, 0, 0])),
@@ -225,7 +228,8 @@ def mount_edges(synth: Synth) -> list:
 
 def standard_bag(synth: Synth, fmt: str, topics: dict, depth_encoding="16UC1", rgb_mode="rgb8", *,
                  robot_description=True, camera_topics=True) -> Bag:
-    """The arm sweep as a robot records it: rgb 10 ms before depth, joints 5 ms before, a foreign joint, moving head tf."""
+    """The arm sweep as a robot records it: rgb 10 ms before depth, joints 5 ms before, a foreign joint, moving
+    head tf."""
     bag = Bag(fmt)
     if robot_description:
         bag.string("/robot_description", T0_NS - 10**9, synth.urdf.read_text())
@@ -235,8 +239,9 @@ def standard_bag(synth: Synth, fmt: str, topics: dict, depth_encoding="16UC1", r
         joints = synth.joints[i]
         if camera_topics:
             bag.info(topics["info"], stamp, synth.camera)
-            bag.tf("/tf", stamp, [("torso_link", "head_pan_link", make_T(rot("z", joints["head_pan_joint"]), [0, 0, 0.96])),
-                                  ("head_pan_link", "head_tilt_link", make_T(rot("y", joints["head_tilt_joint"]), [0, 0, 0.08]))])
+            pan = make_T(rot("z", joints["head_pan_joint"]), [0, 0, 0.96])
+            tilt = make_T(rot("y", joints["head_tilt_joint"]), [0, 0, 0.08])
+            bag.tf("/tf", stamp, [("torso_link", "head_pan_link", pan), ("head_pan_link", "head_tilt_link", tilt)])
         bag.depth(topics["depth"], stamp, synth.depth_mm[i], depth_encoding)
         bag.rgb(topics["rgb"], stamp - 10 * MS, synth.rgb[i], rgb_mode)
         bag.joints(topics["joints"], stamp - 5 * MS, {**joints, "odom_x": 1.5})
@@ -403,7 +408,8 @@ def test_bad_images_drop_their_frames_with_reasons_and_compressed_depth_is_exact
 
     out = tmp_path / "sweep"
     assert run([path, "--out", out, "--rgb-topic", rgb_topic, "--depth-topic", depth_topic, "--info-topic", "/cam/info",
-                "--joints-topic", "/js", "--gripper-link", "hand_palm_link", "--kind", "object", "--object", "mug"]) == 0
+                "--joints-topic", "/js", "--gripper-link", "hand_palm_link",
+                "--kind", "object", "--object", "mug"]) == 0
     sweep = read_sweep(out)
     assert (sweep.kind, sweep.object) == ("object", "mug")
     assert_frames_exact(sweep, synth, [0])
@@ -417,7 +423,8 @@ def test_bad_images_drop_their_frames_with_reasons_and_compressed_depth_is_exact
 
 # --------------------------------------------------------------------------- feature: camera and robot sources
 def test_camera_file_and_robot_file_replace_camera_info_tf_and_robot_description(synth, tmp_path):
-    bag = standard_bag(synth, "sqlite3", REALSENSE, robot_description=False, camera_topics=False).write(tmp_path / "bag")
+    bag = standard_bag(synth, "sqlite3", REALSENSE, robot_description=False,
+                       camera_topics=False).write(tmp_path / "bag")
     out = tmp_path / "sweep"
     assert run([bag, "--out", out, "--camera", synth.camera_file, "--robot", synth.urdf,
                 "--gripper-link", "hand_grasp_link"]) == 0
@@ -477,7 +484,8 @@ def test_missing_topic_exits_2_with_one_line_listing_the_bag_topics(synth, tmp_p
     assert result.stdout == ""
     assert result.stderr == (
         f"error: {path}: field '--depth-topic': expected a sensor_msgs/msg/Image or sensor_msgs/msg/CompressedImage "
-        "topic of the bag; the bag has /hsrb/head_rgbd_sensor/rgb/camera_info (sensor_msgs/msg/CameraInfo, 3 messages), "
+        "topic of the bag; the bag has /hsrb/head_rgbd_sensor/rgb/camera_info "
+        "(sensor_msgs/msg/CameraInfo, 3 messages), "
         "/hsrb/head_rgbd_sensor/rgb/image_rect_color (sensor_msgs/msg/Image, 3 messages), /hsrb/joint_states "
         "(sensor_msgs/msg/JointState, 3 messages), /robot_description (std_msgs/msg/String, 1 message), /tf "
         "(tf2_msgs/msg/TFMessage, 3 messages), /tf_static (tf2_msgs/msg/TFMessage, 1 message), "
@@ -512,7 +520,8 @@ def test_configuration_errors_exit_2_before_writing(synth, tmp_path, capsys):
            "with sweep.json, import.json" in capsys.readouterr().err
 
     assert run([tmp_path / "nothing.bag", "--out", out]) == 2
-    assert "nothing.bag: expected an existing ROS 1 .bag file, ROS 2 bag folder or .mcap file, got no such file or folder" in \
+    assert ("nothing.bag: expected an existing ROS 1 .bag file, ROS 2 bag folder or .mcap file, "
+            "got no such file or folder") in \
         capsys.readouterr().err
 
 

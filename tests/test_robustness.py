@@ -225,7 +225,7 @@ def test_joints_not_listed_keep_the_urdf_zero(dataset, clean_run, tmp_path, drop
     runs = {}
     for name, edit in (("dropped", drop), ("zero", written_as_zero)):
         sweep = _copy_arm_sweep(dataset, tmp_path / name)
-        _edit_sweep_json(sweep, lambda d: edit(d["frames"][1]["joints"]))
+        _edit_sweep_json(sweep, lambda d, edit=edit: edit(d["frames"][1]["joints"]))
         rc, outcomes, labels = _collect([sweep], tmp_path / name / "out")
         assert rc == 0
         runs[name] = outcomes, labels
@@ -292,7 +292,8 @@ def _cloud_points(path: Path) -> np.ndarray:
     return vertices[np.lexsort(vertices.T)]
 
 
-@pytest.mark.parametrize("sweep_name", ["arm_00", "object_mug"], ids=["during the arm sweeps", "during the object sweeps"])
+@pytest.mark.parametrize("sweep_name", ["arm_00", "object_mug"],
+                         ids=["during the arm sweeps", "during the object sweeps"])
 def test_a_killed_run_resumes_to_the_outputs_of_an_uninterrupted_one(long_run, tmp_path, sweep_name):
     data, reference = long_run
     out = tmp_path / "out"
@@ -301,7 +302,8 @@ def test_a_killed_run_resumes_to_the_outputs_of_an_uninterrupted_one(long_run, t
     # that write would leave a temporary (the rerun clears it: see the test below).
     kill_at = out / "labels" / sweep_name / f"{frames[1]['id']}.png"
     with open(tmp_path / "stderr.txt", "wb") as stderr:
-        process = subprocess.Popen([sys.executable, "-m", "rslos3d.collect", str(data), "--out", str(out), *KILL_OPTIONS],
+        process = subprocess.Popen([sys.executable, "-m", "rslos3d.collect", str(data), "--out", str(out),
+                                    *KILL_OPTIONS],
                                    stdout=subprocess.DEVNULL, stderr=stderr)
         deadline = time.monotonic() + 120
         while not kill_at.exists():
@@ -399,19 +401,22 @@ def _sweep_doc(camera: object) -> dict:
 
 ROS1_DOC = {"image_width": 64, "image_height": 48, "camera_name": "head",
             "camera_matrix": {"rows": 3, "cols": 3, "data": [50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1]},
-            "distortion_model": "plumb_bob", "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.1, 0, 0, 0, 0]}}
+            "distortion_model": "plumb_bob",
+            "distortion_coefficients": {"rows": 1, "cols": 5, "data": [0.1, 0, 0, 0, 0]}}
 ROS2_DOC = {"header": {"frame_id": "head"}, "height": 48, "width": 64, "distortion_model": "plumb_bob",
             "d": [0.0] * 5, "k": [50.0, 0, 31.5, 0, 50.0, 23.5, 0, 0, 1], "r": [1.0, 0, 0, 0, 1, 0, 0, 0, 1]}
 
 _numbers = st.one_of(st.integers(-10, 10), st.floats(allow_nan=True, allow_infinity=True),
                      st.sampled_from([0, -1, -640, 2 ** 63, 10 ** 400, -(10 ** 400), 1e308]))
 _matrices = st.tuples(st.integers(0, 5), st.integers(0, 5)).flatmap(
-    lambda shape: st.lists(st.lists(_numbers, min_size=shape[1], max_size=shape[1]), min_size=shape[0], max_size=shape[0]))
+    lambda shape: st.lists(st.lists(_numbers, min_size=shape[1], max_size=shape[1]),
+                           min_size=shape[0], max_size=shape[0]))
 _scalars = st.one_of(st.none(), st.booleans(), _numbers, st.text(max_size=10),
                      st.sampled_from(["", ".", "..", "../x", "000000\n", "a\x00b", "arm", "object", "cam.json",
                                       "rslos3d.sweep/1", "rslos3d.camera/1", "x" * 300]))
 JSON_VALUES = st.recursive(st.one_of(_scalars, _matrices),
-                           lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=6), inner, max_size=3),
+                           lambda inner: (st.lists(inner, max_size=3)
+                                          | st.dictionaries(st.text(max_size=6), inner, max_size=3)),
                            max_leaves=8)
 """Wrong types for any field: null, bools, numbers out of range or non-finite, odd strings, matrices of any shape."""
 
@@ -523,7 +528,8 @@ def _assert_valid_sweep(sweep: Sweep) -> None:
     for frame in sweep.frames:
         assert type(frame.stamp_s) is float
         assert all(isinstance(k, str) and type(v) is float for k, v in frame.joints.items())
-    assert sweep.robot.urdf.is_absolute() and not sweep.robot.urdf.is_dir() and isinstance(sweep.robot.gripper_link, str)
+    assert sweep.robot.urdf.is_absolute() and not sweep.robot.urdf.is_dir()
+    assert isinstance(sweep.robot.gripper_link, str)
     _assert_valid_camera(sweep.camera)
 
 
@@ -631,7 +637,7 @@ def test_fuzz_image_readers(fuzz_dir, data):
     path = fuzz_dir / "image.png"
     path.write_bytes(data)
     for reader, (ndim, dtype) in IMAGE_READERS.items():
-        image = _only_input_errors(lambda: reader(path), (path,), False)
+        image = _only_input_errors(lambda reader=reader: reader(path), (path,), False)
         if image is not None:
             assert image.ndim == ndim and image.dtype == dtype and image.size > 0
             assert ndim == 2 or image.shape[2] == 3
@@ -776,7 +782,8 @@ def damaged_bytes(draw, size: int) -> tuple[str, int, list[tuple[int, int]]]:
     how = draw(st.sampled_from(["truncated", "bytes overwritten"]))
     if how == "truncated":
         return how, draw(st.integers(0, size - 1)), []
-    return how, size, [(draw(st.integers(0, size - 1)), draw(st.integers(0, 255))) for _ in range(draw(st.integers(1, 4)))]
+    flips = draw(st.integers(1, 4))
+    return how, size, [(draw(st.integers(0, size - 1)), draw(st.integers(0, 255))) for _ in range(flips)]
 
 
 def _damage(data: bytes, damage: tuple[str, int, list]) -> bytes:
@@ -811,7 +818,7 @@ def _fuzz_bag(tiny_bags: dict[str, Path], fuzz_dir: Path, fmt: str, damage, as_p
     def read():
         topics = bag_topics(bag)
         with open_bag(bag) as reader:
-            for topic, _, message, msgtype in messages(reader, list(topics), bag):
+            for topic, _, _, msgtype in messages(reader, list(topics), bag):
                 assert isinstance(topic, str) and topics[topic][0] == msgtype
         return topics
 
@@ -845,7 +852,8 @@ BIG = 10 ** 400
 
 @pytest.mark.parametrize("edit, field, expected", [
     (lambda d: d["frames"][0].update(stamp_s=BIG), "frames[0].stamp_s", "a number of seconds within float range"),
-    (lambda d: d["frames"][1]["joints"].update(elbow=-BIG), "frames[1].joints.elbow", "a number (radians or metres) within"),
+    (lambda d: d["frames"][1]["joints"].update(elbow=-BIG), "frames[1].joints.elbow",
+     "a number (radians or metres) within"),
     (lambda d: d["frames"][0].update(id="000000\n"), "frames[0].id", "a string of letters, digits"),
     (lambda d: d["robot"].update(urdf="robot\x00.urdf"), "robot.urdf", "a non-empty file path without NUL"),
     (lambda d: d["robot"].update(urdf=""), "robot.urdf", "a non-empty file path"),
@@ -855,7 +863,8 @@ BIG = 10 ** 400
     (lambda d: d.update(camera="."), "camera", "the path of an existing camera file"),
     (lambda d: d.update(camera="x" * 300 + ".json"), "camera", "the path of an existing camera file"),
     (lambda d: d.update(camera=dict(_camera_doc(), depth_unit_m=BIG)), "depth_unit_m", "a number within float range"),
-    (lambda d: d.update(camera=dict(_camera_doc(), K=[[BIG, 0, 1], [0, 1, 1], [0, 0, 1]])), "K", "an array of numbers within"),
+    (lambda d: d.update(camera=dict(_camera_doc(), K=[[BIG, 0, 1], [0, 1, 1], [0, 0, 1]])), "K",
+     "an array of numbers within"),
     (lambda d: d.update(camera=dict(_camera_doc(), mount={"link": "base", "T_link_camera": [[BIG]]})),
      "mount.T_link_camera", "an array of numbers within float range"),
 ], ids=["stamp too big", "joint too big", "id with a newline", "urdf with NUL", "urdf empty", "urdf a folder",
@@ -872,8 +881,10 @@ def test_sweep_fields_the_fuzz_broke_are_input_errors(fuzz_dir, edit, field, exp
 
 
 @pytest.mark.parametrize("data, expected, got", [
-    (b'{"a": ' + b"1" * 5000 + b"}", "valid JSON", "Exceeds the limit (4300 digits) for integer string conversion: value has 5000 digits"),
-    (b"[" * 100_000 + b"]" * 100_000, "JSON nested less deeply than Python's recursion limit", "arrays or objects nested deeper"),
+    (b'{"a": ' + b"1" * 5000 + b"}", "valid JSON",
+     "Exceeds the limit (4300 digits) for integer string conversion: value has 5000 digits"),
+    (b"[" * 100_000 + b"]" * 100_000, "JSON nested less deeply than Python's recursion limit",
+     "arrays or objects nested deeper"),
     (b'{"format": "\xff"}', "a UTF-8 JSON file", "byte 0xff at offset 12 is not UTF-8"),
 ], ids=["integer of 5000 digits", "nested 100000 deep", "not UTF-8"])
 def test_json_files_the_fuzz_broke_are_input_errors(tmp_path, data, expected, got):
@@ -893,7 +904,8 @@ def test_json_files_the_fuzz_broke_are_input_errors(tmp_path, data, expected, go
     ("image_width: 64\nimage_height: 48\ncamera_matrix: {data: [50, 0, 31.5, 0, 50, 23.5, 0, 0]}",
      "camera_matrix.data", "9 numbers"),
     ("width: 64\nheight: 48\nk: [50, 0, 31.5, 0, 50, 23.5, 0, 0, 1]\nd: [1, 2, 3]", "d", "(4, 5, 8, 12, 14) finite"),
-    (f"width: 64\nheight: 48\nk: [{BIG}, 0, 31.5, 0, 50, 23.5, 0, 0, 1]", "k", "an array of numbers within float range"),
+    (f"width: 64\nheight: 48\nk: [{BIG}, 0, 31.5, 0, 50, 23.5, 0, 0, 1]", "k",
+     "an array of numbers within float range"),
 ], ids=["ROS 2 width a bool", "ROS 1 height a bool", "8 numbers in camera_matrix", "3 distortion numbers", "k too big"])
 def test_camera_info_fields_the_fuzz_broke_are_input_errors(tmp_path, text, field, expected):
     path = tmp_path / "info.yaml"

@@ -223,7 +223,8 @@ def _check_out(out: Path, force: bool) -> None:
 
 
 def _robot(bag: Path, config: BagImportConfig, description: str | None, has_description: bool, notes: list):
-    """The ``RobotModel`` and the name errors give its URDF; nothing is written yet (a failed import leaves no files)."""
+    """The ``RobotModel`` and the name errors give its URDF; nothing is written yet (a failed import leaves no
+    files)."""
     from ..robot import RobotModel  # torch: imported only once the bag is known to be usable
 
     topic = config.topics.robot_description

@@ -73,9 +73,7 @@ def scan_mcap(path: str | Path) -> McapScan:
 
 def mcap_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int, int, bytes]]:
     """(channel id, log time ns, serialised message) of ``channel_ids`` in file order, up to the cut if any."""
-    scan = McapScan(Path(path))
-    for channel_id, log_ns, data in _walk(scan, channel_ids):
-        yield channel_id, log_ns, data
+    yield from _walk(McapScan(Path(path)), channel_ids)
 
 
 def _walk(scan: McapScan, wanted: set[int] | None = None) -> Iterator[tuple[int, int, bytes]]:

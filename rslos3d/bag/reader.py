@@ -96,7 +96,8 @@ def messages(reader: object, topics: Sequence[str], path: Path) -> Iterator[tupl
         except StopIteration:
             return
         except Exception as error:  # a truncated or corrupt storage file
-            raise InputError(path, ", ".join(topics), "messages rosbags can read", f"{type(error).__name__}: {error}") from None
+            raise InputError(path, ", ".join(topics), "messages rosbags can read",
+                             f"{type(error).__name__}: {error}") from None
         try:
             message = reader.deserialize(raw, connection.msgtype)
         except Exception as error:
