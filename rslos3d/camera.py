@@ -55,7 +55,8 @@ class Camera:
             raise InputError(src, "K", "[[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0", K.tolist())
         distortion = np.asarray(self.distortion, dtype=float).ravel()
         if distortion.size not in DISTORTION_LENGTHS or not np.all(np.isfinite(distortion)):
-            raise InputError(src, "distortion", f"{DISTORTION_LENGTHS} finite numbers (OpenCV order)", self.distortion)
+            raise InputError(src, "distortion", f"{DISTORTION_LENGTHS} finite numbers (OpenCV order)",
+                             distortion.tolist())
         if not (np.isfinite(self.depth_unit_m) and self.depth_unit_m > 0):
             raise InputError(src, "depth_unit_m", "a positive number of metres per depth unit", self.depth_unit_m)
         if not isinstance(self.mount_link, str) or not self.mount_link:

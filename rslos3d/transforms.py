@@ -197,6 +197,8 @@ def as_rigid_T(value: object, source: str | None, field: str) -> np.ndarray:
     if not np.allclose(T[3], [0, 0, 0, 1], atol=ROTATION_TOLERANCE):
         raise InputError(source, field, "bottom row [0, 0, 0, 1]", T[3].tolist())
     R = T[:3, :3]
-    if np.abs(R.T @ R - np.eye(3)).max() > ROTATION_TOLERANCE or np.linalg.det(R) < 0:
+    with np.errstate(over="ignore", invalid="ignore"):  # entries near 1e308 overflow R.T @ R: not a rotation either
+        rigid = np.abs(R.T @ R - np.eye(3)).max() <= ROTATION_TOLERANCE and np.linalg.det(R) > 0
+    if not rigid:
         raise InputError(source, field, "a rotation (orthonormal, det +1) in the upper-left 3x3", R.tolist())
     return T

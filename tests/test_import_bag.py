@@ -747,3 +747,26 @@ def test_an_import_killed_at_any_point_leaves_the_sweep_whole_or_absent(synth, t
         assert subprocess.run(command + [str(out), "--force"], capture_output=True).returncode == 0
         assert len(read_sweep(out).frames) == frames
         assert not list(tmp_path.glob(f".killed_{k}.*"))  # nothing of the killed run is left behind
+
+
+@pytest.mark.parametrize("fmt", ["sqlite3", "mcap"])
+@pytest.mark.parametrize("metadata", ["missing", "stale"])
+def test_a_ros2_bag_without_a_usable_metadata_yaml_imports_from_its_storage(synth, tmp_path, fmt, metadata):
+    """The recorder died before (re)writing metadata.yaml: the storage files are read directly (sqlite3 through its
+    tables, MCAP front to back), giving the sweep the whole bag gives, and import.json says why."""
+    bag = standard_bag(synth, fmt, HSR).write(tmp_path / "bag")
+    assert run([bag, "--out", tmp_path / "with_metadata"]) == 0
+    (storage,) = [p for p in bag.iterdir() if p.suffix in (".db3", ".mcap")]
+    if metadata == "missing":
+        (bag / "metadata.yaml").unlink()
+    else:  # a later split file the metadata of the earlier one does not list
+        storage.rename(bag / f"later_split{storage.suffix}")
+    assert run([bag, "--out", tmp_path / "without"]) == 0
+    for name in ("rgb", "depth"):
+        assert [p.read_bytes() for p in sorted((tmp_path / "with_metadata" / name).iterdir())] == \
+               [p.read_bytes() for p in sorted((tmp_path / "without" / name).iterdir())]
+    assert [f.joints for f in read_sweep(tmp_path / "with_metadata").frames] == \
+           [f.joints for f in read_sweep(tmp_path / "without").frames]
+    notes = json.loads((tmp_path / "without" / "import.json").read_text())["notes"]
+    expected = "no metadata.yaml" if metadata == "missing" else "metadata.yaml is stale: it does not list later_split"
+    assert any("read from its storage files directly" in n and expected in n for n in notes), notes

@@ -67,6 +67,8 @@ def _import_into(bag: Path, out: Path, stage: Path, config: BagImportConfig,
     with open_bag(bag) as reader:
         available = reader_topics(reader)
         recovered = tuple(recovery(reader))
+        if getattr(reader, "why", None):
+            notes.append(f"{bag}: read from its storage files directly: {reader.why}")
         for item in recovered:
             notes.append(f"{item['file']} is cut short ({item['why']}): {item['messages']} messages read, "
                          f"recorded {_span(item)}; frames after the cut are lost")

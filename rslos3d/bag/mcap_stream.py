@@ -270,10 +270,11 @@ class McapStreamReader:
     registered from the channel's ``ros2msg`` schema. ``recovery`` says, per file cut short, what was read.
     """
 
-    def __init__(self, paths: list[Path]):
+    def __init__(self, paths: list[Path], why: str | None = None):
         from rosbags.typesys import Stores, get_typestore
 
         self.paths = [Path(p) for p in paths]
+        self.why = why  # why the files are read directly (a ROS 2 folder's metadata.yaml missing or stale), or None
         self.typestore = get_typestore(Stores.LATEST)
         self.scans = [scan_mcap(p) for p in self.paths]
         self._ids: dict[tuple[int, int], int] = {}  # (file index, channel id) -> connection id

@@ -10,6 +10,7 @@ from pathlib import Path
 from ..errors import InputError
 from .decode import stamp_ns
 from .mcap_stream import McapStreamReader
+from .sqlite_stream import Sqlite3StreamReader
 from .topics import (
     COMPRESSED_TYPE,
     IMAGE_TYPE,
@@ -47,25 +48,50 @@ def open_bag(path: str | Path) -> Iterator[object]:
     from rosbags.typesys import Stores, get_typestore
 
     location = bag_location(path)
-    storage = sorted(location.glob("*.mcap")) if location.is_dir() else [location] if location.suffix == ".mcap" else []
-    reader = None
-    if location.is_dir() or location.suffix == ".bag":
+    mcaps = sorted(location.glob("*.mcap")) if location.is_dir() else [location] if location.suffix == ".mcap" else []
+    db3s = sorted(location.glob("*.db3")) if location.is_dir() else []
+    reader, why = None, None
+    stale = _stale_metadata(location, mcaps + db3s) if location.is_dir() else None
+    if stale is not None:
+        why = stale
+    elif location.is_dir() or location.suffix == ".bag":
         try:
             # The typestore serves old ROS 2 bags without embedded message definitions.
             reader = AnyReader([location], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
         except Exception as error:  # rosbags raises many types for an unreadable bag; all mean the same here
-            if not storage:
+            if not (mcaps or db3s):
                 raise InputError(path, None, "a bag rosbags can open (ROS 1 .bag, ROS 2 sqlite3 or MCAP folder)",
                                  f"{type(error).__name__}: {error}") from None
-            reader = None  # an MCAP folder rosbags refuses: read its storage files front to back
-    if reader is None:
-        reader = McapStreamReader(storage)
+            reader, why = None, f"rosbags cannot open the bag ({type(error).__name__}: {error})"
+    if reader is None:  # the storage files read directly: MCAP front to back, sqlite3 through its tables
+        reader = McapStreamReader(mcaps, why) if mcaps else Sqlite3StreamReader(db3s, why)
     try:
         yield reader
     finally:
         with suppress(Exception):
             reader.close()
+
+
+def _stale_metadata(folder: Path, storage: list[Path]) -> str | None:
+    """Why a ROS 2 bag folder's ``metadata.yaml`` cannot be trusted (missing, unreadable, or not listing every
+    storage file beside it: a crash before the recorder rewrote it), or None when it can."""
+    import yaml
+
+    if not storage:
+        return None
+    metadata = folder / "metadata.yaml"
+    if not metadata.is_file():
+        return "no metadata.yaml (the recorder did not close the bag)"
+    try:
+        info = yaml.safe_load(metadata.read_text())["rosbag2_bagfile_information"]
+        listed = {Path(p).name for p in info["relative_file_paths"]}
+    except Exception:  # rosbags will say what is wrong with it
+        return None
+    missing = sorted(p.name for p in storage if p.name not in listed)
+    if missing:
+        return f"metadata.yaml is stale: it does not list {', '.join(missing)}"
+    return None
 
 
 def recovery(reader: object) -> list[dict]:
