@@ -33,7 +33,7 @@ FRAME = "000001"
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
-    """A synthetic dataset with one arm sweep of 3 frames, 160x120 (its sweep.json points to ../../calib, ../../robots)."""
+    """A synthetic dataset with one arm sweep of 3 frames, 160x120 (sweep.json points to ../../calib, ../../robots)."""
     out = tmp_path_factory.mktemp("bad_input_data")
     assert synth_main(["--out", str(out), "--frames", "3", "--size", "160x120", "--objects", "mug",
                        "--arm-sweeps", "1", "--background-frames", "1"]) == 0
