@@ -769,4 +769,25 @@ def test_a_ros2_bag_without_a_usable_metadata_yaml_imports_from_its_storage(synt
            [f.joints for f in read_sweep(tmp_path / "without").frames]
     notes = json.loads((tmp_path / "without" / "import.json").read_text())["notes"]
     expected = "no metadata.yaml" if metadata == "missing" else "metadata.yaml is stale: it does not list later_split"
-    assert any("read from its storage files directly" in n and expected in n for n in notes), notes
+    assert any("read record by record, without its index or metadata" in n and expected in n for n in notes), notes
+
+
+def test_a_ros1_bag_cut_short_is_reindexed_in_memory(synth, tmp_path, capsys):
+    """A ROS 1 bag without its index (cut at 60 %: a crash before the recorder closed it) is read front to back, as
+    ``rosbag reindex`` would: the frames before the cut come out as the whole bag's, import.json says what was cut."""
+    frames = 12
+    bag = standard_bag(long_synth(synth, frames), "ros1", HSR).write(tmp_path / "whole")
+    assert run([bag, "--out", tmp_path / "whole_sweep"]) == 0
+    whole = read_sweep(tmp_path / "whole_sweep")
+    cut = tmp_path / "cut.bag"
+    data = bag.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    assert run([cut, "--out", tmp_path / "cut_sweep"]) == 0
+    part = read_sweep(tmp_path / "cut_sweep")
+    assert 0.45 * frames <= len(part.frames) < frames
+    for mine, theirs in zip(part.frames, whole.frames):
+        assert mine.id == theirs.id and mine.joints == theirs.joints
+        assert np.array_equal(part.load_rgb(mine), whole.load_rgb(theirs))
+        assert np.array_equal(read_depth_raw(part.depth_path(mine.id)), read_depth_raw(whole.depth_path(theirs.id)))
+    (recovered,) = json.loads((tmp_path / "cut_sweep" / "import.json").read_text())["recovered"]
+    assert "cut inside" in recovered["why"] and recovered["last_s"] < whole.frames[-1].stamp_s

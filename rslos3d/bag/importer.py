@@ -68,7 +68,7 @@ def _import_into(bag: Path, out: Path, stage: Path, config: BagImportConfig,
         available = reader_topics(reader)
         recovered = tuple(recovery(reader))
         if getattr(reader, "why", None):
-            notes.append(f"{bag}: read from its storage files directly: {reader.why}")
+            notes.append(f"{bag}: read record by record, without its index or metadata: {reader.why}")
         for item in recovered:
             notes.append(f"{item['file']} is cut short ({item['why']}): {item['messages']} messages read, "
                          f"recorded {_span(item)}; frames after the cut are lost")

@@ -10,6 +10,7 @@ from pathlib import Path
 from ..errors import InputError
 from .decode import stamp_ns
 from .mcap_stream import McapStreamReader
+from .ros1_stream import Ros1StreamReader
 from .sqlite_stream import Sqlite3StreamReader
 from .topics import (
     COMPRESSED_TYPE,
@@ -60,10 +61,16 @@ def open_bag(path: str | Path) -> Iterator[object]:
             reader = AnyReader([location], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
         except Exception as error:  # rosbags raises many types for an unreadable bag; all mean the same here
-            if not (mcaps or db3s):
-                raise InputError(path, None, "a bag rosbags can open (ROS 1 .bag, ROS 2 sqlite3 or MCAP folder)",
-                                 f"{type(error).__name__}: {error}") from None
-            reader, why = None, f"rosbags cannot open the bag ({type(error).__name__}: {error})"
+            refused = InputError(path, None, "a bag rosbags can open (ROS 1 .bag, ROS 2 sqlite3 or MCAP folder)",
+                                 f"{type(error).__name__}: {error}")
+            if location.suffix == ".bag":  # no index (a crash before the recorder closed it): read front to back
+                reader = Ros1StreamReader(location, f"rosbags cannot open the bag ({type(error).__name__}: {error})")
+                if not reader.connections:
+                    raise refused from None
+            elif not (mcaps or db3s):
+                raise refused from None
+            else:
+                why = f"rosbags cannot open the bag ({type(error).__name__}: {error})"
     if reader is None:  # the storage files read directly: MCAP front to back, sqlite3 through its tables
         reader = McapStreamReader(mcaps, why) if mcaps else Sqlite3StreamReader(db3s, why)
     try:
