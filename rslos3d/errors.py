@@ -45,8 +45,13 @@ class ConfigError(InputError):
         super().__init__(name, field, expected, repr(got))  # always said, strings quoted: got 'regoin', got None
 
 
-def _short(value: object, limit: int = 120) -> str:
-    text = repr(value) if not isinstance(value, str) else value
+#: Longest "got" shown: a value's repr (arrays, documents) is cut at the first, a message written for the user (a
+#: string: paths, a library's error) at the second, so a path is not cut where a temporary folder's name is long.
+GOT_REPR_LIMIT, GOT_TEXT_LIMIT = 120, 400
+
+
+def _short(value: object) -> str:
+    text, limit = (value, GOT_TEXT_LIMIT) if isinstance(value, str) else (repr(value), GOT_REPR_LIMIT)
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 

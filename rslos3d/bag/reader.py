@@ -41,10 +41,12 @@ def bag_location(path: str | Path) -> Path:
 
 @contextmanager
 def open_bag(path: str | Path) -> Iterator[object]:
-    """An open reader of ``path``: rosbags' ``AnyReader``, or for a plain ``.mcap`` file and a ROS 2 MCAP folder
-    rosbags cannot open (a recording cut off by a crash: no summary, no end magic, or no metadata.yaml) the
-    front-to-back ``McapStreamReader``, whose ``recovery`` says what was cut. Every failure is an ``InputError``
-    naming the bag."""
+    """An open reader of ``path`` with rosbags' reader interface (``topics``, ``connections``, ``messages``,
+    ``deserialize``): rosbags' ``AnyReader`` for whole bags; where rosbags cannot open what a crash left, the storage
+    read directly: a plain ``.mcap`` file or an MCAP folder front to back (``McapStreamReader``), a ROS 1 bag without
+    its index record by record (``Ros1StreamReader``), a ROS 2 sqlite3 folder whose metadata.yaml is missing or stale
+    through its tables (``Sqlite3StreamReader``). Their ``recovery`` says what was cut, ``why`` why rosbags was not
+    used. Every failure is an ``InputError`` naming the bag."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
@@ -70,7 +72,7 @@ def open_bag(path: str | Path) -> Iterator[object]:
             elif not (mcaps or db3s):
                 raise refused from None
             else:
-                why = f"rosbags cannot open the bag ({type(error).__name__}: {error})"
+                reader, why = None, f"rosbags cannot open the bag ({type(error).__name__}: {error})"
     if reader is None:  # the storage files read directly: MCAP front to back, sqlite3 through its tables
         reader = McapStreamReader(mcaps, why) if mcaps else Sqlite3StreamReader(db3s, why)
     try:

@@ -38,11 +38,13 @@ class Sqlite3StreamReader:
                 try:
                     rows = db.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
                     tallies = dict(db.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
-                except sqlite3.Error as error:
+                except (sqlite3.Error, UnicodeDecodeError) as error:  # corrupt pages, undecodable text
                     raise InputError(path, None, "a rosbag2 sqlite3 storage file (topics and messages tables)",
                                      f"{type(error).__name__}: {error}") from None
             ids: dict[int, McapConnection] = {}
             for topic_id, name, msgtype, serialization in rows:
+                if not (isinstance(name, str) and isinstance(msgtype, str)):
+                    raise InputError(path, "topics", "topic names and types as text", (name, msgtype))
                 if serialization != "cdr":
                     raise InputError(path, name, "cdr-serialised ROS 2 messages", serialization)
                 connection = by_topic.setdefault(name, McapConnection(len(by_topic), name, msgtype))
@@ -77,8 +79,11 @@ class Sqlite3StreamReader:
                     cursor = db.execute(f"SELECT topic_id, timestamp, data FROM messages WHERE topic_id IN ({marks}) "
                                         "ORDER BY timestamp, id", topic_ids)
                     for topic_id, stamp, data in cursor:
-                        yield ids[topic_id], int(stamp), bytes(data)
-                except sqlite3.Error as error:
+                        if not isinstance(stamp, int) or not isinstance(data, bytes):
+                            raise InputError(path, "messages", "integer timestamps and blob data",
+                                             (type(stamp).__name__, type(data).__name__))
+                        yield ids[topic_id], stamp, data
+                except (sqlite3.Error, UnicodeDecodeError) as error:
                     raise InputError(path, "messages", "a readable messages table",
                                      f"{type(error).__name__}: {error}") from None
 
