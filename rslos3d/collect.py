@@ -27,10 +27,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m rslos3d.collect", description=__doc__)
     parser.add_argument("inputs", nargs="*", type=Path, help="dataset folders or sweep folders (default: the demo)")
     parser.add_argument("--out", type=Path, required=True, help="output folder (labels/, report.json, report.md)")
-    parser.add_argument("--method", choices=METHODS, default="rslos",
+    parser.add_argument("--method", choices=METHODS, default=CollectConfig().method,
                         help="object sweeps: rslos (foreground minus arm, default) or the browatzki baseline")
     parser.add_argument("--srn", type=Path, help="a trained SRN checkpoint (train_srn --out) instead of training one")
-    parser.add_argument("--arm-mask", choices=ARM_MASKS, default="srn",
+    parser.add_argument("--arm-mask", choices=ARM_MASKS, default=CollectConfig().arm_mask,
                         help="subtract the arm found by the SRN (default) or rendered from the URDF's meshes (model)")
     parser.add_argument("--segmenter", choices=SEGMENTERS, default=CollectConfig().foreground.segmenter,
                         help="3D region growing (default) or the paper's Felzenszwalb on depth")
@@ -56,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--force", action="store_true", help="relabel every frame instead of resuming")
     parser.add_argument("--workers", type=int, default=1,
                         help="label frames in N worker processes (local) or N Ray actors (default: 1, this process)")
-    parser.add_argument("--engine", choices=ENGINES, default="local",
+    parser.add_argument("--engine", choices=ENGINES, default=EngineConfig().engine,
                         help="where the per-frame stages run: local processes (default) or Ray (needs the ray extra)")
     parser.add_argument("--address",
                         help="with --engine ray: the Ray cluster to join (default: a local one for this run)")
