@@ -10,15 +10,14 @@ chunk the cut went through (its compressed stream is decoded as far as it goes),
 
 from __future__ import annotations
 
-import mmap
 import struct
 import zlib
 from collections.abc import Iterator
-from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
+from .storage import StreamConnection, StreamTopic, mapped, register_definition
 
 MAGIC = b"\x89MCAP0\r\n"
 #: Record opcodes read (the spec's others, indexes and attachments, are skipped).
@@ -77,21 +76,8 @@ def mcap_messages(path: str | Path, channel_ids: set[int]) -> Iterator[tuple[int
 
 
 def _walk(scan: McapScan, wanted: set[int] | None = None) -> Iterator[tuple[int, int, bytes]]:
-    path = scan.path
-    try:
-        handle = open(path, "rb")
-    except OSError as error:
-        raise InputError(path, None, "a readable MCAP file", f"{type(error).__name__}: {error}") from None
-    with handle:
-        size = path.stat().st_size
-        if size < len(MAGIC) or handle.read(len(MAGIC)) != MAGIC:
-            raise InputError(path, None, "an MCAP file (starting with the MCAP magic bytes)", "other bytes")
-        data = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)  # a bag of any size, paged in as read
-        try:
-            yield from _records(scan, memoryview(data), len(MAGIC), wanted)
-        finally:
-            with suppress(BufferError):  # views of it still held by an exception's frames: closed when collected
-                data.close()
+    with mapped(scan.path, MAGIC, "an MCAP file (starting with the MCAP magic bytes)") as data:
+        yield from _records(scan, data, len(MAGIC), wanted)
 
 
 def _records(scan: McapScan, data: memoryview, pos: int, wanted: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
@@ -244,23 +230,6 @@ def _string(buffer: memoryview, at: int) -> tuple[str, int]:
 # ---------------------------------------------------------------------------------------------- the reader
 
 
-@dataclass(frozen=True)
-class McapTopic:
-    """A topic as the importer sees it (rosbags' ``TopicInfo`` fields it uses)."""
-
-    msgtype: str | None
-    msgcount: int
-
-
-@dataclass(frozen=True)
-class McapConnection:
-    """A channel as the importer sees it (rosbags' ``Connection`` fields it uses)."""
-
-    id: int
-    topic: str
-    msgtype: str
-
-
 class McapStreamReader:
     """An MCAP file (or the storage files of a ROS 2 bag folder, in order) read front to back, with rosbags'
     reader interface as the importer uses it: ``topics``, ``connections``, ``messages``, ``deserialize``.
@@ -278,19 +247,19 @@ class McapStreamReader:
         self.typestore = get_typestore(Stores.LATEST)
         self.scans = [scan_mcap(p) for p in self.paths]
         self._ids: dict[tuple[int, int], int] = {}  # (file index, channel id) -> connection id
-        by_topic: dict[str, McapConnection] = {}
+        by_topic: dict[str, StreamConnection] = {}
         counts: dict[str, int] = {}
         for index, scan in enumerate(self.scans):
             for channel in scan.channels.values():
                 connection = by_topic.get(channel.topic)
                 if connection is None:
-                    connection = by_topic[channel.topic] = McapConnection(len(by_topic), channel.topic,
+                    connection = by_topic[channel.topic] = StreamConnection(len(by_topic), channel.topic,
                                                                           channel.schema_name)
                     self._register(scan.path, channel)
                 self._ids[(index, channel.id)] = connection.id
                 counts[channel.topic] = counts.get(channel.topic, 0) + scan.counts.get(channel.id, 0)
         self.connections = list(by_topic.values())
-        self.topics = {c.topic: McapTopic(c.msgtype, counts[c.topic]) for c in self.connections}
+        self.topics = {c.topic: StreamTopic(c.msgtype, counts[c.topic]) for c in self.connections}
         self._encodings = {(i, c.id): c.message_encoding for i, s in enumerate(self.scans) for c in s.channels.values()}
 
     @property
@@ -301,26 +270,14 @@ class McapStreamReader:
                  "last_s": None if s.last_ns is None else s.last_ns / 1e9} for s in self.scans if not s.complete]
 
     def _register(self, path: Path, channel: McapChannel) -> None:
-        name = channel.schema_name
-        if name in self.typestore.types or channel.message_encoding != "cdr" or channel.schema_encoding != "ros2msg":
-            return
-        from rosbags.typesys import get_types_from_msg
+        if channel.message_encoding == "cdr" and channel.schema_encoding == "ros2msg":
+            try:
+                text = channel.schema_data.decode("utf-8")
+            except UnicodeDecodeError:
+                raise InputError(path, channel.topic, "a UTF-8 ros2msg schema", "undecodable bytes") from None
+            register_definition(self.typestore, channel.schema_name, text, path, channel.topic)
 
-        try:
-            types = {}
-            parts = channel.schema_data.decode("utf-8").split("\n" + "=" * 80 + "\n")
-            types.update(get_types_from_msg(parts[0], name))
-            for part in parts[1:]:
-                header, _, text = part.partition("\n")
-                sub = header.removeprefix("MSG: ").strip()
-                sub = sub if "/msg/" in sub else sub.replace("/", "/msg/", 1)
-                types.update(get_types_from_msg(text, sub))
-            self.typestore.register(types)
-        except Exception as error:  # rosbags' parser raises its own types for a malformed definition
-            raise InputError(path, channel.topic, f"a ros2msg schema rosbags can parse for {name}",
-                             f"{type(error).__name__}: {error}") from None
-
-    def messages(self, connections: list[McapConnection]) -> Iterator[tuple[McapConnection, int, bytes]]:
+    def messages(self, connections: list[StreamConnection]) -> Iterator[tuple[StreamConnection, int, bytes]]:
         """(connection, log time ns, serialised message) of ``connections``, file by file in file order."""
         by_id = {c.id: c for c in connections}
         for index, path in enumerate(self.paths):

@@ -12,15 +12,13 @@ where the readable part ends.
 from __future__ import annotations
 
 import bz2
-import mmap
 import struct
 from collections.abc import Iterator
-from contextlib import suppress
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from .mcap_stream import McapConnection, McapTopic
+from .storage import StreamConnection, StreamTopic, mapped, register_definition, ros2_type_name
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MESSAGE, OP_BAG_HEADER, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x05, 0x07
@@ -77,38 +75,26 @@ def _record(data: memoryview, at: int) -> tuple[dict[str, bytes], memoryview, in
 
 def _walk(scan: Ros1Scan, wanted: set[int] | None) -> Iterator[tuple[int, int, bytes]]:
     path = scan.path
-    try:
-        handle = open(path, "rb")
-    except OSError as error:
-        raise InputError(path, None, "a readable ROS 1 bag", f"{type(error).__name__}: {error}") from None
-    with handle:
-        if path.stat().st_size < len(MAGIC) or handle.read(len(MAGIC)) != MAGIC:
-            raise InputError(path, None, "a ROS 1 bag (format 2.0, starting with '#ROSBAG V2.0')", "other bytes")
-        data = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
-        try:
-            view = memoryview(data)
-            at = len(MAGIC)
-            while at < len(view):
-                try:
-                    fields, body, end = _record(view, at)
-                except _Cut:
-                    yield from _cut_chunk(scan, view, at, wanted)
-                    return
-                except (ValueError, UnicodeDecodeError, struct.error):
-                    raise InputError(path, f"record at byte {at}", "a well-formed ROS 1 bag record",
-                                     "a malformed header") from None
-                op = fields.get("op", b"\0")[0]
-                if op == OP_BAG_HEADER:
-                    scan.indexed = struct.unpack("<Q", fields.get("index_pos", b"\0" * 8)[:8].ljust(8, b"\0"))[0] > 0
-                elif op == OP_CHUNK:
-                    records = _decompress(path, fields, body, at, partial=False)
-                    yield from _inner(scan, memoryview(records), wanted, at, partial=False)
-                elif op in (OP_CONNECTION, OP_MESSAGE):
-                    yield from _inner(scan, view[at:end], wanted, at, partial=False)
-                at = end
-        finally:
-            with suppress(BufferError):  # views still held by an exception's frames: closed when collected
-                data.close()
+    with mapped(path, MAGIC, "a ROS 1 bag (format 2.0, starting with '#ROSBAG V2.0')") as view:
+        at = len(MAGIC)
+        while at < len(view):
+            try:
+                fields, body, end = _record(view, at)
+            except _Cut:
+                yield from _cut_chunk(scan, view, at, wanted)
+                return
+            except (ValueError, UnicodeDecodeError, struct.error):
+                raise InputError(path, f"record at byte {at}", "a well-formed ROS 1 bag record",
+                                 "a malformed header") from None
+            op = fields.get("op", b"\0")[0]
+            if op == OP_BAG_HEADER:
+                scan.indexed = struct.unpack("<Q", fields.get("index_pos", b"\0" * 8)[:8].ljust(8, b"\0"))[0] > 0
+            elif op == OP_CHUNK:
+                records = _decompress(path, fields, body, at, partial=False)
+                yield from _inner(scan, memoryview(records), wanted, at, partial=False)
+            elif op in (OP_CONNECTION, OP_MESSAGE):
+                yield from _inner(scan, view[at:end], wanted, at, partial=False)
+            at = end
 
 
 def _cut_chunk(scan: Ros1Scan, view: memoryview, at: int, wanted: set[int] | None):
@@ -161,7 +147,7 @@ def _inner(scan: Ros1Scan, records: memoryview, wanted: set[int] | None, where: 
                 conn, = struct.unpack("<I", fields["conn"])
                 header = _fields(body)
                 msgtype = header["type"].decode("utf-8")
-                scan.connections.setdefault(conn, (fields["topic"].decode("utf-8"), _ros2_name(msgtype),
+                scan.connections.setdefault(conn, (fields["topic"].decode("utf-8"), ros2_type_name(msgtype),
                                                    header.get("message_definition", b"").decode("utf-8")))
             elif op == OP_MESSAGE:
                 conn, = struct.unpack("<I", fields["conn"])
@@ -187,12 +173,6 @@ def _inner(scan: Ros1Scan, records: memoryview, wanted: set[int] | None, where: 
         at = end
 
 
-def _ros2_name(msgtype: str) -> str:
-    """``sensor_msgs/Image`` -> ``sensor_msgs/msg/Image`` (rosbags' type names)."""
-    package, _, name = msgtype.partition("/")
-    return msgtype if "/msg/" in msgtype or not name else f"{package}/msg/{name}"
-
-
 class Ros1StreamReader:
     """A ROS 1 bag read front to back (no index needed), with the reader interface the importer uses."""
 
@@ -205,35 +185,18 @@ class Ros1StreamReader:
         self.scan = Ros1Scan(self.path)
         for _ in _walk(self.scan, None):
             pass
-        by_topic: dict[str, McapConnection] = {}
-        self._conn: dict[int, McapConnection] = {}
+        by_topic: dict[str, StreamConnection] = {}
+        self._conn: dict[int, StreamConnection] = {}
         counts: dict[str, int] = {}
         for conn, (topic, msgtype, definition) in self.scan.connections.items():
             connection = by_topic.get(topic)
             if connection is None:
-                connection = by_topic[topic] = McapConnection(len(by_topic), topic, msgtype)
-                self._register(topic, msgtype, definition)
+                connection = by_topic[topic] = StreamConnection(len(by_topic), topic, msgtype)
+                register_definition(self.typestore, msgtype, definition, self.path, topic)
             self._conn[conn] = connection
             counts[topic] = counts.get(topic, 0) + self.scan.counts.get(conn, 0)
         self.connections = list(by_topic.values())
-        self.topics = {c.topic: McapTopic(c.msgtype, counts[c.topic]) for c in self.connections}
-
-    def _register(self, topic: str, msgtype: str, definition: str) -> None:
-        if msgtype in self.typestore.types or not definition:
-            return
-        from rosbags.typesys import get_types_from_msg
-
-        try:
-            types = {}
-            parts = definition.split("\n" + "=" * 80 + "\n")
-            types.update(get_types_from_msg(parts[0], msgtype))
-            for part in parts[1:]:
-                header, _, text = part.partition("\n")
-                types.update(get_types_from_msg(text, _ros2_name(header.removeprefix("MSG: ").strip())))
-            self.typestore.register(types)
-        except Exception as error:  # rosbags' parser raises its own types for a malformed definition
-            raise InputError(self.path, topic, f"a message definition rosbags can parse for {msgtype}",
-                             f"{type(error).__name__}: {error}") from None
+        self.topics = {c.topic: StreamTopic(c.msgtype, counts[c.topic]) for c in self.connections}
 
     @property
     def recovery(self) -> list[dict]:
@@ -244,7 +207,7 @@ class Ros1StreamReader:
                  "first_s": None if self.scan.first_ns is None else self.scan.first_ns / 1e9,
                  "last_s": None if self.scan.last_ns is None else self.scan.last_ns / 1e9}]
 
-    def messages(self, connections: list[McapConnection]) -> Iterator[tuple[McapConnection, int, bytes]]:
+    def messages(self, connections: list[StreamConnection]) -> Iterator[tuple[StreamConnection, int, bytes]]:
         ids = {c.id for c in connections}
         wanted = {conn for conn, c in self._conn.items() if c.id in ids}
         for conn, stamp, data in _walk(Ros1Scan(self.path, dict(self.scan.connections)), wanted):

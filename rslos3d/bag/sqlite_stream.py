@@ -14,7 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import InputError
-from .mcap_stream import McapConnection, McapTopic
+from .storage import StreamConnection, StreamTopic
 
 
 class Sqlite3StreamReader:
@@ -30,8 +30,8 @@ class Sqlite3StreamReader:
         self.paths = [Path(p) for p in paths]
         self.typestore = get_typestore(Stores.LATEST)
         self.why = why
-        self._files: list[tuple[Path, dict[int, McapConnection]]] = []
-        by_topic: dict[str, McapConnection] = {}
+        self._files: list[tuple[Path, dict[int, StreamConnection]]] = []
+        by_topic: dict[str, StreamConnection] = {}
         counts: dict[str, int] = {}
         for path in self.paths:
             with self._connect(path) as db:
@@ -41,18 +41,18 @@ class Sqlite3StreamReader:
                 except (sqlite3.Error, UnicodeDecodeError) as error:  # corrupt pages, undecodable text
                     raise InputError(path, None, "a rosbag2 sqlite3 storage file (topics and messages tables)",
                                      f"{type(error).__name__}: {error}") from None
-            ids: dict[int, McapConnection] = {}
+            ids: dict[int, StreamConnection] = {}
             for topic_id, name, msgtype, serialization in rows:
                 if not (isinstance(name, str) and isinstance(msgtype, str)):
                     raise InputError(path, "topics", "topic names and types as text", (name, msgtype))
                 if serialization != "cdr":
                     raise InputError(path, name, "cdr-serialised ROS 2 messages", serialization)
-                connection = by_topic.setdefault(name, McapConnection(len(by_topic), name, msgtype))
+                connection = by_topic.setdefault(name, StreamConnection(len(by_topic), name, msgtype))
                 ids[topic_id] = connection
                 counts[name] = counts.get(name, 0) + int(tallies.get(topic_id, 0))
             self._files.append((path, ids))
         self.connections = list(by_topic.values())
-        self.topics = {c.topic: McapTopic(c.msgtype, counts.get(c.topic, 0)) for c in self.connections}
+        self.topics = {c.topic: StreamTopic(c.msgtype, counts.get(c.topic, 0)) for c in self.connections}
 
     @staticmethod
     def _connect(path: Path) -> sqlite3.Connection:
@@ -66,7 +66,7 @@ class Sqlite3StreamReader:
         """Nothing is cut from an sqlite3 storage file (SQLite commits whole transactions): always []."""
         return []
 
-    def messages(self, connections: list[McapConnection]) -> Iterator[tuple[McapConnection, int, bytes]]:
+    def messages(self, connections: list[StreamConnection]) -> Iterator[tuple[StreamConnection, int, bytes]]:
         """(connection, recording time ns, CDR bytes) of ``connections``, file by file, in time order."""
         wanted = {c.id for c in connections}
         for path, ids in self._files:
