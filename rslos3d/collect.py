@@ -126,9 +126,9 @@ def _collect(args: argparse.Namespace) -> int:
               + (f"; {t['why']}" if t.get("why") else ""))
     for source, entry in (summary.calibration or {}).items():
         print(f"camera {source}: calibration check {entry['verdict']}; {entry['why']}")
-    if summary.srn and not summary.srn["given"]:
-        print(f"SRN: validation IoU {summary.srn['val_iou']:.3f} after {summary.srn['epochs_run']} epochs "
-              f"({summary.srn['minutes']:.1f} min) -> {args.out / summary.srn['checkpoint']}")
+    if summary.srn and not summary.srn.given:
+        print(f"SRN: validation IoU {summary.srn.val_iou:.3f} after {summary.srn.epochs_run} epochs "
+              f"({summary.srn.minutes:.1f} min) -> {args.out / summary.srn.checkpoint}")
     if summary.metrics and summary.metrics.get("object_miou") is not None:  # also absent: {"error": ...}
         m = summary.metrics
         passes = f"; pass 1: {m['pass1']['contract']['object_miou']:.3f}" if "pass1" in m else ""

@@ -61,7 +61,7 @@ from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .raycast import grow_box, mask_box
 from .refine import RefineConfig, refine
 from .relabel import RelabelConfig
-from .report import REPORT_FORMAT, CollectReport, FrameOutcome, sweep_report, write_report
+from .report import REPORT_FORMAT, CollectReport, FrameOutcome, SrnRecord, sweep_report, write_report
 from .robot import RobotModel
 from .robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
 from .robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
@@ -340,7 +340,7 @@ class CollectSummary:
     outcomes: tuple[FrameOutcome, ...]
     stage_ms: dict[str, float]
     resumed: int
-    srn: dict | None = None
+    srn: SrnRecord | None = None
     """How the SRN was trained (or which checkpoint was given), for the report."""
     metrics: dict | None = None
     """``evaluate``'s overall figures, where the sweeps have ground truth."""
@@ -517,8 +517,7 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
             else:
                 srn_report = _training_report(training, out)
         elif checkpoint is not None:
-            srn_report = {"checkpoint": str(srn_checkpoint), "given": True, "val_iou": checkpoint.val_iou,
-                          "epoch": checkpoint.epoch, "kind": checkpoint.kind}
+            srn_report = SrnRecord(str(srn_checkpoint), True, checkpoint.val_iou, checkpoint.epoch, checkpoint.kind)
         for context in later:
             if no_srn:
                 for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
@@ -700,24 +699,23 @@ def _finished(record: dict | None, label_path: Path) -> bool:
     return record is not None and (record["status"] == "skipped" or label_path.exists())
 
 
-def _trained_report(out: Path, checkpoint) -> dict:
-    """The report entry of an SRN trained by an earlier run (from its resume state when present)."""
-    entry = {"checkpoint": str(SRN_FILE), "given": False, "val_iou": checkpoint.val_iou, "epoch": checkpoint.epoch,
-             "epochs_run": checkpoint.epoch, "minutes": float("nan"), "stopped_early": False, "train_frames": None,
-             "val_frames": None, "history": []}
+def _trained_report(out: Path, checkpoint) -> SrnRecord:
+    """The record of an SRN trained by an earlier run (from its resume state when present)."""
+    record = SrnRecord(str(SRN_FILE), False, checkpoint.val_iou, checkpoint.epoch, epochs_run=checkpoint.epoch,
+                       minutes=float("nan"))
     resume = out / SRN_FILE.with_name(SRN_FILE.name + ".resume")
     if resume.exists():
         state = json.loads(read_checkpoint(resume)[1]["progress"])
-        entry.update(epochs_run=state["epoch"], minutes=state["seconds"] / 60, history=state["history"],
-                     stopped_early=state.get("stopped_early", False))
-    return entry
+        record = replace(record, epochs_run=state["epoch"], minutes=state["seconds"] / 60,
+                         history=tuple(state["history"]), stopped_early=state.get("stopped_early", False))
+    return record
 
 
-def _training_report(training: TrainSummary, out: Path) -> dict:
-    return {"checkpoint": str((out / SRN_FILE).relative_to(out)), "given": False, "val_iou": training.best_val_iou,
-            "epoch": training.best_epoch, "epochs_run": training.epochs_run, "minutes": training.seconds / 60,
-            "stopped_early": training.stopped_early, "train_frames": training.train_frames,
-            "val_frames": training.val_frames, "history": list(training.history)}
+def _training_report(training: TrainSummary, out: Path) -> SrnRecord:
+    return SrnRecord(str((out / SRN_FILE).relative_to(out)), False, training.best_val_iou, training.best_epoch,
+                     epochs_run=training.epochs_run, minutes=training.seconds / 60,
+                     stopped_early=training.stopped_early, train_frames=training.train_frames,
+                     val_frames=training.val_frames, history=tuple(training.history))
 
 
 def _file_digest(path: Path) -> dict:
@@ -871,9 +869,9 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         notes.append("Robot mask: the depth foreground as it is (the URDF has no visual meshes to check it against).")
     else:
         notes.append("Robot mask: the depth foreground as it is (--no-model-prior).")
-    if summary.srn and not summary.srn["given"] and summary.srn.get("stopped_early"):
+    if summary.srn and not summary.srn.given and summary.srn.stopped_early:
         notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
-                     f"{summary.srn['epochs_run']} of {config.srn.epochs} epochs.")
+                     f"{summary.srn.epochs_run} of {config.srn.epochs} epochs.")
     report = CollectReport(
         {s.name: sweep_report(s.name, s.root, s.kind, s.object, len(s.frames), by_sweep.get(s.name, []))
          for s in sweeps},
@@ -926,14 +924,14 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
     if summary.srn:
         srn = summary.srn
         lines += ["", "## SRN", ""]
-        if srn["given"]:
-            lines.append(f"Given checkpoint {srn['checkpoint']} ({srn['kind']}, validation IoU {srn['val_iou']:.3f}).")
+        if srn.given:
+            lines.append(f"Given checkpoint {srn.checkpoint} ({srn.kind}, validation IoU {srn.val_iou:.3f}).")
         else:
-            frames = f" on {srn['train_frames']} arm frames" if srn["train_frames"] is not None else ""
-            held_out = f", {srn['val_frames']} held-out frames" if srn["val_frames"] is not None else ""
-            lines.append(f"Trained {srn['epochs_run']} epochs in {srn['minutes']:.1f} min{frames}; best validation IoU "
-                         f"{srn['val_iou']:.3f} (epoch {srn['epoch']}{held_out}, against collect's labels) -> "
-                         f"{srn['checkpoint']}.")
+            frames = f" on {srn.train_frames} arm frames" if srn.train_frames is not None else ""
+            held_out = f", {srn.val_frames} held-out frames" if srn.val_frames is not None else ""
+            lines.append(f"Trained {srn.epochs_run} epochs in {srn.minutes:.1f} min{frames}; best validation IoU "
+                         f"{srn.val_iou:.3f} (epoch {srn.epoch}{held_out}, against collect's labels) -> "
+                         f"{srn.checkpoint}.")
     if summary.clouds:
         lines += ["", "## Fused object clouds (clouds/, gripper frame)", "",
                   "| object | sweep | views fused | points | cloud | mesh |", "|---|---|---|---|---|---|"]

@@ -63,6 +63,45 @@ class FrameOutcome:
 
 
 @dataclass(frozen=True)
+class SrnRecord:
+    """How the object sweeps' SRN came about: trained by this run (or an earlier one it resumed), or given.
+
+    ``val_iou`` is the best validation IoU (against collect's arm labels) at ``epoch``; a given checkpoint has its
+    ``kind``; a trained one its ``epochs_run``, ``minutes`` (NaN when an earlier run trained it and left no resume
+    state), frames and per-epoch ``history``.
+    """
+
+    checkpoint: str
+    given: bool
+    val_iou: float
+    epoch: int
+    kind: str | None = None
+    epochs_run: int | None = None
+    minutes: float | None = None
+    stopped_early: bool = False
+    train_frames: int | None = None
+    val_frames: int | None = None
+    history: tuple[dict, ...] = ()
+
+    def to_dict(self) -> dict:
+        head = {"checkpoint": self.checkpoint, "given": self.given, "val_iou": self.val_iou, "epoch": self.epoch}
+        if self.given:
+            return {**head, "kind": self.kind}
+        return {**head, "epochs_run": self.epochs_run, "minutes": self.minutes, "stopped_early": self.stopped_early,
+                "train_frames": self.train_frames, "val_frames": self.val_frames, "history": list(self.history)}
+
+    @classmethod
+    def from_dict(cls, data: object, source: str | Path | None = None) -> SrnRecord:
+        if not isinstance(data, dict) or not isinstance(data.get("checkpoint"), str):
+            raise InputError(source, "srn", "an object with the SRN's 'checkpoint', 'given', 'val_iou', 'epoch'",
+                             data if not isinstance(data, dict) else sorted(data))
+        known = {f.name for f in fields(cls)}
+        values = {k: v for k, v in data.items() if k in known}
+        values["history"] = tuple(values.get("history") or ())
+        return cls(**values)
+
+
+@dataclass(frozen=True)
 class SweepReport:
     """One sweep of the report: its folder (``root``; None in an older collect's report), kind and frame outcomes."""
 
@@ -91,8 +130,7 @@ class CollectReport:
     sweeps: Mapping[str, SweepReport]
     stage_ms_per_frame: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
     resumed_frames: int = 0
-    srn: dict | None = None
-    """How the SRN was trained or which checkpoint was given (``srn.train``)."""
+    srn: SrnRecord | None = None
     metrics: dict | None = None
     """``evaluation``'s overall figures, where the sweeps have ground truth, or ``{"error": why not}``."""
     clouds: dict | None = None
@@ -120,7 +158,7 @@ class CollectReport:
             "sweeps": {name: s.to_dict() for name, s in self.sweeps.items()},
             "stage_ms_per_frame": dict(self.stage_ms_per_frame),
             "resumed_frames": self.resumed_frames,
-            "srn": self.srn,
+            "srn": None if self.srn is None else self.srn.to_dict(),
             "metrics": self.metrics,
             "clouds": self.clouds,
             "coco": self.coco,
@@ -173,8 +211,7 @@ def read_report(path: str | Path) -> CollectReport:
         raise InputError(path, "sweeps", "an object of sweeps by name", type(raw_sweeps).__name__)
     sweeps = {name: _read_sweep_entry(path, name, entry) for name, entry in raw_sweeps.items()}
     sections = {}
-    for key in ("srn", "metrics", "clouds", "coco", "cloud_scores", "pass2", "model_check", "calibration",
-                "time_offset"):
+    for key in ("metrics", "clouds", "coco", "cloud_scores", "pass2", "model_check", "calibration", "time_offset"):
         value = data.get(key)
         if value is not None and not isinstance(value, dict):
             raise InputError(path, key, "an object or null", type(value).__name__)
@@ -183,6 +220,7 @@ def read_report(path: str | Path) -> CollectReport:
     if not isinstance(stage_ms, dict):
         raise InputError(path, "stage_ms_per_frame", "an object of milliseconds by stage", type(stage_ms).__name__)
     view_page = data.get("view_page")
+    sections["srn"] = None if data.get("srn") is None else SrnRecord.from_dict(data["srn"], path)
     return CollectReport(MappingProxyType(sweeps), MappingProxyType(dict(stage_ms)),
                          int(data.get("resumed_frames") or 0),
                          view_page=view_page if isinstance(view_page, str) else None,
