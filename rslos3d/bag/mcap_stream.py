@@ -95,8 +95,8 @@ def _records(scan: McapScan, data: memoryview, pos: int, wanted: set[int] | None
             scan.complete = False
             if opcode == OP_CHUNK:
                 recovered = yield from _partial_chunk(scan, schemas, data[body_start:], wanted)
-                scan.recovery = (f"cut inside a chunk at byte {len(data)} of a {body_end}-byte record run: "
-                                 f"{recovered} complete messages of that chunk recovered, the rest of the file lost")
+                scan.recovery = (f"cut at byte {len(data)}, inside a chunk that ends at byte {body_end}: {recovered} "
+                                 "complete messages of that chunk recovered, the rest of the file lost")
             else:
                 scan.recovery = f"cut inside a record (opcode 0x{opcode:02x}) at byte {pos}: the rest of the file lost"
             return
