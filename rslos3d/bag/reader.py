@@ -1,4 +1,5 @@
-"""Reading: opening a bag with rosbags, its topics, its messages in bag order, and the topic checks."""
+"""Reading: opening a bag (rosbags, or its storage read directly where rosbags refuses what a crash left),
+its topics, its messages in bag order, and the topic checks."""
 
 from __future__ import annotations
 
