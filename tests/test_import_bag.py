@@ -791,3 +791,27 @@ def test_a_ros1_bag_cut_short_is_reindexed_in_memory(synth, tmp_path, capsys):
         assert np.array_equal(read_depth_raw(part.depth_path(mine.id)), read_depth_raw(whole.depth_path(theirs.id)))
     (recovered,) = json.loads((tmp_path / "cut_sweep" / "import.json").read_text())["recovered"]
     assert "cut inside" in recovered["why"] and recovered["last_s"] < whole.frames[-1].stamp_s
+
+
+def test_the_storage_readers_register_message_types_rosbags_does_not_know(tmp_path):
+    """A custom message type, recorded with its definition: read back from a sqlite3 folder without metadata.yaml
+    (message_definitions table) and from a plain .mcap (channel schema), as rosbags' own reader gives it."""
+    from rslos3d.bag import messages, open_bag
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg("float64 gain\nstring[] names", "my_pkg/msg/Tuning"))
+    message = store.types["my_pkg/msg/Tuning"](gain=2.5, names=["a", "b"])
+    read = {}
+    for fmt in ("sqlite3", "mcap"):
+        path = tmp_path / fmt
+        plugin = StoragePlugin.MCAP if fmt == "mcap" else StoragePlugin.SQLITE3
+        with Writer2(path, version=9, storage_plugin=plugin) as writer:
+            connection = writer.add_connection("/tuning", "my_pkg/msg/Tuning", typestore=store)
+            writer.write(connection, 10**9, store.serialize_cdr(message, "my_pkg/msg/Tuning"))
+        (path / "metadata.yaml").unlink()
+        bag = path if fmt == "sqlite3" else next(path.glob("*.mcap"))
+        with open_bag(bag) as reader:
+            assert type(reader).__name__ != "AnyReader"  # the storage read directly
+            ((topic, stamp, got, msgtype),) = list(messages(reader, ["/tuning"], bag))
+        read[fmt] = (topic, stamp, got.gain, list(got.names), msgtype)
+    assert read["sqlite3"] == read["mcap"] == ("/tuning", 10**9, 2.5, ["a", "b"], "my_pkg/msg/Tuning")

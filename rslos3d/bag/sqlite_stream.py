@@ -2,8 +2,9 @@
 
 rosbag2 writes ``metadata.yaml`` when a recording closes; a crash leaves the ``.db3`` files alone
 (or with a ``metadata.yaml`` of an earlier split), which rosbags refuses. The storage itself holds
-everything needed: the ``topics`` table (name, type, serialization format) and the ``messages``
-table (topic, recording time, CDR bytes). ``Sqlite3StreamReader`` reads those tables directly, with
+everything needed: the ``topics`` table (name, type, serialization format), the ``messages``
+table (topic, recording time, CDR bytes) and, from rosbag2 Iron on, ``message_definitions`` (types
+rosbags does not know are registered from it). ``Sqlite3StreamReader`` reads those tables directly, with
 the reader interface the importer uses; ``why`` says why the metadata was not used.
 """
 
@@ -14,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from ..errors import InputError
-from .storage import StreamConnection, StreamTopic
+from .storage import StreamConnection, StreamTopic, register_definition
 
 
 class Sqlite3StreamReader:
@@ -38,6 +39,10 @@ class Sqlite3StreamReader:
                 try:
                     rows = db.execute("SELECT id, name, type, serialization_format FROM topics").fetchall()
                     tallies = dict(db.execute("SELECT topic_id, COUNT(*) FROM messages GROUP BY topic_id").fetchall())
+                    tables = {row[0] for row in db.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+                    definitions = dict(db.execute(  # rosbag2 from Iron on: each type's definition (ros2msg)
+                        "SELECT topic_type, encoded_message_definition FROM message_definitions "
+                        "WHERE encoding = 'ros2msg'").fetchall()) if "message_definitions" in tables else {}
                 except (sqlite3.Error, UnicodeDecodeError) as error:  # corrupt pages, undecodable text
                     raise InputError(path, None, "a rosbag2 sqlite3 storage file (topics and messages tables)",
                                      f"{type(error).__name__}: {error}") from None
@@ -47,6 +52,8 @@ class Sqlite3StreamReader:
                     raise InputError(path, "topics", "topic names and types as text", (name, msgtype))
                 if serialization != "cdr":
                     raise InputError(path, name, "cdr-serialised ROS 2 messages", serialization)
+                if name not in by_topic and isinstance(definitions.get(msgtype), str):
+                    register_definition(self.typestore, msgtype, definitions[msgtype], path, name)
                 connection = by_topic.setdefault(name, StreamConnection(len(by_topic), name, msgtype))
                 ids[topic_id] = connection
                 counts[name] = counts.get(name, 0) + int(tallies.get(topic_id, 0))
