@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from .storage import StreamConnection, StreamTopic, mapped, register_definition
+from .storage import StreamConnection, StreamTopic, decompress, mapped, register_definition
 
 MAGIC = b"\x89MCAP0\r\n"
 #: Record opcodes read (the spec's others, indexes and attachments, are skipped).
@@ -169,7 +169,7 @@ def _chunk_records(path: Path, body: memoryview, where: int) -> memoryview:
         raise _Cut
     size, = struct.unpack_from("<Q", body, at)
     compressed = body[at + 8:at + 8 + size]
-    records = _decompress(path, compression, compressed, where, uncompressed_size)
+    records = decompress(path, compression, compressed, f"chunk at byte {where}", COMPRESSIONS)
     if len(records) != uncompressed_size or (crc and zlib.crc32(records) != crc):
         raise InputError(path, f"chunk at byte {where}", "records matching the chunk's size and CRC",
                          f"{len(records)} bytes, CRC {'ok' if not crc or zlib.crc32(records) == crc else 'wrong'}")
@@ -187,35 +187,11 @@ def _partial_chunk(scan: McapScan, schemas: dict, body: memoryview, wanted: set[
         return 0
     if at > len(body) or compression not in COMPRESSIONS:
         return 0
-    records = _decompress(scan.path, compression, body[at:], None, None, partial=True)
+    records = decompress(scan.path, compression, body[at:], "a cut chunk", COMPRESSIONS, partial=True)
     for item in _inner(scan, schemas, memoryview(records), wanted, -1, partial=True):
         count += 1
         yield item
     return count
-
-
-def _decompress(path: Path, compression: str, data: memoryview, where: int | None, size: int | None,
-                partial: bool = False) -> bytes:
-    if compression == "":
-        return bytes(data)
-    try:
-        if compression == "lz4":
-            import lz4.frame
-
-            decompressor = lz4.frame.LZ4FrameDecompressor()
-            return decompressor.decompress(bytes(data))
-        if compression == "zstd":
-            from backports import zstd  # rosbags' own zstd (the standard library's from Python 3.14)
-
-            if partial:
-                return zstd.ZstdDecompressor().decompress(bytes(data))
-            return zstd.decompress(bytes(data))
-    except Exception as error:  # the codecs raise their own types for corrupt input
-        if partial:
-            return b""
-        raise InputError(path, f"chunk at byte {where}", f"a {compression} stream that decompresses",
-                         f"{type(error).__name__}: {error}") from None
-    raise InputError(path, f"chunk at byte {where}", f"a chunk compression of {COMPRESSIONS}", compression)
 
 
 def _string(buffer: memoryview, at: int) -> tuple[str, int]:

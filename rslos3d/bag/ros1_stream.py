@@ -11,14 +11,13 @@ where the readable part ends.
 
 from __future__ import annotations
 
-import bz2
 import struct
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from .storage import StreamConnection, StreamTopic, mapped, register_definition, ros2_type_name
+from .storage import StreamConnection, StreamTopic, decompress, mapped, register_definition, ros2_type_name
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MESSAGE, OP_BAG_HEADER, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x05, 0x07
@@ -119,21 +118,7 @@ def _cut_chunk(scan: Ros1Scan, view: memoryview, at: int, wanted: set[int] | Non
 
 def _decompress(path: Path, fields: dict, body: memoryview, at: int, partial: bool) -> bytes:
     compression = fields.get("compression", b"none").decode("ascii", "replace")
-    try:
-        if compression == "none":
-            return bytes(body)
-        if compression == "bz2":
-            return bz2.BZ2Decompressor().decompress(bytes(body)) if partial else bz2.decompress(bytes(body))
-        if compression == "lz4":
-            import lz4.frame
-
-            return lz4.frame.LZ4FrameDecompressor().decompress(bytes(body))
-    except Exception as error:  # the codecs raise their own types for corrupt input
-        if partial:
-            return b""
-        raise InputError(path, f"chunk at byte {at}", f"a {compression} stream that decompresses",
-                         f"{type(error).__name__}: {error}") from None
-    raise InputError(path, f"chunk at byte {at}", f"a chunk compression of {COMPRESSIONS}", compression)
+    return decompress(path, compression, body, f"chunk at byte {at}", COMPRESSIONS, partial)
 
 
 def _inner(scan: Ros1Scan, records: memoryview, wanted: set[int] | None, where: int,

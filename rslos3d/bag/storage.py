@@ -73,3 +73,33 @@ def register_definition(typestore, msgtype: str, text: str, path: Path, topic: s
     except Exception as error:  # rosbags' parser raises its own types for a malformed definition
         raise InputError(path, topic, f"a message definition rosbags can parse for {msgtype}",
                          f"{type(error).__name__}: {error}") from None
+
+
+def decompress(path: Path, compression: str, data: memoryview, where: str, allowed: tuple[str, ...],
+               partial: bool = False) -> bytes:
+    """A chunk's records from its ``compression`` ("" or "none", "lz4", "zstd", "bz2", of those ``allowed``).
+
+    ``partial``: the data is cut (a file cut short): as much as decodes, b"" where nothing does. A whole chunk that
+    does not decode is an ``InputError`` naming ``where``.
+    """
+    if compression not in allowed:
+        raise InputError(path, where, f"a chunk compression of {allowed}", compression)
+    try:
+        if compression in ("", "none"):
+            return bytes(data)
+        if compression == "lz4":
+            import lz4.frame
+
+            return lz4.frame.LZ4FrameDecompressor().decompress(bytes(data))
+        if compression == "zstd":
+            from backports import zstd  # rosbags' own zstd (the standard library's from Python 3.14)
+
+            return zstd.ZstdDecompressor().decompress(bytes(data)) if partial else zstd.decompress(bytes(data))
+        import bz2
+
+        return bz2.BZ2Decompressor().decompress(bytes(data)) if partial else bz2.decompress(bytes(data))
+    except Exception as error:  # the codecs raise their own types for corrupt input
+        if partial:
+            return b""
+        raise InputError(path, where, f"a {compression} stream that decompresses",
+                         f"{type(error).__name__}: {error}") from None
