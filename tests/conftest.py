@@ -70,3 +70,21 @@ def two_link_urdf(tmp_path: Path) -> Path:
     path = tmp_path / "two_link.urdf"
     path.write_text(TWO_LINK_URDF)
     return path
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """``tiny_dataset(frames)``: a synthetic dataset of the demo robot at 160x120 (arm_00 and object_mug of ``frames``
+    frames, background_00 of 1; sweep.json files point to ../../calib and ../../robots), made once per frame count."""
+    from rslos3d.synth.__main__ import main as synth_main
+
+    made: dict[int, Path] = {}
+
+    def make(frames: int) -> Path:
+        if frames not in made:
+            out = tmp_path_factory.mktemp(f"tiny_dataset_{frames}")
+            assert synth_main(["--out", str(out), "--frames", str(frames), "--size", "160x120", "--objects", "mug",
+                               "--arm-sweeps", "1", "--background-frames", "1"]) == 0
+            made[frames] = out
+        return made[frames]
+    return make

@@ -42,7 +42,6 @@ from rslos3d.imageio import (
     write_bytes_atomic,
 )
 from rslos3d.sweep import FRAME_ID_PATTERN, SWEEP_KINDS, Sweep, read_sweep
-from rslos3d.synth.__main__ import main as synth_main
 
 FAULTY = "000001"
 """The frame each fault case breaks; frames 000000, 000002 and 000003 must come out as in the clean run."""
@@ -59,12 +58,9 @@ RUN_DEPENDENT_KEYS = ("timings_ms", "stage_ms_per_frame", "stage_ms_per_view", "
 
 # ----------------------------------------------------------------------------------------------- helpers
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
+def dataset(tiny_dataset) -> Path:
     """A synthetic dataset: arm_00 (4 frames), background_00 (1 frame), object_mug (4 frames), 160x120."""
-    out = tmp_path_factory.mktemp("robust_data")
-    assert synth_main(["--out", str(out), "--frames", "4", "--size", "160x120", "--objects", "mug",
-                       "--arm-sweeps", "1", "--background-frames", "1"]) == 0
-    return out
+    return tiny_dataset(4)
 
 
 def _copy_arm_sweep(dataset: Path, tmp_path: Path) -> Path:
