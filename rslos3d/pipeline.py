@@ -61,7 +61,7 @@ from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .raycast import grow_box, mask_box
 from .refine import RefineConfig, refine
 from .relabel import RelabelConfig
-from .report import REPORT_FORMAT, CollectReport, FrameOutcome, SrnRecord, sweep_report, write_report
+from .report import REPORT_FORMAT, CollectReport, FrameOutcome, SrnRecord, SweepReport, write_report
 from .robot import RobotModel
 from .robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
 from .robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
@@ -873,7 +873,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
                      f"{summary.srn.epochs_run} of {config.srn.epochs} epochs.")
     report = CollectReport(
-        {s.name: sweep_report(s.name, s.root, s.kind, s.object, len(s.frames), by_sweep.get(s.name, []))
+        {s.name: SweepReport(s.name, str(s.root), s.kind, s.object, len(s.frames), tuple(by_sweep.get(s.name, ())))
          for s in sweeps},
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,

@@ -110,9 +110,15 @@ class SweepReport:
     kind: str | None
     object: str | None
     frames: int
-    labelled: int
-    skipped: int
     outcomes: tuple[FrameOutcome, ...]
+
+    @property
+    def labelled(self) -> int:
+        return sum(o.status == "labelled" for o in self.outcomes)
+
+    @property
+    def skipped(self) -> int:
+        return sum(o.status == "skipped" for o in self.outcomes)
 
     def outcome(self, frame_id: str) -> FrameOutcome | None:
         """The outcome of frame ``frame_id``, or None where the report has none."""
@@ -171,14 +177,6 @@ class CollectReport:
             "notes": list(self.notes),
             "config": self.config,
         }
-
-
-def sweep_report(name: str, root: str | Path, kind: str, object_name: str | None, frames: int,
-                 outcomes: tuple[FrameOutcome, ...] | list[FrameOutcome]) -> SweepReport:
-    """A sweep's entry with its labelled / skipped counts taken from ``outcomes``."""
-    outcomes = tuple(outcomes)
-    return SweepReport(name, str(root), kind, object_name, frames, sum(o.status == "labelled" for o in outcomes),
-                       sum(o.status == "skipped" for o in outcomes), outcomes)
 
 
 def write_report(out: str | Path, report: CollectReport) -> Path:
@@ -245,7 +243,5 @@ def _read_sweep_entry(path: Path, name: str, entry: object) -> SweepReport:
     for key, value in (("kind", kind), ("object", object_name)):
         if value is not None and not isinstance(value, str):
             raise InputError(path, f"{where}.{key}", "a string or null", value)
-    count = lambda key, default: entry[key] if isinstance(entry.get(key), int) else default  # noqa: E731
-    return SweepReport(name, root, kind, object_name, count("frames", len(read)),
-                       count("labelled", sum(o.status == "labelled" for o in read)),
-                       count("skipped", sum(o.status == "skipped" for o in read)), read)
+    frames = entry.get("frames")
+    return SweepReport(name, root, kind, object_name, frames if isinstance(frames, int) else len(read), read)

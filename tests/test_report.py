@@ -13,8 +13,8 @@ from rslos3d.report import (
     CollectReport,
     FrameOutcome,
     SrnRecord,
+    SweepReport,
     read_report,
-    sweep_report,
     write_report,
 )
 
@@ -26,8 +26,8 @@ def _report() -> CollectReport:
     arm = (FrameOutcome("arm_00", "000000", "labelled", None, ("link_a",), 800),)
     srn = SrnRecord("srn/srn.pt", False, 0.96, 11, epochs_run=12, minutes=1.4, train_frames=60, val_frames=12,
                     history=({"epoch": 1, "loss": 0.5, "val_iou": 0.8},))
-    return CollectReport({"arm_00": sweep_report("arm_00", "/data/arm_00", "arm", None, 1, arm),
-                          "object_mug": sweep_report("object_mug", "/data/object_mug", "object", "mug", 2, outcomes)},
+    return CollectReport({"arm_00": SweepReport("arm_00", "/data/arm_00", "arm", None, 1, arm),
+                          "object_mug": SweepReport("object_mug", "/data/object_mug", "object", "mug", 2, outcomes)},
                          {"read": 1.5}, 0, srn, metrics={"object_miou": 0.9}, notes=("a note",), config={"passes": 2})
 
 

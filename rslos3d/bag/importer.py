@@ -50,13 +50,12 @@ def import_bag(
                 if entry.name != "import.json":
                     shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
             _publish(stage, out)
-        shutil.rmtree(stage, ignore_errors=True)
         raise
-    except BaseException:
+    else:
+        _publish(stage, out)
+        return summary
+    finally:  # whatever stopped the import: the stage is published or gone
         shutil.rmtree(stage, ignore_errors=True)
-        raise
-    _publish(stage, out)
-    return summary
 
 
 def _import_into(bag: Path, out: Path, stage: Path, config: BagImportConfig,

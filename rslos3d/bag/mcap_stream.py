@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from .storage import StreamConnection, StreamTopic, decompress, mapped, register_definition
+from .storage import StreamConnection, StreamTopic, Tally, decompress, mapped, register_definition
 
 MAGIC = b"\x89MCAP0\r\n"
 #: Record opcodes read (the spec's others, indexes and attachments, are skipped).
@@ -47,9 +47,7 @@ class McapScan:
 
     path: Path
     channels: dict[int, McapChannel] = field(default_factory=dict)
-    counts: dict[int, int] = field(default_factory=dict)
-    first_ns: int | None = None
-    last_ns: int | None = None
+    tally: Tally = field(default_factory=Tally)
     complete: bool = True
     """The file ended as MCAP files end (a footer and the closing magic)."""
     recovery: str | None = None
@@ -64,9 +62,7 @@ def scan_mcap(path: str | Path) -> McapScan:
     """Reads ``path`` front to back (channels, message counts and time range); ``InputError`` when it is no MCAP."""
     scan = McapScan(Path(path))
     for channel_id, log_ns, _ in _walk(scan):
-        scan.counts[channel_id] = scan.counts.get(channel_id, 0) + 1
-        scan.first_ns = log_ns if scan.first_ns is None else min(scan.first_ns, log_ns)
-        scan.last_ns = log_ns if scan.last_ns is None else max(scan.last_ns, log_ns)
+        scan.tally.add(channel_id, log_ns)
     return scan
 
 
@@ -233,17 +229,14 @@ class McapStreamReader:
                                                                           channel.schema_name)
                     self._register(scan.path, channel)
                 self._ids[(index, channel.id)] = connection.id
-                counts[channel.topic] = counts.get(channel.topic, 0) + scan.counts.get(channel.id, 0)
+                counts[channel.topic] = counts.get(channel.topic, 0) + scan.tally.counts.get(channel.id, 0)
         self.connections = list(by_topic.values())
         self.topics = {c.topic: StreamTopic(c.msgtype, counts[c.topic]) for c in self.connections}
-        self._encodings = {(i, c.id): c.message_encoding for i, s in enumerate(self.scans) for c in s.channels.values()}
 
     @property
     def recovery(self) -> list[dict]:
         """Per storage file cut short: its path, what ends it, messages read and their time range (s)."""
-        return [{"file": str(s.path), "why": s.recovery, "messages": sum(s.counts.values()),
-                 "first_s": None if s.first_ns is None else s.first_ns / 1e9,
-                 "last_s": None if s.last_ns is None else s.last_ns / 1e9} for s in self.scans if not s.complete]
+        return [s.tally.recovered(s.path, s.recovery) for s in self.scans if not s.complete]
 
     def _register(self, path: Path, channel: McapChannel) -> None:
         if channel.message_encoding == "cdr" and channel.schema_encoding == "ros2msg":
@@ -260,11 +253,13 @@ class McapStreamReader:
             wanted = {channel for (i, channel), cid in self._ids.items() if i == index and cid in by_id}
             if not wanted:
                 continue
+            channels = self.scans[index].channels
             for channel, log_ns, data in mcap_messages(path, wanted):
-                if self._encodings[(index, channel)] != "cdr":
-                    raise InputError(path, by_id[self._ids[(index, channel)]].topic,
-                                     "cdr-encoded ROS 2 messages", self._encodings[(index, channel)])
-                yield by_id[self._ids[(index, channel)]], log_ns, data
+                connection = by_id[self._ids[(index, channel)]]
+                if channels[channel].message_encoding != "cdr":
+                    raise InputError(path, connection.topic, "cdr-encoded ROS 2 messages",
+                                     channels[channel].message_encoding)
+                yield connection, log_ns, data
 
     def deserialize(self, raw: bytes, msgtype: str) -> object:
         return self.typestore.deserialize_cdr(raw, msgtype)

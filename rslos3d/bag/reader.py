@@ -54,28 +54,26 @@ def open_bag(path: str | Path) -> Iterator[object]:
     location = bag_location(path)
     mcaps = sorted(location.glob("*.mcap")) if location.is_dir() else [location] if location.suffix == ".mcap" else []
     db3s = sorted(location.glob("*.db3")) if location.is_dir() else []
-    reader, why = None, None
-    stale = _stale_metadata(location, mcaps + db3s) if location.is_dir() else None
-    if stale is not None:
-        why = stale
-    elif location.is_dir() or location.suffix == ".bag":
+    reader, refused = None, None
+    why = _stale_metadata(location, mcaps + db3s) if location.is_dir() else None
+    if why is None and (location.is_dir() or location.suffix == ".bag"):
         try:
             # The typestore serves old ROS 2 bags without embedded message definitions.
             reader = AnyReader([location], default_typestore=get_typestore(Stores.LATEST))
             reader.open()
         except Exception as error:  # rosbags raises many types for an unreadable bag; all mean the same here
+            reader, why = None, f"rosbags cannot open the bag ({type(error).__name__}: {error})"
             refused = InputError(path, None, "a bag rosbags can open (ROS 1 .bag, ROS 2 sqlite3 or MCAP folder)",
                                  f"{type(error).__name__}: {error}")
-            if location.suffix == ".bag":  # no index (a crash before the recorder closed it): read front to back
-                reader = Ros1StreamReader(location, f"rosbags cannot open the bag ({type(error).__name__}: {error})")
-                if not reader.connections:
-                    raise refused from None
-            elif not (mcaps or db3s):
-                raise refused from None
-            else:
-                reader, why = None, f"rosbags cannot open the bag ({type(error).__name__}: {error})"
-    if reader is None:  # the storage files read directly: MCAP front to back, sqlite3 through its tables
-        reader = McapStreamReader(mcaps, why) if mcaps else Sqlite3StreamReader(db3s, why)
+    if reader is None:  # the storage read directly: what a crash left, or a plain .mcap file
+        if location.suffix == ".bag":  # no index (the recorder did not close the bag): record by record
+            reader = Ros1StreamReader(location, why)
+        elif mcaps:
+            reader = McapStreamReader(mcaps, why)
+        elif db3s:
+            reader = Sqlite3StreamReader(db3s, why)
+        if refused is not None and (reader is None or (location.suffix == ".bag" and not reader.connections)):
+            raise refused  # nothing to read there either: rosbags' reason is the one to see
     try:
         yield reader
     finally:
@@ -131,6 +129,8 @@ def messages(reader: object, topics: Sequence[str], path: Path) -> Iterator[tupl
             connection, bag_ns, raw = next(iterator)
         except StopIteration:
             return
+        except InputError:  # the direct storage readers name the file and record themselves
+            raise
         except Exception as error:  # a truncated or corrupt storage file
             raise InputError(path, ", ".join(topics), "messages rosbags can read",
                              f"{type(error).__name__}: {error}") from None

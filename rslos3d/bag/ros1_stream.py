@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
-from .storage import StreamConnection, StreamTopic, decompress, mapped, register_definition, ros2_type_name
+from .storage import StreamConnection, StreamTopic, Tally, decompress, mapped, register_definition, ros2_type_name
 
 MAGIC = b"#ROSBAG V2.0\n"
 OP_MESSAGE, OP_BAG_HEADER, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x05, 0x07
@@ -34,9 +34,7 @@ class Ros1Scan:
 
     path: Path
     connections: dict[int, tuple[str, str, str]] = field(default_factory=dict)
-    counts: dict[int, int] = field(default_factory=dict)
-    first_ns: int | None = None
-    last_ns: int | None = None
+    tally: Tally = field(default_factory=Tally)
     indexed: bool = False
     recovery: str | None = None
 
@@ -137,14 +135,8 @@ def _inner(scan: Ros1Scan, records: memoryview, wanted: set[int] | None, where: 
             elif op == OP_MESSAGE:
                 conn, = struct.unpack("<I", fields["conn"])
                 sec, nsec = struct.unpack("<II", fields["time"])
-                if conn in scan.connections:
-                    stamp = sec * 10**9 + nsec
-                    scan.counts[conn] = scan.counts.get(conn, 0) + (wanted is None)
-                    if wanted is None:
-                        scan.first_ns = stamp if scan.first_ns is None else min(scan.first_ns, stamp)
-                        scan.last_ns = stamp if scan.last_ns is None else max(scan.last_ns, stamp)
-                    if wanted is None or conn in wanted:
-                        yield conn, stamp, bytes(body)
+                if conn in scan.connections and (wanted is None or conn in wanted):
+                    yield conn, sec * 10**9 + nsec, bytes(body)
         except _Cut:
             if partial:
                 return
@@ -168,8 +160,8 @@ class Ros1StreamReader:
         self.why = why
         self.typestore = get_typestore(Stores.ROS1_NOETIC)
         self.scan = Ros1Scan(self.path)
-        for _ in _walk(self.scan, None):
-            pass
+        for conn, stamp_ns, _ in _walk(self.scan, None):
+            self.scan.tally.add(conn, stamp_ns)
         by_topic: dict[str, StreamConnection] = {}
         self._conn: dict[int, StreamConnection] = {}
         counts: dict[str, int] = {}
@@ -179,7 +171,7 @@ class Ros1StreamReader:
                 connection = by_topic[topic] = StreamConnection(len(by_topic), topic, msgtype)
                 register_definition(self.typestore, msgtype, definition, self.path, topic)
             self._conn[conn] = connection
-            counts[topic] = counts.get(topic, 0) + self.scan.counts.get(conn, 0)
+            counts[topic] = counts.get(topic, 0) + self.scan.tally.counts.get(conn, 0)
         self.connections = list(by_topic.values())
         self.topics = {c.topic: StreamTopic(c.msgtype, counts[c.topic]) for c in self.connections}
 
@@ -188,9 +180,7 @@ class Ros1StreamReader:
         if self.scan.recovery is None and self.scan.indexed:
             return []
         why = self.scan.recovery or "no index (the recorder did not close the bag)"
-        return [{"file": str(self.path), "why": why, "messages": sum(self.scan.counts.values()),
-                 "first_s": None if self.scan.first_ns is None else self.scan.first_ns / 1e9,
-                 "last_s": None if self.scan.last_ns is None else self.scan.last_ns / 1e9}]
+        return [self.scan.tally.recovered(self.path, why)]
 
     def messages(self, connections: list[StreamConnection]) -> Iterator[tuple[StreamConnection, int, bytes]]:
         ids = {c.id for c in connections}

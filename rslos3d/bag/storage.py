@@ -5,7 +5,7 @@ from __future__ import annotations
 import mmap
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import InputError
@@ -29,6 +29,26 @@ class StreamConnection:
     id: int
     topic: str
     msgtype: str
+
+
+@dataclass
+class Tally:
+    """What a front-to-back read counted: messages per channel id and their time range (ns)."""
+
+    counts: dict[int, int] = field(default_factory=dict)
+    first_ns: int | None = None
+    last_ns: int | None = None
+
+    def add(self, channel: int, stamp_ns: int) -> None:
+        self.counts[channel] = self.counts.get(channel, 0) + 1
+        self.first_ns = stamp_ns if self.first_ns is None else min(self.first_ns, stamp_ns)
+        self.last_ns = stamp_ns if self.last_ns is None else max(self.last_ns, stamp_ns)
+
+    def recovered(self, path: Path, why: str) -> dict:
+        """The ``import.json`` ``recovered`` entry of a storage file read up to a cut: what ends it, what was read."""
+        return {"file": str(path), "why": why, "messages": sum(self.counts.values()),
+                "first_s": None if self.first_ns is None else self.first_ns / 1e9,
+                "last_s": None if self.last_ns is None else self.last_ns / 1e9}
 
 
 @contextmanager
