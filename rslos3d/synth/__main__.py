@@ -1,4 +1,8 @@
-"""``python -m rslos3d.synth --out DATASET``: render a synthetic dataset with ground truth (the embedded demo)."""
+"""``python -m rslos3d.synth --out DATASET``: render a synthetic dataset with ground truth (the embedded demo).
+
+``python -m rslos3d.synth composite ARM_SWEEP --objects MESH ... --out DATASET``: objects rendered rigidly into the
+hand of a *recorded* arm sweep (real depth, real background), with ground truth (``synth.composite``).
+"""
 
 from __future__ import annotations
 
@@ -57,7 +61,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def build_composite_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m rslos3d.synth composite",
+        description="Objects rendered rigidly into the hand of a recorded arm sweep (its real depth and background), "
+                    "with ground truth: a dataset like synth's, to measure the labeller on your robot and camera.")
+    parser.add_argument("arm_sweep", type=Path, metavar="ARM_SWEEP",
+                        help="a recorded arm sweep folder (sweep.json kind 'arm'; a URDF with visual meshes)")
+    parser.add_argument("--objects", nargs="+", required=True,
+                        help=f"objects to hold: mesh files or built-in names ({', '.join(PROCEDURAL_OBJECTS)})")
+    parser.add_argument("--out", type=Path, required=True, help="dataset folder to write")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (placements, noise)")
+    return parser
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["composite"]:
+        composite_args = build_composite_parser().parse_args(argv[1:])
+        return run_cli(lambda: _composite(composite_args))
     args = build_parser().parse_args(argv)
     if args.frames < 1:
         build_parser().error("--frames must be at least 1")
@@ -66,6 +88,27 @@ def main(argv: list[str] | None = None) -> int:
     if args.scenes < 0:
         build_parser().error("--scenes must be 0 or more")
     return run_cli(lambda: _make(args))
+
+
+def _composite(args: argparse.Namespace) -> int:
+    from ..sweep import read_sweep
+    from .composite_dataset import make_composite
+
+    frames = len(read_sweep(args.arm_sweep).frames)
+    with tqdm(total=2 * frames, unit="frame", desc="composite", file=sys.stderr) as bar:
+        summary = make_composite(args.arm_sweep, args.objects, args.out, args.seed, progress=bar.update)
+    sensor = summary.sensor
+    print(f"wrote {summary.frames} frames x {len(summary.sweeps)} sweeps to {summary.root} ({summary.seconds:.1f} s)")
+    print(f"sensor near the hand: bias {sensor.bias_m * 1000:+.1f} mm, noise {sensor.sigma_m * 1000:.1f} mm at "
+          f"{sensor.depth_m:.2f} m, holes {sensor.hole_share:.0%}, halo {sensor.halo_px:.1f} px, gain "
+          f"{', '.join(f'{g:.2f}' for g in sensor.gain_rgb)}")
+    for name, placement in summary.placements.items():
+        print(f"  {name}: {'touching' if placement.touching else 'clear'} {placement.gap_m * 1000:.0f} mm, in view "
+              f"in {len(placement.in_view)} of {summary.frames} frames")
+    for frame_id, reason in summary.skipped.items():
+        print(f"  skipped {frame_id}: {reason}")
+    print(f"contact sheet: {summary.contact_sheet}")
+    return EXIT_OK
 
 
 def _make(args: argparse.Namespace) -> int:
