@@ -30,6 +30,11 @@ class ObjectConfig:
     held_region_only: bool = True
     """Keep object pixels only where a held object can be (inside the foreground's held-object
     sphere in 3D). Beyond the paper: an arm pixel the SRN misses far from the hand is not object."""
+    subtract_model_surface: bool = True
+    """Where the URDF has meshes, the robot rendered at FK (the learned hand included) is arm wherever no reading is
+    nearer than it by ``model_occluder_margin_m``, whatever ``Marm`` says (Marm = the SRN's OR the model's): an SRN
+    trained on a few real arm frames misses parts of the arm next to the object, and an unmodelled tool is rendered
+    once it is learned."""
 
     def __post_init__(self) -> None:
         for name in ("open_px", "min_object_px"):

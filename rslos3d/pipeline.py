@@ -48,9 +48,11 @@ from .engines import EngineConfig, make_engine
 from .errors import ConfigError, InputError
 from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .fusion import FusionConfig
+from .hand_model import HandModelConfig, build_hand_model, unmodelled_labels, with_hand
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
+    write_bytes_atomic,
     remove_temporaries,
     write_json_atomic,
     write_png,
@@ -60,14 +62,14 @@ from .objectmask import ObjectConfig, compose_labels, object_mask
 from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .raycast import grow_box, mask_box
 from .refine import RefineConfig, refine
-from .relabel import RelabelConfig
+from .relabel import ObjectModel, PassView, RelabelConfig
 from .report import REPORT_FORMAT, CollectReport, FrameOutcome, SrnRecord, SweepReport, write_report
 from .robot import RobotModel
 from .robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
 from .robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
 from .srn.model import ArmSegmenter, check_compatible, read_checkpoint
 from .srn.train import TrainConfig, TrainSummary, resolve_device, train_from_sweeps
-from .sweep import FrameData, FrameRecord, Sweep
+from .sweep import FrameData, FrameRecord, Sweep, finite_joints
 from .time_offset import TimeOffsetConfig, estimate_time_offset, has_stamps, joints_at, shift_frames
 from .timing import StageTimer
 from .visualize import overlay_labels
@@ -78,6 +80,7 @@ PASSES = (1, 2)
 CALIBRATE = ("off", "auto")
 CALIB_FOLDER = "calib"
 SRN_FILE = Path("srn") / "srn.pt"
+HAND_FOLDER = "hand"
 VIEW_PAGE = "view.html"
 OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
 """CollectConfig fields that shape what is made from the labels (or where the work runs), not the labels: a
@@ -103,6 +106,9 @@ class CollectConfig:
     model_check: ModelCheckConfig = field(default_factory=ModelCheckConfig)
     """The refined foreground checked against the robot's rendered meshes, where the URDF has them (``robot_check``;
     ``enabled=False``: ``collect --no-model-prior``, the depth foreground as it is)."""
+    hand: HandModelConfig = field(default_factory=HandModelConfig)
+    """The robot's unmodelled hand (a tool on the flange) learned from the arm sweeps and added to its meshes for the
+    object sweeps (``hand_model``; ``enabled=False``: ``collect --no-hand-model``)."""
     objects: ObjectConfig = field(default_factory=ObjectConfig)
     browatzki: BrowatzkiConfig = field(default_factory=BrowatzkiConfig)
     srn: TrainConfig = field(default_factory=TrainConfig)
@@ -236,7 +242,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("nothing seeded: no link passed the depth test D <= z + lambda")
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
-    residuals = None
+    residuals, on_model = None, None
     if context.mesh is not None and mask.any():
         with timer("model_check"):
             camera = sweep.camera
@@ -245,6 +251,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
             residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check).to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region)
+            # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
+            on_model = visible_robot_mask(render, data.depth_m, config.objects.model_occluder_margin_m)
     area_scale = sweep.camera.area_scale
     pixels = int(mask.sum())
     if pixels < config.min_foreground_px * area_scale:
@@ -257,6 +265,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
                 labels, data)
     with timer(f"arm_{config.arm_mask}"):
         arm = context.arm_mask(data, T_base_link, T_base_camera)
+        if on_model is not None and config.objects.subtract_model_surface:
+            arm = arm | on_model
     with timer("object"):
         obj = object_mask(mask, arm, config.objects, foreground.held_region)
     object_px = int(obj.sum())
@@ -358,6 +368,8 @@ class CollectSummary:
     """``collect --calibrate auto``: per camera file, the check's verdict, the correction and which camera labelled."""
     time_offset: dict | None = None
     """``collect --time-offset``: the offset applied (s), how it was found and the sweeps it moved."""
+    hand: dict | None = None
+    """Per robot (``urdf``, gripper link): the learned unmodelled hand (views, triangles, reach) or why there is none."""
 
     @property
     def labelled(self) -> int:
@@ -439,8 +451,9 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     with make_engine(config.engine) as engine:
         pass2: dict[str, dict] = {}
         fused: dict[str, dict] = {}
+        hands: dict[tuple[str, str], dict] = {}
         resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
-                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused)
+                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused, hands)
     processed = len(outcomes) - resumed
     clouds = None
     later = [c for c in contexts if c.sweep.kind == "object"]
@@ -461,7 +474,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
             metrics = {"error": str(error)}
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
                              clouds, cloud_scores, pass2=pass2 or None, calibration=calibration,
-                             time_offset=time_offset)
+                             time_offset=time_offset, hand=_hand_report(hands, out))
     write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json
     if config.coco is not None and any(s.kind == "object" for s in sweeps):
         try:
@@ -489,10 +502,11 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
 def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine, journal: Journal,
                timer: StageTimer, outcomes: list[FrameOutcome], progress, needs_srn: bool, checkpoint,
                srn_checkpoint: Path | None, train_progress, pass2: dict[str, dict],
-               fused: dict[str, dict]) -> tuple[int, dict | None]:
-    """Arm and background sweeps, the SRN (trained here unless given), then object sweeps, each relabelled by
-    pass 2 after its pass 1 when ``config.passes`` is 2 (``pass2`` gets each sweep's summary, ``fused`` its cloud's
-    ``fusion.json`` entry, fused from the views pass 2 holds): (resumed, SRN report)."""
+               fused: dict[str, dict], hands: dict[tuple[str, str], dict]) -> tuple[int, dict | None]:
+    """Arm and background sweeps, the learned hand of each robot (``hands``, by ``_hand_key``), the SRN (trained
+    here unless given), then object sweeps, each relabelled by pass 2 after its pass 1 when ``config.passes`` is 2
+    (``pass2`` gets each sweep's summary, ``fused`` its cloud's ``fusion.json`` entry, fused from the views pass 2
+    holds): (resumed, SRN report)."""
     resumed = 0
     first = [c for c in contexts if c.sweep.kind != "object"]
     later = [c for c in contexts if c.sweep.kind == "object"]
@@ -500,6 +514,9 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     for context in first:
         resumed += _label_sweep(_sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
                                 context.sweep.frames)
+    if later and config.hand.enabled and config.method == "rslos":
+        with timer("hand_model"):
+            hands.update(learn_hands([c for c in first if c.sweep.kind == "arm"], out, config))
     srn_report = None
     if later:
         no_srn = None
@@ -526,13 +543,17 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                         progress(1)
                 continue
             arm = config.arm_mask if config.method == "rslos" else "none"
-            job = _sweep_job(context, out, config, arm, (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None)
+            hand_mesh = hands.get(_hand_key(context.sweep), {}).get("path")
+            job = _sweep_job(context, out, config, arm, (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None,
+                             hand_mesh)
             handed: dict[str, HandedFrame] = {}
             resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
             if config.relabels(context.sweep):
                 first_of_sweep = len(outcomes) - len(context.sweep.frames)
                 pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
-                result = relabel_sweep(context.sweep, context.robot, _worker_mesh(context.robot), out, config.relabel,
+                result = relabel_sweep(context.sweep, context.robot,
+                                       _worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out,
+                                       config.relabel,
                                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
                                        lambda views, context=context: fuse_sweep(out, context.sweep, views,
                                                                                  config.fusion,
@@ -542,6 +563,82 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 outcomes[first_of_sweep:] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:]]
                 pass2[context.sweep.name] = result.summary()
     return resumed, srn_report
+
+
+def _hand_key(sweep: Sweep) -> tuple[str, str]:
+    return str(sweep.robot.urdf), sweep.robot.gripper_link
+
+
+def learn_hands(arm_contexts: list[SweepContext], out: Path, config: CollectConfig) -> dict[tuple[str, str], dict]:
+    """Each robot's unmodelled hand learned from its arm sweeps (``hand_model``), written to
+    ``OUT/hand/<urdf>__<gripper>.ply`` (gripper frame, m): by ``_hand_key``, {path, views, triangles, reach_mm} or
+    {path: None, reason}. Made again from the arm frames on every run (a resumed run gets the same hand)."""
+    groups: dict[tuple[str, str], list[SweepContext]] = {}
+    for context in arm_contexts:
+        groups.setdefault(_hand_key(context.sweep), []).append(context)
+    hands = {}
+    for key, group in groups.items():
+        robot = group[0].robot
+        path = out / HAND_FOLDER / f"{Path(key[0]).stem}__{key[1]}.ply"
+        mesh = _worker_mesh(robot)
+        if mesh is None:
+            hands[key] = {"path": None, "reason": f"{robot.urdf_path.name} has no visual meshes to tell it from"}
+            continue
+        views = _hand_views(group, robot, mesh, config)
+        model, reason = build_hand_model(views, config.hand)
+        if model is None:
+            path.unlink(missing_ok=True)
+            hands[key] = {"path": None, "reason": reason, "views": len(views)}
+            continue
+        import trimesh
+
+        write_bytes_atomic(path, trimesh.Trimesh(model.vertices_m, model.triangles, process=False).export(
+            file_type="ply"))
+        used = np.unique(model.triangles)
+        hands[key] = {"path": path, "views": len(model.views), "triangles": len(model.triangles),
+                      "reach_mm": round(float(model.vertices_m[used, 2].max()) * 1000, 1) if len(used) else 0.0}
+    return hands
+
+
+def _hand_views(group: list[SweepContext], robot: RobotModel, mesh: RobotMesh, config: CollectConfig) -> list[PassView]:
+    """Up to ``hand.max_views`` frames of a robot's arm sweeps (evenly spaced) as the hand model's views: the depth
+    foreground found as pass 1 finds it in an object frame (the held-object sphere and grasp seeds: an empty hand's
+    "object"), its unmodelled readings near the grasp point as 2, the URDF's render as the robot depth."""
+    from .transforms import inv_T
+
+    frames = [(c, f) for c in group for f in c.sweep.frames if finite_joints(f)]
+    if len(frames) > config.hand.max_views:
+        frames = [frames[i] for i in np.linspace(0, len(frames) - 1, config.hand.max_views).astype(int)]
+    views = []
+    for context, frame in frames:
+        sweep = context.sweep
+        try:
+            rgb, depth_m = sweep.load_rgb(frame), sweep.load_depth_m(frame)
+        except InputError:
+            continue  # the frame's own problem, reported where it was labelled
+        T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
+        T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+        foreground = segment_foreground(depth_m, T_base_link, T_base_camera, robot, context.volumes, sweep.camera,
+                                        sweep.robot.gripper_link, True,
+                                        config.pass1_foreground(replace(sweep, kind="object")))
+        if not foreground.mask.any():
+            continue
+        labels = np.where(foreground.mask, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
+        urdf_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m
+        T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera
+        views.append(PassView(depth_m, rgb, unmodelled_labels(labels, depth_m, urdf_depth, foreground.held_region,
+                                                              config.hand),
+                              T_gripper_camera, sweep.camera, urdf_depth, f"{sweep.name}/{frame.id}"))
+    return views
+
+
+def _hand_report(hands: dict[tuple[str, str], dict], out: Path) -> dict | None:
+    """The report's ``hand`` section: per robot what was learned (paths relative to ``out``)."""
+    if not hands:
+        return None
+    return {f"{Path(urdf).name} / {gripper}": {**entry, "path": str(entry["path"].relative_to(out))
+                                               if entry.get("path") else None}
+            for (urdf, gripper), entry in hands.items()}
 
 
 def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:
@@ -575,6 +672,8 @@ class SweepJob:
     (then a frame left without object keeps its labels too, for pass 2's model, and pass 2 draws the overlays)."""
     hand_over: bool = False
     """Return each frame's rgb, depth and labels to the caller (pass 2 follows and the sweep fits in memory)."""
+    hand_mesh: Path | None = None
+    """The robot's learned unmodelled hand (``OUT/hand/*.ply``, gripper frame), added to its meshes; None: none."""
 
     def label_path(self, frame_id: str) -> Path:
         return self.out / self.labels_folder / self.sweep.name / f"{frame_id}.png"
@@ -593,10 +692,24 @@ def _robot_and_volumes(urdf: Path, stamp, foreground: ForegroundConfig) -> tuple
     return robot, link_volumes(robot, foreground)
 
 
+def _worker_mesh(robot: RobotModel, hand_mesh: Path | None = None, gripper_link: str | None = None):
+    """A worker's concatenated visual meshes of the robot, with the learned hand (``hand_mesh``, a PLY in the frame
+    of ``gripper_link``) where there is one; once per robot model and hand file version."""
+    stat = hand_mesh.stat() if hand_mesh is not None and hand_mesh.is_file() else None
+    return _robot_mesh_with_hand(robot, hand_mesh if stat else None, (stat.st_mtime_ns, stat.st_size) if stat else None,
+                                 gripper_link)
+
+
 @lru_cache(maxsize=4)
-def _worker_mesh(robot: RobotModel):
-    """A worker's concatenated visual meshes of the robot (``--arm-mask model``), once per robot model."""
-    return robot_mesh(robot)
+def _robot_mesh_with_hand(robot: RobotModel, hand_mesh: Path | None, stamp, gripper_link: str | None):
+    mesh = robot_mesh(robot)
+    if mesh is None or hand_mesh is None:
+        return mesh
+    import trimesh
+
+    hand = trimesh.load(hand_mesh, process=False)
+    return with_hand(mesh, ObjectModel(np.asarray(hand.vertices, np.float32), np.asarray(hand.faces, np.uint32), ()),
+                     gripper_link)
 
 
 @lru_cache(maxsize=2)
@@ -614,8 +727,8 @@ def _worker_context(job: SweepJob) -> SweepContext:
         arm = srn_arm_mask(_worker_segmenter(job.srn_checkpoint, (stat.st_mtime_ns, stat.st_size), job.device))
     elif job.arm == "model":
         arm = model_arm_mask(robot, job.sweep.camera, job.config.objects,
-                             _worker_mesh(robot))
-    mesh = _worker_mesh(robot) if job.config.model_check.enabled else None
+                             _worker_mesh(robot, job.hand_mesh, job.sweep.robot.gripper_link))
+    mesh = _worker_mesh(robot, job.hand_mesh, job.sweep.robot.gripper_link) if job.config.model_check.enabled else None
     return SweepContext(job.sweep, robot, volumes, arm, mesh)
 
 
@@ -675,7 +788,7 @@ def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, out
 
 
 def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str = "none",
-               srn_checkpoint: Path | None = None) -> SweepJob:
+               srn_checkpoint: Path | None = None, hand_mesh: Path | None = None) -> SweepJob:
     sweep = context.sweep
     ids = ([sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
                                                     min(config.overlays_per_sweep, len(sweep.frames))).astype(int)]
@@ -683,7 +796,7 @@ def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str
     relabels = config.relabels(sweep)
     return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
                     str(resolve_device(config.srn.device)), frozenset(ids),
-                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep))
+                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep), hand_mesh)
 
 
 def _pending_frames(context: SweepContext, out: Path, journal: Journal, config: CollectConfig) -> list[FrameRecord]:
@@ -877,7 +990,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
          for s in sweeps},
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
-        summary.time_offset, tuple(notes), _jsonable(asdict(config)))
+        summary.time_offset, tuple(notes), _jsonable(asdict(config)), summary.hand)
     write_report(summary.out, report)
     lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
              f" ({summary.resumed} taken from an earlier run).", "",
@@ -905,6 +1018,18 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         lines += pass2_markdown(summary, config.relabel)
     if model_check:
         lines += model_check_markdown(model_check, config.model_check)
+    if summary.hand:
+        lines += ["", "## The robot's unmodelled hand (learned from the arm sweeps)", "",
+                  "Robot-labelled readings near the hand that the URDF's meshes do not explain (a tool, a flange "
+                  "adapter), fused in the gripper frame over the arm sweeps and carved by the views that see through "
+                  "them; object sweeps render it with the robot.", "",
+                  "| robot / gripper link | views | triangles | reach along z mm | mesh |", "|---|---|---|---|---|"]
+        for name, entry in summary.hand.items():
+            if entry.get("path"):
+                lines.append(f"| {name} | {entry['views']} | {entry['triangles']} | {entry['reach_mm']:.0f} | "
+                             f"[{entry['path']}]({entry['path']}) |")
+            else:
+                lines.append(f"| {name} | {entry.get('views', 0)} | – | – | none: {entry['reason']} |")
     if summary.time_offset:
         t = summary.time_offset
         moved = ", ".join(t["sweeps_shifted"]) or "none"

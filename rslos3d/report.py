@@ -150,6 +150,8 @@ class CollectReport:
     calibration: dict | None = None
     time_offset: dict | None = None
     notes: tuple[str, ...] = ()
+    hand: dict | None = None
+    """Per robot, the unmodelled hand learned from the arm sweeps (``hand_model``) or why there is none."""
     config: dict = field(default_factory=dict)
     """The collect configuration, as JSON."""
 
@@ -174,6 +176,7 @@ class CollectReport:
             "model_check": self.model_check,
             "calibration": self.calibration,
             "time_offset": self.time_offset,
+            "hand": self.hand,
             "notes": list(self.notes),
             "config": self.config,
         }
@@ -209,7 +212,8 @@ def read_report(path: str | Path) -> CollectReport:
         raise InputError(path, "sweeps", "an object of sweeps by name", type(raw_sweeps).__name__)
     sweeps = {name: _read_sweep_entry(path, name, entry) for name, entry in raw_sweeps.items()}
     sections = {}
-    for key in ("metrics", "clouds", "coco", "cloud_scores", "pass2", "model_check", "calibration", "time_offset"):
+    for key in ("metrics", "clouds", "coco", "cloud_scores", "pass2", "model_check", "calibration", "time_offset",
+                "hand"):
         value = data.get(key)
         if value is not None and not isinstance(value, dict):
             raise InputError(path, key, "an object or null", type(value).__name__)

@@ -211,8 +211,10 @@ def measure_frame(rgb: np.ndarray, depth_m: np.ndarray, robot_depth_m: np.ndarra
     low, high = config.gain_range
     gain = tuple(float(np.clip(np.median(recorded[:, c]) / max(np.median(rendered[:, c]), 1.0), low, high))
                  for c in range(3))
-    halo = _halo_width_px(depth_m, robot_depth_m, near_hand, bias, max(1, round(config.halo_search_px * scale)),
-                          config)
+    # The halo is measured off the unmodelled tool (readings there overhang the URDF's outline for another reason).
+    tool = _in_tool_cylinder(depth_m, camera, T_camera_gripper, config)
+    halo = _halo_width_px(np.where(tool, np.nan, depth_m).astype(np.float32), robot_depth_m, near_hand, bias,
+                          max(1, round(config.halo_search_px * scale)), config)
     return FrameSensor(bias, sigma, float(np.median(robot_depth_m[on_robot])), hole_share, halo, gain, pixels, reach)
 
 
@@ -229,25 +231,49 @@ def _local_noise_m(residual_m: np.ndarray, on_robot: np.ndarray, trend_px: float
 
 def _halo_width_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, near_hand: np.ndarray, bias_m: float,
                    search_px: int, config: CompositeConfig) -> float:
-    """Equivalent width (px) of the readings on the robot's depth outside its rendered silhouette near the hand: the
-    sum over rings 1..``search_px`` px out of the share of readings there within ``robot_agree_m`` of the nearest
-    rendered depth, less the share far out (the background that happens to lie at the robot's depth)."""
+    """Equivalent width (px) of the sensor's halo past the robot's outline near the hand (stereo foreground
+    fattening): over rings 1..``search_px`` px outside the rendered silhouette, the share of readings on the robot's
+    depth (within ``robot_agree_m`` of the nearest rendered depth, after the bias), less the same share far out (the
+    background that happens to lie at the robot's depth), summed; less the same sum over rings *inside* the
+    silhouette of readings that see through it. A calibration offset moves the outline: the robot overhangs the
+    render on one side and the render overhangs the robot on the other, and the two cancel; a halo grows the measured
+    outline on every side, with nothing seen through inside it."""
     silhouette = np.isfinite(robot_depth_m)
-    distance = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    inside = cv2.distanceTransform(silhouette.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     kernel = np.ones((2 * search_px + 1, 2 * search_px + 1), np.uint8)
-    nearest = cv2.erode(np.where(silhouette, robot_depth_m, np.inf).astype(np.float32), kernel)
-    region = cv2.dilate(near_hand.astype(np.uint8), kernel).astype(bool) & ~silhouette
+    nearest = cv2.erode(np.where(silhouette, robot_depth_m, NO_DEPTH_M).astype(np.float32), kernel)
+    region = cv2.dilate(near_hand.astype(np.uint8), kernel).astype(bool)
     valid = region & np.isfinite(depth_m)
-    on_depth = valid & (np.abs(depth_m - nearest - bias_m) <= config.robot_agree_m)
-    ring = np.ceil(distance).astype(np.int32)
-    shares = []
-    for d in range(1, search_px + 1):
-        at = valid & (ring == d)
-        shares.append(float(on_depth[at].mean()) if at.sum() >= 10 else 0.0)
-    if not shares:
-        return 0.0
-    floor = float(np.mean(shares[-max(1, search_px // 4):]))
-    return float(sum(max(s - floor, 0.0) for s in shares))
+    on_depth = valid & ~silhouette & (np.abs(depth_m - nearest - bias_m) <= config.robot_agree_m)
+    seen_through = valid & silhouette & (depth_m - robot_depth_m - bias_m > config.robot_agree_m)
+    ring_out, ring_in = np.ceil(outside).astype(np.int32), np.ceil(inside).astype(np.int32)
+
+    def shares(hits: np.ndarray, ring: np.ndarray, where: np.ndarray) -> list[float]:
+        out = []
+        for d in range(1, search_px + 1):
+            at = where & (ring == d)
+            out.append(float(hits[at].mean()) if at.sum() >= 10 else 0.0)
+        return out
+
+    grown = shares(on_depth, ring_out, valid & ~silhouette)
+    lost = shares(seen_through, ring_in, valid & silhouette)
+    tail = max(1, search_px // 4)
+    grown_floor, lost_floor = float(np.mean(grown[-tail:])), float(np.mean(lost[-tail:]))
+    width = sum(max(s - grown_floor, 0.0) for s in grown) - sum(max(s - lost_floor, 0.0) for s in lost)
+    return float(max(width, 0.0))
+
+
+def _in_tool_cylinder(depth_m: np.ndarray, camera: Camera, T_camera_gripper: np.ndarray,
+                      config: CompositeConfig) -> np.ndarray:
+    """(H, W) bool: readings inside the cylinder around the gripper's z axis where an unmodelled tool can be
+    (``hand_reach_radius_m``, from just behind the gripper origin out to ``hand_reach_max_m``)."""
+    points = back_project(depth_m, camera).reshape(-1, 3).astype(np.float64)
+    local = points @ inv_T(T_camera_gripper)[:3, :3].T + inv_T(T_camera_gripper)[:3, 3]
+    with np.errstate(invalid="ignore"):
+        inside = (np.hypot(local[:, 0], local[:, 1]) <= config.hand_reach_radius_m) & (local[:, 2] > -0.02) & \
+            (local[:, 2] <= config.hand_reach_max_m)
+    return inside.reshape(depth_m.shape)
 
 
 def hand_reach_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, camera: Camera, T_camera_gripper: np.ndarray,

@@ -1,0 +1,142 @@
+"""Stage: the robot's unmodelled hand (a tool, a flange adapter, a camera bracket) learned from its own arm sweeps.
+
+A real robot's hand is rarely what its URDF says: the LBR Med7's frames show a 10 cm flange adapter the URDF does
+not model. Depth finds it (it touches the arm), and subtraction then calls it the held object: it sits exactly where
+objects are held, and it is rigid in the gripper frame, so pass 2's model keeps it too. The arm sweeps (nothing in the
+hand) say what it is: every pixel they label robot near the hand that the URDF's render does not explain (no reading
+within ``modelled_margin_m`` of it) belongs to the unmodelled hand or is noise. Fused in the gripper frame over the arm
+sweeps' views (pass 2's TSDF, ``relabel.build_model``) and carved by the views that see through it
+(``relabel.carve_model``), what stays is what several views agree on: the hand's unmodelled part, closed into a solid
+hull a few mm wider than its readings (``solid_hull``: the tool's TSDF is patchy) as a mesh in the gripper frame. ``with_hand`` appends it to the robot's meshes under the gripper link, so everything that renders the
+robot (the model check, ``--arm-mask model``, pass 2's robot label, the fusion's robot test) knows it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
+from .errors import check_number
+from .fusion import FusionConfig
+from .relabel import (
+    ObjectModel,
+    PassView,
+    RelabelConfig,
+    build_model,
+    carve_model,
+    carve_voxel,
+    model_votes,
+    model_voxel_m,
+    pixel_footprint_m,
+)
+from .robot_render import RobotMesh
+
+
+@dataclass(frozen=True)
+class HandModelConfig:
+    """How the unmodelled hand is learned from the arm sweeps (lengths in metres)."""
+
+    enabled: bool = True
+    """Learn it (``collect --no-hand-model``: the URDF's meshes as they are)."""
+    modelled_margin_m: float = 0.02
+    """A robot-labelled reading within this of the URDF's rendered surface is the modelled robot, m (the model
+    check's ``agree_margin_m``)."""
+    radius_m: float = 0.30
+    """Only pixels whose reading lies within this of the grasp point are looked at, m (the held-object sphere of
+    ``ForegroundConfig.held_object_radius_m``: where it matters)."""
+    min_views: int = 3
+    """Fewer usable arm views than this learn no hand: two views cannot outvote each other's noise."""
+    view_weight: float = 1.5
+    """TSDF voxels need an integration weight above this (views that saw them, 1 each) to be kept: at least two
+    views agree."""
+    voxel_footprints: float = 3.0
+    """The hand's TSDF voxel edge in pixel footprints at the gripper's median depth (pass 2's object model uses 1.5):
+    the hand is a mask, not a measurement, and a coarser grid leaves no holes between the readings of a dark, shiny
+    tool (6 mm at 1 m with f = 534 px)."""
+    solid_voxel_m: float = 0.004
+    """The hand's hull is built on voxels of this edge, m."""
+    solid_dilation_m: float = 0.008
+    """... grown by this, m: the calibration and depth error between the arm views and an object view (a few mm at
+    1-2 m), so a reading on the tool lies inside the hull; an object touching the tool loses its readings this close
+    to it."""
+    max_views: int = 40
+    """At most this many arm frames (evenly spaced over the sweeps) are read: the hand does not change."""
+    relabel: RelabelConfig = field(default_factory=RelabelConfig)
+    """The TSDF and carving thresholds (pass 2's, with ``view_weight`` as the TSDF's weight threshold)."""
+
+    def __post_init__(self) -> None:
+        for name in ("modelled_margin_m", "radius_m", "voxel_footprints", "solid_voxel_m"):
+            check_number(self, name, getattr(self, name), 0, low_open=True)
+        check_number(self, "view_weight", self.view_weight, 0)
+        check_number(self, "solid_dilation_m", self.solid_dilation_m, 0)
+        for name in ("min_views", "max_views"):
+            check_number(self, name, getattr(self, name), 1, integer=True)
+
+    @property
+    def model_config(self) -> RelabelConfig:
+        """Pass 2's config with the hand's TSDF weight threshold and view count."""
+        fusion: FusionConfig = replace(self.relabel.model, weight_threshold=self.view_weight,
+                                       min_views=self.min_views)
+        return replace(self.relabel, model=fusion, model_source="object", model_voxel_footprints=self.voxel_footprints)
+
+
+def unmodelled_labels(labels: np.ndarray, depth_m: np.ndarray, urdf_depth_m: np.ndarray, points_near: np.ndarray,
+                      config: HandModelConfig = HandModelConfig()) -> np.ndarray:
+    """(H, W) uint8 an arm frame's labels with the unmodelled hand's candidates as 2: robot-labelled (1) readings near
+    the grasp point (``points_near`` (H, W) bool) that the URDF render (``urdf_depth_m``, NaN where no link is hit)
+    does not explain; the rest of the robot stays 1, background 0."""
+    explained = np.abs(depth_m - urdf_depth_m) <= config.modelled_margin_m  # NaN compares False
+    candidates = (labels == LABEL_ROBOT) & np.isfinite(depth_m) & ~explained & points_near
+    out = np.where(labels == LABEL_ROBOT, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
+    out[candidates] = LABEL_OBJECT
+    return out
+
+
+def build_hand_model(views: list[PassView], config: HandModelConfig = HandModelConfig()) -> tuple[ObjectModel | None,
+                                                                                                  str]:
+    """The unmodelled hand from arm views whose labels are ``unmodelled_labels`` (2 = candidate), each view's
+    ``robot_depth_m`` the URDF's render: (mesh in the gripper frame, "") or (None, why)."""
+    model_config = config.model_config
+    footprint = pixel_footprint_m(views)
+    model, reason = build_model(views, model_config, model_voxel_m(footprint, model_config))
+    if model is None:
+        return None, reason
+    carving = carve_voxel(footprint, model_config)
+    model, _ = carve_model(model, (model_votes(model, view, carving) for view in views), carving)
+    if len(model.triangles) == 0:
+        return None, "the arm views' evidence carved every candidate away"
+    surface = model.vertices_m[np.unique(model.triangles)]
+    return solid_hull(surface, config.solid_voxel_m, config.solid_dilation_m, model.views), ""
+
+
+def solid_hull(points_m: np.ndarray, voxel_m: float, dilation_m: float, views: tuple[str, ...] = ()) -> ObjectModel:
+    """A closed mesh around ``points_m`` (N, 3): their voxels (edge ``voxel_m``) dilated by ``dilation_m`` and
+    filled, its surface by marching cubes. The TSDF of a dark, shiny tool seen from a few views is patchy; as a mask
+    its hull must have no holes, and a reading on the tool lies inside it or on it."""
+    from scipy.ndimage import binary_dilation, binary_fill_holes, generate_binary_structure
+    from skimage.measure import marching_cubes
+
+    steps = max(0, int(np.ceil(dilation_m / voxel_m)))
+    pad = steps + 2
+    cells = np.floor(np.asarray(points_m, np.float64) / voxel_m).astype(np.int64)
+    low = cells.min(axis=0) - pad
+    grid = np.zeros(tuple(cells.max(axis=0) - low + pad + 1), bool)
+    grid[tuple((cells - low).T)] = True
+    if steps:
+        grid = binary_dilation(grid, generate_binary_structure(3, 1), iterations=steps)
+    grid = binary_fill_holes(grid)
+    vertices, faces, _, _ = marching_cubes(grid.astype(np.float32), 0.5)
+    vertices_m = ((vertices + low) * voxel_m + voxel_m / 2).astype(np.float32)
+    return ObjectModel(vertices_m, faces.astype(np.uint32), views)
+
+
+def with_hand(mesh: RobotMesh, hand: ObjectModel, gripper_link: str) -> RobotMesh:
+    """``mesh`` with the learned hand (gripper-frame vertices) appended as part of ``gripper_link``."""
+    links = mesh.links if gripper_link in mesh.links else mesh.links + (gripper_link,)
+    index = links.index(gripper_link)
+    vertices = np.concatenate([mesh.vertices_link, np.asarray(hand.vertices_m, np.float32)])
+    owners = np.concatenate([mesh.vertex_link, np.full(len(hand.vertices_m), index, mesh.vertex_link.dtype)])
+    triangles = np.concatenate([mesh.triangles, np.asarray(hand.triangles, np.uint32) + len(mesh.vertices_link)])
+    return RobotMesh(links, vertices, owners, triangles.astype(np.uint32))
