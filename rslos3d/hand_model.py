@@ -7,7 +7,8 @@ hand) say what it is: every pixel they label robot near the hand that the URDF's
 within ``modelled_margin_m`` of it) belongs to the unmodelled hand or is noise. Fused in the gripper frame over the arm
 sweeps' views (pass 2's TSDF, ``relabel.build_model``) and carved by the views that see through it
 (``relabel.carve_model``), what stays is what several views agree on: the hand's unmodelled part, closed into a solid
-hull a few mm wider than its readings (``solid_hull``: the tool's TSDF is patchy) as a mesh in the gripper frame. ``with_hand`` appends it to the robot's meshes under the gripper link, so everything that renders the
+hull a few mm wider than its readings (``solid_hull``: the tool's TSDF is patchy), a mesh in the gripper frame.
+``with_hand`` appends it to the robot's meshes under the gripper link, so everything that renders the
 robot (the model check, ``--arm-mask model``, pass 2's robot label, the fusion's robot test) knows it.
 """
 

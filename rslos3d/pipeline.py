@@ -52,8 +52,8 @@ from .hand_model import HandModelConfig, build_hand_model, unmodelled_labels, wi
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
-    write_bytes_atomic,
     remove_temporaries,
+    write_bytes_atomic,
     write_json_atomic,
     write_png,
     write_text_atomic,
@@ -369,7 +369,7 @@ class CollectSummary:
     time_offset: dict | None = None
     """``collect --time-offset``: the offset applied (s), how it was found and the sweeps it moved."""
     hand: dict | None = None
-    """Per robot (``urdf``, gripper link): the learned unmodelled hand (views, triangles, reach) or why there is none."""
+    """Per robot (URDF, gripper link): the learned unmodelled hand (views, triangles, reach) or why there is none."""
 
     @property
     def labelled(self) -> int:
