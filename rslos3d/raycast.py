@@ -97,6 +97,15 @@ def intersect_boxes(a: Box, b: Box) -> Box:
     return v0, max(v0, min(a[1], b[1])), u0, max(u0, min(a[3], b[3]))
 
 
+def union_box(a: Box, b: Box) -> Box:
+    """The smallest box holding both (an empty box adds nothing)."""
+    if a[1] <= a[0] or a[3] <= a[2]:
+        return b
+    if b[1] <= b[0] or b[3] <= b[2]:
+        return a
+    return min(a[0], b[0]), max(a[1], b[1]), min(a[2], b[2]), max(a[3], b[3])
+
+
 def grow_box(box: Box, margin_px: int, camera: Camera) -> Box:
     """``box`` grown by ``margin_px`` on every side, clipped to the image (an empty box stays empty)."""
     v0, v1, u0, u1 = box

@@ -36,12 +36,13 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+import open3d as o3d
 
 from .camera import Camera
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from .errors import ConfigError
 from .fusion import FusionConfig, TsdfFusion, View, usable_mask
-from .raycast import Box, MeshRender, cast_mesh, grow_box, mask_box, mesh_scene
+from .raycast import Box, MeshRender, cast_mesh, grow_box, mask_box, mesh_scene, union_box
 from .refine import GRABCUT_SEED, scaled_kernel
 from .transforms import inv_T
 
@@ -115,6 +116,11 @@ class RelabelConfig:
     claim) stay object: where no view reads depth (dark surfaces), pass 1's colour decision is all there is (the
     test fixture's dark mug, 3 frames: 0.64 -> 0.85; the development sweeps, without dark objects: -0.002 and
     -0.009)."""
+    pass1_proximity_m: float = 0.015
+    """Pass 1's object pixels whose reading lies within this of the model's surface in 3D are object, m (0: off): the
+    calibration error between views (6.5 mm on the real Med7 frames, the check's own correction) and a stereo
+    camera's noise at 1 m (5 mm measured on them) put a view's readings this far off the model fused from the
+    others, and its render then misses them: pass 2 lost to pass 1 on objects composited into the real frames."""
     confirm_reach_px: int = 8
     """Pass-1 object pixels this close to the rendered outline (px at 640 wide) whose reading lies on the model's
     nearby surface (``surface_margin_m``) are object: the model's outline can be a voxel short of a view's own."""
@@ -220,6 +226,13 @@ class ObjectModel:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_scene", mesh_scene(self.vertices_m, self.triangles) if len(self.triangles) else None)
+
+    def distance_m(self, points_m: np.ndarray) -> np.ndarray:
+        """(N,) float32 distance of each point (N, 3) in the gripper frame to the model's surface, m."""
+        if self._scene is None:
+            return np.full(len(points_m), np.inf, np.float32)
+        query = o3d.core.Tensor.from_numpy(np.ascontiguousarray(points_m, np.float32))
+        return self._scene.compute_distance(query).numpy()
 
     def render(self, T_gripper_camera: np.ndarray, camera: Camera, within: Box | None = None) -> MeshRender:
         """The model ray cast into ``camera`` at ``T_gripper_camera`` (4, 4): z-depth and triangle per pixel."""
@@ -413,9 +426,16 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     camera = view.camera
     H, W = view.depth_m.shape
     render = model.render(view.T_gripper_camera, camera)
-    # Everything the object can become lies within the rendered box grown by the widest reach below.
+    robot_here = np.zeros((H, W), bool)
+    if view.robot_depth_m is not None:
+        robot_here = np.isfinite(view.robot_depth_m) & ~(view.depth_m < view.robot_depth_m - config.occluder_margin_m) \
+            & ~(view.depth_m > view.robot_depth_m + config.see_through_margin_m)
+    near_model = _near_model(model, view, robot_here, config)
+    # Everything the object can become lies within the rendered box (and pass 1's pixels near the model) grown by the
+    # widest reach below.
     reach_px = max(config.confirm_reach_px, config.band_px, config.close_px) + config.crop_margin_px
-    v0, v1, u0, u1 = grow_box(mask_box(render.mask), round(reach_px * W / REFERENCE_WIDTH_PX), camera)
+    v0, v1, u0, u1 = grow_box(union_box(mask_box(render.mask), mask_box(near_model)),
+                              round(reach_px * W / REFERENCE_WIDTH_PX), camera)
     c = (slice(v0, v1), slice(u0, u1))
     t, amodal = _close_render(render.depth_m[c], render.mask[c], config.close_px, W)
     depth = view.depth_m[c]
@@ -425,16 +445,14 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     seen_through = depth > t + config.see_through_margin_m
     on_object = valid & (np.abs(depth - t) <= config.surface_margin_m)
     visible = amodal & ~in_front & ~seen_through
-    robot_here = np.zeros((H, W), bool)
     if view.robot_depth_m is not None:
         robot = view.robot_depth_m
-        robot_here = np.isfinite(robot) & ~(view.depth_m < robot - config.occluder_margin_m) & \
-            ~(view.depth_m > robot + config.see_through_margin_m)
         # The robot's meshes in front of the object model hide it, unless the reading says the object is seen.
         visible &= ~((robot[c] < t - config.surface_margin_m) & ~on_object)
     with_reading = visible & valid
     depth_agreement = float(on_object[with_reading].mean()) if with_reading.any() else None
     kept = np.zeros(depth.shape, bool)
+    visible |= near_model[c]
     if labels1 is not None and visible.any():
         pass1_object = (labels1 == LABEL_OBJECT) & ~robot_here[c] & ~visible
         # Pass 1's object pixels next to the rendered outline whose reading lies on the model's nearby surface: the
@@ -467,6 +485,26 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         union = int((before | obj).sum())
         pass1_iou = float((before & obj).sum() / union) if union else None
     return Relabelled(labels, full_amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()))
+
+
+def _near_model(model: ObjectModel, view: PassView, robot_here: np.ndarray, config: RelabelConfig) -> np.ndarray:
+    """(H, W) bool: pass 1's object pixels (not on the robot's meshes) whose reading lies within
+    ``pass1_proximity_m`` of the model's surface in 3D, wherever the model is seen from: the model confirms them even
+    where its render misses them (a hole between sparse views, a thin part a few mm off after the calibration error
+    between views). A reading on a wall behind the object lies far from every surface of the model."""
+    near = np.zeros(view.depth_m.shape, bool)
+    if view.labels is None or config.pass1_proximity_m <= 0 or model.triangles.size == 0:
+        return near
+    candidates = (view.labels == LABEL_OBJECT) & np.isfinite(view.depth_m) & ~robot_here
+    if not candidates.any():
+        return near
+    from .geometry import pixel_rays
+
+    points_camera = pixel_rays(view.camera)[candidates] * view.depth_m[candidates][:, None]
+    T = view.T_gripper_camera
+    points = (points_camera @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    near[candidates] = model.distance_m(points) <= config.pass1_proximity_m
+    return near
 
 
 def _fill_small_holes(mask: np.ndarray, max_px: int) -> np.ndarray:
@@ -546,6 +584,10 @@ def _close_render(depth_m: np.ndarray, hit: np.ndarray, close_px: int, width: in
     return np.where(gaps, nearest, depth_m).astype(np.float32), closed
 
 
+NO_MODEL_M = 1e6
+"""Stands for "no model here" in the band's min and max filters (OpenCV's morphology clamps infinities)."""
+
+
 def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
                  robot_here: np.ndarray, ambiguous: np.ndarray | None, decided: np.ndarray, config: RelabelConfig,
                  camera: Camera) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
@@ -571,9 +613,14 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
                       min(u1 + pad, visible.shape[1]))
     crop = (slice(v0, v1), slice(u0, u1))
     depth = depth_m[crop]
-    # The nearest model depth around each band pixel (the rendered depth min-filtered over the band).
-    near = cv2.erode(np.nan_to_num(model_depth_m[crop], nan=np.inf).astype(np.float32), kernel)
-    off_object = np.isfinite(depth) & ~(np.abs(depth - near) <= config.band_depth_margin_m)
+    # The model's depths around each band pixel span [near, far] (the rendered depth min- and max-filtered over the
+    # band): at a curved object's outline the surface recedes fast, so the edge lies centimetres behind its nearest
+    # point, and a reading is off the object only outside that span.
+    rendered = model_depth_m[crop]
+    near = cv2.erode(np.where(np.isfinite(rendered), rendered, NO_MODEL_M).astype(np.float32), kernel)
+    far = cv2.dilate(np.where(np.isfinite(rendered), rendered, -NO_MODEL_M).astype(np.float32), kernel)
+    off_object = np.isfinite(depth) & ~((depth >= near - config.band_depth_margin_m)
+                                        & (depth <= far + config.band_depth_margin_m))
     band = outer[crop] & ~inner[crop]
     codes = np.full(depth.shape, cv2.GC_BGD, np.uint8)
     codes[band & visible[crop]] = cv2.GC_PR_FGD
@@ -581,7 +628,8 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     codes[band & (off_object | (robot_here[crop] & ~visible[crop]))] = cv2.GC_BGD
     # A reading on the model's surface settles a rendered pixel, unless it may be the robot: colour decides only
     # where depth cannot.
-    settled = visible[crop] & np.isfinite(depth) & (np.abs(depth - near) <= config.surface_margin_m) & ~robot_here[crop]
+    settled = visible[crop] & (depth >= near - config.surface_margin_m) & (depth <= far + config.surface_margin_m) \
+        & ~robot_here[crop]
     if ambiguous is not None:
         settled &= ~ambiguous[crop]
     settled |= decided[crop]
