@@ -70,6 +70,15 @@ class CalibConfig:
     """Model outline pixels this close to the image border are not matched (the measured outline is cut there)."""
     convergence_step_mm: float = 0.01
     """The ICP stops once an iteration moves the camera less than this (and turns it less than 1e-4 rad)."""
+    apply_min_iou_gain: float = 0.005
+    """``collect --calibrate auto`` applies a failing check's correction only when it raises the silhouette IoU of
+    frames it was *not* fitted to (two folds, each corrected by the other's estimate) by at least this, mean over
+    frames: a correction fitted to a few frames always fits them better, and on the held-back real robot the
+    check's 16 mm / 0.39 deg lowered the robot IoU from 0.886 to 0.857."""
+    apply_min_improved_share: float = 0.5
+    """... and it improves at least this share of those frames (one frame's gain does not decide)."""
+    apply_min_frames: int = 4
+    """... and the check has at least this many frames (two folds of two): fewer cannot test a correction."""
 
     def __post_init__(self) -> None:
         for name in ("max_translation_mm", "max_rotation_deg", "silhouette_weight", "convergence_step_mm"):
@@ -81,6 +90,9 @@ class CalibConfig:
         for name in ("icp_iterations", "refine_iterations", "max_points_per_frame", "outline_rounds"):
             check_number(self, name, getattr(self, name), 1, integer=True)
         check_number(self, "border_px", self.border_px, 0, integer=True)
+        check_number(self, "apply_min_iou_gain", self.apply_min_iou_gain, -1, 1)
+        check_number(self, "apply_min_improved_share", self.apply_min_improved_share, 0, 1)
+        check_number(self, "apply_min_frames", self.apply_min_frames, 2, integer=True)
 
 
 @dataclass(frozen=True, eq=False)

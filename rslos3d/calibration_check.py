@@ -165,7 +165,39 @@ def _check_camera(source: str, sweeps: list[Sweep], config: CalibConfig, max_fra
         "mean": {when: {key: mean(when, key) for key in ("depth_residual_mm", "silhouette_iou", "boundary_px")}
                  for when in ("before", "after")}}
     result["verdict"] = "pass" if passed else "fail"
+    result["model_based"]["acceptance"] = held_out_acceptance(nominal, mesh, config, renders) if not passed else {
+        "apply": False, "why": "the check passed: nothing to apply"}
     return result
+
+
+def held_out_acceptance(frames: list[CalibFrame], mesh, config: CalibConfig, renders: dict | None = None) -> dict:
+    """Whether a correction would help frames it was not fitted to: the frames split in two folds (alternate frames),
+    each fold's robot silhouette IoU (``frame_residuals``, against the robot measured with the nominal camera) with
+    the nominal camera and with the correction estimated on the other fold. ``apply`` when the mean gain reaches
+    ``apply_min_iou_gain`` and at least ``apply_min_improved_share`` of the frames gain; ``why`` says it in words."""
+    if len(frames) < config.apply_min_frames:
+        return {"apply": False, "frames": len(frames),
+                "why": f"{len(frames)} frames cannot test a correction on frames it was not fitted to (at least "
+                       f"{config.apply_min_frames})"}
+    renders = renders or {}
+    folds = (frames[0::2], frames[1::2])
+    before, after = [], []
+    for fit, held in ((folds[0], folds[1]), (folds[1], folds[0])):
+        C = estimate_correction(fit, mesh, replace(config, outline_rounds=1), per_frame=False).T_nominal_true
+        for frame in held:
+            before.append(frame_residuals(mesh, frame, np.eye(4), frame.foreground, config,
+                                          renders.get(frame.key)).silhouette_iou)
+            after.append(frame_residuals(mesh, frame, C, frame.foreground, config).silhouette_iou)
+    before, after = np.array(before, float), np.array(after, float)
+    gain = float(np.nanmean(after - before))
+    improved = float(np.mean(after > before))
+    apply = gain >= config.apply_min_iou_gain and improved >= config.apply_min_improved_share
+    verdict = "applied" if apply else "not applied"
+    return {"apply": bool(apply), "frames": len(frames), "iou_before": float(np.nanmean(before)),
+            "iou_after": float(np.nanmean(after)), "gain": gain, "improved_share": improved,
+            "why": f"{verdict}: on frames it was not fitted to the correction changes the robot's silhouette IoU by "
+                   f"{gain:+.3f} (needs >= {config.apply_min_iou_gain:+.3f}) and improves {improved:.0%} of them "
+                   f"(needs >= {config.apply_min_improved_share:.0%})"}
 
 
 def measured_robot(sweep: Sweep, record, T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray,
@@ -201,6 +233,8 @@ def markdown(results: list[dict]) -> str:
                       f"(± {m['translation_spread_mm']:.1f}), {m['rotation_deg']:.2f} deg (± "
                       f"{m['rotation_spread_deg']:.2f}); thresholds {t['max_translation_mm']:g} mm, "
                       f"{t['max_rotation_deg']:g} deg; depth scale {m['depth_scale']:.4f}.",
+                      "", f"`collect --calibrate auto`: correction {m['acceptance']['why']}." if "acceptance" in m
+                      else "",
                       "", "| frame | depth residual mm before | after | silhouette IoU before | after | "
                           "boundary px before | after |",
                       "|---|---|---|---|---|---|---|"]

@@ -857,13 +857,19 @@ def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], 
                          silhouette_iou_after=model["mean"]["after"]["silhouette_iou"])
             size = (f"correction {model['translation_mm']:.1f} mm / {model['rotation_deg']:.2f} deg (thresholds "
                     f"{thresholds['max_translation_mm']:g} mm / {thresholds['max_rotation_deg']:g} deg)")
-        if result["verdict"] == "fail" and model:
+        acceptance = (model or {}).get("acceptance", {})
+        if result["verdict"] == "fail" and model and acceptance.get("apply"):
             original = next(s.camera for s in sweeps if camera_source(s) == source)
             path = out / CALIB_FOLDER / f"{Path(source).stem}.corrected.json"
             corrected = replace(original, T_link_camera=np.array(model["T_link_camera_corrected"]), source=str(path))
             write_camera(path, corrected)
             replaced[source] = corrected
-            entry.update(used=str(path), why=f"the check failed: {size}; labelled with the corrected camera")
+            entry.update(used=str(path), acceptance=acceptance,
+                         why=f"the check failed: {size}; correction {acceptance['why']}; labelled with the corrected "
+                             "camera")
+        elif result["verdict"] == "fail" and model:
+            entry.update(acceptance=acceptance, why=f"the check failed: {size}; correction {acceptance['why']}; "
+                                                    "labelled with the camera as recorded")
         elif result["verdict"] == "pass":
             entry["why"] = f"the check passed: {size}; labelled with the camera as recorded"
         else:
