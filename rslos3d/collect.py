@@ -50,6 +50,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--no-model-prior", action="store_true",
                         help="do not check the depth foreground against the robot's rendered meshes (the paper's "
                              "robot mask; without visual meshes in the URDF it is never checked)")
+    parser.add_argument("--no-hand-model", action="store_true",
+                        help="do not learn the robot's unmodelled hand (a tool on the flange) from the arm sweeps "
+                             "(the URDF's meshes as they are)")
     parser.add_argument("--coco-masks", choices=MASK_FORMATS, default=CocoConfig().mask_format,
                         help="COCO export masks as polygons (default) or RLE (python -m rslos3d.export_coco "
                              "for more options)")
@@ -85,6 +88,7 @@ def config_from_args(args: argparse.Namespace) -> CollectConfig:
                    foreground=replace(config.foreground, segmenter=args.segmenter),
                    refine=replace(config.refine, mode=args.refine),
                    model_check=replace(config.model_check, enabled=not args.no_model_prior), calibrate=args.calibrate,
+                   hand=replace(config.hand, enabled=not args.no_hand_model),
                    time_offset=args.time_offset,
                    coco=replace(config.coco, mask_format=args.coco_masks),
                    engine=EngineConfig(args.engine, args.workers, args.threads_per_worker, args.address))

@@ -996,7 +996,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
          for s in sweeps},
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
-        summary.time_offset, tuple(notes), _jsonable(asdict(config)), summary.hand)
+        summary.time_offset, tuple(notes), _jsonable(asdict(config)), hand=summary.hand)
     write_report(summary.out, report)
     lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
              f" ({summary.resumed} taken from an earlier run).", "",

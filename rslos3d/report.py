@@ -150,10 +150,10 @@ class CollectReport:
     calibration: dict | None = None
     time_offset: dict | None = None
     notes: tuple[str, ...] = ()
-    hand: dict | None = None
-    """Per robot, the unmodelled hand learned from the arm sweeps (``hand_model``) or why there is none."""
     config: dict = field(default_factory=dict)
     """The collect configuration, as JSON."""
+    hand: dict | None = None
+    """Per robot, the unmodelled hand learned from the arm sweeps (``hand_model``) or why there is none."""
 
     def labelled_frames(self) -> list[tuple[str, str]]:
         """(sweep, id) of every labelled frame in report order, object sweeps first."""

@@ -137,6 +137,22 @@ def test_real_med7_the_provided_calibration_and_an_injected_2cm_2deg_error_land_
     # Both land on the same camera: the check's answer does not depend on where it starts.
     apart = np.linalg.inv(C_provided) @ left
     assert 1000 * np.linalg.norm(apart[:3, 3]) < 3 and rotation_angle_deg(apart) < 0.1
+    # The acceptance rule of --calibrate auto: the provided camera's 6 mm correction does not help frames it was not
+    # fitted to (measured: -0.005 IoU, 1 of 5 better), the injected error's does (+0.06, every frame).
+    assert provided["verdict"] == "fail" and not provided["model_based"]["acceptance"]["apply"]
+    assert provided["model_based"]["acceptance"]["gain"] < 0.005
+    accepted = shifted["model_based"]["acceptance"]
+    assert accepted["apply"] and accepted["gain"] > 0.03 and accepted["improved_share"] == 1.0
+    assert "not applied" in (tmp_path / "provided" / "report" / "calib.md").read_text()
+
+
+def test_the_acceptance_rule_needs_frames_it_was_not_fitted_to():
+    from rslos3d.calibration import CalibConfig
+    from rslos3d.calibration_check import held_out_acceptance
+
+    assert held_out_acceptance([object()] * 3, None, CalibConfig(apply_min_frames=4)) == {
+        "apply": False, "frames": 3,
+        "why": "3 frames cannot test a correction on frames it was not fitted to (at least 4)"}
 
 
 def test_collect_calibrate_auto_labels_with_the_corrected_camera_where_the_check_fails(arm_sweep, tmp_path):
@@ -159,6 +175,7 @@ def test_collect_calibrate_auto_labels_with_the_corrected_camera_where_the_check
     assert camera_path.read_bytes() == before  # the original is never overwritten
     entry = json.loads((tmp_path / "auto" / "report.json").read_text())["calibration"][str(camera_path)]
     assert entry["verdict"] == "fail" and "labelled with the corrected camera" in entry["why"]
+    assert entry["acceptance"]["apply"] and "applied: on frames it was not fitted to" in entry["why"]
     corrected = read_camera(entry["used"])
     assert Path(entry["used"]).parent == tmp_path / "auto" / "calib"
     left = np.linalg.inv(T_link_camera_true) @ corrected.T_link_camera

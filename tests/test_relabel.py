@@ -185,3 +185,50 @@ def test_carving_in_small_images_pools_evidence_over_pixel_footprints(tmp_path):
     with pytest.raises(ValueError, match="carve_voxel_footprints"):
         RelabelConfig(carve_voxel_footprints=-1)
     assert carve_voxel(None, RelabelConfig()).carve_voxel_m == RelabelConfig().carve_voxel_m
+
+
+def _cylinder_scene(offset_gripper_m=(0.0, 0.0, 0.0)):
+    """A 4 cm radius, 10 cm long cylinder 0.8 m before the camera, seen from its side, a wall at 1.5 m: (model in
+    the gripper frame, view whose readings are the cylinder moved by ``offset_gripper_m`` and the wall, pass-1
+    labels on the moved cylinder, the moved cylinder's true mask)."""
+    cylinder = trimesh.creation.cylinder(radius=0.04, height=0.10, sections=64)
+    cylinder.apply_transform(make_T(rotation_about_axis(np.array([1.0, 0.0, 0.0]), np.pi / 2)))
+    T_camera_gripper = make_T(t=np.array([0.0, 0.0, 0.8]))
+    moved = cylinder.copy()
+    moved.apply_translation(offset_gripper_m)
+    wall = _mesh((4.0, 4.0, 0.01), make_T(t=np.array([0.0, 0.0, 1.5])))
+    object_depth = _render([moved], T_camera_gripper)
+    depth = np.fmin(object_depth, _render([wall], np.eye(4))).astype(np.float32)
+    truth = np.isfinite(object_depth)
+    rgb = np.full((*depth.shape, 3), (200, 200, 200), np.uint8)
+    rgb[truth] = (200, 40, 40)
+    labels = np.where(truth, LABEL_OBJECT, 0).astype(np.uint8)
+    model = ObjectModel(np.asarray(cylinder.vertices, np.float32), np.asarray(cylinder.faces, np.uint32), ("s/0",))
+    view = PassView(depth, rgb, labels, inv_T(T_camera_gripper), CAMERA, None, "s/000000")
+    return model, view, truth
+
+
+def test_the_outline_of_a_curved_object_is_kept_where_its_surface_recedes():
+    """At a cylinder's outline the surface lies 4 cm behind its nearest point: the band's depth test takes the span
+    of the model's depths around each pixel, not the nearest one (which put the outline's readings off the object)."""
+    model, view, truth = _cylinder_scene()
+    result = relabel_frame(model, view, RelabelConfig(pass1_proximity_m=0.0))
+    assert _iou(result.labels == LABEL_OBJECT, truth) > 0.97
+
+
+def test_pass1_object_readings_near_the_model_in_3d_are_kept_where_its_render_misses_them():
+    """A view whose readings lie 8 mm off the model (the calibration error between views): its render misses a
+    band of the object's pixels, which pass 1 had and which lie within 1.5 cm of the model's surface in 3D."""
+    model, view, truth = _cylinder_scene(offset_gripper_m=(0.008, 0.0, 0.0))
+    kept = relabel_frame(model, view, RelabelConfig())
+    lost = relabel_frame(model, view, RelabelConfig(pass1_proximity_m=0.0, band_px=0, confirm_reach_px=0))
+    assert _iou(kept.labels == LABEL_OBJECT, truth) > 0.97
+    assert _iou(lost.labels == LABEL_OBJECT, truth) < _iou(kept.labels == LABEL_OBJECT, truth) - 0.03
+    # A reading on the wall behind, labelled object by pass 1, lies far from every surface of the model: not kept.
+    wall = np.zeros_like(truth)
+    wall[5:15, 5:15] = True
+    labels = view.labels.copy()
+    labels[wall] = LABEL_OBJECT
+    planted = relabel_frame(model, PassView(view.depth_m, view.rgb, labels, view.T_gripper_camera, CAMERA, None,
+                                            view.key), RelabelConfig())
+    assert not (planted.labels[wall] == LABEL_OBJECT).any()

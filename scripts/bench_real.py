@@ -1,0 +1,180 @@
+"""Labels on real frames: objects composited into recorded arm sweeps (``synth composite``), labelled by ``collect``,
+scored by DESIGN.md's rule. The development set of the labels (issue 24).
+
+Recordings (``WORK/recordings/``):
+
+- ``med7``: the 5 real LBR Med7 / ZED 2i frames of ``../shared/assets`` (960x540, hand about 1 m from the camera,
+  a 10 cm flange adapter the URDF does not model, SAM2 robot masks as the robot's gt);
+- ``panda_far``: a synthetic stereo recording (1280x720, ``synth --sensor stereo``) of the Panda moving its whole arm
+  through 10 poses 1.9 m from a stand camera, the camera file then put 4 mm / 0.3 deg off (a real calibration is
+  never exact; the objects are placed with the file's camera, the robot was seen by the true one).
+
+Sets: each a composite dataset (``synth composite REC --objects ... --seed S``) of one recording. ``dev`` is what
+labelling changes are chosen on; ``check`` (other seeds *and* other objects) is only looked at to check them::
+
+    .venv/bin/python scripts/bench_real.py --work WORK --sets dev      # choose on these
+    .venv/bin/python scripts/bench_real.py --work WORK --sets check    # then check here, once
+
+Each set is labelled by ``collect`` with its defaults (the SRN trained on the set's own arm sweep; the sets of one
+recording share that arm sweep, so the SRN is trained once per recording and given to the others with ``--srn``:
+the same arm labels give the same network). Printed and written to ``WORK/bench_real.md`` / ``.json``: per set the
+object mIoU by DESIGN.md's rule for pass 2 (the labels) and pass 1, precision and recall, the worst sweep's pass 2
+minus pass 1, the robot IoU of the arm sweep and the seconds; per object pass 1 / pass 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from rslos3d.camera import read_camera, write_camera
+from rslos3d.evaluation import evaluate
+from rslos3d.imageio import write_json_atomic, write_text_atomic
+from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect
+from rslos3d.sweep import find_sweeps
+from rslos3d.synth.composite_dataset import make_composite
+from rslos3d.testing import write_med7_sweep
+from rslos3d.transforms import T_from_twist
+
+REPO = Path(__file__).resolve().parents[1]
+ASSETS = REPO.parent / "shared" / "assets"
+YCB = ASSETS / "ycb"
+DEV_OBJECTS = [str(YCB / n / "textured.obj") for n in ("apple", "banana", "foam_brick", "large_marker", "mug",
+                                                       "scissors")] + ["dice", "spoon", "fork", "screwdriver"]
+CHECK_OBJECTS = [str(YCB / n / "textured.obj") for n in ("bowl", "hammer", "mustard_bottle", "power_drill",
+                                                         "spatula", "sponge")] + ["can", "marker", "brick", "plate"]
+SETS = {
+    "dev": [("med7", 0, DEV_OBJECTS), ("med7", 1, DEV_OBJECTS), ("med7", 2, DEV_OBJECTS),
+            ("panda_far", 0, DEV_OBJECTS)],
+    "check": [("med7", 10, CHECK_OBJECTS), ("med7", 11, CHECK_OBJECTS), ("panda_far", 10, CHECK_OBJECTS)],
+}
+"""(recording, composite seed, objects) of each set: the check sets share neither seeds nor objects with dev."""
+PANDA_FAR_PROFILE = {
+    "sweep_joints": ["panda_joint1", "panda_joint2", "panda_joint3", "panda_joint4", "panda_joint5", "panda_joint6"],
+    "sweep_ranges": {"panda_joint1": [-0.8, 0.8], "panda_joint2": [-0.6, 0.6], "panda_joint3": [-0.8, 0.8],
+                     "panda_joint4": [-2.4, -1.2], "panda_joint5": [-1.0, 1.0], "panda_joint6": [1.0, 2.6]},
+    "stand_distance_m": 1.9, "stand_elevation_rad": 0.25}
+"""The Panda's whole arm through 10 poses, seen from 1.9 m (the held-back semi-real set's distances)."""
+PANDA_FAR_CAMERA_ERROR = (0.004, 0.3)
+"""(m, deg) the panda_far camera file is put off by, in a fixed random direction (seed 7)."""
+
+
+def recording(name: str, work: Path) -> Path:
+    """The recorded arm sweep ``name`` (made once into ``work/recordings/<name>``)."""
+    root = work / "recordings" / name
+    if name == "med7":
+        sweep = root / "sweeps" / "med7_real"
+        if not (sweep / "sweep.json").exists():
+            write_med7_sweep(ASSETS, root)
+        return sweep
+    sweep = root / "sweeps" / "arm_00"
+    if (sweep / "sweep.json").exists():
+        return sweep
+    from rslos3d.synth.__main__ import main as synth_main
+
+    profile = work / "recordings" / "panda_far_profile.json"
+    profile.parent.mkdir(parents=True, exist_ok=True)
+    profile.write_text(json.dumps(PANDA_FAR_PROFILE))
+    if synth_main(["--out", str(root), "--robot", str(ASSETS / "robots" / "panda" / "panda.urdf"), "--profile",
+                   str(profile), "--objects", "mug", "--frames", "10", "--arm-sweeps", "1", "--background-frames",
+                   "1", "--size", "1280x720", "--sensor", "stereo", "--seed", "21", "--lighting", "side"]) != 0:
+        raise SystemExit("could not render the panda_far recording")
+    rng = np.random.default_rng(7)
+    axis, direction = rng.normal(size=3), rng.normal(size=3)
+    offset_m, angle_deg = PANDA_FAR_CAMERA_ERROR
+    error = T_from_twist(np.concatenate([axis / np.linalg.norm(axis) * np.deg2rad(angle_deg),
+                                         direction / np.linalg.norm(direction) * offset_m]))
+    camera_file = root / "calib" / "stand_camera.json"
+    camera = read_camera(camera_file)
+    write_camera(camera_file, replace(camera, T_link_camera=camera.T_link_camera @ error))
+    return sweep
+
+
+def run_set(work: Path, name: str, seed: int, objects: list[str], arm_mask: str, srns: dict[str, Path]) -> dict:
+    """Composite, collect and score one set; returns its figures."""
+    dataset = work / "sets" / f"{name}_s{seed}"
+    out = work / "out" / f"{name}_s{seed}"
+    start = time.perf_counter()
+    if not (dataset / "composite.json").exists():
+        make_composite(recording(name, work), objects, dataset, seed)
+    composite_s = time.perf_counter() - start
+    if out.exists():
+        shutil.rmtree(out)
+    config = CollectConfig(arm_mask=arm_mask, coco=None, view_page=False)
+    sweeps = find_sweeps([dataset])
+    start = time.perf_counter()
+    srn = srns.get(name) if arm_mask == "srn" else None
+    summary = collect(sweeps, out, config, srn_checkpoint=srn)
+    collect_s = time.perf_counter() - start
+    if arm_mask == "srn" and srn is None:
+        srns[name] = out / "srn" / "srn.pt"
+    pass2 = evaluate(out, sweeps)["overall"]
+    pass1 = evaluate(out, sweeps, "pass1")["overall"]
+    two, one = pass2["contract"], pass1["contract"]
+    per_object = {k: {"pass1": one["per_object"][k]["iou"], "pass2": v["iou"]} for k, v in two["per_object"].items()}
+    return {"set": f"{name}_s{seed}", "recording": name, "seed": seed, "objects": len(objects),
+            "object_miou": two["object_miou"], "pass1_miou": one["object_miou"], "precision": two["object_precision"],
+            "recall": two["object_recall"], "robot_iou": pass2.get("robot_miou_arm_sweeps"),
+            "worst_pass2_minus_pass1": min(v["pass2"] - v["pass1"] for v in per_object.values()),
+            "per_object": per_object, "composite_s": composite_s, "collect_s": collect_s,
+            "srn": "trained" if srn is None and arm_mask == "srn" else (str(srn) if srn else arm_mask),
+            "labelled": summary.labelled, "skipped": summary.skipped}
+
+
+def markdown(results: list[dict], sets: str, arm_mask: str) -> str:
+    lines = [f"# Labels on real frames: the {sets} sets", "",
+             f"`collect` defaults (arm mask: {arm_mask}); object mIoU by DESIGN.md's rule (every frame with an object "
+             "pixel scored, a skipped frame 0).", "",
+             "| set | objects | object mIoU (pass 2) | pass 1 | precision | recall | worst sweep pass 2 - pass 1 | "
+             "robot IoU (arm sweep) | collect s |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        robot = "–" if r["robot_iou"] is None else f"{r['robot_iou']:.3f}"
+        lines.append(f"| {r['set']} | {r['objects']} | **{r['object_miou']:.3f}** | {r['pass1_miou']:.3f} | "
+                     f"{r['precision']:.3f} | {r['recall']:.3f} | {r['worst_pass2_minus_pass1']:+.3f} | {robot} | "
+                     f"{r['collect_s']:.0f} |")
+    if results:
+        mean = lambda key: float(np.mean([r[key] for r in results]))  # noqa: E731
+        lines.append(f"| mean of {len(results)} | | **{mean('object_miou'):.3f}** | {mean('pass1_miou'):.3f} | "
+                     f"{mean('precision'):.3f} | {mean('recall'):.3f} | | | |")
+    lines += ["", "Per object, pass 1 -> pass 2:", ""]
+    for r in results:
+        lines.append(f"- {r['set']}: " + ", ".join(f"{k} {v['pass1']:.2f} -> {v['pass2']:.2f}"
+                                                  for k, v in r["per_object"].items()))
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--work", type=Path, required=True)
+    parser.add_argument("--sets", choices=tuple(SETS), default="dev")
+    parser.add_argument("--recordings", nargs="+", choices=("med7", "panda_far"), default=("med7", "panda_far"))
+    parser.add_argument("--arm-mask", choices=ARM_MASKS, default="srn")
+    args = parser.parse_args()
+    if not ASSETS.is_dir():
+        parser.error(f"{ASSETS} is missing (the real Med7 frames and the YCB meshes)")
+    results, srns = [], {}
+    for name, seed, objects in SETS[args.sets]:
+        if name not in args.recordings:
+            continue
+        print(f"== {name} seed {seed} ({len(objects)} objects)", flush=True)
+        result = run_set(args.work, name, seed, objects, args.arm_mask, srns)
+        print(f"   object mIoU {result['object_miou']:.3f} (pass 1 {result['pass1_miou']:.3f}), precision "
+              f"{result['precision']:.3f}, recall {result['recall']:.3f}, {result['collect_s']:.0f} s", flush=True)
+        results.append(result)
+    text = markdown(results, args.sets, args.arm_mask)
+    suffix = "" if args.arm_mask == "srn" else f"_{args.arm_mask}"
+    write_text_atomic(args.work / f"bench_real_{args.sets}{suffix}.md", text)
+    write_json_atomic(args.work / f"bench_real_{args.sets}{suffix}.json", results)
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
