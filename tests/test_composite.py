@@ -265,3 +265,18 @@ def test_real_med7_frames_measure_a_zed_sensor_and_its_flange_tool(shared_assets
     arm = read_sweep(tmp_path / "c" / "sweeps" / "arm_med7_real")
     assert (arm.load_gt(arm.frames[0]) == LABEL_ROBOT).sum() == (
         cv2.imread(str(shared_assets / "real" / "lbr_med7_zed2i" / "mask_sam2_left_image_0.png"), 0) > 127).sum()
+
+
+def test_a_stereo_recording_measures_its_halo_and_a_structured_light_one_none(tmp_path):
+    """The halo (foreground fattening) past the robot's outline is the sensor's: the stereo model spreads 1.5-10 px
+    at 640 wide, structured light leaves holes at edges instead."""
+    from rslos3d.synth.__main__ import main as synth_main
+
+    halos = {}
+    for sensor in ("stereo", "structured-light"):
+        out = tmp_path / sensor
+        assert synth_main(["--out", str(out), "--frames", "3", "--size", "320x240", "--objects", "mug", "--arm-sweeps",
+                           "1", "--background-frames", "1", "--sensor", sensor, "--seed", "2",
+                           "--lighting", "bright"]) == 0
+        halos[sensor] = make_composite(out / "sweeps" / "arm_00", ["brick"], tmp_path / f"{sensor}_c").sensor.halo_px
+    assert halos["stereo"] >= 1.0 and halos["structured-light"] < 0.5 * halos["stereo"]
