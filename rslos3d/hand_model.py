@@ -44,6 +44,10 @@ class HandModelConfig:
     modelled_margin_m: float = 0.02
     """A robot-labelled reading within this of the URDF's rendered surface is the modelled robot, m (the model
     check's ``agree_margin_m``)."""
+    modelled_distance_m: float = 0.012
+    """... or within this of the URDF's surface in 3D, m: a 5 px stereo halo at 2 m (1280 px wide) and a 4 mm / 0.3 deg
+    calibration error put readings about 1 cm beside the link they belong to (the panda_far development recording
+    learned a 24 cm "hand" of them with the per-pixel test alone); a tool's first centimetre is lost to it."""
     radius_m: float = 0.30
     """Only pixels whose reading lies within this of the grasp point are looked at, m (the held-object sphere of
     ``ForegroundConfig.held_object_radius_m``: where it matters)."""
@@ -68,7 +72,7 @@ class HandModelConfig:
     """The TSDF and carving thresholds (pass 2's, with ``view_weight`` as the TSDF's weight threshold)."""
 
     def __post_init__(self) -> None:
-        for name in ("modelled_margin_m", "radius_m", "voxel_footprints", "solid_voxel_m"):
+        for name in ("modelled_margin_m", "modelled_distance_m", "radius_m", "voxel_footprints", "solid_voxel_m"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
         check_number(self, "view_weight", self.view_weight, 0)
         check_number(self, "solid_dilation_m", self.solid_dilation_m, 0)
@@ -84,14 +88,36 @@ class HandModelConfig:
 
 
 def unmodelled_labels(labels: np.ndarray, depth_m: np.ndarray, urdf_depth_m: np.ndarray, points_near: np.ndarray,
-                      config: HandModelConfig = HandModelConfig()) -> np.ndarray:
+                      config: HandModelConfig = HandModelConfig(),
+                      urdf_distance_m: np.ndarray | None = None) -> np.ndarray:
     """(H, W) uint8 an arm frame's labels with the unmodelled hand's candidates as 2: robot-labelled (1) readings near
-    the grasp point (``points_near`` (H, W) bool) that the URDF render (``urdf_depth_m``, NaN where no link is hit)
-    does not explain; the rest of the robot stays 1, background 0."""
+    the grasp point (``points_near`` (H, W) bool) that the URDF does not explain; the rest of the robot stays 1,
+    background 0. A reading is explained where it lies within ``modelled_margin_m`` of the URDF render's depth at
+    its pixel (``urdf_depth_m``, NaN where no link is hit) or, given ``urdf_distance_m`` ((H, W) float, m), within
+    ``modelled_distance_m`` of the URDF's surface in 3D: a calibration error of a few mm moves the render's outline
+    by pixels, but such a reading lies no farther than that from a link. The caller leaves the sensor's halo past the
+    URDF's outline out of ``points_near`` (its readings take the depth of a link's front, centimetres off)."""
     explained = np.abs(depth_m - urdf_depth_m) <= config.modelled_margin_m  # NaN compares False
+    if urdf_distance_m is not None:
+        explained |= urdf_distance_m <= config.modelled_distance_m
     candidates = (labels == LABEL_ROBOT) & np.isfinite(depth_m) & ~explained & points_near
     out = np.where(labels == LABEL_ROBOT, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
     out[candidates] = LABEL_OBJECT
+    return out
+
+
+def urdf_distance_m(depth_m: np.ndarray, camera, scene, where: np.ndarray) -> np.ndarray:
+    """(H, W) float32: the 3D distance (m) of each reading in ``where`` to the robot's meshes (``scene``: an Open3D
+    ray casting scene of them posed in the camera frame), inf elsewhere."""
+    import open3d as o3d
+
+    from .geometry import back_project
+
+    out = np.full(depth_m.shape, np.inf, np.float32)
+    if where.any():
+        points = back_project(depth_m, camera)[where]
+        out[where] = scene.compute_distance(o3d.core.Tensor.from_numpy(np.ascontiguousarray(points,
+                                                                                            np.float32))).numpy()
     return out
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -110,13 +110,14 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                   foreground: ForegroundConfig = ForegroundConfig(), overlay_ids: frozenset[str] = frozenset(),
                   progress: Callable[[int], None] | None = None, timer: StageTimer | None = None,
                   pass1_labelled: frozenset[str] = frozenset(), handed: Mapping[str, tuple] | None = None,
-                  fuse: Fuse | None = None) -> SweepPass2:
+                  fuse: Fuse | None = None, halo_px: float = 0.0) -> SweepPass2:
     """Pass 2 of ``sweep`` from its pass-1 labels in ``out/pass1``: writes labels/, amodal/, overlays/ (see above).
 
     ``mesh``: the robot's visual meshes (None without any); ``foreground``: pass 1's settings (the held region);
     ``pass1_labelled``: the frames pass 1 labelled (without a model, their pass-1 labels become the labels);
     ``handed``: frame id -> (rgb, depth_m, labels) pass 1 kept in memory (those frames are not read again);
-    ``fuse``: fuses the final views into the sweep's cloud as they are relabelled (``SweepPass2.fusion``).
+    ``fuse``: fuses the final views into the sweep's cloud as they are relabelled (``SweepPass2.fusion``);
+    ``halo_px``: the sweep's sensor halo past outlines (pass 1's median measurement on the robot's outline), px.
     ``timer`` accumulates seconds under ``pass2_read`` (images, FK, robot render), ``pass2_model``, ``pass2_carve``,
     ``pass2_relabel``, ``pass2_write`` and ``pass2_fusion``; a sweep too long to hold in memory counts its re-reads
     in the stages.
@@ -129,7 +130,7 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         for frame in sweep.frames:
             view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable, handed.get(frame.id))
             if view is not None:
-                yield view
+                yield replace(view, halo_px=halo_px)
 
     if fits_in_memory(sweep, mesh is not None):
         with timer("pass2_read"):

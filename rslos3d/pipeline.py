@@ -37,9 +37,11 @@ from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from .browatzki import BrowatzkiConfig, browatzki_mask
+from .calibration_check import camera_source
 from .camera import write_camera
 from .clouds import cloud_names, fuse_outputs, fuse_sweep
 from .coco import CocoConfig, export_coco
@@ -48,7 +50,7 @@ from .engines import EngineConfig, make_engine
 from .errors import ConfigError, InputError
 from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .fusion import FusionConfig
-from .hand_model import HandModelConfig, build_hand_model, unmodelled_labels, with_hand
+from .hand_model import HandModelConfig, build_hand_model, unmodelled_labels, urdf_distance_m, with_hand
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
@@ -66,7 +68,15 @@ from .relabel import ObjectModel, PassView, RelabelConfig
 from .report import REPORT_FORMAT, CollectReport, FrameOutcome, SrnRecord, SweepReport, write_report
 from .robot import RobotModel
 from .robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
-from .robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
+from .robot_render import (
+    RobotMesh,
+    cast_robot,
+    posed_vertices,
+    render_robot,
+    robot_mesh,
+    robot_scene,
+    visible_robot_mask,
+)
 from .srn.model import ArmSegmenter, check_compatible, read_checkpoint
 from .srn.train import TrainConfig, TrainSummary, resolve_device, train_from_sweeps
 from .sweep import FrameData, FrameRecord, Sweep, finite_joints
@@ -249,7 +259,9 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             margin_px = round(config.model_check.render_margin_px * camera.width / REFERENCE_WIDTH_PX)
             box = grow_box(mask_box(mask), margin_px, camera)
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
-            residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check).to_dict()
+            residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check,
+                                        _halo_region(render.depth_m, foreground.held_region, T_base_link,
+                                                     T_base_camera, sweep, config)).to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region)
             # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
             on_model = visible_robot_mask(render, data.depth_m, config.objects.model_occluder_margin_m)
@@ -277,6 +289,35 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px,
                            model=residuals)
     return outcome, compose_labels(mask, obj), data
+
+
+def _halo_region(robot_depth_m: np.ndarray, held_region: np.ndarray | None, T_base_link: dict,
+                 T_base_camera: np.ndarray, sweep: Sweep, config: CollectConfig) -> np.ndarray:
+    """(H, W) bool: where the sensor's halo is measured on the robot's outline (``robot_check.halo_width_px``): the
+    rendered robot within the held-object sphere in arm sweeps (the hand, where objects will be; the halo depends on
+    what lies behind), away from it in object sweeps (where a held object would count as halo)."""
+    silhouette = np.isfinite(robot_depth_m)
+    if held_region is not None:
+        return silhouette & ~held_region
+    from .geometry import back_project
+    from .transforms import apply_T, inv_T
+
+    T_camera_gripper = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link]
+    center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m])).astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        near = np.sum((back_project(robot_depth_m, sweep.camera) - center) ** 2, axis=-1) < \
+            np.float32(config.foreground.held_object_radius_m ** 2)
+    return silhouette & near
+
+
+def sweep_halo_px(outcomes: Sequence[FrameOutcome], arm_halos: Sequence[float]) -> float:
+    """The halo pass 2 decides an object sweep's outlines by colour within, px: the median over the same camera's arm
+    sweep frames (measured at the hand, nothing held), else over the object sweep's own frames (away from the
+    hand); 0 where nothing measured one."""
+    if arm_halos:
+        return float(np.median(arm_halos))
+    own = [o.model["halo_px"] for o in outcomes if o.model and "halo_px" in o.model]
+    return float(np.median(own)) if own else 0.0
 
 
 def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData, T_base_link: dict,
@@ -514,6 +555,11 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     for context in first:
         resumed += _label_sweep(_sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
                                 context.sweep.frames)
+    arm_halos: dict[str, list[float]] = {}  # the sensor's halo at the hand, per camera file, from the arm sweeps
+    names_of = {c.sweep.name: c.sweep for c in first if c.sweep.kind == "arm"}
+    for outcome in outcomes:
+        if outcome.sweep in names_of and outcome.model and "halo_px" in outcome.model:
+            arm_halos.setdefault(camera_source(names_of[outcome.sweep]), []).append(outcome.model["halo_px"])
     if later and config.hand.enabled and config.method == "rslos":
         with timer("hand_model"):
             hands.update(learn_hands([c for c in first if c.sweep.kind == "arm"], out, config))
@@ -551,13 +597,15 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
             if config.relabels(context.sweep):
                 first_of_sweep = len(outcomes) - len(context.sweep.frames)
                 pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
+                halo_px = sweep_halo_px(outcomes[first_of_sweep:], arm_halos.get(camera_source(context.sweep), ()))
                 result = relabel_sweep(context.sweep, context.robot,
                                        _worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out,
                                        config.relabel,
                                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
                                        lambda views, context=context: fuse_sweep(out, context.sweep, views,
                                                                                  config.fusion,
-                                                                                 names[context.sweep.name]))
+                                                                                 names[context.sweep.name]),
+                                       halo_px)
                 handed.clear()
                 fused[context.sweep.name] = result.fusion
                 outcomes[first_of_sweep:] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:]]
@@ -624,10 +672,22 @@ def _hand_views(group: list[SweepContext], robot: RobotModel, mesh: RobotMesh, c
         if not foreground.mask.any():
             continue
         labels = np.where(foreground.mask, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
-        urdf_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m
+        T_camera_base = inv_T(T_base_camera)
+        vertices = posed_vertices(mesh, {link: T_camera_base @ T_base_link[link] for link in mesh.links})
+        scene = robot_scene(mesh, vertices)
+        urdf_depth = cast_robot(mesh, scene, vertices, np.eye(4), sweep.camera).depth_m
+        # The sensor's halo past the URDF's outline is the robot's depth spread onto the background, not a tool.
+        residuals = model_residuals(foreground.mask, urdf_depth, depth_m, config.model_check,
+                                    np.isfinite(urdf_depth) & foreground.held_region)
+        silhouette = np.isfinite(urdf_depth)
+        outside_px = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        halo_ring = ~silhouette & (outside_px <= residuals.halo_px + config.model_check.tolerance_px)
+        near = foreground.held_region & ~halo_ring
+        # Only the readings the render's depth does not explain are measured against the meshes in 3D.
+        unexplained = unmodelled_labels(labels, depth_m, urdf_depth, near, config.hand)
+        distance = urdf_distance_m(depth_m, sweep.camera, scene, unexplained == LABEL_OBJECT)
         T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera
-        views.append(PassView(depth_m, rgb, unmodelled_labels(labels, depth_m, urdf_depth, foreground.held_region,
-                                                              config.hand),
+        views.append(PassView(depth_m, rgb, unmodelled_labels(labels, depth_m, urdf_depth, near, config.hand, distance),
                               T_gripper_camera, sweep.camera, urdf_depth, f"{sweep.name}/{frame.id}"))
     return views
 
@@ -841,7 +901,7 @@ def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], 
     """``collect --calibrate auto``: the calibration check on each camera file's arm and object sweeps; a camera that
     fails it (with a model-based correction) is replaced, in every sweep that uses it, by the corrected camera, written
     to ``out/calib/<camera>.corrected.json``. Returns the sweeps to label and, per camera file, what was decided."""
-    from .calibration_check import camera_source, check
+    from .calibration_check import check
 
     seen = [s for s in sweeps if s.kind != "background"]
     if not seen:

@@ -116,6 +116,9 @@ class RelabelConfig:
     claim) stay object: where no view reads depth (dark surfaces), pass 1's colour decision is all there is (the
     test fixture's dark mug, 3 frames: 0.64 -> 0.85; the development sweeps, without dark objects: -0.002 and
     -0.009)."""
+    halo_by_colour: bool = True
+    """Where the sweep's sensor spreads depth past outlines (a halo measured on the robot's outline,
+    ``PassView.halo_px``), the object's outline within that halo is decided by colour, not depth (``_trim_halo``)."""
     pass1_proximity_m: float = 0.015
     """Pass 1's object pixels whose reading lies within this of the model's surface in 3D are object, m (0: off): the
     calibration error between views (6.5 mm on the real Med7 frames, the check's own correction) and a stereo
@@ -189,6 +192,10 @@ class PassView:
         robot_depth_m: (H, W) float32 z-depth of the robot's visual meshes rendered at FK (NaN where none is hit),
             or None when the URDF has no visual meshes.
         key: ``sweep/id``.
+        held_region: (H, W) bool pass 1's foreground within the held-object sphere (where the model comes from and
+            pass 2 works), or None.
+        halo_px: the sensor's halo past an outline in this view (stereo foreground fattening, measured on the robot's
+            outline: ``robot_check.halo_width_px``), px; 0 where there is none.
     """
 
     depth_m: np.ndarray
@@ -199,6 +206,7 @@ class PassView:
     robot_depth_m: np.ndarray | None = None
     key: str = ""
     held_region: np.ndarray | None = None
+    halo_px: float = 0.0
 
     def fusion_view(self, source: str = "object") -> View:
         """The view as fusion takes it: the pass-1 object pixels, or (``source='foreground'``) the whole pass-1
@@ -409,8 +417,9 @@ class Relabelled:
             model (a frame with a wrong joint reading or a bumped camera scores low), None without such pixels.
         pass1_iou: IoU of the object in ``labels`` with pass 1's object, None where pass 1 skipped the frame
             or neither has any.
-        unexplained_px: pass-1 foreground pixels that neither the object model nor the robot's rendered meshes
-            explain (an unmodelled tool or cable, the SRN's own mistakes); counted, labelled robot.
+        unexplained_px: pass-1 foreground pixels where a held object can be (``PassView.held_region``) that neither
+            the object model nor the robot's rendered meshes explain (an unmodelled tool or cable, the SRN's own
+            mistakes); counted, labelled robot.
     """
 
     labels: np.ndarray
@@ -467,7 +476,11 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
             visible = visible | kept
     ambiguous = labels1 == LABEL_ROBOT if view.robot_depth_m is None and labels1 is not None else None
     obj = np.zeros((H, W), bool)
-    obj[c], colours = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera)
+    halo_px = view.halo_px if config.halo_by_colour else 0.0
+    obj[c], colours = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera,
+                                   halo_px)
+    if halo_px >= 1 and colours is not None:
+        obj[c] = _trim_halo(obj[c], view.rgb[c], colours, halo_px, config.no_depth_odds)
     if config.no_depth_reach_px > 0 and colours is not None:
         obj = _extend_without_depth(obj, view, robot_here, colours, config)
     if config.fill_holes_px > 0:
@@ -479,6 +492,8 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     labels = np.where(pass1_robot | robot_here, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
     labels[obj] = LABEL_OBJECT
     unexplained = foreground & ~obj & ~robot_here
+    if view.held_region is not None:  # where a held object can be: the robot's meshes are rendered only around it
+        unexplained &= view.held_region
     pass1_iou = None
     if view.labels is not None:
         before = view.labels == LABEL_OBJECT
@@ -588,9 +603,26 @@ NO_MODEL_M = 1e6
 """Stands for "no model here" in the band's min and max filters (OpenCV's morphology clamps infinities)."""
 
 
+def _trim_halo(obj: np.ndarray, rgb: np.ndarray, colours: tuple[np.ndarray, np.ndarray], halo_px: float,
+               odds: float) -> np.ndarray:
+    """``obj`` (h, w) bool without the pixels within ``halo_px`` of its outline whose colour is not likelier under
+    the object's colour model than the background's (``colours``: the band's GrabCut GMMs): a stereo camera spreads
+    the object's depth that far onto the background, whose colour the pixels keep. Pixel by pixel, no smoothing: a
+    thin handle's own pixels stay."""
+    inside = cv2.distanceTransform(obj.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    ring = obj & (inside <= halo_px)
+    if not ring.any():
+        return obj
+    bgr = rgb[ring][:, ::-1].astype(np.float64)
+    fgd, bgd = colours
+    trimmed = obj.copy()
+    trimmed[ring] = _gmm_density(fgd, bgr) > odds * _gmm_density(bgd, bgr)
+    return trimmed
+
+
 def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
                  robot_here: np.ndarray, ambiguous: np.ndarray | None, decided: np.ndarray, config: RelabelConfig,
-                 camera: Camera) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
+                 camera: Camera, halo_px: float = 0.0) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
     """The rendered object ``visible`` (h, w) bool with the band around its outline decided by GrabCut, and GrabCut's
     fitted colour models (object, background: OpenCV's 5-component GMMs, BGR) or None where it did not run. Band pixels
     whose reading lies on the model stay object, those whose reading is off it (or on the robot) background, and
@@ -599,12 +631,17 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     All (h, w) arrays of one crop of the frame: the model's depth, rgb, depth, where the robot's meshes are seen;
     ``ambiguous``: pixels that may be the robot though depth puts them on the model (pass 1 said robot and no mesh
     tells), or None; ``decided``: object pixels colour has decided already (pass 1's, where no view reads depth).
-    Pixel sizes scale with the frame's (``camera``) width.
+    Pixel sizes scale with the frame's (``camera``) width. ``halo_px``: the sensor's halo in this view (px): the band
+    is at least that wide, and a reading on the model within it of the outline settles nothing (the halo carries the
+    object's depth onto the background), so colour decides there too.
     """
     if config.band_px == 0 or visible.sum() < config.min_object_px * camera.area_scale:
         return visible, None
     width = camera.width
     kernel = scaled_kernel(2 * config.band_px + 1, width)
+    if 2 * np.ceil(halo_px) + 1 > kernel.shape[0]:
+        size = 2 * int(np.ceil(halo_px)) + 1
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (size, size))
     outer = cv2.dilate(visible.astype(np.uint8), kernel).astype(bool)
     inner = cv2.erode(visible.astype(np.uint8), kernel).astype(bool)
     pad = round(config.crop_margin_px * width / REFERENCE_WIDTH_PX)
@@ -632,6 +669,9 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
         & ~robot_here[crop]
     if ambiguous is not None:
         settled &= ~ambiguous[crop]
+    if halo_px >= 1:
+        inside = cv2.distanceTransform(visible[crop].astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        settled &= inside > halo_px
     settled |= decided[crop]
     codes[band & settled] = cv2.GC_FGD
     codes[inner[crop]] = cv2.GC_FGD

@@ -57,13 +57,16 @@ class ModelCheckConfig:
     """The robot is rendered only in the foreground's box grown by this, px at 640 wide (it is all the check needs)."""
     drift_iou_drop: float = 0.1
     """A frame whose silhouette IoU is this far below its sweep's median is flagged (unitless)."""
+    halo_search_px: int = 16
+    """The sensor's halo past the robot's outline (``halo_width_px``) is measured up to this far out, px at 640 wide
+    (the stereo halo is 1.5-10 px at 640 wide: ``synth.noise.StereoNoiseConfig``)."""
     drift_depth_m: float = 0.015
     """... or whose median depth residual is this far from the sweep's median, m (a bumped camera: about 1 cm
     per degree at 0.6 m)."""
 
     def __post_init__(self) -> None:
         for name in ("tolerance_px", "attached_reach_px", "agree_margin_m", "occluder_margin_m", "drift_iou_drop",
-                     "drift_depth_m"):
+                     "drift_depth_m", "halo_search_px"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(self, name, "a number >= 0", getattr(self, name))
         if self.attached_reach_px < self.tolerance_px:
@@ -86,17 +89,20 @@ class ModelResiduals:
     silhouette_iou: float
     depth_residual_m: float
     model_px: int
+    halo_px: float = 0.0
+    """The sensor's halo past the silhouette (``halo_width_px``), px of this image; 0 where it was not measured."""
 
     @classmethod
     def from_dict(cls, data: dict) -> ModelResiduals:
         """The inverse of ``to_dict`` (report.json's per-frame ``model``)."""
         depth = data["depth_residual_m"]
-        return cls(data["silhouette_iou"], float("nan") if depth is None else depth, data["model_px"])
+        return cls(data["silhouette_iou"], float("nan") if depth is None else depth, data["model_px"],
+                   float(data.get("halo_px") or 0.0))
 
     def to_dict(self) -> dict:
         return {"silhouette_iou": round(self.silhouette_iou, 4),
                 "depth_residual_m": None if not np.isfinite(self.depth_residual_m) else round(self.depth_residual_m, 5),
-                "model_px": self.model_px}
+                "model_px": self.model_px, "halo_px": round(self.halo_px, 2)}
 
 
 def _distance_px(mask: np.ndarray) -> np.ndarray:
@@ -152,8 +158,10 @@ def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m:
 
 
 def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: np.ndarray,
-                    config: ModelCheckConfig = ModelCheckConfig()) -> ModelResiduals:
-    """Silhouette IoU and median depth residual of one frame (``ModelResiduals``); arrays as in ``check_robot_mask``,
+                    config: ModelCheckConfig = ModelCheckConfig(), halo_region: np.ndarray | None = None
+                    ) -> ModelResiduals:
+    """Silhouette IoU, median depth residual and (``halo_region`` (H, W) bool given: where to look, e.g. away from a
+    held object) the sensor's halo of one frame (``ModelResiduals``); arrays as in ``check_robot_mask``,
     ``foreground`` the measurement (before the check)."""
     scale = foreground.shape[1] / REFERENCE_WIDTH_PX
     visible = visible_silhouette(model_depth_m, depth_m, config.occluder_margin_m)
@@ -163,7 +171,62 @@ def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: 
     inner = visible & (cv2.erode(visible.astype(np.uint8), scaled_kernel(5, foreground.shape[1])) > 0)
     residual = (depth_m - model_depth_m)[inner & np.isfinite(depth_m)]
     residual = residual[residual <= 0.1]  # readings far behind the model are the background through a gap
-    return ModelResiduals(iou, float(np.median(residual)) if residual.size else float("nan"), int(visible.sum()))
+    bias = float(np.median(residual)) if residual.size else float("nan")
+    halo = 0.0
+    if halo_region is not None and np.isfinite(bias):
+        halo = halo_width_px(depth_m, model_depth_m, halo_region, bias,
+                             max(1, round(config.halo_search_px * scale)), config.agree_margin_m)
+    return ModelResiduals(iou, bias, int(visible.sum()), halo)
+
+
+NO_DEPTH_M = 1e6
+"""Stands for "no surface here" in min filters (OpenCV's morphology clamps infinities)."""
+
+
+def halo_width_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, region: np.ndarray, bias_m: float, search_px: int,
+                  agree_m: float) -> float:
+    """Equivalent width (px) of the sensor's halo past a rendered robot's outline inside ``region`` (stereo
+    foreground fattening): over rings 1..``search_px`` px outside the silhouette (``robot_depth_m`` finite), the share
+    of readings on the robot's depth (within ``agree_m`` of the span of rendered depths within ``search_px``, after
+    ``bias_m``, the median measured minus rendered depth), less the same share far out (background that happens to
+    lie at that depth), summed; less the same sum over rings *inside* the silhouette of readings that see through it.
+    A calibration offset moves the outline: the robot overhangs the render on one side and the render the robot on
+    the other, and the two cancel; a halo grows the measured outline on every side with nothing seen through inside it.
+
+    Args:
+        depth_m: (H, W) float32 measured z-depth, m, NaN = no reading.
+        robot_depth_m: (H, W) float32 rendered robot z-depth, NaN off the robot.
+        region: (H, W) bool where the outline is looked at (rings are taken within ``search_px`` of it).
+    """
+    silhouette = np.isfinite(robot_depth_m)
+    if not silhouette.any():
+        return 0.0
+    outside = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    inside = cv2.distanceTransform(silhouette.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    kernel = np.ones((2 * search_px + 1, 2 * search_px + 1), np.uint8)
+    nearest = cv2.erode(np.where(silhouette, robot_depth_m, NO_DEPTH_M).astype(np.float32), kernel)
+    farthest = cv2.dilate(np.where(silhouette, robot_depth_m, -NO_DEPTH_M).astype(np.float32), kernel)
+    near_region = cv2.dilate(region.astype(np.uint8), kernel).astype(bool)
+    valid = near_region & np.isfinite(depth_m)
+    # A halo pixel takes the depth of the nearer surface within its matching window: anywhere in the span of the
+    # robot's depths around it (a link's front lies centimetres nearer than its outline).
+    on_depth = valid & ~silhouette & (depth_m - bias_m >= nearest - agree_m) & (depth_m - bias_m <= farthest + agree_m)
+    seen_through = valid & silhouette & (depth_m - robot_depth_m - bias_m > agree_m)
+    ring_out, ring_in = np.ceil(outside).astype(np.int32), np.ceil(inside).astype(np.int32)
+
+    def shares(hits: np.ndarray, ring: np.ndarray, where: np.ndarray) -> list[float]:
+        out = []
+        for d in range(1, search_px + 1):
+            at = where & (ring == d)
+            out.append(float(hits[at].mean()) if at.sum() >= 10 else 0.0)
+        return out
+
+    grown = shares(on_depth, ring_out, valid & ~silhouette)
+    lost = shares(seen_through, ring_in, valid & silhouette)
+    tail = max(1, search_px // 4)
+    grown_floor, lost_floor = float(np.mean(grown[-tail:])), float(np.mean(lost[-tail:]))
+    width = sum(max(v - grown_floor, 0.0) for v in grown) - sum(max(v - lost_floor, 0.0) for v in lost)
+    return float(max(width, 0.0))
 
 
 def drift_flags(residuals: dict[str, ModelResiduals], config: ModelCheckConfig = ModelCheckConfig()) -> dict[str, str]:

@@ -115,8 +115,8 @@ def run_set(work: Path, name: str, seed: int, objects: list[str], arm_mask: str,
     collect_s = time.perf_counter() - start
     if arm_mask == "srn" and srn is None:
         srns[name] = out / "srn" / "srn.pt"
-    pass2 = evaluate(out, sweeps)["overall"]
-    pass1 = evaluate(out, sweeps, "pass1")["overall"]
+    evaluation2, evaluation1 = evaluate(out, sweeps), evaluate(out, sweeps, "pass1")
+    pass2, pass1 = evaluation2["overall"], evaluation1["overall"]
     two, one = pass2["contract"], pass1["contract"]
     per_object = {k: {"pass1": one["per_object"][k]["iou"], "pass2": v["iou"]} for k, v in two["per_object"].items()}
     return {"set": f"{name}_s{seed}", "recording": name, "seed": seed, "objects": len(objects),
@@ -125,7 +125,32 @@ def run_set(work: Path, name: str, seed: int, objects: list[str], arm_mask: str,
             "worst_pass2_minus_pass1": min(v["pass2"] - v["pass1"] for v in per_object.values()),
             "per_object": per_object, "composite_s": composite_s, "collect_s": collect_s,
             "srn": "trained" if srn is None and arm_mask == "srn" else (str(srn) if srn else arm_mask),
-            "labelled": summary.labelled, "skipped": summary.skipped}
+            "labelled": summary.labelled, "skipped": summary.skipped,
+            "frames": frame_signals(out, evaluation2, evaluation1)}
+
+
+def frame_signals(out: Path, evaluation2: dict, evaluation1: dict) -> list[dict]:
+    """Per object frame with an object in gt: its IoU in both passes and the signals report.json gives without gt
+    (pass 2's depth agreement, pass 1 / pass 2 agreement, unexplained pixels; the model check's silhouette IoU)."""
+    report = json.loads((out / "report.json").read_text())
+    rows = []
+    for name, entry in evaluation2["sweeps"].items():
+        if entry["kind"] != "object":
+            continue
+        outcomes = {o["id"]: o for o in report["sweeps"][name]["outcomes"]}
+        first = {image["id"]: image for image in evaluation1["sweeps"][name]["images"]}
+        for image in entry["images"]:
+            if "object" not in image["contract"] or image["contract"]["object"]["gt_px"] == 0:
+                continue  # no object pixel in gt: not scored
+            outcome = outcomes.get(image["id"], {})
+            pass2 = outcome.get("pass2") or {}
+            rows.append({"sweep": name, "id": image["id"], "gt_px": image["contract"]["object"]["gt_px"],
+                         "iou": image["contract"]["object"]["iou"],
+                         "pass1_iou_gt": first[image["id"]]["contract"].get("object", {}).get("iou", 0.0),
+                         "depth_agreement": pass2.get("depth_agreement"), "pass1_pass2_iou": pass2.get("pass1_iou"),
+                         "unexplained_px": pass2.get("unexplained_px"), "object_px": outcome.get("object_px"),
+                         "silhouette_iou": (outcome.get("model") or {}).get("silhouette_iou")})
+    return rows
 
 
 def markdown(results: list[dict], sets: str, arm_mask: str) -> str:

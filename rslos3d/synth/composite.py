@@ -38,6 +38,7 @@ from ..camera import Camera
 from ..contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from ..errors import check_number
 from ..geometry import back_project, in_image, project
+from ..robot_check import NO_DEPTH_M, halo_width_px
 from ..robot_render import RobotMesh, posed_vertices, visible_silhouette
 from ..transforms import apply_T, inv_T
 from .render import LightingConfig, Placed, render
@@ -81,6 +82,9 @@ class CompositeConfig:
     """... looked for up to this far along the gripper's z, m."""
     hand_reach_min_px: int = 30
     """... when at least this many of them are seen in a frame (px at 640x480, scaled by area)."""
+    halo_agree_m: float = 0.02
+    """A reading past the robot's outline within this of the nearest rendered depth (after the bias) is halo, m (the
+    model check's ``agree_margin_m``: what the labeller measures the same halo with)."""
     halo_search_px: int = 16
     """The halo past the robot's outline is measured up to this far out, px at 640 wide (the stereo halo is 1.5-10 px
     at 640 wide: ``noise.StereoNoiseConfig``)."""
@@ -125,7 +129,7 @@ class CompositeConfig:
         for name in ("lateral_offset_m", "clearance_m", "edge_jump_fraction", "blur_sigma_px", "edge_alpha_sigma_px",
                      "noise_blob_px", "hole_blob_px", "noise_trend_px"):
             check_number(self, name, getattr(self, name), 0)
-        for name in ("hand_radius_m", "robot_agree_m", "hand_reach_radius_m", "hand_reach_max_m"):
+        for name in ("hand_radius_m", "robot_agree_m", "hand_reach_radius_m", "hand_reach_max_m", "halo_agree_m"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
         check_number(self, "max_incidence_deg", self.max_incidence_deg, 0, 90, low_open=True)
         for name in ("placement_tries", "surface_samples"):
@@ -213,8 +217,8 @@ def measure_frame(rgb: np.ndarray, depth_m: np.ndarray, robot_depth_m: np.ndarra
                  for c in range(3))
     # The halo is measured off the unmodelled tool (readings there overhang the URDF's outline for another reason).
     tool = _in_tool_cylinder(depth_m, camera, T_camera_gripper, config)
-    halo = _halo_width_px(np.where(tool, np.nan, depth_m).astype(np.float32), robot_depth_m, near_hand, bias,
-                          max(1, round(config.halo_search_px * scale)), config)
+    halo = halo_width_px(np.where(tool, np.nan, depth_m).astype(np.float32), robot_depth_m, near_hand, bias,
+                         max(1, round(config.halo_search_px * scale)), config.halo_agree_m)
     return FrameSensor(bias, sigma, float(np.median(robot_depth_m[on_robot])), hole_share, halo, gain, pixels, reach)
 
 
@@ -227,41 +231,6 @@ def _local_noise_m(residual_m: np.ndarray, on_robot: np.ndarray, trend_px: float
     trend = cv2.GaussianBlur(values, (0, 0), trend_px) / np.maximum(weight, 1e-6)
     detail = (residual_m - trend)[on_robot]
     return float(1.4826 * np.median(np.abs(detail - np.median(detail))))
-
-
-def _halo_width_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, near_hand: np.ndarray, bias_m: float,
-                   search_px: int, config: CompositeConfig) -> float:
-    """Equivalent width (px) of the sensor's halo past the robot's outline near the hand (stereo foreground
-    fattening): over rings 1..``search_px`` px outside the rendered silhouette, the share of readings on the robot's
-    depth (within ``robot_agree_m`` of the nearest rendered depth, after the bias), less the same share far out (the
-    background that happens to lie at the robot's depth), summed; less the same sum over rings *inside* the
-    silhouette of readings that see through it. A calibration offset moves the outline: the robot overhangs the
-    render on one side and the render overhangs the robot on the other, and the two cancel; a halo grows the measured
-    outline on every side, with nothing seen through inside it."""
-    silhouette = np.isfinite(robot_depth_m)
-    outside = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    inside = cv2.distanceTransform(silhouette.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    kernel = np.ones((2 * search_px + 1, 2 * search_px + 1), np.uint8)
-    nearest = cv2.erode(np.where(silhouette, robot_depth_m, NO_DEPTH_M).astype(np.float32), kernel)
-    region = cv2.dilate(near_hand.astype(np.uint8), kernel).astype(bool)
-    valid = region & np.isfinite(depth_m)
-    on_depth = valid & ~silhouette & (np.abs(depth_m - nearest - bias_m) <= config.robot_agree_m)
-    seen_through = valid & silhouette & (depth_m - robot_depth_m - bias_m > config.robot_agree_m)
-    ring_out, ring_in = np.ceil(outside).astype(np.int32), np.ceil(inside).astype(np.int32)
-
-    def shares(hits: np.ndarray, ring: np.ndarray, where: np.ndarray) -> list[float]:
-        out = []
-        for d in range(1, search_px + 1):
-            at = where & (ring == d)
-            out.append(float(hits[at].mean()) if at.sum() >= 10 else 0.0)
-        return out
-
-    grown = shares(on_depth, ring_out, valid & ~silhouette)
-    lost = shares(seen_through, ring_in, valid & silhouette)
-    tail = max(1, search_px // 4)
-    grown_floor, lost_floor = float(np.mean(grown[-tail:])), float(np.mean(lost[-tail:]))
-    width = sum(max(s - grown_floor, 0.0) for s in grown) - sum(max(s - lost_floor, 0.0) for s in lost)
-    return float(max(width, 0.0))
 
 
 def _in_tool_cylinder(depth_m: np.ndarray, camera: Camera, T_camera_gripper: np.ndarray,
@@ -579,10 +548,6 @@ def _object_depth(z_sensor: np.ndarray, visible: np.ndarray, incidence_rad: np.n
         keep &= score > threshold
     out[crop] = np.where(keep, reading, np.nan)
     return out
-
-
-NO_DEPTH_M = 1e6
-"""Stands for "no object here" in min filters (OpenCV's erosion clamps infinities)."""
 
 
 def _halo_and_flying(depth_m: np.ndarray, object_sensor_m: np.ndarray, visible: np.ndarray, halo_px: float,
