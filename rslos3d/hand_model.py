@@ -44,22 +44,26 @@ class HandModelConfig:
     modelled_margin_m: float = 0.02
     """A robot-labelled reading within this of the URDF's rendered surface is the modelled robot, m (the model
     check's ``agree_margin_m``)."""
-    modelled_distance_m: float = 0.012
-    """... or within this of the URDF's surface in 3D, m: a 5 px stereo halo at 2 m (1280 px wide) and a 4 mm / 0.3 deg
-    calibration error put readings about 1 cm beside the link they belong to (the panda_far development recording
-    learned a 24 cm "hand" of them with the per-pixel test alone); a tool's first centimetre is lost to it."""
+    tool_radius_m: float = 0.06
+    """The sensor's halo at the hand is measured without the readings within this of the gripper's z axis, m (an
+    unmodelled tool there overhangs the URDF's outline: ``in_tool_cylinder``)."""
+    tool_reach_m: float = 0.25
+    """... out to this far along it, m."""
     radius_m: float = 0.30
     """Only pixels whose reading lies within this of the grasp point are looked at, m (the held-object sphere of
     ``ForegroundConfig.held_object_radius_m``: where it matters)."""
     min_views: int = 3
     """Fewer usable arm views than this learn no hand: two views cannot outvote each other's noise."""
+    min_piece_views: int = 3
+    """A piece of the hand must be confirmed by at least this many arm views (pass 2's object needs 2): a tool is seen
+    in most views that look at the hand, a stray reading beside a link in few."""
+    min_piece_view_share: float = 0.4
+    """... and by at least this share of the arm views (10 views: 4): the panda_far development recording (4 mm / 0.3
+    deg off, a 5 px halo at 2 m) kept a 4 cm piece of misfit readings beside its wrist with 3 of 10; the Med7's
+    flange adapter is confirmed by every view that sees the hand."""
     view_weight: float = 1.5
     """TSDF voxels need an integration weight above this (views that saw them, 1 each) to be kept: at least two
     views agree."""
-    voxel_footprints: float = 3.0
-    """The hand's TSDF voxel edge in pixel footprints at the gripper's median depth (pass 2's object model uses 1.5):
-    the hand is a mask, not a measurement, and a coarser grid leaves no holes between the readings of a dark, shiny
-    tool (6 mm at 1 m with f = 534 px)."""
     solid_voxel_m: float = 0.004
     """The hand's hull is built on voxels of this edge, m."""
     solid_dilation_m: float = 0.008
@@ -72,11 +76,13 @@ class HandModelConfig:
     """The TSDF and carving thresholds (pass 2's, with ``view_weight`` as the TSDF's weight threshold)."""
 
     def __post_init__(self) -> None:
-        for name in ("modelled_margin_m", "modelled_distance_m", "radius_m", "voxel_footprints", "solid_voxel_m"):
+        for name in ("modelled_margin_m", "radius_m", "solid_voxel_m", "tool_radius_m",
+                     "tool_reach_m"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
         check_number(self, "view_weight", self.view_weight, 0)
         check_number(self, "solid_dilation_m", self.solid_dilation_m, 0)
-        for name in ("min_views", "max_views"):
+        check_number(self, "min_piece_view_share", self.min_piece_view_share, 0, 1)
+        for name in ("min_views", "max_views", "min_piece_views"):
             check_number(self, name, getattr(self, name), 1, integer=True)
 
     @property
@@ -84,48 +90,46 @@ class HandModelConfig:
         """Pass 2's config with the hand's TSDF weight threshold and view count."""
         fusion: FusionConfig = replace(self.relabel.model, weight_threshold=self.view_weight,
                                        min_views=self.min_views)
-        return replace(self.relabel, model=fusion, model_source="object", model_voxel_footprints=self.voxel_footprints)
+        return replace(self.relabel, model=fusion, model_source="object",
+                       min_piece_views=self.min_piece_views)
 
 
 def unmodelled_labels(labels: np.ndarray, depth_m: np.ndarray, urdf_depth_m: np.ndarray, points_near: np.ndarray,
-                      config: HandModelConfig = HandModelConfig(),
-                      urdf_distance_m: np.ndarray | None = None) -> np.ndarray:
+                      config: HandModelConfig = HandModelConfig()) -> np.ndarray:
     """(H, W) uint8 an arm frame's labels with the unmodelled hand's candidates as 2: robot-labelled (1) readings near
     the grasp point (``points_near`` (H, W) bool) that the URDF does not explain; the rest of the robot stays 1,
     background 0. A reading is explained where it lies within ``modelled_margin_m`` of the URDF render's depth at
-    its pixel (``urdf_depth_m``, NaN where no link is hit) or, given ``urdf_distance_m`` ((H, W) float, m), within
-    ``modelled_distance_m`` of the URDF's surface in 3D: a calibration error of a few mm moves the render's outline
-    by pixels, but such a reading lies no farther than that from a link. The caller leaves the sensor's halo past the
-    URDF's outline out of ``points_near`` (its readings take the depth of a link's front, centimetres off)."""
+    its pixel (``urdf_depth_m``, NaN where no link is hit). The caller leaves the sensor's halo past the URDF's outline
+    out of ``points_near`` (its readings take the depth of a link's front, centimetres off)."""
     explained = np.abs(depth_m - urdf_depth_m) <= config.modelled_margin_m  # NaN compares False
-    if urdf_distance_m is not None:
-        explained |= urdf_distance_m <= config.modelled_distance_m
     candidates = (labels == LABEL_ROBOT) & np.isfinite(depth_m) & ~explained & points_near
     out = np.where(labels == LABEL_ROBOT, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
     out[candidates] = LABEL_OBJECT
     return out
 
 
-def urdf_distance_m(depth_m: np.ndarray, camera, scene, where: np.ndarray) -> np.ndarray:
-    """(H, W) float32: the 3D distance (m) of each reading in ``where`` to the robot's meshes (``scene``: an Open3D
-    ray casting scene of them posed in the camera frame), inf elsewhere."""
-    import open3d as o3d
-
+def in_tool_cylinder(depth_m: np.ndarray, camera, T_camera_gripper: np.ndarray, radius_m: float,
+                     reach_m: float) -> np.ndarray:
+    """(H, W) bool: readings (``depth_m`` z-depth, m) inside the cylinder of ``radius_m`` around the gripper's z axis,
+    from just behind the gripper origin (2 cm) out to ``reach_m``: where an unmodelled tool can be. Its readings
+    overhang the URDF's outline for another reason than the sensor's halo, which is measured without them."""
     from .geometry import back_project
+    from .transforms import inv_T
 
-    out = np.full(depth_m.shape, np.inf, np.float32)
-    if where.any():
-        points = back_project(depth_m, camera)[where]
-        out[where] = scene.compute_distance(o3d.core.Tensor.from_numpy(np.ascontiguousarray(points,
-                                                                                            np.float32))).numpy()
-    return out
+    points = back_project(depth_m, camera).reshape(-1, 3).astype(np.float64)
+    T_gripper_camera = inv_T(T_camera_gripper)
+    local = points @ T_gripper_camera[:3, :3].T + T_gripper_camera[:3, 3]
+    with np.errstate(invalid="ignore"):
+        inside = (np.hypot(local[:, 0], local[:, 1]) <= radius_m) & (local[:, 2] > -0.02) & (local[:, 2] <= reach_m)
+    return inside.reshape(depth_m.shape)
 
 
 def build_hand_model(views: list[PassView], config: HandModelConfig = HandModelConfig()) -> tuple[ObjectModel | None,
                                                                                                   str]:
     """The unmodelled hand from arm views whose labels are ``unmodelled_labels`` (2 = candidate), each view's
     ``robot_depth_m`` the URDF's render: (mesh in the gripper frame, "") or (None, why)."""
-    model_config = config.model_config
+    model_config = replace(config.model_config, min_piece_views=max(
+        config.min_piece_views, int(np.ceil(config.min_piece_view_share * len(views)))))
     footprint = pixel_footprint_m(views)
     model, reason = build_model(views, model_config, model_voxel_m(footprint, model_config))
     if model is None:

@@ -50,7 +50,7 @@ from .engines import EngineConfig, make_engine
 from .errors import ConfigError, InputError
 from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
 from .fusion import FusionConfig
-from .hand_model import HandModelConfig, build_hand_model, unmodelled_labels, urdf_distance_m, with_hand
+from .hand_model import HandModelConfig, build_hand_model, in_tool_cylinder, unmodelled_labels, with_hand
 from .imageio import (
     PNG_STRATEGY_LABELS,
     read_rgb,
@@ -67,14 +67,18 @@ from .refine import RefineConfig, refine
 from .relabel import ObjectModel, PassView, RelabelConfig
 from .report import REPORT_FORMAT, CollectReport, FrameOutcome, SrnRecord, SweepReport, write_report
 from .robot import RobotModel
-from .robot_check import ModelCheckConfig, ModelResiduals, check_robot_mask, drift_flags, model_residuals
+from .robot_check import (
+    ModelCheckConfig,
+    ModelResiduals,
+    check_robot_mask,
+    drift_flags,
+    halo_width_px,
+    model_residuals,
+)
 from .robot_render import (
     RobotMesh,
-    cast_robot,
-    posed_vertices,
     render_robot,
     robot_mesh,
-    robot_scene,
     visible_robot_mask,
 )
 from .srn.model import ArmSegmenter, check_compatible, read_checkpoint
@@ -259,9 +263,10 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             margin_px = round(config.model_check.render_margin_px * camera.width / REFERENCE_WIDTH_PX)
             box = grow_box(mask_box(mask), margin_px, camera)
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
-            residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check,
-                                        _halo_region(render.depth_m, foreground.held_region, T_base_link,
-                                                     T_base_camera, sweep, config)).to_dict()
+            residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check)
+            residuals = replace(residuals, halo_px=frame_halo_px(data.depth_m, render.depth_m, residuals,
+                                                                 foreground.held_region, T_base_link, T_base_camera,
+                                                                 sweep, config)).to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region)
             # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
             on_model = visible_robot_mask(render, data.depth_m, config.objects.model_occluder_margin_m)
@@ -291,23 +296,34 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     return outcome, compose_labels(mask, obj), data
 
 
-def _halo_region(robot_depth_m: np.ndarray, held_region: np.ndarray | None, T_base_link: dict,
-                 T_base_camera: np.ndarray, sweep: Sweep, config: CollectConfig) -> np.ndarray:
-    """(H, W) bool: where the sensor's halo is measured on the robot's outline (``robot_check.halo_width_px``): the
-    rendered robot within the held-object sphere in arm sweeps (the hand, where objects will be; the halo depends on
-    what lies behind), away from it in object sweeps (where a held object would count as halo)."""
+def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: ModelResiduals,
+                  held_region: np.ndarray | None, T_base_link: dict, T_base_camera: np.ndarray, sweep: Sweep,
+                  config: CollectConfig) -> float:
+    """The sensor's halo past the robot's rendered outline in one frame (``robot_check.halo_width_px``), px: in arm
+    sweeps on the robot within the held-object sphere (the hand, where objects will be: the halo depends on what
+    lies behind), without the readings where an unmodelled tool can be (``hand_model.in_tool_cylinder``); in object
+    sweeps away from the sphere (a held object would count as halo). 0 without a depth residual to measure from."""
     silhouette = np.isfinite(robot_depth_m)
-    if held_region is not None:
-        return silhouette & ~held_region
+    if not np.isfinite(residuals.depth_residual_m) or not silhouette.any():
+        return 0.0
     from .geometry import back_project
     from .transforms import apply_T, inv_T
 
     T_camera_gripper = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link]
-    center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m])).astype(np.float32)
-    with np.errstate(invalid="ignore"):
-        near = np.sum((back_project(robot_depth_m, sweep.camera) - center) ** 2, axis=-1) < \
-            np.float32(config.foreground.held_object_radius_m ** 2)
-    return silhouette & near
+    if held_region is not None:
+        region, depth = silhouette & ~held_region, depth_m
+    else:
+        center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m])).astype(np.float32)
+        with np.errstate(invalid="ignore"):
+            near = np.sum((back_project(robot_depth_m, sweep.camera) - center) ** 2, axis=-1) < \
+                np.float32(config.foreground.held_object_radius_m ** 2)
+        region = silhouette & near
+        tool = in_tool_cylinder(depth_m, sweep.camera, T_camera_gripper, config.hand.tool_radius_m,
+                                config.hand.tool_reach_m)
+        depth = np.where(tool, np.nan, depth_m).astype(np.float32)
+    search_px = max(1, round(config.model_check.halo_search_px * sweep.camera.width / REFERENCE_WIDTH_PX))
+    return halo_width_px(depth, robot_depth_m, region, residuals.depth_residual_m, search_px,
+                         config.model_check.agree_margin_m)
 
 
 def sweep_halo_px(outcomes: Sequence[FrameOutcome], arm_halos: Sequence[float]) -> float:
@@ -672,22 +688,17 @@ def _hand_views(group: list[SweepContext], robot: RobotModel, mesh: RobotMesh, c
         if not foreground.mask.any():
             continue
         labels = np.where(foreground.mask, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
-        T_camera_base = inv_T(T_base_camera)
-        vertices = posed_vertices(mesh, {link: T_camera_base @ T_base_link[link] for link in mesh.links})
-        scene = robot_scene(mesh, vertices)
-        urdf_depth = cast_robot(mesh, scene, vertices, np.eye(4), sweep.camera).depth_m
+        urdf_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera).depth_m
         # The sensor's halo past the URDF's outline is the robot's depth spread onto the background, not a tool.
-        residuals = model_residuals(foreground.mask, urdf_depth, depth_m, config.model_check,
-                                    np.isfinite(urdf_depth) & foreground.held_region)
+        halo_px = frame_halo_px(depth_m, urdf_depth, model_residuals(foreground.mask, urdf_depth, depth_m,
+                                                                     config.model_check),
+                                None, T_base_link, T_base_camera, sweep, config)
         silhouette = np.isfinite(urdf_depth)
         outside_px = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        halo_ring = ~silhouette & (outside_px <= residuals.halo_px + config.model_check.tolerance_px)
-        near = foreground.held_region & ~halo_ring
-        # Only the readings the render's depth does not explain are measured against the meshes in 3D.
-        unexplained = unmodelled_labels(labels, depth_m, urdf_depth, near, config.hand)
-        distance = urdf_distance_m(depth_m, sweep.camera, scene, unexplained == LABEL_OBJECT)
+        halo_ring = ~silhouette & (outside_px <= halo_px + config.model_check.tolerance_px)
         T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera
-        views.append(PassView(depth_m, rgb, unmodelled_labels(labels, depth_m, urdf_depth, near, config.hand, distance),
+        views.append(PassView(depth_m, rgb, unmodelled_labels(labels, depth_m, urdf_depth,
+                                                              foreground.held_region & ~halo_ring, config.hand),
                               T_gripper_camera, sweep.camera, urdf_depth, f"{sweep.name}/{frame.id}"))
     return views
 

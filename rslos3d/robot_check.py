@@ -158,11 +158,9 @@ def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m:
 
 
 def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: np.ndarray,
-                    config: ModelCheckConfig = ModelCheckConfig(), halo_region: np.ndarray | None = None
-                    ) -> ModelResiduals:
-    """Silhouette IoU, median depth residual and (``halo_region`` (H, W) bool given: where to look, e.g. away from a
-    held object) the sensor's halo of one frame (``ModelResiduals``); arrays as in ``check_robot_mask``,
-    ``foreground`` the measurement (before the check)."""
+                    config: ModelCheckConfig = ModelCheckConfig()) -> ModelResiduals:
+    """Silhouette IoU and median depth residual of one frame (``ModelResiduals``; its halo is measured apart,
+    ``halo_width_px``); arrays as in ``check_robot_mask``, ``foreground`` the measurement (before the check)."""
     scale = foreground.shape[1] / REFERENCE_WIDTH_PX
     visible = visible_silhouette(model_depth_m, depth_m, config.occluder_margin_m)
     near = foreground & _grow(np.isfinite(model_depth_m), config.attached_reach_px * scale)
@@ -171,12 +169,7 @@ def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: 
     inner = visible & (cv2.erode(visible.astype(np.uint8), scaled_kernel(5, foreground.shape[1])) > 0)
     residual = (depth_m - model_depth_m)[inner & np.isfinite(depth_m)]
     residual = residual[residual <= 0.1]  # readings far behind the model are the background through a gap
-    bias = float(np.median(residual)) if residual.size else float("nan")
-    halo = 0.0
-    if halo_region is not None and np.isfinite(bias):
-        halo = halo_width_px(depth_m, model_depth_m, halo_region, bias,
-                             max(1, round(config.halo_search_px * scale)), config.agree_margin_m)
-    return ModelResiduals(iou, bias, int(visible.sum()), halo)
+    return ModelResiduals(iou, float(np.median(residual)) if residual.size else float("nan"), int(visible.sum()))
 
 
 NO_DEPTH_M = 1e6

@@ -127,7 +127,7 @@ def test_a_tool_the_urdf_lacks_is_learned_from_the_arm_sweep_and_not_labelled_ob
     hand = trimesh.load(tmp_path / "hand" / entry["path"], process=False)
     # The bracket spans x 3-7 cm, z -1 to 5 cm of the palm; the hull covers it (and a few mm more).
     low, high = hand.vertices.min(axis=0), hand.vertices.max(axis=0)
-    assert low[0] < 0.04 and high[0] > 0.06 and high[2] > 0.035
+    assert low[0] < 0.04 and 0.065 < high[0] < 0.085 and high[2] > 0.035
     assert "unmodelled hand" in (tmp_path / "hand" / "report.md").read_text()
     assert json.loads((tmp_path / "urdf" / "report.json").read_text())["hand"] is None
     with_hand_share = _tool_pixels_called_object(tmp_path / "hand", data)

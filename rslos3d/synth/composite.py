@@ -38,6 +38,7 @@ from ..camera import Camera
 from ..contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from ..errors import check_number
 from ..geometry import back_project, in_image, project
+from ..hand_model import in_tool_cylinder
 from ..robot_check import NO_DEPTH_M, halo_width_px
 from ..robot_render import RobotMesh, posed_vertices, visible_silhouette
 from ..transforms import apply_T, inv_T
@@ -216,7 +217,7 @@ def measure_frame(rgb: np.ndarray, depth_m: np.ndarray, robot_depth_m: np.ndarra
     gain = tuple(float(np.clip(np.median(recorded[:, c]) / max(np.median(rendered[:, c]), 1.0), low, high))
                  for c in range(3))
     # The halo is measured off the unmodelled tool (readings there overhang the URDF's outline for another reason).
-    tool = _in_tool_cylinder(depth_m, camera, T_camera_gripper, config)
+    tool = in_tool_cylinder(depth_m, camera, T_camera_gripper, config.hand_reach_radius_m, config.hand_reach_max_m)
     halo = halo_width_px(np.where(tool, np.nan, depth_m).astype(np.float32), robot_depth_m, near_hand, bias,
                          max(1, round(config.halo_search_px * scale)), config.halo_agree_m)
     return FrameSensor(bias, sigma, float(np.median(robot_depth_m[on_robot])), hole_share, halo, gain, pixels, reach)
@@ -231,18 +232,6 @@ def _local_noise_m(residual_m: np.ndarray, on_robot: np.ndarray, trend_px: float
     trend = cv2.GaussianBlur(values, (0, 0), trend_px) / np.maximum(weight, 1e-6)
     detail = (residual_m - trend)[on_robot]
     return float(1.4826 * np.median(np.abs(detail - np.median(detail))))
-
-
-def _in_tool_cylinder(depth_m: np.ndarray, camera: Camera, T_camera_gripper: np.ndarray,
-                      config: CompositeConfig) -> np.ndarray:
-    """(H, W) bool: readings inside the cylinder around the gripper's z axis where an unmodelled tool can be
-    (``hand_reach_radius_m``, from just behind the gripper origin out to ``hand_reach_max_m``)."""
-    points = back_project(depth_m, camera).reshape(-1, 3).astype(np.float64)
-    local = points @ inv_T(T_camera_gripper)[:3, :3].T + inv_T(T_camera_gripper)[:3, 3]
-    with np.errstate(invalid="ignore"):
-        inside = (np.hypot(local[:, 0], local[:, 1]) <= config.hand_reach_radius_m) & (local[:, 2] > -0.02) & \
-            (local[:, 2] <= config.hand_reach_max_m)
-    return inside.reshape(depth_m.shape)
 
 
 def hand_reach_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, camera: Camera, T_camera_gripper: np.ndarray,
