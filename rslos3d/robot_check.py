@@ -176,15 +176,19 @@ NO_DEPTH_M = 1e6
 """Stands for "no surface here" in min filters (OpenCV's morphology clamps infinities)."""
 
 
+HALO_SECTORS = 8
+"""Directions the robot's outline is split into for the halo (``halo_width_px``)."""
+
+
 def halo_width_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, region: np.ndarray, bias_m: float, search_px: int,
                   agree_m: float) -> float:
     """Equivalent width (px) of the sensor's halo past a rendered robot's outline inside ``region`` (stereo
     foreground fattening): over rings 1..``search_px`` px outside the silhouette (``robot_depth_m`` finite), the share
     of readings on the robot's depth (within ``agree_m`` of the span of rendered depths within ``search_px``, after
     ``bias_m``, the median measured minus rendered depth), less the same share far out (background that happens to
-    lie at that depth), summed; less the same sum over rings *inside* the silhouette of readings that see through it.
-    A calibration offset moves the outline: the robot overhangs the render on one side and the render the robot on
-    the other, and the two cancel; a halo grows the measured outline on every side with nothing seen through inside it.
+    lie at that depth), summed. The outline is split by the direction it faces into ``HALO_SECTORS`` sectors and the
+    lower quartile over them is taken: a halo grows the measured outline on every side, a calibration offset only on
+    the side it moves the robot to (the render overhangs the robot on the other side, where nothing grows).
 
     Args:
         depth_m: (H, W) float32 measured z-depth, m, NaN = no reading.
@@ -195,31 +199,31 @@ def halo_width_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, region: np.nda
     if not silhouette.any():
         return 0.0
     outside = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    inside = cv2.distanceTransform(silhouette.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     kernel = np.ones((2 * search_px + 1, 2 * search_px + 1), np.uint8)
     nearest = cv2.erode(np.where(silhouette, robot_depth_m, NO_DEPTH_M).astype(np.float32), kernel)
     farthest = cv2.dilate(np.where(silhouette, robot_depth_m, -NO_DEPTH_M).astype(np.float32), kernel)
     near_region = cv2.dilate(region.astype(np.uint8), kernel).astype(bool)
-    valid = near_region & np.isfinite(depth_m)
+    valid = near_region & np.isfinite(depth_m) & ~silhouette & (outside <= search_px)
     # A halo pixel takes the depth of the nearer surface within its matching window: anywhere in the span of the
     # robot's depths around it (a link's front lies centimetres nearer than its outline).
-    on_depth = valid & ~silhouette & (depth_m - bias_m >= nearest - agree_m) & (depth_m - bias_m <= farthest + agree_m)
-    seen_through = valid & silhouette & (depth_m - robot_depth_m - bias_m > agree_m)
-    ring_out, ring_in = np.ceil(outside).astype(np.int32), np.ceil(inside).astype(np.int32)
-
-    def shares(hits: np.ndarray, ring: np.ndarray, where: np.ndarray) -> list[float]:
-        out = []
-        for d in range(1, search_px + 1):
-            at = where & (ring == d)
-            out.append(float(hits[at].mean()) if at.sum() >= 10 else 0.0)
-        return out
-
-    grown = shares(on_depth, ring_out, valid & ~silhouette)
-    lost = shares(seen_through, ring_in, valid & silhouette)
+    on_depth = valid & (depth_m - bias_m >= nearest - agree_m) & (depth_m - bias_m <= farthest + agree_m)
+    # The direction each ring pixel lies in from the outline: the distance's gradient.
+    angle = np.arctan2(cv2.Sobel(outside, cv2.CV_32F, 0, 1), cv2.Sobel(outside, cv2.CV_32F, 1, 0))
+    sector = ((angle + np.pi) / (2 * np.pi) * HALO_SECTORS).astype(np.int32) % HALO_SECTORS
+    ring = np.ceil(outside).astype(np.int32)
     tail = max(1, search_px // 4)
-    grown_floor, lost_floor = float(np.mean(grown[-tail:])), float(np.mean(lost[-tail:]))
-    width = sum(max(v - grown_floor, 0.0) for v in grown) - sum(max(v - lost_floor, 0.0) for v in lost)
-    return float(max(width, 0.0))
+    widths = []
+    for k in range(HALO_SECTORS):
+        shares = []
+        for d in range(1, search_px + 1):
+            at = valid & (sector == k) & (ring == d)
+            shares.append(float(on_depth[at].mean()) if at.sum() >= 10 else np.nan)
+        shares = np.array(shares)
+        if np.isnan(shares[:tail]).any() or np.isnan(shares[-tail:]).all():
+            continue  # this side of the outline is not seen (cut by the image, no readings)
+        floor = float(np.nanmean(shares[-tail:]))
+        widths.append(float(np.nansum(np.maximum(shares - floor, 0.0))))
+    return float(np.percentile(widths, 25)) if widths else 0.0
 
 
 def drift_flags(residuals: dict[str, ModelResiduals], config: ModelCheckConfig = ModelCheckConfig()) -> dict[str, str]:
