@@ -27,6 +27,9 @@ class ObjectConfig:
     """An object mask smaller than this (px at 640x480, scaled by area) is reported, not labelled."""
     model_occluder_margin_m: float = 0.02
     """``--arm-mask model``: a reading this much nearer than the rendered arm is an occluder (the object), m."""
+    halo_by_colour: bool = True
+    """Where the camera spreads depth past outlines (its halo, measured on the robot's outline in the arm sweeps), the
+    object's outline within that halo is decided by colour (``trim_halo``), in pass 1 and pass 2."""
     held_region_only: bool = True
     """Keep object pixels only where a held object can be (inside the foreground's held-object
     sphere in 3D). Beyond the paper: an arm pixel the SRN misses far from the hand is not object."""
@@ -59,3 +62,34 @@ def compose_labels(foreground: np.ndarray, obj: np.ndarray) -> np.ndarray:
     labels = np.where(foreground, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
     labels[obj] = LABEL_OBJECT
     return labels
+
+
+HALO_COLOUR_BINS = 8
+"""Bins per RGB channel of the colour histograms that decide the halo ring (``_trim_halo``)."""
+
+
+def trim_halo(obj: np.ndarray, rgb: np.ndarray, halo_px: float, robot_here: np.ndarray) -> np.ndarray:
+    """``obj`` (h, w) bool (``rgb`` (h, w, 3) uint8, ``robot_here`` (h, w) bool: pixels never taken as background
+    samples) without the pixels within ``halo_px`` of its outline whose colour is likelier the
+    background's than the object's: a stereo camera spreads the object's depth that far onto the background, whose
+    colour the pixels keep. The colour models are the object's core (deeper inside than the halo) and the ring just
+    outside it (not on the robot), as smoothed RGB histograms; pixel by pixel, no smoothing term: a thin handle's
+    own pixels stay. An object without a core (thinner than twice the halo) is left as it is."""
+    inside = cv2.distanceTransform(obj.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    outside = cv2.distanceTransform((~obj).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    ring = obj & (inside <= halo_px)
+    core = obj & (inside > halo_px)
+    around = ~obj & (outside <= 2 * halo_px + 2) & ~robot_here
+    if not ring.any() or core.sum() < 10 or around.sum() < 10:
+        return obj
+    bins = (rgb // (256 // HALO_COLOUR_BINS)).astype(np.int32)
+    index = (bins[..., 0] * HALO_COLOUR_BINS + bins[..., 1]) * HALO_COLOUR_BINS + bins[..., 2]
+
+    def density(where: np.ndarray) -> np.ndarray:
+        counts = np.bincount(index[where], minlength=HALO_COLOUR_BINS ** 3).astype(np.float64) + 0.5
+        counts = cv2.GaussianBlur(counts.reshape(HALO_COLOUR_BINS, HALO_COLOUR_BINS ** 2), (3, 3), 0).ravel()
+        return counts / counts.sum()
+
+    trimmed = obj.copy()
+    trimmed[ring] = density(core)[index[ring]] > density(around)[index[ring]]
+    return trimmed

@@ -60,7 +60,7 @@ from .imageio import (
     write_png,
     write_text_atomic,
 )
-from .objectmask import ObjectConfig, compose_labels, object_mask
+from .objectmask import ObjectConfig, compose_labels, object_mask, trim_halo
 from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
 from .raycast import grow_box, mask_box
 from .refine import RefineConfig, refine
@@ -219,8 +219,11 @@ def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
 
 
 def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig,
-                timer: StageTimer) -> tuple[FrameOutcome, np.ndarray | None, FrameData | None]:
-    """Labels one frame: (outcome, label image (H, W) uint8 or None, the frame's images (overlays, pass 2) or None)."""
+                timer: StageTimer, halo_px: float = 0.0) -> tuple[FrameOutcome, np.ndarray | None, FrameData | None]:
+    """Labels one frame: (outcome, label image (H, W) uint8 or None, the frame's images (overlays, pass 2) or None).
+
+    ``halo_px``: the camera's halo past outlines (measured on the arm sweeps' robot at the hand; 0: none known):
+    object sweeps keep it off the robot's outline and decide the object's outline within it by colour."""
     sweep, robot = context.sweep, context.robot
     skip = lambda reason: (FrameOutcome(sweep.name, frame.id, "skipped", reason), None, None)  # noqa: E731
     if not all(math.isfinite(v) for v in frame.joints.values()):
@@ -267,7 +270,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             residuals = replace(residuals, halo_px=frame_halo_px(data.depth_m, render.depth_m, residuals,
                                                                  foreground.held_region, T_base_link, T_base_camera,
                                                                  sweep, config)).to_dict()
-            mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region)
+            mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region,
+                                    halo_px)
             # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
             on_model = visible_robot_mask(render, data.depth_m, config.objects.model_occluder_margin_m)
     area_scale = sweep.camera.area_scale
@@ -286,6 +290,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             arm = arm | on_model
     with timer("object"):
         obj = object_mask(mask, arm, config.objects, foreground.held_region)
+        if halo_px >= 1:
+            obj = trim_halo(obj, data.rgb, halo_px, arm)
     object_px = int(obj.sum())
     if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows
         return (FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} arm mask "
@@ -324,16 +330,6 @@ def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: Mod
     search_px = max(1, round(config.model_check.halo_search_px * sweep.camera.width / REFERENCE_WIDTH_PX))
     return halo_width_px(depth, robot_depth_m, region, residuals.depth_residual_m, search_px,
                          config.model_check.agree_margin_m)
-
-
-def sweep_halo_px(outcomes: Sequence[FrameOutcome], arm_halos: Sequence[float]) -> float:
-    """The halo pass 2 decides an object sweep's outlines by colour within, px: the median over the same camera's arm
-    sweep frames (measured at the hand, nothing held), else over the object sweep's own frames (away from the
-    hand); 0 where nothing measured one."""
-    if arm_halos:
-        return float(np.median(arm_halos))
-    own = [o.model["halo_px"] for o in outcomes if o.model and "halo_px" in o.model]
-    return float(np.median(own)) if own else 0.0
 
 
 def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData, T_base_link: dict,
@@ -606,14 +602,15 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 continue
             arm = config.arm_mask if config.method == "rslos" else "none"
             hand_mesh = hands.get(_hand_key(context.sweep), {}).get("path")
+            camera_halos = arm_halos.get(camera_source(context.sweep), ())
+            halo_px = float(np.median(camera_halos)) if camera_halos and config.objects.halo_by_colour else 0.0
             job = _sweep_job(context, out, config, arm, (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None,
-                             hand_mesh)
+                             hand_mesh, halo_px)
             handed: dict[str, HandedFrame] = {}
             resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
             if config.relabels(context.sweep):
                 first_of_sweep = len(outcomes) - len(context.sweep.frames)
                 pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
-                halo_px = sweep_halo_px(outcomes[first_of_sweep:], arm_halos.get(camera_source(context.sweep), ()))
                 result = relabel_sweep(context.sweep, context.robot,
                                        _worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out,
                                        config.relabel,
@@ -745,6 +742,8 @@ class SweepJob:
     """Return each frame's rgb, depth and labels to the caller (pass 2 follows and the sweep fits in memory)."""
     hand_mesh: Path | None = None
     """The robot's learned unmodelled hand (``OUT/hand/*.ply``, gripper frame), added to its meshes; None: none."""
+    halo_px: float = 0.0
+    """The camera's halo past outlines (median over its arm sweep frames, at the hand), px; 0: none known."""
 
     def label_path(self, frame_id: str) -> Path:
         return self.out / self.labels_folder / self.sweep.name / f"{frame_id}.png"
@@ -814,7 +813,7 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     start = time.perf_counter()
     sweep = job.sweep
     try:
-        outcome, labels, data = label_frame(_worker_context(job), frame, job.config, timer)
+        outcome, labels, data = label_frame(_worker_context(job), frame, job.config, timer, job.halo_px)
     except Exception as error:  # one bad frame never stops a sweep: it is reported instead
         outcome, labels, data = FrameOutcome(sweep.name, frame.id, "skipped",
                                              f"failed: {type(error).__name__}: {error}"), None, None
@@ -859,7 +858,7 @@ def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, out
 
 
 def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str = "none",
-               srn_checkpoint: Path | None = None, hand_mesh: Path | None = None) -> SweepJob:
+               srn_checkpoint: Path | None = None, hand_mesh: Path | None = None, halo_px: float = 0.0) -> SweepJob:
     sweep = context.sweep
     ids = ([sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
                                                     min(config.overlays_per_sweep, len(sweep.frames))).astype(int)]
@@ -867,7 +866,7 @@ def _sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str
     relabels = config.relabels(sweep)
     return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
                     str(resolve_device(config.srn.device)), frozenset(ids),
-                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep), hand_mesh)
+                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep), hand_mesh, halo_px)
 
 
 def _pending_frames(context: SweepContext, out: Path, journal: Journal, config: CollectConfig) -> list[FrameRecord]:

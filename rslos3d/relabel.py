@@ -42,6 +42,7 @@ from .camera import Camera
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from .errors import ConfigError
 from .fusion import FusionConfig, TsdfFusion, View, usable_mask
+from .objectmask import trim_halo
 from .raycast import Box, MeshRender, cast_mesh, grow_box, mask_box, mesh_scene, union_box
 from .refine import GRABCUT_SEED, scaled_kernel
 from .transforms import inv_T
@@ -116,9 +117,6 @@ class RelabelConfig:
     claim) stay object: where no view reads depth (dark surfaces), pass 1's colour decision is all there is (the
     test fixture's dark mug, 3 frames: 0.64 -> 0.85; the development sweeps, without dark objects: -0.002 and
     -0.009)."""
-    halo_by_colour: bool = True
-    """Where the sweep's sensor spreads depth past outlines (a halo measured on the robot's outline,
-    ``PassView.halo_px``), the object's outline within that halo is decided by colour, not depth (``_trim_halo``)."""
     pass1_proximity_m: float = 0.015
     """Pass 1's object pixels whose reading lies within this of the model's surface in 3D are object, m (0: off): the
     calibration error between views (6.5 mm on the real Med7 frames, the check's own correction) and a stereo
@@ -476,11 +474,11 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
             visible = visible | kept
     ambiguous = labels1 == LABEL_ROBOT if view.robot_depth_m is None and labels1 is not None else None
     obj = np.zeros((H, W), bool)
-    halo_px = view.halo_px if config.halo_by_colour else 0.0
+    halo_px = view.halo_px
     obj[c], colours = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera,
                                    halo_px)
-    if halo_px >= 1 and colours is not None:
-        obj[c] = _trim_halo(obj[c], view.rgb[c], colours, halo_px, config.no_depth_odds)
+    if halo_px >= 1:
+        obj[c] = trim_halo(obj[c], view.rgb[c], halo_px, robot_here[c])
     if config.no_depth_reach_px > 0 and colours is not None:
         obj = _extend_without_depth(obj, view, robot_here, colours, config)
     if config.fill_holes_px > 0:
@@ -601,23 +599,6 @@ def _close_render(depth_m: np.ndarray, hit: np.ndarray, close_px: int, width: in
 
 NO_MODEL_M = 1e6
 """Stands for "no model here" in the band's min and max filters (OpenCV's morphology clamps infinities)."""
-
-
-def _trim_halo(obj: np.ndarray, rgb: np.ndarray, colours: tuple[np.ndarray, np.ndarray], halo_px: float,
-               odds: float) -> np.ndarray:
-    """``obj`` (h, w) bool without the pixels within ``halo_px`` of its outline whose colour is not likelier under
-    the object's colour model than the background's (``colours``: the band's GrabCut GMMs): a stereo camera spreads
-    the object's depth that far onto the background, whose colour the pixels keep. Pixel by pixel, no smoothing: a
-    thin handle's own pixels stay."""
-    inside = cv2.distanceTransform(obj.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    ring = obj & (inside <= halo_px)
-    if not ring.any():
-        return obj
-    bgr = rgb[ring][:, ::-1].astype(np.float64)
-    fgd, bgd = colours
-    trimmed = obj.copy()
-    trimmed[ring] = _gmm_density(fgd, bgr) > odds * _gmm_density(bgd, bgr)
-    return trimmed
 
 
 def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,

@@ -30,6 +30,9 @@ from .errors import ConfigError
 from .refine import scaled_kernel
 from .robot_render import visible_silhouette
 
+NO_DEPTH_M = 1e6
+"""Stands for "no surface here" in min filters (OpenCV's morphology clamps infinities)."""
+
 
 @dataclass(frozen=True)
 class ModelCheckConfig:
@@ -118,14 +121,17 @@ def _grow(mask: np.ndarray, radius_px: float) -> np.ndarray:
 
 
 def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: np.ndarray,
-                     config: ModelCheckConfig = ModelCheckConfig(), keep: np.ndarray | None = None) -> np.ndarray:
+                     config: ModelCheckConfig = ModelCheckConfig(), keep: np.ndarray | None = None,
+                     halo_px: float = 0.0) -> np.ndarray:
     """The refined foreground checked against the rendered robot (module docstring).
 
     Args:
         foreground: (H, W) bool, the refined depth foreground (robot and anything attached).
         model_depth_m: (H, W) float32 z-depth of the rendered robot (camera frame), NaN where no link is hit.
         depth_m: (H, W) float32 measured z-depth, m, NaN = no reading.
-        keep: (H, W) bool or None: pixels the bound never removes (object sweeps: the held-object region).
+        keep: (H, W) bool or None: pixels the bound never removes (object sweeps: the held-object region), but for
+            the sensor's halo: readings within ``halo_px`` (the camera's, px of this image) of the silhouette on the
+            span of the robot's depths there.
 
     Returns:
         (H, W) bool: the checked foreground.
@@ -150,7 +156,16 @@ def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m:
             parts = far & attached[pieces]
             checked |= parts | (outside & attached[pieces] & _grow(parts, config.attached_reach_px * scale))
         if keep is not None:
-            checked |= outside & keep
+            kept = outside & keep
+            if halo_px > 0:
+                reach = int(np.ceil(halo_px + config.tolerance_px * scale))
+                window = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+                nearest = cv2.erode(np.where(silhouette, model_depth_m, NO_DEPTH_M).astype(np.float32), window)
+                farthest = cv2.dilate(np.where(silhouette, model_depth_m, -NO_DEPTH_M).astype(np.float32), window)
+                on_robot_depth = (depth_m >= nearest - config.agree_margin_m) & \
+                    (depth_m <= farthest + config.agree_margin_m)
+                kept &= ~((distance <= halo_px + config.tolerance_px * scale) & on_robot_depth)
+            checked |= kept
     agree = np.abs(depth_m - model_depth_m) <= config.agree_margin_m
     no_reading = ~np.isfinite(depth_m)
     checked |= silhouette & (agree | no_reading)
@@ -170,10 +185,6 @@ def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: 
     residual = (depth_m - model_depth_m)[inner & np.isfinite(depth_m)]
     residual = residual[residual <= 0.1]  # readings far behind the model are the background through a gap
     return ModelResiduals(iou, float(np.median(residual)) if residual.size else float("nan"), int(visible.sum()))
-
-
-NO_DEPTH_M = 1e6
-"""Stands for "no surface here" in min filters (OpenCV's morphology clamps infinities)."""
 
 
 HALO_SECTORS = 8
