@@ -144,6 +144,11 @@ class RelabelConfig:
     """... a pixel there is object when the object's colour model finds its colour this many times likelier than
     the background's (1 / 3 / 10 gave 0.643 / 0.641 / 0.629 on the demo robot's development sweeps, 0.742 / 0.738
     / 0.731 on the Panda's)."""
+    no_depth_max_share: float = 0.5
+    """... unless that would add more than this share of the object's pixels: then colour cannot tell the object from
+    what lies around it without a reading (a grey spoon before a textureless white wall, which the stereo camera reads
+    nothing on) and nothing is added. Thin parts without readings are a small share of an object; on the real-frame
+    development sets the extension grew three views 3-10 fold (dev sets of scripts/bench_real.py)."""
     fill_holes_px: int = 20
     """Holes of the object mask up to this many px (at 640x480, scaled by area) are filled: single readings nearer
     than the model by noise; a real opening (a mug's handle) is larger."""
@@ -166,6 +171,8 @@ class RelabelConfig:
                      "band_depth_margin_m"):
             if not getattr(self, name) > 0:
                 raise ConfigError(self, name, "a positive length in metres", getattr(self, name))
+        if not 0 <= self.no_depth_max_share:
+            raise ConfigError(self, "no_depth_max_share", "a share >= 0", self.no_depth_max_share)
         if not 0 <= self.carve_min_agreement <= 1:
             raise ConfigError(self, "carve_min_agreement", "a share in [0, 1]", self.carve_min_agreement)
         if self.carve_min_views < 1 or self.band_px < 0 or self.grabcut_iterations < 1:
@@ -550,8 +557,11 @@ def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarra
     fgd, bgd = colours
     likelier = np.zeros(candidates.shape, bool)
     likelier[candidates] = _gmm_density(fgd, bgr) > config.no_depth_odds * _gmm_density(bgd, bgr)
+    joined = _joined(likelier, obj[crop])
+    if joined.sum() > config.no_depth_max_share * obj.sum():
+        return obj  # colour does not tell the object from what lies around it (a grey tool before a white wall)
     grown = obj.copy()
-    grown[crop] |= _joined(likelier, obj[crop])
+    grown[crop] |= joined
     return grown
 
 
