@@ -66,10 +66,12 @@ class HandModelConfig:
     views agree."""
     solid_voxel_m: float = 0.004
     """The hand's hull is built on voxels of this edge, m."""
-    solid_dilation_m: float = 0.008
-    """... grown by this, m: the calibration and depth error between the arm views and an object view (a few mm at
-    1-2 m), so a reading on the tool lies inside the hull; an object touching the tool loses its readings this close
-    to it."""
+    solid_dilation_m: float = 0.004
+    """... grown by this, m (one voxel): the depth and calibration error between the arm views and an object view, so
+    a reading on the tool lies inside the hull; an object touching the tool loses its readings this close to it.
+    Chosen on the Med7 development sets (scripts/bench_real.py, seeds 0-2): 8 mm gave object mIoU 0.934 / 0.812 /
+    0.917, 4 mm 0.931 / 0.853 / 0.912 (a dice touching the adapter: 0.00 -> 0.45). Those composites reuse the arm
+    sweep's own frames, so they cannot show the error between different poses: a real one may want more."""
     max_views: int = 40
     """At most this many arm frames (evenly spaced over the sweeps) are read: the hand does not change."""
     relabel: RelabelConfig = field(default_factory=RelabelConfig)
