@@ -107,3 +107,21 @@ def test_rendered_arm_has_the_known_depth_and_yields_to_occluders(two_link_urdf,
     assert not visible_robot_mask(render, depth, 0.02)[v, u]
     depth[v, u] = 1.01
     assert visible_robot_mask(render, depth, 0.02)[v, u]
+
+
+def test_the_halo_ring_of_an_object_is_decided_by_its_colour():
+    from rslos3d.objectmask import trim_halo
+
+    rgb = np.zeros((80, 80, 3), np.uint8)
+    rgb[...] = (90, 110, 130)  # a grey-blue wall
+    yy, xx = np.mgrid[:80, :80]
+    disc = (yy - 40) ** 2 + (xx - 40) ** 2 <= 15 ** 2
+    rgb[disc] = (200, 40, 30)  # a red ball
+    rng = np.random.default_rng(0)
+    rgb = np.clip(rgb + rng.normal(0, 6, rgb.shape), 0, 255).astype(np.uint8)
+    fattened = (yy - 40) ** 2 + (xx - 40) ** 2 <= 19 ** 2  # its depth spread 4 px onto the wall
+    trimmed = trim_halo(fattened, rgb, 4.0, np.zeros_like(disc))
+    assert (trimmed & disc).sum() / (trimmed | disc).sum() > 0.97
+    thin = np.zeros_like(disc)
+    thin[38:43, 10:70] = True  # thinner than twice the halo: no core to learn its colour from
+    assert np.array_equal(trim_halo(thin, rgb, 4.0, np.zeros_like(disc)), thin)

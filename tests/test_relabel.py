@@ -7,6 +7,7 @@ patch of wall in one view); pass 2 must give back the true silhouette from the s
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
@@ -232,3 +233,39 @@ def test_pass1_object_readings_near_the_model_in_3d_are_kept_where_its_render_mi
     planted = relabel_frame(model, PassView(view.depth_m, view.rgb, labels, view.T_gripper_camera, CAMERA, None,
                                             view.key), RelabelConfig())
     assert not (planted.labels[wall] == LABEL_OBJECT).any()
+
+
+def _gmm(bgr_mean) -> np.ndarray:
+    """An OpenCV GrabCut GMM (1, 65) of one component at ``bgr_mean`` (variance 100 per channel)."""
+    model = np.zeros(65)
+    model[0] = 1.0
+    model[5:8] = bgr_mean
+    model[20:29] = (np.eye(3) * 100.0).ravel()
+    return model[None]
+
+
+def test_colour_does_not_extend_the_object_over_a_wall_that_looks_like_it_and_reads_nothing():
+    """A grey spoon before a white wall the stereo camera reads nothing on: the no-depth extension takes what joins
+    the object without a reading and looks like it; where that would add more than half the object, it is refused,
+    and a thin part without readings (a 2 px shaft) is still added."""
+    from rslos3d.relabel import _extend_without_depth
+
+    depth = np.full((CAMERA.height, CAMERA.width), 1.0, np.float32)
+    rgb = np.full((CAMERA.height, CAMERA.width, 3), (30, 30, 30), np.uint8)
+    obj = np.zeros(depth.shape, bool)
+    obj[100:140, 100:140] = True
+    rgb[obj] = (40, 40, 200)  # RGB of a red object
+    shaft = np.zeros_like(obj)
+    shaft[119:121, 140:170] = True  # its thin handle: no reading, its colour
+    depth[shaft], rgb[shaft] = np.nan, (40, 40, 200)
+    view = PassView(depth, rgb, None, np.eye(4), CAMERA, None, "s/0")
+    colours = (_gmm((200, 40, 40)), _gmm((30, 30, 30)))  # object, background (BGR)
+    grown = _extend_without_depth(obj, view, np.zeros_like(obj), colours, RelabelConfig())
+    assert grown[shaft].all() and (grown & ~obj & ~shaft).sum() == 0
+    wall = np.zeros_like(obj)
+    wall[60:200, 140:220] = True  # a wall the object's colour, read nothing on, beside it
+    depth[wall], rgb[wall] = np.nan, (40, 40, 200)
+    view = PassView(depth, rgb, None, np.eye(4), CAMERA, None, "s/0")
+    assert np.array_equal(_extend_without_depth(obj, view, np.zeros_like(obj), colours, RelabelConfig()), obj)
+    flooded = _extend_without_depth(obj, view, np.zeros_like(obj), colours, RelabelConfig(no_depth_max_share=100.0))
+    assert flooded.sum() > 2 * obj.sum()

@@ -114,3 +114,33 @@ def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_
         scores[name] = np.array(ious)
     assert scores["checked"].mean() > scores["unchecked"].mean() + 0.01, scores
     assert scores["checked"].min() >= 0.88 and (scores["checked"] >= scores["unchecked"] - 0.005).all(), scores
+
+
+def test_in_the_held_region_the_cameras_halo_at_the_robots_depth_is_not_kept():
+    model, depth = _scene()
+    keep = np.zeros((H, W), bool)
+    keep[120:200, 100:200] = True  # where a held object can be, over the bar's lower edge
+    foreground = np.isfinite(model).copy()
+    foreground[140:145, 100:200] = True  # a 5 px halo at the bar's depth
+    depth[140:145, 100:200] = 1.0
+    foreground[160:190, 130:160] = True  # and a held object below it, nearer than the bar
+    depth[160:190, 130:160] = 0.8
+    kept = check_robot_mask(foreground, model, depth, keep=keep)
+    assert kept[140:145, 100:200].all()  # no halo known: the held region keeps everything
+    checked = check_robot_mask(foreground, model, depth, keep=keep, halo_px=5.0)
+    assert not checked[140:145, 100:200].any() and checked[160:190, 130:160].all()
+
+
+def test_the_halo_is_measured_on_every_side_and_an_offset_is_not_a_halo():
+    from rslos3d.robot_check import halo_width_px
+
+    model, depth = _scene()
+    region = np.isfinite(model)
+    fattened = depth.copy()
+    grown = cv2.dilate(region.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))) > 0
+    fattened[grown] = 1.0  # a 4 px halo all round
+    assert halo_width_px(fattened, model, region, 0.0, 16, 0.02) == pytest.approx(4.0, abs=1.0)
+    shifted = np.full((H, W), 2.5, np.float32)
+    shifted[106:146, 60:260] = 1.0  # the robot 6 px below its render (a calibration offset): no halo
+    assert halo_width_px(shifted, model, region, 0.0, 16, 0.02) < 1.0
+    assert halo_width_px(depth, model, region, 0.0, 16, 0.02) == 0.0
