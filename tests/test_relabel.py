@@ -7,7 +7,6 @@ patch of wall in one view); pass 2 must give back the true silhouette from the s
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 import pytest
 import trimesh
