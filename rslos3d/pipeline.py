@@ -1214,12 +1214,21 @@ def model_check_markdown(model_check: dict, config: ModelCheckConfig) -> list[st
     return lines
 
 
+def expected_quality(pass_agreement: float | None, config: RelabelConfig) -> str:
+    """What a sweep's own signal says of its labels, without gt: ``good``, ``check`` or ``poor`` from the median
+    object IoU between pass 1 and pass 2 over its frames (``RelabelConfig.expect_*_pass_agreement``)."""
+    if pass_agreement is None or pass_agreement < config.expect_poor_pass_agreement:
+        return "poor"
+    return "good" if pass_agreement >= config.expect_good_pass_agreement else "check"
+
+
 def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
-    """report.md's pass-2 section: each sweep's model, frames labelled by pass 1 and 2, the frames flagged."""
+    """report.md's pass-2 section: each sweep's model, frames labelled by pass 1 and 2, what its signals predict, the
+    frames flagged."""
     fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     lines = ["", "## Pass 2 (every object frame relabelled from the sweep's object model)", "",
              "| sweep | model views | triangles | carved | labelled pass 1 -> 2 | median object IoU with pass 1 | "
-             "median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|"]
+             "expected | median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|---|"]
     flagged = []
     for name, entry in summary.pass2.items():
         outcomes = [o for o in summary.outcomes if o.sweep == name]
@@ -1227,22 +1236,31 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
         ious = [o.pass2["pass1_iou"] for o in outcomes if o.pass2 and o.pass2.get("pass1_iou") is not None]
         agreements = [o.pass2["depth_agreement"] for o in outcomes
                       if o.pass2 and o.pass2.get("depth_agreement") is not None]
-        flagged += [o for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None
-                    and o.pass2["depth_agreement"] < config.flag_depth_agreement]
+        median_agreement = float(np.median(agreements)) if agreements else None
+        if median_agreement is not None:
+            flagged += [o for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None
+                        and o.pass2["depth_agreement"] < config.flag_depth_agreement * median_agreement]
         if entry["reason"]:
-            lines.append(f"| {name} | no model: {entry['reason']} | | | pass 1's labels kept | | | |")
+            lines.append(f"| {name} | no model: {entry['reason']} | | | pass 1's labels kept | | | | |")
             continue
         unexplained = [o.pass2["unexplained_px"] for o in outcomes if o.pass2 and "unexplained_px" in o.pass2]
+        pass_agreement = float(np.median(ious)) if ious else None
         lines.append(f"| {name} | {entry['model_views']} | {entry['model_triangles']} | {entry['carved_triangles']} | "
-                     f"{before} -> {entry['labelled']} of {entry['frames']} | "
-                     f"{fmt(float(np.median(ious)) if ious else None)} | "
-                     f"{fmt(float(np.median(agreements)) if agreements else None)} | "
+                     f"{before} -> {entry['labelled']} of {entry['frames']} | {fmt(pass_agreement)} | "
+                     f"{expected_quality(pass_agreement, config)} | {fmt(median_agreement)} | "
                      f"{int(np.median(unexplained)) if unexplained else '–'} |")
-    lines += ["", f"Depth agreement: the share of a frame's visible model pixels whose reading lies on the model "
-              f"(within {config.surface_margin_m * 1000:.0f} mm). Unexplained: pass 1's foreground that neither the "
-              "object model nor the robot's meshes explain (an unmodelled tool or cable, the SRN's mistakes; labelled "
-              f"robot where pass 1 said so). Frames below {config.flag_depth_agreement:.2f} depth agreement (a bumped "
-              "camera, a wrong joint reading, a model gone wrong):"]
+    lines += ["", f"Expected: what the sweep's own signals say without ground truth. Where pass 1 (each frame on its "
+              f"own) and pass 2 (the sweep's model) agree on the object (median IoU >= "
+              f"{config.expect_good_pass_agreement:.2f}) the labels are likely good; below "
+              f"{config.expect_poor_pass_agreement:.2f} look at the overlays first. On the real-frame development sets "
+              "(`scripts/bench_real.py --sets dev`, objects composited into recorded arm sweeps) sweeps expected good "
+              "scored object IoU 0.91 on average, 'check' 0.81, 'poor' 0.51. Depth agreement: the share of a "
+              f"frame's visible model pixels whose reading lies on the model (within "
+              f"{config.surface_margin_m * 1000:.0f} mm); a real stereo camera's good sweeps show 0.6-0.96, so it says "
+              "little on its own. Unexplained: pass 1's foreground where a held object can be that neither the object "
+              "model nor the robot's meshes explain (an unmodelled tool or cable, the SRN's mistakes; labelled robot "
+              f"where pass 1 said so). Frames below {config.flag_depth_agreement:.2f} of their sweep's median depth "
+              "agreement (a bumped camera, a wrong joint reading, a model gone wrong):"]
     lines += [f"- {o.sweep}/{o.id}: {o.pass2['depth_agreement']:.2f}" for o in flagged] or ["- none"]
     return lines
 

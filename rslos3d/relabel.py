@@ -157,9 +157,16 @@ class RelabelConfig:
     crop_margin_px: int = 12
     """Definite background kept around the band's box for GrabCut's background model, px at 640 wide."""
     flag_depth_agreement: float = 0.7
-    """Frames whose visible model agrees with fewer of their readings than this are flagged in report.md (a frame
-    that sees the same object as the others agrees with 0.9 and more; a wrong joint reading or a bumped camera
-    puts the model off the readings)."""
+    """Frames whose visible model agrees with fewer of their readings than this share of their sweep's median are
+    flagged in report.md (a wrong joint reading or a bumped camera puts the model off one frame's readings). Relative:
+    a real stereo camera's sweeps agree with 0.6-0.96 of their readings where their labels score 0.9 and more (the
+    real-frame development sets), so an absolute 0.7 flagged most frames of a good sweep."""
+    expect_good_pass_agreement: float = 0.8
+    """report.md expects a sweep's labels to be good where pass 1 and pass 2 agree on its object this well (median
+    object IoU between the passes over its frames); on the real-frame development sets (``scripts/bench_real.py
+    --sets dev``, its "what the signals predict" table) such sweeps scored object IoU 0.91 on average."""
+    expect_poor_pass_agreement: float = 0.5
+    """... and poor (to be checked by eye first) below this: such sweeps scored 0.51 there, none 0.8 or more."""
     min_object_px: int = 20
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
 

@@ -37,7 +37,8 @@ import numpy as np
 from rslos3d.camera import read_camera, write_camera
 from rslos3d.evaluation import evaluate
 from rslos3d.imageio import write_json_atomic, write_text_atomic
-from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect
+from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect, expected_quality
+from rslos3d.relabel import RelabelConfig
 from rslos3d.sweep import find_sweeps
 from rslos3d.synth.composite_dataset import make_composite
 from rslos3d.testing import write_med7_sweep
@@ -153,6 +154,18 @@ def frame_signals(out: Path, evaluation2: dict, evaluation1: dict) -> list[dict]
     return rows
 
 
+def sweep_signals(frames: list[dict]) -> dict[str, tuple[float | None, float]]:
+    """Per sweep: (median pass 1 / pass 2 object IoU over its frames, its mean object IoU against gt)."""
+    by_sweep: dict[str, list[dict]] = {}
+    for frame in frames:
+        by_sweep.setdefault(frame["sweep"], []).append(frame)
+    out = {}
+    for sweep, rows in by_sweep.items():
+        agreements = [f["pass1_pass2_iou"] for f in rows if f["pass1_pass2_iou"] is not None]
+        out[sweep] = (float(np.median(agreements)) if agreements else None, float(np.mean([f["iou"] for f in rows])))
+    return out
+
+
 def markdown(results: list[dict], sets: str, arm_mask: str) -> str:
     lines = [f"# Labels on real frames: the {sets} sets", "",
              f"`collect` defaults (arm mask: {arm_mask}); object mIoU by DESIGN.md's rule (every frame with an object "
@@ -168,6 +181,19 @@ def markdown(results: list[dict], sets: str, arm_mask: str) -> str:
         mean = lambda key: float(np.mean([r[key] for r in results]))  # noqa: E731
         lines.append(f"| mean of {len(results)} | | **{mean('object_miou'):.3f}** | {mean('pass1_miou'):.3f} | "
                      f"{mean('precision'):.3f} | {mean('recall'):.3f} | | | |")
+    lines += ["", "What the signals predict: sweeps grouped as report.md's 'expected' column groups them (the median "
+              "object IoU between pass 1 and pass 2 over the sweep's frames with an object in gt), against their "
+              "object IoU:", "", "| expected | sweeps | mean object IoU | worst | share >= 0.8 |",
+              "|---|---|---|---|---|"]
+    groups: dict[str, list[float]] = {}
+    for r in results:
+        for agreement, iou in sweep_signals(r["frames"]).values():
+            groups.setdefault(expected_quality(agreement, RelabelConfig()), []).append(iou)
+    for name in ("good", "check", "poor"):
+        values = np.array(groups.get(name, []))
+        if len(values):
+            lines.append(f"| {name} | {len(values)} | {values.mean():.3f} | {values.min():.2f} | "
+                         f"{np.mean(values >= 0.8):.2f} |")
     lines += ["", "Per object, pass 1 -> pass 2:", ""]
     for r in results:
         lines.append(f"- {r['set']}: " + ", ".join(f"{k} {v['pass1']:.2f} -> {v['pass2']:.2f}"
