@@ -1254,7 +1254,7 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
               f"{config.expect_good_pass_agreement:.2f}) the labels are likely good; below "
               f"{config.expect_poor_pass_agreement:.2f} look at the overlays first. On the real-frame development sets "
               "(`scripts/bench_real.py --sets dev`, objects composited into recorded arm sweeps) sweeps expected good "
-              "scored object IoU 0.91 on average, 'check' 0.81, 'poor' 0.51. Depth agreement: the share of a "
+              "scored object IoU 0.92 on average, 'check' 0.86, 'poor' 0.56. Depth agreement: the share of a "
               f"frame's visible model pixels whose reading lies on the model (within "
               f"{config.surface_margin_m * 1000:.0f} mm); a real stereo camera's good sweeps show 0.6-0.96, so it says "
               "little on its own. Unexplained: pass 1's foreground where a held object can be that neither the object "

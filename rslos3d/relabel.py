@@ -164,9 +164,9 @@ class RelabelConfig:
     expect_good_pass_agreement: float = 0.8
     """report.md expects a sweep's labels to be good where pass 1 and pass 2 agree on its object this well (median
     object IoU between the passes over its frames); on the real-frame development sets (``scripts/bench_real.py
-    --sets dev``, its "what the signals predict" table) such sweeps scored object IoU 0.91 on average."""
+    --sets dev``, its "what the signals predict" table) such sweeps scored object IoU 0.92 on average."""
     expect_poor_pass_agreement: float = 0.5
-    """... and poor (to be checked by eye first) below this: such sweeps scored 0.51 there, none 0.8 or more."""
+    """... and poor (to be checked by eye first) below this: such sweeps scored 0.56 there, none 0.8 or more."""
     min_object_px: int = 20
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
 

@@ -312,7 +312,20 @@ def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass
     for arm in ("arm_00", "background_00"):  # arm and background sweeps are pass 1's in both runs
         for path in (one / "labels" / arm).glob("*.png"):
             assert (two / "labels" / arm / path.name).read_bytes() == path.read_bytes()
-    assert "## Pass 1 and pass 2" in (two / "report.md").read_text()
+    report_md = (two / "report.md").read_text()
+    assert "## Pass 1 and pass 2" in report_md
+    # What the sweep's own signals predict, without gt: the expected-quality column and its legend.
+    assert "| expected |" in report_md and "Expected: what the sweep's own signals say" in report_md
+
+
+def test_expected_quality_follows_the_agreement_of_the_two_passes():
+    from rslos3d.pipeline import expected_quality
+    from rslos3d.relabel import RelabelConfig
+
+    config = RelabelConfig()
+    assert expected_quality(0.9, config) == "good" and expected_quality(0.8, config) == "good"
+    assert expected_quality(0.6, config) == "check"
+    assert expected_quality(0.3, config) == "poor" and expected_quality(None, config) == "poor"
 
 
 def test_an_object_held_clear_of_the_fingers_is_labelled(tmp_path):
