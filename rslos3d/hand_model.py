@@ -115,15 +115,29 @@ def in_tool_cylinder(depth_m: np.ndarray, camera, T_camera_gripper: np.ndarray, 
     """(H, W) bool: readings (``depth_m`` z-depth, m) inside the cylinder of ``radius_m`` around the gripper's z axis,
     from just behind the gripper origin (2 cm) out to ``reach_m``: where an unmodelled tool can be. Its readings
     overhang the URDF's outline for another reason than the sensor's halo, which is measured without them."""
-    from .geometry import back_project
-    from .transforms import inv_T
+    from .geometry import pixel_rays, project
+    from .transforms import apply_T, inv_T
 
-    points = back_project(depth_m, camera).reshape(-1, 3).astype(np.float64)
+    inside = np.zeros(depth_m.shape, bool)
+    # Only the pixels the cylinder projects to (the box of its two end discs' bounding cubes) are looked at.
+    ends = apply_T(T_camera_gripper, np.array([[0.0, 0.0, -0.02], [0.0, 0.0, reach_m]]))
+    corners = np.array([end + [x, y, z] for end in ends for x in (-radius_m, radius_m) for y in (-radius_m, radius_m)
+                        for z in (-radius_m, radius_m)])
+    if np.any(corners[:, 2] <= 0.01):
+        v0, v1, u0, u1 = 0, camera.height, 0, camera.width  # reaches behind the camera: the whole image
+    else:
+        uv, _ = project(corners, camera)
+        u0, v0 = (max(int(np.floor(c)), 0) for c in uv.min(axis=0))
+        u1, v1 = (min(int(np.ceil(c)) + 1, n) for c, n in zip(uv.max(axis=0), (camera.width, camera.height)))
+    if v1 <= v0 or u1 <= u0:
+        return inside
+    points = (pixel_rays(camera)[v0:v1, u0:u1] * depth_m[v0:v1, u0:u1, None]).reshape(-1, 3).astype(np.float64)
     T_gripper_camera = inv_T(T_camera_gripper)
     local = points @ T_gripper_camera[:3, :3].T + T_gripper_camera[:3, 3]
     with np.errstate(invalid="ignore"):
-        inside = (np.hypot(local[:, 0], local[:, 1]) <= radius_m) & (local[:, 2] > -0.02) & (local[:, 2] <= reach_m)
-    return inside.reshape(depth_m.shape)
+        near = (np.hypot(local[:, 0], local[:, 1]) <= radius_m) & (local[:, 2] > -0.02) & (local[:, 2] <= reach_m)
+    inside[v0:v1, u0:u1] = near.reshape(v1 - v0, u1 - u0)
+    return inside
 
 
 def build_hand_model(views: list[PassView], config: HandModelConfig = HandModelConfig()) -> tuple[ObjectModel | None,

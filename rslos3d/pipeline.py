@@ -48,7 +48,14 @@ from .coco import CocoConfig, export_coco
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from .engines import EngineConfig, make_engine
 from .errors import ConfigError, InputError
-from .foreground import ForegroundConfig, LinkVolumes, grasp_pixel, link_volumes, segment_foreground
+from .foreground import (
+    ForegroundConfig,
+    LinkVolumes,
+    grasp_pixel,
+    held_object_region,
+    link_volumes,
+    segment_foreground,
+)
 from .fusion import FusionConfig
 from .hand_model import HandModelConfig, build_hand_model, in_tool_cylinder, unmodelled_labels, with_hand
 from .imageio import (
@@ -312,18 +319,15 @@ def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: Mod
     silhouette = np.isfinite(robot_depth_m)
     if not np.isfinite(residuals.depth_residual_m) or not silhouette.any():
         return 0.0
-    from .geometry import back_project
     from .transforms import apply_T, inv_T
 
     T_camera_gripper = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link]
     if held_region is not None:
         region, depth = silhouette & ~held_region, depth_m
     else:
-        center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m])).astype(np.float32)
-        with np.errstate(invalid="ignore"):
-            near = np.sum((back_project(robot_depth_m, sweep.camera) - center) ** 2, axis=-1) < \
-                np.float32(config.foreground.held_object_radius_m ** 2)
-        region = silhouette & near
+        center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m]))
+        region = held_object_region(robot_depth_m, sweep.camera, center, config.foreground.held_object_radius_m) & \
+            silhouette
         tool = in_tool_cylinder(depth_m, sweep.camera, T_camera_gripper, config.hand.tool_radius_m,
                                 config.hand.tool_reach_m)
         depth = np.where(tool, np.nan, depth_m).astype(np.float32)

@@ -206,9 +206,14 @@ def halo_width_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, region: np.nda
         robot_depth_m: (H, W) float32 rendered robot z-depth, NaN off the robot.
         region: (H, W) bool where the outline is looked at (rings are taken within ``search_px`` of it).
     """
-    silhouette = np.isfinite(robot_depth_m)
-    if not silhouette.any():
+    if not (region & np.isfinite(robot_depth_m)).any():
         return 0.0
+    # Only the region's box grown by the search matters (the rest lies farther than search_px from its outline).
+    rows, cols = np.flatnonzero(region.any(axis=1)), np.flatnonzero(region.any(axis=0))
+    pad = 2 * search_px + 2
+    crop = (slice(max(rows[0] - pad, 0), rows[-1] + 1 + pad), slice(max(cols[0] - pad, 0), cols[-1] + 1 + pad))
+    depth_m, robot_depth_m, region = depth_m[crop], robot_depth_m[crop], region[crop]
+    silhouette = np.isfinite(robot_depth_m)
     outside = cv2.distanceTransform((~silhouette).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     kernel = np.ones((2 * search_px + 1, 2 * search_px + 1), np.uint8)
     nearest = cv2.erode(np.where(silhouette, robot_depth_m, NO_DEPTH_M).astype(np.float32), kernel)
@@ -218,18 +223,20 @@ def halo_width_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, region: np.nda
     # A halo pixel takes the depth of the nearer surface within its matching window: anywhere in the span of the
     # robot's depths around it (a link's front lies centimetres nearer than its outline).
     on_depth = valid & (depth_m - bias_m >= nearest - agree_m) & (depth_m - bias_m <= farthest + agree_m)
+    if not valid.any():
+        return 0.0
     # The direction each ring pixel lies in from the outline: the distance's gradient.
     angle = np.arctan2(cv2.Sobel(outside, cv2.CV_32F, 0, 1), cv2.Sobel(outside, cv2.CV_32F, 1, 0))
-    sector = ((angle + np.pi) / (2 * np.pi) * HALO_SECTORS).astype(np.int32) % HALO_SECTORS
-    ring = np.ceil(outside).astype(np.int32)
+    sector = ((angle[valid] + np.pi) / (2 * np.pi) * HALO_SECTORS).astype(np.int64) % HALO_SECTORS
+    ring = np.clip(np.ceil(outside[valid]).astype(np.int64), 1, search_px) - 1
+    cell = sector * search_px + ring  # one bin per (sector, ring): counted in one pass
+    counts = np.bincount(cell, minlength=HALO_SECTORS * search_px).reshape(HALO_SECTORS, search_px)
+    hits = np.bincount(cell, weights=on_depth[valid], minlength=HALO_SECTORS * search_px).reshape(HALO_SECTORS,
+                                                                                                    search_px)
     tail = max(1, search_px // 4)
     widths = []
     for k in range(HALO_SECTORS):
-        shares = []
-        for d in range(1, search_px + 1):
-            at = valid & (sector == k) & (ring == d)
-            shares.append(float(on_depth[at].mean()) if at.sum() >= 10 else np.nan)
-        shares = np.array(shares)
+        shares = np.where(counts[k] >= 10, hits[k] / np.maximum(counts[k], 1), np.nan)
         if np.isnan(shares[:tail]).any() or np.isnan(shares[-tail:]).all():
             continue  # this side of the outline is not seen (cut by the image, no readings)
         floor = float(np.nanmean(shares[-tail:]))
