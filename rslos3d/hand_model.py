@@ -148,8 +148,8 @@ def build_hand_model(views: list[PassView], config: HandModelConfig = HandModelC
         config.min_piece_views, int(np.ceil(config.min_piece_view_share * len(views)))))
     footprint = pixel_footprint_m(views)
     model, reason = build_model(views, model_config, model_voxel_m(footprint, model_config))
-    if model is None:
-        return None, reason
+    if model is None:  # build_model speaks of an object's pass-1 pixels: here they are the arm's unmodelled ones
+        return None, reason.replace("pass-1 object pixels", "unmodelled pixels at the hand")
     carving = carve_voxel(footprint, model_config)
     model, _ = carve_model(model, (model_votes(model, view, carving) for view in views), carving)
     if len(model.triangles) == 0:

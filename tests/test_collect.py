@@ -60,8 +60,10 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert report["metrics"]["object_miou"] is not None
     object_labels = [read_label(p) for p in (out / "labels" / "object_mug").glob("*.png")]
     assert object_labels and all(set(np.unique(label)) <= {0, 1, 2} for label in object_labels)
-    assert (report["coco"]["annotations"] > 0 and (out / "coco" / "train.json").is_file()
-            and "## COCO export" in report_md)
+    # The test-sized SRN, trained on 3 arm frames, finds little of the mug (object IoU ~0.03): the export holds
+    # what the labels hold (its content is asserted with the URDF arm mask below and in test_coco).
+    coco = [json.loads((out / "coco" / f"{split}.json").read_text()) for split in ("train", "val")]
+    assert report["coco"]["annotations"] == sum(len(c["annotations"]) for c in coco) and "## COCO export" in report_md
     assert report["view_page"] == "view.html" and "three" in (out / "view.html").read_text()[:200_000].lower()
     fusion = json.loads((out / "clouds" / "fusion.json").read_text())["objects"]["mug"]
     assert fusion["sweep"] == "object_mug" and fusion["frames"] == 3
@@ -111,7 +113,7 @@ def test_collect_resumes_and_loses_nothing(dataset, srn_checkpoint, tmp_path):
     assert report["resumed_frames"] == sum(len(s.frames) for s in read_dataset(dataset).sweeps)
 
 
-def test_bad_frames_are_skipped_with_reasons(dataset, srn_checkpoint, tmp_path):
+def test_bad_frames_are_skipped_with_reasons(dataset, tmp_path):
     data = _copy(dataset, tmp_path)
     sweep_json = data / "sweeps" / "arm_00" / "sweep.json"
     content = json.loads(sweep_json.read_text())
@@ -127,8 +129,9 @@ def test_bad_frames_are_skipped_with_reasons(dataset, srn_checkpoint, tmp_path):
     obj["frames"][1]["joints"]["head_tilt_joint"] = -1.4
     obj_json.write_text(json.dumps(obj))
     out = tmp_path / "out"
+    # The URDF's meshes as the arm mask (the test-sized SRN finds too little of the mug to keep a frame labelled).
     assert collect_main([str(data / "sweeps" / "arm_00"), str(data / "sweeps" / "object_mug"), "--out", str(out),
-                         "--srn", str(srn_checkpoint)]) == 0
+                         "--arm-mask", "model"]) == 0
     outcomes = {(o["sweep"], o["id"]): o for s in json.loads((out / "report.json").read_text())["sweeps"].values()
                 for o in s["outcomes"]}
     assert "outside their URDF limits: wrist_flex_joint" in outcomes[("arm_00", "000000")]["reason"]
@@ -204,6 +207,8 @@ def test_browatzki_and_model_arm_mask_label_objects(dataset, tmp_path):
         assert labels and any((label == LABEL_OBJECT).any() for label in labels)
         if method[0] == "--arm-mask":  # the URDF's own meshes subtract the arm well (the baseline need not)
             assert report["metrics"]["object_miou"] > 0.5
+            train = json.loads((out / "coco" / "train.json").read_text())
+            assert report["coco"]["annotations"] > 0 and train["categories"][0]["name"] == "mug"
 
 
 def test_paper_tables_compare_runs(dataset, srn_checkpoint, tmp_path):

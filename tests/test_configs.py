@@ -67,6 +67,9 @@ BAD = [
     (CalibConfig, "outline_rounds", [0]),
     (CalibConfig, "border_px", [-2]),
     (CalibConfig, "convergence_step_mm", [-0.01]),
+    (CalibConfig, "apply_min_iou_gain", [1.5, NAN]),
+    (CalibConfig, "apply_min_improved_share", [-0.1, 1.01]),
+    (CalibConfig, "apply_min_frames", [1, 4.5]),  # a held-out split needs two frames at least
     (ObjectConfig, "open_px", [-3, 3.5]),
     (ObjectConfig, "min_object_px", [-50]),
     (ObjectConfig, "model_occluder_margin_m", [-0.02, NAN]),
