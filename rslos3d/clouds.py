@@ -26,7 +26,7 @@ from .contract import LABEL_OBJECT
 from .errors import InputError
 from .fusion import FusedObject, FusionConfig, View, fuse_views
 from .imageio import read_json, read_label, write_bytes_atomic, write_json_atomic
-from .metrics import surface_scores
+from .metrics import surface_scores_on
 from .robot import RobotModel
 from .robot_render import render_robot, robot_mesh
 from .sweep import Sweep, finite_joints
@@ -52,11 +52,12 @@ def cloud_names(sweeps: Sequence[Sweep]) -> dict[str, str]:
 
 
 def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "labels",
-                render_robot_model: bool = False) -> Iterator[View | tuple[str, str]]:
+                render_robot_model: bool = False, with_rgb: bool = True) -> Iterator[View | tuple[str, str]]:
     """The sweep's frames as ``View``s (object mask from ``out/labels`` or ``gt/``), or (key, reason) when unusable.
 
     ``render_robot_model``: each view also carries the robot's visual meshes rendered at its FK
-    (``View.robot_depth_m``), when the URDF has any.
+    (``View.robot_depth_m``), when the URDF has any; ``with_rgb`` False: the rgb is not read (a black image stands
+    in, for uses that look at masks and depth only).
     """
     if source not in MASK_SOURCES:
         raise ValueError(f"source: expected one of {MASK_SOURCES}, got {source!r}")
@@ -74,7 +75,7 @@ def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "label
         try:
             labels = read_label(path)
             depth_m = sweep.load_depth_m(frame)
-            rgb = sweep.load_rgb(frame)
+            rgb = sweep.load_rgb(frame) if with_rgb else np.zeros((*depth_m.shape, 3), np.uint8)
             if labels.shape != depth_m.shape:
                 raise InputError(path, "size", f"{depth_m.shape[1]}x{depth_m.shape[0]} like the depth image",
                                  f"{labels.shape[1]}x{labels.shape[0]}")
@@ -211,18 +212,16 @@ def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
     if truth is None:
         return None
     samples = np.asarray(trimesh.Trimesh(*truth, process=False).sample(SURFACE_SAMPLES, seed=0))
-    # streamed: one view at a time
-    gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt") if isinstance(v, View))
+    # streamed: one view at a time, without its colour (only the object's gt mask and the depth are looked at)
+    gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt", with_rgb=False) if isinstance(v, View))
     return SurfaceTruth(*truth, samples, samples[observed_surface(samples, gt_views)])
 
 
 def cloud_scores(points_gripper_m: np.ndarray, truth: SurfaceTruth) -> dict:
     """A fused cloud (N, 3), gripper frame, against the true surface: on the whole of it and on its observed part."""
-    return {"surface": surface_scores(points_gripper_m, truth.vertices_m, truth.faces, SCORE_THRESHOLDS_M,
-                                      surface_samples_m=truth.samples_m),
-            "observed": surface_scores(points_gripper_m, truth.vertices_m, truth.faces, SCORE_THRESHOLDS_M,
-                                       surface_samples_m=truth.observed_m),
-            "observed_fraction": truth.observed_fraction}
+    surface, observed = surface_scores_on(points_gripper_m, truth.vertices_m, truth.faces,
+                                          [truth.samples_m, truth.observed_m], SCORE_THRESHOLDS_M)
+    return {"surface": surface, "observed": observed, "observed_fraction": truth.observed_fraction}
 
 
 def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds") -> dict[str, dict]:

@@ -7,7 +7,7 @@ only when the ground truth has it; a missing prediction counts as empty.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -72,38 +72,52 @@ def surface_scores(points_m: np.ndarray, vertices_m: np.ndarray, faces: np.ndarr
     Precision: share of fused points within the threshold of the true surface (exact point-to-mesh
     distance, Open3D's RaycastingScene). Recall: share of ``samples`` points spread uniformly over
     the true surface with a fused point within the threshold; F is their harmonic mean. Chamfer is
-    Open3D's (``t.geometry.PointCloud.compute_metrics``): the sum of the two mean nearest-neighbour
-    distances (fused -> surface samples and back), and ``chamfer_mean_mm`` their mean.
+    the sum of the two mean nearest-neighbour distances (fused -> surface samples and back, Open3D's
+    ``compute_point_cloud_distance``), and ``chamfer_mean_mm`` their mean.
     The whole surface counts for recall, also the part the gripper hides in every view, unless
     ``surface_samples_m`` (M, 3) gives the surface points to score recall on (e.g. the observed ones).
     """
+    if surface_samples_m is None:
+        import open3d as o3d
+
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3d.core.Tensor(np.asarray(vertices_m, dtype=np.float32))
+        mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, dtype=np.int32))
+        o3d.utility.random.seed(seed)
+        surface_samples_m = np.asarray(mesh.to_legacy().sample_points_uniformly(samples).points)
+    return surface_scores_on(points_m, vertices_m, faces, [surface_samples_m], thresholds_m)[0]
+
+
+def surface_scores_on(points_m: np.ndarray, vertices_m: np.ndarray, faces: np.ndarray,
+                      sample_sets_m: Sequence[np.ndarray], thresholds_m: Iterable[float] = (0.005,)) -> list[dict]:
+    """``surface_scores`` of one fused cloud (N, 3) against each of several sets of true-surface samples (M_i, 3)
+    (e.g. the whole surface and its observed part), its distance to the mesh computed once."""
     import open3d as o3d
 
+    thresholds_m = tuple(thresholds_m)
     points = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
-    mesh = o3d.t.geometry.TriangleMesh()
-    mesh.vertex.positions = o3d.core.Tensor(np.asarray(vertices_m, dtype=np.float32))
-    mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, dtype=np.int32))
-    legacy = mesh.to_legacy()
-    o3d.utility.random.seed(seed)
-    truth = (np.asarray(legacy.sample_points_uniformly(samples).points) if surface_samples_m is None
-             else np.asarray(surface_samples_m, dtype=np.float64).reshape(-1, 3))
     if len(points) == 0:
-        return {"points": 0, "chamfer_mm": None, "chamfer_mean_mm": None,
-                **{f"{key}@{1000 * t:g}mm": 0.0 for t in thresholds_m for key in ("precision", "recall", "fscore")}}
+        empty = {"points": 0, "chamfer_mm": None, "chamfer_mean_mm": None,
+                 **{f"{key}@{1000 * t:g}mm": 0.0 for t in thresholds_m for key in ("precision", "recall", "fscore")}}
+        return [dict(empty) for _ in sample_sets_m]
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(mesh)
+    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices_m, dtype=np.float32)),
+                        o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
     to_surface = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
     fused = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    sampled = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(truth))
-    to_fused = np.asarray(sampled.compute_point_cloud_distance(fused))
-    to_samples = np.asarray(fused.compute_point_cloud_distance(sampled))
-    scores = {"points": int(len(points)), "chamfer_mm": 1000 * float(to_samples.mean() + to_fused.mean()),
-              "chamfer_mean_mm": 500 * float(to_samples.mean() + to_fused.mean()),
-              "surface_distance_median_mm": 1000 * float(np.median(to_surface))}
-    for t in thresholds_m:
-        precision = float(np.mean(to_surface < t))
-        recall = float(np.mean(to_fused < t))
-        f = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
-        scores.update({f"precision@{1000 * t:g}mm": precision, f"recall@{1000 * t:g}mm": recall,
-                       f"fscore@{1000 * t:g}mm": f})
-    return scores
+    results = []
+    for truth in sample_sets_m:
+        sampled = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(truth, np.float64).reshape(-1, 3)))
+        to_fused = np.asarray(sampled.compute_point_cloud_distance(fused))
+        to_samples = np.asarray(fused.compute_point_cloud_distance(sampled))
+        scores = {"points": int(len(points)), "chamfer_mm": 1000 * float(to_samples.mean() + to_fused.mean()),
+                  "chamfer_mean_mm": 500 * float(to_samples.mean() + to_fused.mean()),
+                  "surface_distance_median_mm": 1000 * float(np.median(to_surface))}
+        for t in thresholds_m:
+            precision = float(np.mean(to_surface < t))
+            recall = float(np.mean(to_fused < t))
+            f = 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+            scores.update({f"precision@{1000 * t:g}mm": precision, f"recall@{1000 * t:g}mm": recall,
+                           f"fscore@{1000 * t:g}mm": f})
+        results.append(scores)
+    return results

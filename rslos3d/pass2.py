@@ -27,7 +27,7 @@ from .foreground import ForegroundConfig
 from .fusion import View
 from .geometry import pixel_rays
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
-from .raycast import grow_box, mask_box
+from .raycast import Box, grow_box, intersect_boxes, mask_box
 from .relabel import (
     PassView,
     RelabelConfig,
@@ -57,6 +57,33 @@ robot label is pass 1's. Frames pass 1 left without labels are rendered whole.""
 CACHE_BYTES = 1 << 30
 """A sweep whose views (rgb, depth, labels, robot render) fit in this many bytes is read once for all three loops
 of pass 2 (model, carving, relabelling); a longer one is read again for each, so memory stays flat."""
+
+
+@dataclass(frozen=True, eq=False)
+class Pass1Frame:
+    """What pass 1 hands pass 2 for one frame, so pass 2 neither reads nor renders it again.
+
+    rgb: (H, W, 3) uint8; depth_m: (H, W) float32 z-depth m (NaN = no reading); labels: (H, W) uint8 pass 1's
+    labels or None; robot_box: the image box (v0, v1, u0, u1) pass 1 rendered the robot's meshes in (None: not
+    rendered), robot_depth_box_m: that render's z-depth (m, camera frame, NaN = no robot) inside the box.
+    """
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    labels: np.ndarray | None
+    robot_box: Box | None = None
+    robot_depth_box_m: np.ndarray | None = None
+
+    def robot_depth_within(self, within: Box | None) -> np.ndarray | None:
+        """(H, W) float32: the robot's render inside ``within`` (NaN outside it), as rendering there would give;
+        None where pass 1's box does not hold ``within`` (rays cast per pixel: the same pixel, the same hit)."""
+        if self.robot_box is None or within is None or intersect_boxes(within, self.robot_box) != within:
+            return None
+        depth = np.full(self.depth_m.shape, np.nan, np.float32)
+        v0, v1, u0, u1 = within
+        b0, _, c0, _ = self.robot_box
+        depth[v0:v1, u0:u1] = self.robot_depth_box_m[v0 - b0:v1 - b0, u0 - c0:u1 - c0]
+        return depth
 
 
 @dataclass(frozen=True)
@@ -109,13 +136,13 @@ Fuse = Callable[[Iterable[View | tuple[str, str]]], dict]
 def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: Path, config: RelabelConfig,
                   foreground: ForegroundConfig = ForegroundConfig(), overlay_ids: frozenset[str] = frozenset(),
                   progress: Callable[[int], None] | None = None, timer: StageTimer | None = None,
-                  pass1_labelled: frozenset[str] = frozenset(), handed: Mapping[str, tuple] | None = None,
+                  pass1_labelled: frozenset[str] = frozenset(), handed: Mapping[str, Pass1Frame] | None = None,
                   fuse: Fuse | None = None, halo_px: float = 0.0) -> SweepPass2:
     """Pass 2 of ``sweep`` from its pass-1 labels in ``out/pass1``: writes labels/, amodal/, overlays/ (see above).
 
     ``mesh``: the robot's visual meshes (None without any); ``foreground``: pass 1's settings (the held region);
     ``pass1_labelled``: the frames pass 1 labelled (without a model, their pass-1 labels become the labels);
-    ``handed``: frame id -> (rgb, depth_m, labels) pass 1 kept in memory (those frames are not read again);
+    ``handed``: frame id -> what pass 1 kept in memory (those frames are not read, nor their robot rendered again);
     ``fuse``: fuses the final views into the sweep's cloud as they are relabelled (``SweepPass2.fusion``);
     ``halo_px``: the sweep's sensor halo past outlines (pass 1's median measurement on the robot's outline), px.
     ``timer`` accumulates seconds under ``pass2_read`` (images, FK, robot render), ``pass2_model``, ``pass2_carve``,
@@ -200,16 +227,17 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
 
 
 def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, out: Path, foreground: ForegroundConfig,
-               unreadable: dict[str, str], handed: tuple | None = None) -> PassView | None:
+               unreadable: dict[str, str], handed: Pass1Frame | None = None) -> PassView | None:
     """The frame as pass 2 needs it, or None (its reason in ``unreadable``) when it cannot be used.
 
-    ``handed``: (rgb, depth_m, labels) pass 1 kept in memory; else the images and pass 1's label are read.
+    ``handed``: what pass 1 kept in memory (images, labels, its robot render); else the images and pass 1's label
+    are read and the robot rendered.
     """
     if not all(math.isfinite(v) for v in frame.joints.values()):
         unreadable[frame.id] = "non-finite joint reading"
         return None
     if handed is not None:
-        rgb, depth_m, labels = handed
+        rgb, depth_m, labels = handed.rgb, handed.depth_m, handed.labels
     else:
         try:
             rgb, depth_m = sweep.load_rgb(frame), sweep.load_depth_m(frame)
@@ -234,7 +262,9 @@ def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, o
                           sweep.camera)
     robot_depth = None
     if mesh is not None:
-        robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=within).depth_m
+        robot_depth = handed.robot_depth_within(within) if handed is not None else None
+        if robot_depth is None:
+            robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=within).depth_m
     return PassView(depth_m, rgb, labels, T_gripper_camera, sweep.camera, robot_depth, f"{sweep.name}/{frame.id}", held)
 
 

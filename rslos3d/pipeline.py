@@ -33,9 +33,11 @@ import json
 import math
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -68,8 +70,8 @@ from .imageio import (
     write_text_atomic,
 )
 from .objectmask import ObjectConfig, compose_labels, object_mask, trim_halo
-from .pass2 import PASS1_FOLDER, FramePass2, fits_in_memory, relabel_sweep
-from .raycast import grow_box, mask_box
+from .pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, fits_in_memory, relabel_sweep
+from .raycast import Box, grow_box, mask_box
 from .refine import RefineConfig, refine
 from .relabel import ObjectModel, PassView, RelabelConfig
 from .report import REPORT_FORMAT, CollectReport, FrameOutcome, SrnRecord, SweepReport, write_report
@@ -107,8 +109,17 @@ OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
 """CollectConfig fields that shape what is made from the labels (or where the work runs), not the labels: a
 resumed run may change them."""
 
-#: What pass 1 hands pass 2 for one frame: rgb (H, W, 3) uint8, depth (H, W) float32 m (NaN = none), labels or None.
-HandedFrame = tuple[np.ndarray, np.ndarray, np.ndarray | None]
+
+
+class FrameLabels(NamedTuple):
+    """``label_frame``'s result: the outcome, the label image (H, W) uint8 or None, the frame's images (overlays,
+    pass 2) or None, and the robot's render pass 1 made of it (the model check's: the image box (v0, v1, u0, u1)
+    and the z-depth (m) inside it), or None where it made none."""
+
+    outcome: FrameOutcome
+    labels: np.ndarray | None
+    data: FrameData | None
+    robot_render: tuple[Box, np.ndarray] | None = None
 
 #: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
 ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
@@ -226,13 +237,14 @@ def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
 
 
 def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig,
-                timer: StageTimer, halo_px: float = 0.0) -> tuple[FrameOutcome, np.ndarray | None, FrameData | None]:
-    """Labels one frame: (outcome, label image (H, W) uint8 or None, the frame's images (overlays, pass 2) or None).
+                timer: StageTimer, halo_px: float = 0.0) -> FrameLabels:
+    """Labels one frame (``FrameLabels``). The robot's meshes are rendered once, in the box of its foreground: the
+    model check, the URDF arm mask and pass 2 (``FrameLabels.robot_render``) all take that render.
 
     ``halo_px``: the camera's halo past outlines (measured on the arm sweeps' robot at the hand; 0: none known):
     object sweeps keep it off the robot's outline and decide the object's outline within it by colour."""
     sweep, robot = context.sweep, context.robot
-    skip = lambda reason: (FrameOutcome(sweep.name, frame.id, "skipped", reason), None, None)  # noqa: E731
+    skip = lambda reason: FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", reason), None, None)  # noqa: E731
     if not all(math.isfinite(v) for v in frame.joints.values()):
         bad = sorted(k for k, v in frame.joints.items() if not math.isfinite(v))
         return skip(f"non-finite joint reading: {', '.join(bad)}")
@@ -259,20 +271,21 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     if sweep.kind == "background" and (not foreground.tested_links or len(foreground.seed_pixels) == 0):
         # The robot's view with the arm out of sight: all background, as it should be.
         empty = np.zeros(data.depth_m.shape, np.uint8)
-        return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0), empty, data
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0), empty, data)
     if not foreground.tested_links:
         return skip("robot out of view: no link origin projects into the image")
     if len(foreground.seed_pixels) == 0:
         return skip("nothing seeded: no link passed the depth test D <= z + lambda")
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
-    residuals, on_model = None, None
+    residuals, on_model, robot_render = None, None, None
     if context.mesh is not None and mask.any():
         with timer("model_check"):
             camera = sweep.camera
             margin_px = round(config.model_check.render_margin_px * camera.width / REFERENCE_WIDTH_PX)
             box = grow_box(mask_box(mask), margin_px, camera)
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
+            robot_render = (box, render.depth_m[box[0]:box[1], box[2]:box[3]])
             residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check)
             residuals = replace(residuals, halo_px=frame_halo_px(data.depth_m, render.depth_m, residuals,
                                                                  foreground.held_region, T_base_link, T_base_camera,
@@ -289,24 +302,28 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("foreground covers the whole image")
     if sweep.kind != "object":
         labels = np.where(mask, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
-        return (FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, model=residuals),
-                labels, data)
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels,
+                                        model=residuals), labels, data)
     with timer(f"arm_{config.arm_mask}"):
-        arm = context.arm_mask(data, T_base_link, T_base_camera)
-        if on_model is not None and config.objects.subtract_model_surface:
-            arm = arm | on_model
+        if config.arm_mask == "model" and on_model is not None:
+            arm = on_model  # the URDF arm mask is the model check's render (the same meshes and occluder margin)
+        else:
+            arm = context.arm_mask(data, T_base_link, T_base_camera)
+            if on_model is not None and config.objects.subtract_model_surface:
+                arm = arm | on_model
     with timer("object"):
         obj = object_mask(mask, arm, config.objects, foreground.held_region)
         if halo_px >= 1:
             obj = trim_halo(obj, data.rgb, halo_px, arm)
     object_px = int(obj.sum())
     if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows
-        return (FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} arm mask "
-                             f"leaves {object_px} object px of {pixels}", foreground.seeded_links, pixels, object_px,
-                             model=residuals), compose_labels(mask, obj), data)
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} "
+                                        f"arm mask leaves {object_px} object px of {pixels}", foreground.seeded_links,
+                                        pixels, object_px, model=residuals), compose_labels(mask, obj), data,
+                           robot_render)
     outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px,
                            model=residuals)
-    return outcome, compose_labels(mask, obj), data
+    return FrameLabels(outcome, compose_labels(mask, obj), data, robot_render)
 
 
 def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: ModelResiduals,
@@ -343,11 +360,11 @@ def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData,
     uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera,
                      config.foreground.grasp_offset_m)
     if uv is None:
-        return FrameOutcome(sweep.name, frame.id, "skipped", "gripper out of view"), None, None
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", "gripper out of view"), None, None)
     with timer("browatzki"):
         obj = browatzki_mask(data.rgb, (float(uv[0]), float(uv[1])), config.browatzki)
     labels = np.where(obj, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8)
-    return FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data
+    return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data)
 
 
 def srn_arm_mask(segmenter: ArmSegmenter) -> ArmMask:
@@ -517,43 +534,74 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
         with timer("fusion"):
             clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion, fused=fused)
-    metrics = cloud_scores = None
     with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
-    if with_gt:
-        from .evaluation import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
-
-        try:
-            evaluation = evaluate(out, with_gt)
-            metrics, cloud_scores = dict(evaluation["overall"]), evaluation.get("clouds")
-            if pass2:  # pass 1's labels of the relabelled sweeps scored too, for the side-by-side table
-                metrics["pass1"] = dict(evaluate(out, with_gt, PASS1_FOLDER)["overall"])
-        except (InputError, ValueError) as error:  # a broken gt/ file costs the metrics, never the labels or report
-            metrics = {"error": str(error)}
-    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, metrics,
-                             clouds, cloud_scores, pass2=pass2 or None, calibration=calibration,
+    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
+                             clouds, None, pass2=pass2 or None, calibration=calibration,
                              time_offset=time_offset, hand=_hand_report(hands, out))
-    write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json
-    if config.coco is not None and any(s.kind == "object" for s in sweeps):
-        try:
-            export = export_coco(out, config.coco, sweeps)
-            summary = replace(summary, coco={
-                "folder": str(export.folder.relative_to(out)), "train_images": export.train_images,
-                "val_images": export.val_images, "annotations": export.annotations,
-                "categories": list(export.categories),
-                "rle_for_holes": export.rle_for_holes, "dropped": dict(export.dropped),
-                "not_exported": dict(export.not_exported)})
-        except (InputError, OSError) as error:  # made from the labels, never worth them
-            summary = replace(summary, coco={"error": str(error)})
-    if config.view_page:
-        from .viewer.meshcat_scene import write_static_html
-
-        try:
-            write_static_html(out, out / VIEW_PAGE)
-            summary = replace(summary, view_page=VIEW_PAGE)
-        except (InputError, OSError, RuntimeError) as error:  # the page is a picture of the results, never worth them
-            summary = replace(summary, view_page=f"not written: {error}")
-        write_reports(summary, sweeps, config)
+    write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json's sweeps
+    # The scores against gt (where there is any), the COCO export and the view page only read the outputs: they run
+    # side by side, the scores in threads of their own, and the report is written again with all of them.
+    with ThreadPoolExecutor(2, thread_name_prefix="scores") as pool:
+        scores = _submit_scores(pool, out, with_gt, bool(pass2))
+        if config.coco is not None and any(s.kind == "object" for s in sweeps):
+            summary = replace(summary, coco=_coco_entry(out, config, sweeps))
+        if config.view_page:
+            summary = replace(summary, view_page=_view_page(out))
+        metrics, cloud_scores = _scores_result(scores)
+    summary = replace(summary, metrics=metrics, cloud_scores=cloud_scores)
+    write_reports(summary, sweeps, config)
     return summary
+
+
+def _submit_scores(pool: ThreadPoolExecutor, out: Path, with_gt: list[Sweep], pass1_too: bool) -> tuple | None:
+    """The scores against gt of ``with_gt``'s sweeps submitted to ``pool``: the labels' (with the clouds') and, where
+    pass 2 relabelled, pass 1's (for the side-by-side table); None without gt."""
+    if not with_gt:
+        return None
+    from .evaluation import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
+
+    return (pool.submit(evaluate, out, with_gt),
+            pool.submit(evaluate, out, with_gt, PASS1_FOLDER) if pass1_too else None)
+
+
+def _scores_result(scores: tuple | None) -> tuple[dict | None, dict | None]:
+    """(metrics, cloud scores) of ``_submit_scores``; a broken gt/ file costs the metrics, never the labels."""
+    if scores is None:
+        return None, None
+    labels, pass1 = scores
+    try:
+        evaluation = labels.result()
+        metrics, cloud_scores = dict(evaluation["overall"]), evaluation.get("clouds")
+        if pass1 is not None:
+            metrics["pass1"] = dict(pass1.result()["overall"])
+    except (InputError, ValueError) as error:
+        return {"error": str(error)}, None
+    return metrics, cloud_scores
+
+
+def _coco_entry(out: Path, config: CollectConfig, sweeps: Sequence[Sweep]) -> dict:
+    """The COCO export of the labels and the report's entry for it (or the error: made from the labels, never worth
+    them)."""
+    try:
+        export = export_coco(out, config.coco, sweeps)
+    except (InputError, OSError) as error:
+        return {"error": str(error)}
+    return {"folder": str(export.folder.relative_to(out)), "train_images": export.train_images,
+            "val_images": export.val_images, "annotations": export.annotations,
+            "categories": list(export.categories), "rle_for_holes": export.rle_for_holes,
+            "dropped": dict(export.dropped), "not_exported": dict(export.not_exported)}
+
+
+def _view_page(out: Path) -> str:
+    """Writes the 3D view page; the report's entry (its name, or why not: a picture of the results, never worth
+    them)."""
+    from .viewer.meshcat_scene import write_static_html
+
+    try:
+        write_static_html(out, out / VIEW_PAGE)
+    except (InputError, OSError, RuntimeError) as error:
+        return f"not written: {error}"
+    return VIEW_PAGE
 
 
 def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine, journal: Journal,
@@ -563,7 +611,11 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     """Arm and background sweeps, the learned hand of each robot (``hands``, by ``_hand_key``), the SRN (trained
     here unless given), then object sweeps, each relabelled by pass 2 after its pass 1 when ``config.passes`` is 2
     (``pass2`` gets each sweep's summary, ``fused`` its cloud's ``fusion.json`` entry, fused from the views pass 2
-    holds): (resumed, SRN report)."""
+    holds): (resumed, SRN report).
+
+    A sweep's pass 2 runs in a thread of this process while the workers label the next sweep's pass 1 (one pass 2
+    at a time, so at most two sweeps' frames are held); its outcomes are folded in when it ends. Neither pass
+    depends on the other's timing: the files are those of one pass after the other."""
     resumed = 0
     first = [c for c in contexts if c.sweep.kind != "object"]
     later = [c for c in contexts if c.sweep.kind == "object"]
@@ -597,37 +649,50 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 srn_report = _training_report(training, out)
         elif checkpoint is not None:
             srn_report = SrnRecord(str(srn_checkpoint), True, checkpoint.val_iou, checkpoint.epoch, checkpoint.kind)
-        for context in later:
-            if no_srn:
-                for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
-                    outcomes.append(FrameOutcome(context.sweep.name, frame.id, "skipped", no_srn))
-                    if progress:
-                        progress(1)
-                continue
-            arm = config.arm_mask if config.method == "rslos" else "none"
-            hand_mesh = hands.get(_hand_key(context.sweep), {}).get("path")
-            camera_halos = arm_halos.get(camera_source(context.sweep), ())
-            halo_px = float(np.median(camera_halos)) if camera_halos and config.objects.halo_by_colour else 0.0
-            job = _sweep_job(context, out, config, arm, (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None,
-                             hand_mesh, halo_px)
-            handed: dict[str, HandedFrame] = {}
-            resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
-            if config.relabels(context.sweep):
-                first_of_sweep = len(outcomes) - len(context.sweep.frames)
-                pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
-                result = relabel_sweep(context.sweep, context.robot,
-                                       _worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out,
-                                       config.relabel,
-                                       config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
-                                       lambda views, context=context: fuse_sweep(out, context.sweep, views,
-                                                                                 config.fusion,
-                                                                                 names[context.sweep.name]),
-                                       halo_px)
-                handed.clear()
-                fused[context.sweep.name] = result.fusion
-                outcomes[first_of_sweep:] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:]]
-                pass2[context.sweep.name] = result.summary()
+        running: tuple[Future, SweepContext, int] | None = None  # the sweep whose pass 2 runs
+        with ThreadPoolExecutor(1, thread_name_prefix="pass2") as pass2_thread:
+            for context in later:
+                if no_srn:
+                    for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
+                        outcomes.append(FrameOutcome(context.sweep.name, frame.id, "skipped", no_srn))
+                        if progress:
+                            progress(1)
+                    continue
+                arm = config.arm_mask if config.method == "rslos" else "none"
+                hand_mesh = hands.get(_hand_key(context.sweep), {}).get("path")
+                camera_halos = arm_halos.get(camera_source(context.sweep), ())
+                halo_px = float(np.median(camera_halos)) if camera_halos and config.objects.halo_by_colour else 0.0
+                srn = (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None
+                job = _sweep_job(context, out, config, arm, srn, hand_mesh, halo_px)
+                handed: dict[str, Pass1Frame] = {}
+                resumed += _label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
+                if config.relabels(context.sweep):
+                    first_of_sweep = len(outcomes) - len(context.sweep.frames)
+                    pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
+                    if running is not None:  # one pass 2 at a time: the previous sweep's ends first
+                        _fold_pass2(*running, outcomes, pass2, fused)
+                    future = pass2_thread.submit(
+                        relabel_sweep, context.sweep, context.robot,
+                        _worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out, config.relabel,
+                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
+                        lambda views, context=context: fuse_sweep(out, context.sweep, views, config.fusion,
+                                                                  names[context.sweep.name]),
+                        halo_px)
+                    running = (future, context, first_of_sweep)
+            if running is not None:
+                _fold_pass2(*running, outcomes, pass2, fused)
     return resumed, srn_report
+
+
+def _fold_pass2(future: Future, context: SweepContext, first_of_sweep: int, outcomes: list[FrameOutcome],
+                pass2: dict[str, dict], fused: dict[str, dict]) -> None:
+    """A sweep's pass 2 (``future`` of ``relabel_sweep``), once it ends, folded into the run's records: its frames'
+    outcomes (from index ``first_of_sweep``), its summary and its cloud's entry."""
+    result = future.result()
+    fused[context.sweep.name] = result.fusion
+    end = first_of_sweep + len(context.sweep.frames)
+    outcomes[first_of_sweep:end] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:end]]
+    pass2[context.sweep.name] = result.summary()
 
 
 def _hand_key(sweep: Sweep) -> tuple[str, str]:
@@ -806,7 +871,7 @@ def _worker_context(job: SweepJob) -> SweepContext:
     return SweepContext(job.sweep, robot, volumes, arm, mesh)
 
 
-def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, dict[str, float], HandedFrame | None]:
+def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, dict[str, float], Pass1Frame | None]:
     """Labels one frame and writes its label (and overlay) file atomically: (outcome, seconds per stage, and for a
     sweep pass 2 relabels, the frame's rgb, depth and labels so pass 2 need not read them again).
 
@@ -817,23 +882,26 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     start = time.perf_counter()
     sweep = job.sweep
     try:
-        outcome, labels, data = label_frame(_worker_context(job), frame, job.config, timer, job.halo_px)
+        outcome, labels, data, robot_render = label_frame(_worker_context(job), frame, job.config, timer,
+                                                          job.halo_px)
     except Exception as error:  # one bad frame never stops a sweep: it is reported instead
-        outcome, labels, data = FrameOutcome(sweep.name, frame.id, "skipped",
-                                             f"failed: {type(error).__name__}: {error}"), None, None
+        outcome, labels, data, robot_render = FrameOutcome(sweep.name, frame.id, "skipped",
+                                                           f"failed: {type(error).__name__}: {error}"), None, None, None
     if labels is not None and (outcome.status == "labelled" or job.labels_folder == PASS1_FOLDER):
         with timer("write"):
             write_png(job.label_path(frame.id), labels, PNG_STRATEGY_LABELS)
             if frame.id in job.overlay_ids and job.labels_folder == "labels":
                 write_png(job.out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(data.rgb, labels))
     outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
-    handed = (data.rgb, data.depth_m, labels) if job.hand_over and data is not None else None
+    handed = None
+    if job.hand_over and data is not None:
+        handed = Pass1Frame(data.rgb, data.depth_m, labels, *(robot_render or (None, None)))
     return outcome, dict(timer.seconds), handed
 
 
 def _label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, outcomes: list[FrameOutcome],
                  progress: Callable[[int], None] | None, frames: Sequence[FrameRecord],
-                 handed: dict[str, HandedFrame] | None = None) -> int:
+                 handed: dict[str, Pass1Frame] | None = None) -> int:
     """Labels the sweep's ``frames`` not yet in the journal on ``engine``; appends every outcome in frame order;
     returns how many were resumed. Workers write the label files; only this process writes the journal.
     ``handed`` collects what the workers hand over for pass 2 (``SweepJob.hand_over``), by frame id."""

@@ -99,6 +99,21 @@ GRABCUT_SEED = 0
 frame's mask does not depend on which frames ran before it in the process (a resumed run, a worker)."""
 
 
+def dilate_mask(mask: np.ndarray, kernel: np.ndarray) -> np.ndarray:
+    """(H, W) bool: ``mask`` (H, W) bool dilated by ``kernel`` (odd, centred), computed only in the mask's box grown
+    by the kernel's half size: the same pixels as dilating the whole frame (nothing farther is reached), at the
+    cost of the box (a hand's region is a few percent of a 1280x720 frame)."""
+    out = np.zeros(mask.shape, bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return out
+    ry, rx = kernel.shape[0] // 2, kernel.shape[1] // 2
+    v0, v1 = max(rows[0] - ry, 0), min(rows[-1] + ry + 1, mask.shape[0])
+    u0, u1 = max(cols[0] - rx, 0), min(cols[-1] + rx + 1, mask.shape[1])
+    out[v0:v1, u0:u1] = cv2.dilate(mask[v0:v1, u0:u1].astype(np.uint8), kernel).astype(bool)
+    return out
+
+
 def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineConfig = RefineConfig(),
            held_region: np.ndarray | None = None) -> np.ndarray:
     """Mfg (H, W) bool from M0 (H, W) bool, the RGB image (H, W, 3) uint8 and depth (H, W) metres.
@@ -115,10 +130,9 @@ def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineC
     if config.mode == "depth_gated":
         # Where there is a reading, 3D has decided (M0 before opening: opening would delete thin valid
         # parts such as fingers); GrabCut decides the pixels without one in a band around the mask.
-        band = cv2.dilate(mask.astype(np.uint8), scaled_kernel(config.gate_band_px, width)).astype(bool)
+        band = dilate_mask(mask, scaled_kernel(config.gate_band_px, width))
         if held_region is not None:
-            band |= held_region & cv2.dilate(mask.astype(np.uint8),
-                                             scaled_kernel(config.held_band_px, width)).astype(bool)
+            band |= held_region & dilate_mask(mask, scaled_kernel(config.held_band_px, width))
         codes = np.full(m0.shape, cv2.GC_BGD, np.uint8)
         codes[band & ~valid] = cv2.GC_PR_BGD
         codes[mask & ~valid] = cv2.GC_PR_FGD

@@ -69,7 +69,7 @@ def robot_ious(sweep: Sweep, config: CollectConfig | None, timer: StageTimer) ->
                 T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
                 mask = render_robot(mesh, T_base_link, robot.camera_pose(T_base_link, sweep.camera), sweep.camera).mask
         else:
-            _, labels, _ = label_frame(context, frame, config, timer)
+            labels = label_frame(context, frame, config, timer).labels
             mask = labels == LABEL_ROBOT if labels is not None else np.zeros_like(gt)
         ious.append(float((mask & gt).sum() / max((mask | gt).sum(), 1)))
     return ious

@@ -237,10 +237,47 @@ def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
     robot = RobotModel(sweep.robot.urdf)
     everything = lambda data, T_base_link, T_base_camera: np.ones(data.depth_m.shape, bool)  # noqa: E731
     context = SweepContext(sweep, robot, link_volumes(robot), everything)
-    outcome, labels, _ = label_frame(context, sweep.frames[0], CollectConfig(), StageTimer())
+    outcome, labels, *_ = label_frame(context, sweep.frames[0], CollectConfig(), StageTimer())
     assert outcome.status == "skipped" and outcome.reason.startswith("all-robot foreground")
     # Its labels (all robot) go on to pass 2's model when pass 2 follows; label_and_write keeps them in pass1/ only.
     assert labels is not None and (labels == LABEL_ROBOT).any() and not (labels == LABEL_OBJECT).any()
+
+
+def test_one_robot_render_serves_the_model_check_the_arm_mask_and_pass_2(dataset):
+    """The model check's render (in the foreground's box) is the URDF arm mask and, handed over, pass 2's render:
+    inside any box within it the very depths a render there gives; a box beyond it is rendered again (None)."""
+    from rslos3d.foreground import link_volumes
+    from rslos3d.pass2 import Pass1Frame
+    from rslos3d.pipeline import CollectConfig, SweepContext, label_frame, model_arm_mask
+    from rslos3d.robot import RobotModel
+    from rslos3d.robot_render import render_robot, robot_mesh, visible_robot_mask
+    from rslos3d.timing import StageTimer
+
+    sweep = next(s for s in read_dataset(dataset).sweeps if s.kind == "object")
+    robot = RobotModel(sweep.robot.urdf)
+    mesh, config = robot_mesh(robot), CollectConfig(arm_mask="model")
+    context = SweepContext(sweep, robot, link_volumes(robot), model_arm_mask(robot, sweep.camera, config.objects, mesh),
+                           mesh)
+    timer = StageTimer()
+    frame = sweep.frames[0]
+    outcome, labels, data, robot_render = label_frame(context, frame, config, timer)
+    assert outcome.status == "labelled" and robot_render is not None and timer.seconds["arm_model"] < 0.05
+    box, depth_box = robot_render
+    T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
+    T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+    # The arm mask it made equals the URDF arm mask rendered over the whole frame, on the foreground.
+    full = render_robot(mesh, T_base_link, T_base_camera, sweep.camera)
+    whole_arm = visible_robot_mask(full, data.depth_m, config.objects.model_occluder_margin_m)
+    foreground = labels != 0
+    assert np.array_equal(np.isfinite(full.depth_m[box[0]:box[1], box[2]:box[3]]), np.isfinite(depth_box))
+    handed = Pass1Frame(data.rgb, data.depth_m, labels, box, depth_box)
+    inner = (box[0] + 5, box[1] - 5, box[2] + 7, box[3] - 3)
+    again = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=inner).depth_m
+    np.testing.assert_array_equal(handed.robot_depth_within(inner), again)
+    whole_image = (0, sweep.camera.height, 0, sweep.camera.width)
+    assert box != whole_image and handed.robot_depth_within(whole_image) is None
+    assert Pass1Frame(data.rgb, data.depth_m, labels).robot_depth_within(inner) is None
+    assert not (foreground & whole_arm & (labels == LABEL_OBJECT)).any()  # object pixels are off the visible arm
 
 
 def test_train_srn_needs_arm_sweeps(dataset, tmp_path, capsys):

@@ -9,7 +9,7 @@ from rslos3d.camera import Camera
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE
 from rslos3d.foreground import ForegroundConfig, grow_regions, link_volumes, seed_links, segment_foreground
 from rslos3d.geometry import back_project
-from rslos3d.refine import REFINE_MODES, RefineConfig, fill_holes, refine, scaled_kernel
+from rslos3d.refine import REFINE_MODES, RefineConfig, dilate_mask, fill_holes, refine, scaled_kernel
 from rslos3d.robot import RobotModel
 from rslos3d.sweep import read_dataset, read_sweep
 from rslos3d.synth.__main__ import main as synth_main
@@ -198,3 +198,19 @@ def test_candidate_mask_of_cylinders_reaching_behind_the_camera_equals_the_whole
         v0, v1, u0, u1 = _cylinder_roi(a, b, r, camera, z_floor_m=float(depth.min()))
         bounded += (v1 - v0) * (u1 - u0) < 160 * 120
     assert bounded > 10  # cut at the nearest reading, most of these examine part of the frame only
+
+
+def test_dilation_in_the_masks_box_is_the_whole_frames():
+    """``dilate_mask`` works in the mask's box grown by the kernel: the very pixels of a whole-frame dilation, for
+    masks at the image's edges and corners, several parts, none, and kernels wider than the image."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        mask = np.zeros((48, 80), bool)
+        for _ in range(int(rng.integers(0, 4))):
+            v, u = rng.integers(0, 48), rng.integers(0, 80)
+            mask[v:v + rng.integers(1, 15), u:u + rng.integers(1, 25)] = True
+        kernel = scaled_kernel(int(rng.integers(1, 80)), 80 * int(rng.integers(1, 8)))
+        whole = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
+        np.testing.assert_array_equal(dilate_mask(mask, kernel), whole)

@@ -107,7 +107,7 @@ def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_
         context = SweepContext(sweep, robot, volumes, None, mesh)
         ious = []
         for frame in sweep.frames:
-            outcome, labels, _ = label_frame(context, frame, config, StageTimer())
+            outcome, labels, *_ = label_frame(context, frame, config, StageTimer())
             robot_px, gt = labels == LABEL_ROBOT, sweep.load_gt(frame) == LABEL_ROBOT
             ious.append((robot_px & gt).sum() / (robot_px | gt).sum())
             assert (outcome.model is not None) == (name == "checked")
