@@ -191,17 +191,21 @@ class SurfaceTruth:
     """A sweep's true object surface in the gripper frame, prepared once to score clouds against.
 
     vertices_m (V, 3), faces (F, 3): the mesh; samples_m (M, 3): points spread over it;
-    observed_m: those some view saw (``observed_surface`` with the sweep's ground-truth masks).
+    observed: (M,) bool, those some view saw (``observed_surface`` with the sweep's ground-truth masks).
     """
 
     vertices_m: np.ndarray
     faces: np.ndarray
     samples_m: np.ndarray
-    observed_m: np.ndarray
+    observed: np.ndarray
+
+    @property
+    def observed_m(self) -> np.ndarray:
+        return self.samples_m[self.observed]
 
     @property
     def observed_fraction(self) -> float:
-        return float(len(self.observed_m) / len(self.samples_m))
+        return float(self.observed.mean())
 
 
 def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
@@ -214,13 +218,13 @@ def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
     samples = np.asarray(trimesh.Trimesh(*truth, process=False).sample(SURFACE_SAMPLES, seed=0))
     # streamed: one view at a time, without its colour (only the object's gt mask and the depth are looked at)
     gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt", with_rgb=False) if isinstance(v, View))
-    return SurfaceTruth(*truth, samples, samples[observed_surface(samples, gt_views)])
+    return SurfaceTruth(*truth, samples, observed_surface(samples, gt_views))
 
 
 def cloud_scores(points_gripper_m: np.ndarray, truth: SurfaceTruth) -> dict:
     """A fused cloud (N, 3), gripper frame, against the true surface: on the whole of it and on its observed part."""
-    surface, observed = surface_scores_on(points_gripper_m, truth.vertices_m, truth.faces,
-                                          [truth.samples_m, truth.observed_m], SCORE_THRESHOLDS_M)
+    surface, observed = surface_scores_on(points_gripper_m, truth.vertices_m, truth.faces, truth.samples_m,
+                                          [None, truth.observed], SCORE_THRESHOLDS_M)
     return {"surface": surface, "observed": observed, "observed_fraction": truth.observed_fraction}
 
 

@@ -85,13 +85,14 @@ def surface_scores(points_m: np.ndarray, vertices_m: np.ndarray, faces: np.ndarr
         mesh.triangle.indices = o3d.core.Tensor(np.asarray(faces, dtype=np.int32))
         o3d.utility.random.seed(seed)
         surface_samples_m = np.asarray(mesh.to_legacy().sample_points_uniformly(samples).points)
-    return surface_scores_on(points_m, vertices_m, faces, [surface_samples_m], thresholds_m)[0]
+    return surface_scores_on(points_m, vertices_m, faces, surface_samples_m, [None], thresholds_m)[0]
 
 
-def surface_scores_on(points_m: np.ndarray, vertices_m: np.ndarray, faces: np.ndarray,
-                      sample_sets_m: Sequence[np.ndarray], thresholds_m: Iterable[float] = (0.005,)) -> list[dict]:
-    """``surface_scores`` of one fused cloud (N, 3) against each of several sets of true-surface samples (M_i, 3)
-    (e.g. the whole surface and its observed part), its distance to the mesh computed once."""
+def surface_scores_on(points_m: np.ndarray, vertices_m: np.ndarray, faces: np.ndarray, samples_m: np.ndarray,
+                      subsets: Sequence[np.ndarray | None], thresholds_m: Iterable[float] = (0.005,)) -> list[dict]:
+    """``surface_scores`` of one fused cloud (N, 3) against each of several subsets of the true-surface samples
+    ``samples_m`` (M, 3) (``subsets``: (M,) bool each, None = all; e.g. the whole surface and its observed part):
+    its distance to the mesh and the samples' distance to it computed once."""
     import open3d as o3d
 
     thresholds_m = tuple(thresholds_m)
@@ -99,16 +100,20 @@ def surface_scores_on(points_m: np.ndarray, vertices_m: np.ndarray, faces: np.nd
     if len(points) == 0:
         empty = {"points": 0, "chamfer_mm": None, "chamfer_mean_mm": None,
                  **{f"{key}@{1000 * t:g}mm": 0.0 for t in thresholds_m for key in ("precision", "recall", "fscore")}}
-        return [dict(empty) for _ in sample_sets_m]
+        return [dict(empty) for _ in subsets]
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.asarray(vertices_m, dtype=np.float32)),
                         o3d.core.Tensor(np.asarray(faces, dtype=np.uint32)))
     to_surface = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
     fused = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    samples_m = np.asarray(samples_m, np.float64).reshape(-1, 3)
+    samples_to_fused = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(samples_m))
+                                  .compute_point_cloud_distance(fused))
     results = []
-    for truth in sample_sets_m:
-        sampled = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(truth, np.float64).reshape(-1, 3)))
-        to_fused = np.asarray(sampled.compute_point_cloud_distance(fused))
+    for subset in subsets:
+        truth = samples_m if subset is None else samples_m[subset]
+        to_fused = samples_to_fused if subset is None else samples_to_fused[subset]
+        sampled = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(truth))
         to_samples = np.asarray(fused.compute_point_cloud_distance(sampled))
         scores = {"points": int(len(points)), "chamfer_mm": 1000 * float(to_samples.mean() + to_fused.mean()),
                   "chamfer_mean_mm": 500 * float(to_samples.mean() + to_fused.mean()),
