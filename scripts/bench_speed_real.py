@@ -36,13 +36,8 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
-
-from bench_foreground import measure  # noqa: E402
-from bench_real import DEV_OBJECTS, recording  # noqa: E402
-
-from rslos3d.contract import LABEL_OBJECT  # noqa: E402
-from rslos3d.imageio import read_label, write_json_atomic, write_text_atomic  # noqa: E402
-from rslos3d.synth.composite_dataset import make_composite  # noqa: E402
+# rslos3d and the other benchmarks are imported where used: a timed collect (``--run-collect``) imports only what
+# collect does, from the checkout its PYTHONPATH names.
 
 SETS = {"med7_s0": ("med7", 0), "panda_far_s0": ("panda_far", 0)}
 """Set name -> (recording, composite seed): bench_real's dev sets at 960x540 and 1280x720."""
@@ -50,6 +45,10 @@ SETS = {"med7_s0": ("med7", 0), "panda_far_s0": ("panda_far", 0)}
 
 def dataset(work: Path, name: str) -> Path:
     """The composite set ``name`` under ``work/sets`` (made once, as bench_real makes it)."""
+    from bench_real import DEV_OBJECTS, recording
+
+    from rslos3d.synth.composite_dataset import make_composite
+
     rec, seed = SETS[name]
     root = work / "sets" / name
     if not (root / "composite.json").exists():
@@ -57,13 +56,44 @@ def dataset(work: Path, name: str) -> Path:
     return root
 
 
+PHASES = "phases.json"
+"""Written beside the run's output by ``--run-collect``: seconds from the process's start to the start and end of
+the labelling (``_label_all``: arm sweeps, the hand, the SRN, pass 1 and 2 of every object sweep) and to the end."""
+
+
+def run_collect_timed(phases_path: Path, argv: list[str]) -> int:
+    """``collect argv`` in this process, the seconds of its phases written to ``phases_path`` (the labelling's start
+    and end, by wrapping ``pipeline._label_all``; the rest is start-up before it and the outputs after it)."""
+    start = time.perf_counter()
+    import rslos3d.pipeline as pipeline
+    from rslos3d.collect import main as collect_main
+
+    marks = {"imported_s": time.perf_counter() - start}
+    label_all = pipeline._label_all
+
+    def timed(*args, **kwargs):
+        marks["labelling_start_s"] = time.perf_counter() - start
+        try:
+            return label_all(*args, **kwargs)
+        finally:
+            marks["labelling_end_s"] = time.perf_counter() - start
+
+    pipeline._label_all = timed
+    code = collect_main(argv)
+    marks["end_s"] = time.perf_counter() - start
+    phases_path.write_text(json.dumps(marks))
+    return code
+
+
 def run_collect(data: Path, out: Path, workers: int, pythonpath: Path) -> dict:
-    """``collect`` of the checkout at ``pythonpath`` over ``data`` in a fresh process: wall s, peak MB, report."""
+    """``collect`` of the checkout at ``pythonpath`` over ``data`` in a fresh process: wall s, phases, peak MB,
+    report."""
     if out.exists():
         shutil.rmtree(out)
     env = {**os.environ, "PYTHONPATH": str(pythonpath)}
-    command = [sys.executable, "-m", "rslos3d.collect", str(data), "--out", str(out), "--arm-mask", "model",
-               "--workers", str(workers)]
+    phases_path = out.parent / f"{out.name}.{PHASES}"
+    command = [sys.executable, __file__, "--run-collect", str(phases_path), str(data), "--out", str(out),
+               "--arm-mask", "model", "--workers", str(workers)]
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     start = time.perf_counter()
     done = subprocess.run(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -73,7 +103,11 @@ def run_collect(data: Path, out: Path, workers: int, pythonpath: Path) -> dict:
     peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     report = json.loads((out / "report.json").read_text())
     frames = sum(len(s["outcomes"]) for s in report["sweeps"].values())
-    return {"wall_s": wall_s, "frames": frames, "fps": frames / wall_s,
+    marks = json.loads(phases_path.read_text())
+    phases = {"start-up": marks["labelling_start_s"],
+              "labelling": marks["labelling_end_s"] - marks["labelling_start_s"],
+              "outputs (fusion, scores, COCO, view page)": marks["end_s"] - marks["labelling_end_s"]}
+    return {"wall_s": wall_s, "frames": frames, "fps": frames / wall_s, "phases_s": phases,
             "peak_mb": peak_kb / 1024 if peak_kb > before else None, "stage_ms": report["stage_ms_per_frame"],
             "object_miou": report["metrics"].get("object_miou")}
 
@@ -81,6 +115,9 @@ def run_collect(data: Path, out: Path, workers: int, pythonpath: Path) -> dict:
 def label_agreement(a: Path, b: Path) -> float | None:
     """Mean IoU of the object label (2) between two runs' ``labels/`` over the object frames either labelled (both
     empty: 1); None when neither has any."""
+    from rslos3d.contract import LABEL_OBJECT
+    from rslos3d.imageio import read_label
+
     ious = []
     for path in sorted((a / "labels").glob("object_*/*.png")):
         other = b / path.relative_to(a)
@@ -104,6 +141,14 @@ def markdown(rows: list[dict], workers: int, baseline: str | None) -> str:
             lines.append(f"| {row['set']} | {row['size']} | {run['frames']} | {name} | {run['wall_s']:.1f} | "
                          f"**{run['fps']:.2f}** | {peak} | {run['object_miou']:.3f} | "
                          f"{'-' if agree is None else f'{agree:.4f}'} |")
+    lines += ["", "Where the wall time goes, s (start-up: imports, reading the sweeps, the workers' start with the "
+              "first sweep's frames is labelling):", "",
+              "| set | checkout | " + " | ".join(next(iter(rows[0]["runs"].values()))["phases_s"]) + " |",
+              "|---|---|" + "---|" * len(next(iter(rows[0]["runs"].values()))["phases_s"])]
+    for row in rows:
+        for name, run in row["runs"].items():
+            lines.append(f"| {row['set']} | {name} | " + " | ".join(f"{v:.1f}" for v in run["phases_s"].values())
+                         + " |")
     lines += ["", "Per stage, ms per frame (this checkout):", ""]
     stages = sorted({k for row in rows for k in row["runs"]["this"]["stage_ms"]})
     lines += ["| set | " + " | ".join(stages) + " |", "|---|" + "---|" * len(stages)]
@@ -120,6 +165,8 @@ def markdown(rows: list[dict], workers: int, baseline: str | None) -> str:
 
 
 def main() -> int:
+    if len(sys.argv) > 2 and sys.argv[1] == "--run-collect":  # the timed collect of one run, in its own process
+        return run_collect_timed(Path(sys.argv[2]), sys.argv[3:])
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--work", type=Path, required=True)
     parser.add_argument("--workers", type=int, default=2)
@@ -127,6 +174,10 @@ def main() -> int:
     parser.add_argument("--sets", nargs="+", choices=list(SETS), default=list(SETS))
     parser.add_argument("--paper-frames", type=int, default=3, help="frames per sweep for the paper's comparison")
     args = parser.parse_args()
+    from bench_foreground import measure
+
+    from rslos3d.imageio import write_json_atomic, write_text_atomic
+
     rows = []
     for name in args.sets:
         data = dataset(args.work, name)
