@@ -110,7 +110,6 @@ OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
 resumed run may change them."""
 
 
-
 class FrameLabels(NamedTuple):
     """``label_frame``'s result: the outcome, the label image (H, W) uint8 or None, the frame's images (overlays,
     pass 2) or None, and the robot's render pass 1 made of it (the model check's: the image box (v0, v1, u0, u1)
@@ -120,6 +119,7 @@ class FrameLabels(NamedTuple):
     labels: np.ndarray | None
     data: FrameData | None
     robot_render: tuple[Box, np.ndarray] | None = None
+
 
 #: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
 ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
