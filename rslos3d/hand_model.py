@@ -115,7 +115,8 @@ def in_tool_cylinder(depth_m: np.ndarray, camera, T_camera_gripper: np.ndarray, 
     """(H, W) bool: readings (``depth_m`` z-depth, m) inside the cylinder of ``radius_m`` around the gripper's z axis,
     from just behind the gripper origin (2 cm) out to ``reach_m``: where an unmodelled tool can be. Its readings
     overhang the URDF's outline for another reason than the sensor's halo, which is measured without them."""
-    from .geometry import pixel_rays, project
+    from .geometry import pixel_rays
+    from .raycast import image_box
     from .transforms import apply_T, inv_T
 
     inside = np.zeros(depth_m.shape, bool)
@@ -123,12 +124,7 @@ def in_tool_cylinder(depth_m: np.ndarray, camera, T_camera_gripper: np.ndarray, 
     ends = apply_T(T_camera_gripper, np.array([[0.0, 0.0, -0.02], [0.0, 0.0, reach_m]]))
     corners = np.array([end + [x, y, z] for end in ends for x in (-radius_m, radius_m) for y in (-radius_m, radius_m)
                         for z in (-radius_m, radius_m)])
-    if np.any(corners[:, 2] <= 0.01):
-        v0, v1, u0, u1 = 0, camera.height, 0, camera.width  # reaches behind the camera: the whole image
-    else:
-        uv, _ = project(corners, camera)
-        u0, v0 = (max(int(np.floor(c)), 0) for c in uv.min(axis=0))
-        u1, v1 = (min(int(np.ceil(c)) + 1, n) for c, n in zip(uv.max(axis=0), (camera.width, camera.height)))
+    v0, v1, u0, u1 = image_box(corners, camera)  # the whole image where it reaches behind the camera
     if v1 <= v0 or u1 <= u0:
         return inside
     points = (pixel_rays(camera)[v0:v1, u0:u1] * depth_m[v0:v1, u0:u1, None]).reshape(-1, 3).astype(np.float64)
@@ -147,9 +143,10 @@ def build_hand_model(views: list[PassView], config: HandModelConfig = HandModelC
     model_config = replace(config.model_config, min_piece_views=max(
         config.min_piece_views, int(np.ceil(config.min_piece_view_share * len(views)))))
     footprint = pixel_footprint_m(views)
-    model, reason = build_model(views, model_config, model_voxel_m(footprint, model_config))
-    if model is None:  # build_model speaks of an object's pass-1 pixels: here they are the arm's unmodelled ones
-        return None, reason.replace("pass-1 object pixels", "unmodelled pixels at the hand")
+    model, reason = build_model(views, model_config, model_voxel_m(footprint, model_config),
+                                "unmodelled pixels at the hand")
+    if model is None:
+        return None, reason
     carving = carve_voxel(footprint, model_config)
     model, _ = carve_model(model, (model_votes(model, view, carving) for view in views), carving)
     if len(model.triangles) == 0:

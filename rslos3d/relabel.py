@@ -286,10 +286,12 @@ def model_voxel_m(footprint_m: float | None, config: RelabelConfig = RelabelConf
 
 
 def build_model(views: Iterable[PassView], config: RelabelConfig = RelabelConfig(),
-                voxel_m: float | None = None) -> tuple[ObjectModel | None, str]:
+                voxel_m: float | None = None, fused_pixels: str = "pass-1 object pixels") -> tuple[ObjectModel | None,
+                                                                                                 str]:
     """The object model from pass 1's labels of ``views``; (None, why) when too few views are usable.
 
-    ``voxel_m``: the TSDF voxel edge (``model_voxel_m`` of the views; default the fusion config's).
+    ``voxel_m``: the TSDF voxel edge (``model_voxel_m`` of the views; default the fusion config's); ``fused_pixels``:
+    what the views' fused pixels are, for the reason (the hand model fuses the arm's unmodelled pixels).
     """
     fusion = config.model if voxel_m is None else replace(config.model, voxel_size_m=voxel_m,
                                                            trunc_voxels=config.model_trunc_voxels,
@@ -307,10 +309,10 @@ def build_model(views: Iterable[PassView], config: RelabelConfig = RelabelConfig
             continue
         used.append(view.key)
     if len(used) < fusion.min_views:
-        return None, f"{len(used)} views with pass-1 object pixels (at least {fusion.min_views} needed for a model)"
+        return None, f"{len(used)} views with {fused_pixels} (at least {fusion.min_views} needed for a model)"
     _, _, vertices, faces, _ = tsdf.extract()
     if len(faces) == 0:
-        return None, "the fused pass-1 object pixels hold no surface"
+        return None, f"the fused {fused_pixels} hold no surface"
     return ObjectModel(vertices.astype(np.float32), faces.astype(np.uint32), tuple(used)), ""
 
 
