@@ -14,7 +14,7 @@ import numpy as np
 
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from .errors import check_number
-from .refine import scaled_kernel
+from .refine import distance_px, inside_distance_px, scaled_kernel
 
 
 @dataclass(frozen=True)
@@ -75,8 +75,8 @@ def trim_halo(obj: np.ndarray, rgb: np.ndarray, halo_px: float, robot_here: np.n
     colour the pixels keep. The colour models are the object's core (deeper inside than the halo) and the ring just
     outside it (not on the robot), as smoothed RGB histograms; pixel by pixel, no smoothing term: a thin handle's
     own pixels stay. An object without a core (thinner than twice the halo) is left as it is."""
-    inside = cv2.distanceTransform(obj.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    outside = cv2.distanceTransform((~obj).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    inside = inside_distance_px(obj)
+    outside = distance_px(obj, 2 * halo_px + 2)
     ring = obj & (inside <= halo_px)
     core = obj & (inside > halo_px)
     around = ~obj & (outside <= 2 * halo_px + 2) & ~robot_here

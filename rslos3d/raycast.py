@@ -59,19 +59,26 @@ def cast_mesh(scene: o3d.t.geometry.RaycastingScene, vertices_scene: np.ndarray,
     v0, v1, u0, u1 = box
     depth = np.full((camera.height, camera.width), np.nan, np.float32)
     triangle = np.full((camera.height, camera.width), -1, np.int64)
-    directions = pixel_rays(camera)[v0:v1, u0:u1]
-    if directions.size == 0:
-        return MeshRender(depth, triangle, box)
+    if v1 > v0 and u1 > u0:
+        depth[v0:v1, u0:u1], triangle[v0:v1, u0:u1] = cast_box(scene, T, camera, box, threads)
+    return MeshRender(depth, triangle, box)
+
+
+def cast_box(scene: o3d.t.geometry.RaycastingScene, T_scene_camera: np.ndarray, camera: Camera, box: Box,
+             threads: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The rays of the pixels in ``box`` (non-empty) cast into ``scene`` from ``camera`` at ``T_scene_camera``
+    (4, 4): z-depth (v1 - v0, u1 - u0) float32 m (NaN: no hit) and the triangle hit (int64, -1: none)."""
+    v0, v1, u0, u1 = box
+    T = np.asarray(T_scene_camera, dtype=np.float64)
     # Directions turned into the scene's frame keep their length: t stays the camera's z-depth (rays have z = 1).
-    directions = directions @ T[:3, :3].T.astype(np.float32)
+    directions = pixel_rays(camera)[v0:v1, u0:u1] @ T[:3, :3].T.astype(np.float32)
     origins = np.broadcast_to(T[:3, 3].astype(np.float32), directions.shape)
     rays = np.concatenate([origins, directions], axis=-1)
     result = scene.cast_rays(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=threads)
     t_hit = result["t_hit"].numpy()
     hit = np.isfinite(t_hit)
-    depth[v0:v1, u0:u1] = np.where(hit, t_hit, np.nan)
-    triangle[v0:v1, u0:u1] = np.where(hit, result["primitive_ids"].numpy().astype(np.int64), -1)
-    return MeshRender(depth, triangle, box)
+    return (np.where(hit, t_hit, np.nan).astype(np.float32, copy=False),
+            np.where(hit, result["primitive_ids"].numpy().astype(np.int64), -1))
 
 
 def image_box(vertices_camera: np.ndarray, camera: Camera) -> Box:

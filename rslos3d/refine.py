@@ -104,14 +104,43 @@ def dilate_mask(mask: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     by the kernel's half size: the same pixels as dilating the whole frame (nothing farther is reached), at the
     cost of the box (a hand's region is a few percent of a 1280x720 frame)."""
     out = np.zeros(mask.shape, bool)
+    v0, v1, u0, u1 = _grown_box(mask, max(kernel.shape) // 2)
+    if v1 > v0:
+        out[v0:v1, u0:u1] = cv2.dilate(mask[v0:v1, u0:u1].astype(np.uint8), kernel).astype(bool)
+    return out
+
+
+def distance_px(mask: np.ndarray, reach_px: float) -> np.ndarray:
+    """(H, W) float32 Euclidean distance (px) of every pixel centre to the nearest pixel of ``mask`` (H, W) bool (0 on
+    it), computed only in the mask's box grown past ``reach_px``: exact up to ``reach_px``, beyond it possibly +inf
+    (every caller asks "within reach?"). Without mask pixels, +inf everywhere."""
+    out = np.full(mask.shape, np.inf, np.float32)
+    v0, v1, u0, u1 = _grown_box(mask, int(np.ceil(reach_px)) + 1)
+    if v1 > v0:
+        out[v0:v1, u0:u1] = cv2.distanceTransform((~mask[v0:v1, u0:u1]).astype(np.uint8), cv2.DIST_L2,
+                                                  cv2.DIST_MASK_PRECISE)
+    return out
+
+
+def inside_distance_px(mask: np.ndarray) -> np.ndarray:
+    """(H, W) float32 Euclidean distance (px) of every pixel of ``mask`` (H, W) bool to the nearest pixel outside it
+    (the image border is not outside: OpenCV's rule), 0 off it; computed in the mask's box grown by 1 px, whose rim
+    is outside: the whole frame's values."""
+    out = np.zeros(mask.shape, np.float32)
+    v0, v1, u0, u1 = _grown_box(mask, 1)
+    if v1 > v0:
+        out[v0:v1, u0:u1] = cv2.distanceTransform(mask[v0:v1, u0:u1].astype(np.uint8), cv2.DIST_L2,
+                                                  cv2.DIST_MASK_PRECISE)
+    return out
+
+
+def _grown_box(mask: np.ndarray, margin_px: int) -> tuple[int, int, int, int]:
+    """(v0, v1, u0, u1): the box of ``mask``'s pixels grown by ``margin_px``, clipped to the image; empty: (0,0,0,0)."""
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if len(rows) == 0:
-        return out
-    ry, rx = kernel.shape[0] // 2, kernel.shape[1] // 2
-    v0, v1 = max(rows[0] - ry, 0), min(rows[-1] + ry + 1, mask.shape[0])
-    u0, u1 = max(cols[0] - rx, 0), min(cols[-1] + rx + 1, mask.shape[1])
-    out[v0:v1, u0:u1] = cv2.dilate(mask[v0:v1, u0:u1].astype(np.uint8), kernel).astype(bool)
-    return out
+        return 0, 0, 0, 0
+    return (max(rows[0] - margin_px, 0), min(rows[-1] + margin_px + 1, mask.shape[0]),
+            max(cols[0] - margin_px, 0), min(cols[-1] + margin_px + 1, mask.shape[1]))
 
 
 def refine(m0: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray, config: RefineConfig = RefineConfig(),

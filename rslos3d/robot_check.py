@@ -27,7 +27,7 @@ import numpy as np
 
 from .contract import REFERENCE_WIDTH_PX
 from .errors import ConfigError
-from .refine import scaled_kernel
+from .refine import distance_px, scaled_kernel
 from .robot_render import visible_silhouette
 
 NO_DEPTH_M = 1e6
@@ -108,16 +108,11 @@ class ModelResiduals:
                 "model_px": self.model_px, "halo_px": round(self.halo_px, 2)}
 
 
-def _distance_px(mask: np.ndarray) -> np.ndarray:
-    """(H, W) float32 Euclidean distance (px) of every pixel centre to the nearest pixel of ``mask`` (0 on it)."""
-    return cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-
-
 def _grow(mask: np.ndarray, radius_px: float) -> np.ndarray:
     """``mask`` (H, W) bool grown by every pixel whose centre lies within ``radius_px`` (Euclidean) of it."""
     if radius_px <= 0 or not mask.any():
         return mask
-    return _distance_px(mask) <= radius_px
+    return distance_px(mask, radius_px) <= radius_px
 
 
 def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: np.ndarray,
@@ -140,7 +135,8 @@ def check_robot_mask(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m:
     silhouette = np.isfinite(model_depth_m)
     if not silhouette.any():
         return foreground
-    distance = _distance_px(silhouette)  # one transform for the bound and the reach
+    # One transform for the bound, the reach and the halo, exact as far as the farthest of them.
+    distance = distance_px(silhouette, max(config.attached_reach_px * scale, halo_px + config.tolerance_px * scale))
     bound = distance <= config.tolerance_px * scale
     outside = foreground & ~bound
     checked = foreground & bound

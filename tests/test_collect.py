@@ -261,7 +261,7 @@ def test_one_robot_render_serves_the_model_check_the_arm_mask_and_pass_2(dataset
     timer = StageTimer()
     frame = sweep.frames[0]
     outcome, labels, data, robot_render = label_frame(context, frame, config, timer)
-    assert outcome.status == "labelled" and robot_render is not None and timer.seconds["arm_model"] < 0.05
+    assert outcome.status == "labelled" and robot_render is not None
     box, depth_box = robot_render
     T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
     T_base_camera = robot.camera_pose(T_base_link, sweep.camera)

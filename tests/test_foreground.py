@@ -141,6 +141,29 @@ def test_real_med7_second_robot_is_not_labelled(med7_sweep):
         assert set(fg.seeded_links) >= {"lbr_link_3", "lbr_link_5"}
 
 
+def test_the_robot_rendered_link_by_link_is_the_posed_robot_rendered_whole(med7_sweep):
+    """Each link cast in its own scene, built once, nearest hit kept (``render_robot``), against one scene of the
+    posed robot per frame (``cast_robot`` over ``robot_scene``): the real Med7's poses, links hiding each other."""
+    from rslos3d.robot_render import cast_robot, posed_vertices, render_robot, robot_mesh, robot_scene
+    from rslos3d.transforms import inv_T
+
+    robot = RobotModel(med7_sweep.robot.urdf)
+    mesh, camera = robot_mesh(robot), med7_sweep.camera
+    for frame in med7_sweep.frames:
+        T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
+        T_camera_base = inv_T(robot.camera_pose(T_base_link, camera))
+        vertices = posed_vertices(mesh, {link: T_camera_base @ T_base_link[link] for link in mesh.links})
+        whole = cast_robot(mesh, robot_scene(mesh, vertices), vertices, np.eye(4), camera)
+        by_link = render_robot(mesh, T_base_link, inv_T(T_camera_base), camera)
+        assert whole.mask.sum() > 10_000
+        # Float rounding differs between the two frames' arithmetic: a ray grazing a triangle edge may flip.
+        assert (whole.mask != by_link.mask).sum() <= 3
+        both = whole.mask & by_link.mask
+        assert (whole.link[both] != by_link.link[both]).sum() <= 3
+        assert np.sum(np.abs(whole.depth_m[both] - by_link.depth_m[both]) > 1e-4) <= 3
+        assert len(np.unique(by_link.link[by_link.mask])) >= 4
+
+
 def _held_region_whole_frame(depth_m, camera, center, radius):
     """The held-object region computed over every pixel (the definition ``held_object_region`` must equal)."""
     from rslos3d.geometry import pixel_rays
@@ -214,3 +237,30 @@ def test_dilation_in_the_masks_box_is_the_whole_frames():
         kernel = scaled_kernel(int(rng.integers(1, 80)), 80 * int(rng.integers(1, 8)))
         whole = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
         np.testing.assert_array_equal(dilate_mask(mask, kernel), whole)
+
+
+def test_distances_in_the_masks_box_are_the_whole_frames():
+    """``distance_px`` (to a mask, within a reach) and ``inside_distance_px`` (to a mask's outside) work in the mask's
+    box: the whole-frame Euclidean transform's values (to float32 rounding), up to the reach, for masks at the
+    image's edges and corners, several parts and none."""
+    import cv2
+
+    from rslos3d.refine import distance_px, inside_distance_px
+
+    rng = np.random.default_rng(4)
+    for _ in range(300):
+        mask = np.zeros((48, 80), bool)
+        for _ in range(int(rng.integers(0, 4))):
+            v, u = rng.integers(0, 48), rng.integers(0, 80)
+            mask[v:v + rng.integers(1, 15), u:u + rng.integers(1, 25)] = True
+        reach = float(rng.uniform(0.5, 40))
+        to_mask = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        ours = distance_px(mask, reach)
+        near = to_mask <= reach
+        if mask.any():
+            np.testing.assert_allclose(ours[near], to_mask[near], atol=1e-4)  # float32 rounding of the square root
+            assert np.all(ours[~near] > reach - 1e-4)
+        else:
+            assert np.all(np.isinf(ours))
+        inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        np.testing.assert_allclose(inside_distance_px(mask), inside, atol=1e-4)
