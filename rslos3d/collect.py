@@ -136,8 +136,10 @@ def _collect(args: argparse.Namespace) -> int:
     if summary.metrics and summary.metrics.get("object_miou") is not None:  # also absent: {"error": ...}
         m = summary.metrics
         passes = f"; pass 1: {m['pass1']['contract']['object_miou']:.3f}" if "pass1" in m else ""
+        boundary, outline_f = m.get("object_boundary_iou"), m.get("object_boundary_f")
         print(f"object mIoU {m['object_miou']:.3f} (against gt/; every frame scored, DESIGN.md's rule: "
-              f"{m['contract']['object_miou']:.3f}{passes})")
+              f"{m['contract']['object_miou']:.3f}{passes})"
+              + (f"; boundary IoU {boundary:.3f}, boundary F {outline_f:.3f}" if boundary is not None else ""))
     if summary.clouds:
         made = [name for name, entry in summary.clouds["objects"].items() if entry["cloud"]]
         print(f"clouds: {len(made)} of {len(summary.clouds['objects'])} objects fused -> {args.out / 'clouds'}")

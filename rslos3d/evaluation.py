@@ -17,7 +17,7 @@ import numpy as np
 from .contract import LABEL_IGNORE, LABEL_OBJECT
 from .errors import InputError
 from .imageio import read_label, write_figure
-from .metrics import image_scores, mean_scores
+from .metrics import BOUNDARY_DILATION_RATIO, BOUNDARY_F_TOLERANCE_RATIO, image_scores, mean_scores
 from .sweep import Sweep, find_sweeps
 
 EVALUATION_FORMAT = "rslos3d.evaluation/1"
@@ -98,6 +98,8 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
         "per_object_iou": {k: _mean(v) for k, v in per_object.items()},
         "per_object": {name: {
             "iou": _mean([i["scores"]["object"]["iou"] for i in images]),
+            "boundary_iou": _mean([i["scores"]["object"].get("boundary_iou") for i in images]),
+            "boundary_f": _mean([i["scores"]["object"].get("boundary_f") for i in images]),
             "precision": _mean([i["scores"]["object"]["precision"] for i in images]),
             "recall": _mean([i["scores"]["object"]["recall"] for i in images]),
             "object_px": _mean([i["scores"]["object"]["gt_px"] for i in images]),
@@ -112,6 +114,8 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
         "object_in_view": sum(s["object_in_view"] for s in sweeps_out.values()),
         "object_in_view_labelled": sum(s["object_in_view_labelled"] for s in sweeps_out.values()),
     }
+    overall["object_boundary_iou"] = _mean([v["boundary_iou"] for v in overall["per_object"].values()])
+    overall["object_boundary_f"] = _mean([v["boundary_f"] for v in overall["per_object"].values()])
     evaluation = {"format": EVALUATION_FORMAT, "labels": labels_folder, "overall": overall, "sweeps": sweeps_out}
     if (out / "clouds").is_dir() and labels_folder == "labels":
         from .clouds import score_clouds
@@ -133,13 +137,16 @@ def contract_scores(sweeps_out: dict[str, dict]) -> dict:
             per_object.setdefault(s["object"], []).append(mean["object"])
         if s["kind"] == "arm" and "robot" in mean:
             robot.append(mean["robot"]["iou"])
-    objects = {name: {key: _mean([m[key] for m in means]) for key in ("iou", "precision", "recall")}
+    objects = {name: {key: _mean([m.get(key) for m in means]) for key in ("iou", "precision", "recall", "boundary_iou",
+                                                                                "boundary_f")}
                for name, means in per_object.items()}
     for name, means in per_object.items():
         objects[name]["frames"] = int(sum(m["images"] for m in means))
     return {"object_miou": _mean([o["iou"] for o in objects.values()]),
             "object_precision": _mean([o["precision"] for o in objects.values()]),
             "object_recall": _mean([o["recall"] for o in objects.values()]),
+            "object_boundary_iou": _mean([o["boundary_iou"] for o in objects.values()]),
+            "object_boundary_f": _mean([o["boundary_f"] for o in objects.values()]),
             "robot_miou_arm_sweeps": _mean(robot), "per_object": objects}
 
 
@@ -185,26 +192,31 @@ def paper_tables(evaluations: dict[str, dict]) -> str:
 
 
 def plot_per_object(evaluations: dict[str, dict], folder: Path) -> list[Path]:
-    """PNG plots of per-object mIoU against pixels per object and against mean saturation (the paper's figures)."""
+    """PNG plots of per-object mIoU against pixels per object and against mean saturation (the paper's figures), and
+    of per-object boundary IoU against pixels per object (small objects are mostly outline)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     written = []
-    for key, label, name in (("object_px", "object pixels per frame (ground truth)", "miou_vs_pixels.png"),
-                             ("saturation", "mean HSV saturation of the object", "miou_vs_saturation.png")):
+    for key, label, score, name in (
+            ("object_px", "object pixels per frame (ground truth)", "iou", "miou_vs_pixels.png"),
+            ("saturation", "mean HSV saturation of the object", "iou", "miou_vs_saturation.png"),
+            ("object_px", "object pixels per frame (ground truth)", "boundary_iou", "boundary_iou_vs_pixels.png"),
+            ("object_px", "object pixels per frame (ground truth)", "boundary_f", "boundary_f_vs_pixels.png")):
         figure, axes = plt.subplots(figsize=(6, 4), dpi=120)
         for method, evaluation in evaluations.items():
             per_object = evaluation["overall"]["per_object"]
             xs = [v[key] for v in per_object.values()]
-            ys = [v["iou"] for v in per_object.values()]
+            ys = [np.nan if v.get(score) is None else v[score] for v in per_object.values()]
             axes.scatter(xs, ys, label=method, s=24)
             if method == next(iter(evaluations)):
                 for obj, x, y in zip(per_object, xs, ys):
                     axes.annotate(obj, (x, y), fontsize=6, xytext=(3, 3), textcoords="offset points")
         axes.set_xlabel(label)
-        axes.set_ylabel("object mIoU")
+        axes.set_ylabel({"iou": "object mIoU", "boundary_iou": "object boundary IoU (Cheng et al. 2021)",
+                         "boundary_f": f"object boundary F ({BOUNDARY_F_TOLERANCE_RATIO:g} of the diagonal)"}[score])
         axes.set_ylim(0, 1)
         axes.grid(alpha=0.3)
         axes.legend(fontsize=7)
@@ -251,6 +263,10 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
              f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |",
              f"| object mIoU, every frame scored (DESIGN.md's rule, the held-back benchmarks') | "
              f"{fmt(o['contract']['object_miou'])} |",
+             f"| object boundary IoU (Cheng et al. 2021, band {BOUNDARY_DILATION_RATIO:g} of the diagonal; mean of "
+             f"per-object means) | {fmt(o.get('object_boundary_iou'))} |",
+             f"| object boundary F (outlines within {BOUNDARY_F_TOLERANCE_RATIO:g} of the diagonal; mean of "
+             f"per-object means) | {fmt(o.get('object_boundary_f'))} |",
              f"| object frames labelled, of those showing >= {MIN_OBJECT_PX} object px | "
              f"{o['object_in_view_labelled']} of {o['object_in_view']} |", ""]
     if pass1 is not None:
@@ -259,20 +275,26 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
         lines += ["No frame carries object labels (2) — an output of a version before the SRN, or every object frame "
                   "skipped (see report.md) — so object mIoU is 0 and the foreground row is the one to read.", ""]
     if o["per_object"]:
-        lines += ["| object | frames | px per frame | saturation | IoU | precision | recall |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += ["| object | frames | px per frame | saturation | IoU | boundary IoU | boundary F | precision "
+                  "| recall |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for name, v in o["per_object"].items():
             lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {fmt(v['saturation'])} | "
-                         f"{fmt(v['iou'])} | {fmt(v['precision'])} | {fmt(v['recall'])} |")
-        lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`.", ""]
+                         f"{fmt(v['iou'])} | {fmt(v.get('boundary_iou'))} | {fmt(v.get('boundary_f'))} | "
+                         f"{fmt(v['precision'])} | "
+                         f"{fmt(v['recall'])} |")
+        lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`, `boundary_iou_vs_pixels.png`, "
+                  "`boundary_f_vs_pixels.png`.", ""]
     lines += clouds_markdown(evaluation.get("clouds") or {})
     lines += [
-             "| sweep | kind | object | labelled | class | IoU | precision | recall |",
-             "|---|---|---|---|---|---|---|---|"]
+             "| sweep | kind | object | labelled | class | IoU | boundary IoU | boundary F | precision | recall |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for name, s in evaluation["sweeps"].items():
         for cls, m in s["mean"].items():
             lines.append(f"| {name} | {s['kind']} | {s['object'] or ''} | {s['labelled']}/{s['frames_with_gt']} | "
-                         f"{cls} | {m['iou']:.3f} | {m['precision']:.3f} | {m['recall']:.3f} |")
+                         f"{cls} | {m['iou']:.3f} | {fmt(m.get('boundary_iou'))} | {fmt(m.get('boundary_f'))} | "
+                         f"{m['precision']:.3f} | "
+                         f"{m['recall']:.3f} |")
     return "\n".join(lines) + "\n"
 
 

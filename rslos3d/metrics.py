@@ -1,14 +1,25 @@
-"""Segmentation metrics against ground truth: per-image IoU, precision, recall per class; the paper's mIoU.
+"""Segmentation metrics against ground truth: per-image IoU, precision, recall and boundary IoU per class; the
+paper's mIoU.
 
 Classes are sets of label values: robot {1}, object {2}, foreground {1, 2} (arm + held object).
 Pixels labelled 255 (ignore) in the ground truth are left out. A class is scored on an image
 only when the ground truth has it; a missing prediction counts as empty.
+
+Boundary IoU (Cheng, Girshick, Dollar, Berg, Kirillov, CVPR 2021) is the IoU of the two masks' inner bands: the
+pixels of a mask within ``d`` px (chessboard distance) of its outline or the image's edge, ``d`` =
+``BOUNDARY_DILATION_RATIO`` of the image diagonal, as their ``boundary-iou-api`` computes it (erosion by a 3x3 square
+``d`` times after a 1 px zero pad). Region IoU hardly moves when an outline is jagged or a thin handle is lost;
+boundary IoU does, which is what a detector trained on the labels learns from. On objects a few thousand pixels
+large the band is most of the object and boundary IoU comes close to region IoU, so the outline is also scored
+alone: the boundary F-score (Martin et al. 2004, DAVIS's ``F``) of the masks' 1 px outlines matched within
+``BOUNDARY_F_TOLERANCE_RATIO`` of the diagonal (2 px at 640x480); the image's edge is no outline there.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 
+import cv2
 import numpy as np
 
 from .contract import LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT
@@ -17,10 +28,86 @@ CLASSES: dict[str, tuple[int, ...]] = {"robot": (LABEL_ROBOT,), "object": (LABEL
                                        "foreground": (LABEL_ROBOT, LABEL_OBJECT)}
 
 
-def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) -> dict[str, float] | None:
-    """IoU, precision and recall of one class on one image, or None when ``gt`` lacks the class.
+BOUNDARY_DILATION_RATIO = 0.02
+"""Boundary IoU's band width as a share of the image diagonal (Cheng et al. 2021: 0.02; 16 px at 640x480, 29 px at
+1280x720)."""
 
-    ``prediction`` and ``gt`` are (H, W) uint8 label images. Precision is 0 when nothing was predicted.
+
+def boundary_width_px(shape: tuple[int, ...]) -> int:
+    """Boundary IoU's band width ``d`` (px, >= 1) for an image of ``shape`` (H, W, ...)."""
+    return max(1, int(round(BOUNDARY_DILATION_RATIO * float(np.hypot(shape[0], shape[1])))))
+
+
+def boundary_band(mask: np.ndarray, width_px: int) -> np.ndarray:
+    """(H, W) bool: the pixels of ``mask`` (H, W) bool within ``width_px`` (chessboard distance) of a pixel outside it
+    or of the image's edge (``boundary-iou-api``'s ``mask_to_boundary``), computed in the mask's box (outside it
+    nothing is eroded into)."""
+    band = np.zeros(mask.shape, bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    if len(rows) == 0:
+        return band
+    v0, v1, u0, u1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    crop = np.pad(mask[v0:v1, u0:u1].astype(np.uint8), 1)  # zeros past the box (or the image's edge) erode inward
+    size = 2 * width_px + 1
+    inner = cv2.erode(crop, np.ones((size, size), np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    band[v0:v1, u0:u1] = (crop > inner)[1:-1, 1:-1]
+    return band
+
+
+def boundary_iou(prediction: np.ndarray, truth: np.ndarray, keep: np.ndarray | None = None,
+                 width_px: int | None = None) -> float:
+    """Boundary IoU of two (H, W) bool masks (module docstring), over the pixels ``keep`` (H, W) bool (None: all;
+    the bands are taken from the whole masks, then the pixels not kept left out); ``width_px``: the band's width
+    (None: ``boundary_width_px``). 1 when neither mask has a band pixel."""
+    width = boundary_width_px(truth.shape) if width_px is None else width_px
+    a, b = boundary_band(prediction, width), boundary_band(truth, width)
+    if keep is not None:
+        a, b = a & keep, b & keep
+    union = int(np.sum(a | b))
+    return float(np.sum(a & b) / union) if union else 1.0
+
+
+BOUNDARY_F_TOLERANCE_RATIO = 0.0025
+"""The boundary F-score's match tolerance as a share of the image diagonal: 2 px at 640x480, 4 px at 1280x720 (a
+jagged halo one or two pixels wide fails it, an outline off by a pixel passes)."""
+
+
+def outline(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels of ``mask`` (H, W) bool with a 4-neighbour outside it (not the image's edge)."""
+    inner = cv2.erode(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3)),
+                      borderType=cv2.BORDER_REPLICATE)
+    return mask & ~inner.astype(bool)
+
+
+def boundary_fscore(prediction: np.ndarray, truth: np.ndarray, keep: np.ndarray | None = None,
+                    tolerance_px: float | None = None) -> float:
+    """Boundary F-score of two (H, W) bool masks (module docstring): the harmonic mean of the share of the
+    prediction's outline within ``tolerance_px`` (None: ``BOUNDARY_F_TOLERANCE_RATIO`` of the diagonal) of the
+    truth's outline and the reverse, outline pixels outside ``keep`` (H, W) bool left out. 1 when neither mask has an
+    outline, 0 when only one has."""
+    if tolerance_px is None:
+        tolerance_px = BOUNDARY_F_TOLERANCE_RATIO * float(np.hypot(truth.shape[0], truth.shape[1]))
+    a, b = outline(prediction), outline(truth)
+    if keep is not None:
+        a, b = a & keep, b & keep
+    if not a.any() and not b.any():
+        return 1.0
+    if not a.any() or not b.any():
+        return 0.0
+    to_a = cv2.distanceTransform((~a).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    to_b = cv2.distanceTransform((~b).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    precision = float(np.mean(to_b[a] <= tolerance_px))
+    recall = float(np.mean(to_a[b] <= tolerance_px))
+    return 2 * precision * recall / (precision + recall) if precision + recall else 0.0
+
+
+def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) -> dict[str, float] | None:
+    """IoU, precision, recall, boundary IoU and boundary F of one class on one image, or None when ``gt`` lacks the
+    class.
+
+    ``prediction`` and ``gt`` are (H, W) uint8 label images. Precision is 0 when nothing was predicted. The boundary
+    bands are the class's outlines in each image (the truth's where it meets another known label: an ignore region
+    is no outline), less the ignored pixels.
     """
     values = tuple(values)
     keep = gt != LABEL_IGNORE
@@ -28,6 +115,11 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
     if not truth.any():
         return None
     predicted = np.isin(prediction, values) & keep
+    # The truth's outline runs only where the class meets a known other label: against ignored pixels it is unknown
+    # (they count as the class for the bands and outlines, then leave them with ``keep``).
+    whole_prediction, whole_truth = np.isin(prediction, values), np.isin(gt, values) | ~keep
+    boundary = boundary_iou(whole_prediction, whole_truth, keep)
+    outline_f = boundary_fscore(whole_prediction, whole_truth, keep)
     tp = int(np.sum(truth & predicted))
     fp = int(np.sum(predicted & ~truth))
     fn = int(np.sum(truth & ~predicted))
@@ -35,6 +127,8 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
         "iou": tp / (tp + fp + fn),
         "precision": tp / (tp + fp) if tp + fp else 0.0,
         "recall": tp / (tp + fn),
+        "boundary_iou": boundary,
+        "boundary_f": outline_f,
         "gt_px": int(truth.sum()),
     }
 
@@ -52,14 +146,17 @@ def image_scores(prediction: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, 
 
 
 def mean_scores(per_image: Iterable[Mapping[str, Mapping[str, float]]]) -> dict[str, dict[str, float]]:
-    """Per class, the mean IoU, precision and recall over the images that have it (and their count)."""
+    """Per class, the mean IoU, precision, recall, boundary IoU and boundary F over the images that have it (and their
+    count)."""
     sums: dict[str, dict[str, list[float]]] = {}
     for scores in per_image:
         for name, values in scores.items():
-            entry = sums.setdefault(name, {"iou": [], "precision": [], "recall": []})
+            entry = sums.setdefault(name, {"iou": [], "precision": [], "recall": [], "boundary_iou": [],
+                                           "boundary_f": []})
             for key in entry:
-                entry[key].append(values[key])
-    return {name: {**{k: float(np.mean(v)) for k, v in entry.items()}, "images": len(entry["iou"])}
+                if key in values:  # an evaluation.json of a version before boundary IoU has none
+                    entry[key].append(values[key])
+    return {name: {**{k: float(np.mean(v)) for k, v in entry.items() if v}, "images": len(entry["iou"])}
             for name, entry in sums.items()}
 
 

@@ -1156,8 +1156,11 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                   f"| object mIoU (mean of per-object means) | {fmt(m['object_miou'])} |",
                   f"| robot mIoU (arm sweeps) | {fmt(m['robot_miou_arm_sweeps'])} |",
                   f"| arm + object foreground mIoU (object sweeps) | {fmt(m['foreground_miou_object_sweeps'])} |"]
-        lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {fmt(m['contract']['object_miou'])} |"]
-        lines += [f"| object IoU, {name} | {fmt(v)} |" for name, v in m["per_object_iou"].items()]
+        lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {fmt(m['contract']['object_miou'])} |",
+                  f"| object boundary IoU (Cheng et al. 2021) | {fmt(m.get('object_boundary_iou'))} |",
+                  f"| object boundary F (outlines within 0.25 % of the diagonal) | {fmt(m.get('object_boundary_f'))} |"]
+        lines += [f"| object IoU, {name} (boundary IoU) | {fmt(v)} ({fmt(m['per_object'][name].get('boundary_iou'))}) |"
+                  for name, v in m["per_object_iou"].items()]
         if "pass1" in m:
             from .evaluation import passes_markdown
 

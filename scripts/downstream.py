@@ -11,7 +11,9 @@ collect's ``labels/`` into ``OUT/coco_downstream/``, the sweeps' ``gt/`` into ``
 Mask R-CNN (``--preset``, random weights or ``--weights``) is trained on each with the same schedule and scored
 on the scenes: box and mask AP, AP50, AP75 (pycocotools). Written to WORK:
 ``result.md`` / ``result.json`` (the table, the ratio ours / ground truth per seed and its spread, per-epoch losses,
-settings, minutes) and ``predictions.png`` (detections of the first seed's models on four test scenes, a row per
+settings, minutes, and the training labels against the ground truth: object mIoU, boundary IoU and boundary F by
+``rslos3d.evaluate``'s rule, so a label change is judged by its outlines and by what it does to a detector) and
+``predictions.png`` (detections of the first seed's models on four test scenes, a row per
 label source, kept in ``predictions/``).
 A call into a WORK holding results of the same data and schedule keeps them and trains only what is missing (an
 interrupted experiment resumed; ``--pass1``, pass 1's labels, or another seed added later).
@@ -124,6 +126,23 @@ def export_sources(labels: Path, dataset: Path, names: list[str]) -> dict[str, P
                               [dataset])
         files[name] = summary.folder / "train.json"
     return files
+
+
+def label_quality(labels: Path, dataset: Path, names: list[str]) -> dict[str, dict]:
+    """The training labels of each source but the ground truth against the ground truth (``rslos3d.evaluation``,
+    DESIGN.md's rule): source name -> object mIoU, boundary IoU, boundary F, precision, recall, per object."""
+    from rslos3d.evaluation import evaluate
+
+    quality = {}
+    for name in names:
+        if name == REFERENCE:
+            continue
+        contract = evaluate(labels, [dataset], SOURCES[name][0])["overall"]["contract"]
+        quality[name] = {key: contract[f"object_{key}"] for key in ("miou", "boundary_iou", "boundary_f", "precision",
+                                                                     "recall")}
+        quality[name]["per_object"] = {obj: {k: v[k] for k in ("iou", "boundary_iou", "boundary_f")}
+                                       for obj, v in contract["per_object"].items()}
+    return quality
 
 
 def earlier_runs(args: argparse.Namespace) -> dict[int, dict]:
@@ -247,15 +266,34 @@ def markdown(runs: dict, settings: dict) -> str:
                            f"{max(finite) - min(finite):.3f}")
     if spreads:
         lines += ["", "Mask AP ratio " + "; ".join(spreads) + "."]
+    quality = settings.get("label_quality") or {}
+    if quality:
+        fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+        objects = sorted({o for q in quality.values() for o in q["per_object"]})
+        lines += ["", "The training labels against the ground truth of the same frames (DESIGN.md's rule; boundary IoU:"
+                  " Cheng et al. 2021, band 2 % of the diagonal; boundary F: outlines within 0.25 % of it):", "",
+                  "| labels | object mIoU | boundary IoU | boundary F | precision | recall |",
+                  "|---|---|---|---|---|---|"]
+        lines += [f"| {name} | {fmt(q['miou'])} | {fmt(q['boundary_iou'])} | {fmt(q['boundary_f'])} | "
+                  f"{fmt(q['precision'])} | {fmt(q['recall'])} |" for name, q in quality.items()]
+        lines += ["", "| object | " + " | ".join(f"{name} IoU / boundary IoU / boundary F" for name in quality) + " |",
+                  "|---|" + "---|" * len(quality)]
+        for obj in objects:
+            cells = []
+            for q in quality.values():
+                v = q["per_object"].get(obj)
+                cells.append("–" if v is None else f"{fmt(v['iou'])} / {fmt(v['boundary_iou'])} / "
+                             f"{fmt(v['boundary_f'])}")
+            lines.append(f"| {obj} | " + " | ".join(cells) + " |")
     lines += ["", f"Wall time of this call {settings['minutes']:.1f} min (trainings kept from an earlier "
                   "call not counted)."]
     return "\n".join(lines) + "\n"
 
 
-def write_results(args: argparse.Namespace, runs: dict, start: float) -> str:
-    """``result.md`` / ``result.json`` of the runs so far; returns the markdown."""
+def write_results(args: argparse.Namespace, runs: dict, start: float, quality: dict | None = None) -> str:
+    """``result.md`` / ``result.json`` of the runs so far (``quality``: ``label_quality``'s); returns the markdown."""
     first = next(r for by_source in runs.values() for r in by_source.values())
-    settings = {**experiment(args), "test": str(args.dataset / "scenes" / "coco.json"),
+    settings = {**experiment(args), "test": str(args.dataset / "scenes" / "coco.json"), "label_quality": quality,
                 "test_images": first["test_images"], "preset": args.preset, "seeds": args.seeds,
                 "device": str(resolve_device(args.device)), "minutes": (time.perf_counter() - start) / 60}
     args.work.mkdir(parents=True, exist_ok=True)
@@ -275,6 +313,7 @@ def main(argv: list[str] | None = None) -> int:
         if not test_json.is_file():
             raise InputError(test_json, None, "the in-context scenes' COCO file (synth --scenes N)", "no such file")
         train_files = export_sources(args.labels, args.dataset, sources_of(args))
+        quality = label_quality(args.labels, args.dataset, sources_of(args))
         runs = earlier_runs(args)
         for seed in args.seeds:
             config = config_from(args, seed)
@@ -291,8 +330,9 @@ def main(argv: list[str] | None = None) -> int:
                 if seed == args.seeds[0]:
                     write_png(row_path(args.work, name),
                               predictions_row(name, model, list(train.categories), test_json, config))
-                write_results(args, runs, start)  # after every run: a stopped experiment keeps what it measured
-        text = write_results(args, runs, start)
+                # After every run: a stopped experiment keeps what it measured.
+                write_results(args, runs, start, quality)
+        text = write_results(args, runs, start, quality)
         picture = predictions_picture(args.work)
         if picture is not None:
             write_png(args.work / "predictions.png", picture)

@@ -449,6 +449,14 @@ def test_downstream_script_trains_on_both_label_sources_and_reports_the_ratio(co
         assert 0.0 <= run["segm"]["AP"] <= 1.0 and np.isfinite(run["epochs"][0]["loss"])
     text = (work / "result.md").read_text()
     assert "| 0 | rslos3d |" in text and "| seed | labels | mask AP ratio to ground truth |" in text
+    # Beside the AP table: the training labels' region and boundary scores against gt (what evaluate says of them).
+    from rslos3d.evaluation import evaluate
+
+    quality = result["settings"]["label_quality"]["rslos3d"]
+    contract = evaluate(out, [dataset])["overall"]["contract"]
+    assert quality["boundary_iou"] == pytest.approx(contract["object_boundary_iou"])
+    assert quality["miou"] == pytest.approx(contract["object_miou"]) and 0 < quality["boundary_f"] <= 1
+    assert "| labels | object mIoU | boundary IoU | boundary F |" in text
     picture = read_rgb(work / "predictions.png")
     assert picture.shape == (2 * 240, 2 * 320, 3)  # a row per label source, the 2 test scenes side by side
     assert (out / "coco_downstream_gt" / "train.json").is_file()

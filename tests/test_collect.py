@@ -225,6 +225,7 @@ def test_paper_tables_compare_runs(dataset, srn_checkpoint, tmp_path):
     assert "## Table IV" in text and "| mug |" in text
     paths = plot_per_object(evaluations, tmp_path / "plots")
     assert all(p.stat().st_size > 1000 for p in paths)
+    assert {p.name for p in paths} >= {"boundary_iou_vs_pixels.png", "boundary_f_vs_pixels.png"}
 
 
 def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
