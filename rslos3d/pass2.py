@@ -29,6 +29,7 @@ from .geometry import pixel_rays
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
 from .raycast import Box, grow_box, intersect_boxes, mask_box
 from .relabel import (
+    FreeSpace,
     PassView,
     RelabelConfig,
     build_model,
@@ -177,6 +178,7 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         if len(model.triangles) == 0:
             model, reason = None, f"the views' evidence carved the whole model away ({carved} triangles)"
     frames: dict[str, FramePass2] = {}
+    free_space = FreeSpace.of(views(), config.free_space_views, len(sweep.frames)) if model is not None else None
 
     def final_views() -> Iterator[View | tuple[str, str]]:
         """Every frame relabelled (or its pass-1 verdict kept), its files written, as fusion takes it."""
@@ -188,7 +190,7 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                 labels = view.labels if frame_id in pass1_labelled else None
             else:
                 with timer("pass2_relabel"):
-                    result = relabel_frame(model, view, config)
+                    result = relabel_frame(model, view, config, free_space)
                 with timer("pass2_write"):
                     _write_frame(out, sweep.name, frame_id, result, view.rgb if frame_id in overlay_ids else None)
                 frames[frame_id] = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()),

@@ -149,6 +149,18 @@ class RelabelConfig:
     what lies around it without a reading (a grey spoon before a textureless white wall, which the stereo camera reads
     nothing on) and nothing is added. Thin parts without readings are a small share of an object; on the real-frame
     development sets the extension grew three views 3-10 fold (dev sets of scripts/bench_real.py)."""
+    free_space_views: int = 12
+    """Pixels without a reading that colour would add (``no_depth_reach_px``) are kept only if some depth along their
+    ray, within the object's depth span in the frame, is not free space in the sweep's other views (a reading well
+    behind that point, ``free_margin_m``, by at least ``carve_min_views`` views and a majority: the carving's rule);
+    this many views, evenly spaced over the sweep, are asked (0: no check). A structured-light or stereo shadow on
+    a table of the object's colour has no reading beside the object in one view, and other views see the table
+    through the space it would be in; a thin part no view reads keeps a depth that no view sees through."""
+    free_space_step_footprints: float = 1.0
+    """Depths tried along such a ray are this many pixel footprints (z / f at the span's near end) apart: finer than
+    a thin part (a 3 mm shaft is two footprints at 0.45 m with f = 300 px), which a try in front of or behind it would
+    miss in the other views. A view sees through a point only where its 3x3 pixels around it all read farther: a
+    thin part no view reads (its pixels have no reading) is not seen through by a rounding of its projection."""
     fill_holes_px: int = 20
     """Holes of the object mask up to this many px (at 640x480, scaled by area) are filled: single readings nearer
     than the model by noise; a real opening (a mug's handle) is larger."""
@@ -182,6 +194,9 @@ class RelabelConfig:
             raise ConfigError(self, "no_depth_max_share", "a share >= 0", self.no_depth_max_share)
         if not 0 <= self.carve_min_agreement <= 1:
             raise ConfigError(self, "carve_min_agreement", "a share in [0, 1]", self.carve_min_agreement)
+        if self.free_space_views < 0 or not self.free_space_step_footprints > 0:
+            raise ConfigError(self, "free_space_views, free_space_step_footprints", ">= 0 and > 0",
+                              (self.free_space_views, self.free_space_step_footprints))
         if self.carve_min_views < 1 or self.band_px < 0 or self.grabcut_iterations < 1:
             raise ConfigError(self, "carve_min_views, grabcut_iterations, band_px", ">= 1, >= 1, >= 0",
                               (self.carve_min_views, self.grabcut_iterations, self.band_px))
@@ -444,8 +459,64 @@ class Relabelled:
     unexplained_px: int
 
 
-def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = RelabelConfig()) -> Relabelled:
-    """Labels one frame from the object model and the robot's rendered meshes (see the module docstring)."""
+@dataclass(frozen=True, eq=False)
+class FreeSpace:
+    """What a sweep's views saw through, in the gripper frame: the readings of some of its views.
+
+    depth_m: (V, H, W) float32 z-depth, NaN where no reading; behind_m: (V, H, W) float32, the nearest reading of
+    each pixel's 3x3 neighbourhood, 0 where one of them has none (what a point there is certainly in front of);
+    T_camera_gripper: (V, 4, 4) float64; keys: (V,) the views' ``PassView.key``; camera: theirs (one sweep, one
+    camera)."""
+
+    depth_m: np.ndarray
+    behind_m: np.ndarray
+    T_camera_gripper: np.ndarray
+    keys: tuple[str, ...]
+    camera: Camera
+
+    @classmethod
+    def of(cls, views: Iterable[PassView], count: int, total: int) -> FreeSpace | None:
+        """``count`` of ``views`` (an iterable of ``total``, read once, one at a time) evenly spaced, their depths
+        kept; None when fewer than two are kept."""
+        if count <= 0 or total < 2:
+            return None
+        wanted = set(np.linspace(0, total - 1, min(count, total)).round().astype(int).tolist())
+        chosen = [view for i, view in enumerate(views) if i in wanted]
+        if len(chosen) < 2:
+            return None
+        depth = np.stack([v.depth_m for v in chosen])
+        behind = np.stack([cv2.erode(np.nan_to_num(d, nan=0.0), np.ones((3, 3), np.uint8)) for d in depth])
+        return cls(depth, behind, np.stack([inv_T(v.T_gripper_camera) for v in chosen]),
+                   tuple(v.key for v in chosen), chosen[0].camera)
+
+    def votes(self, points_gripper: np.ndarray, config: RelabelConfig, skip: str = "") -> tuple[np.ndarray, np.ndarray]:
+        """(free, occupied) (N,) int: per point (N, 3) in the gripper frame, the views (not ``skip``) whose readings
+        around its pixel (``behind_m``) all lie more than ``free_margin_m`` behind it, and those whose reading lies
+        within ``surface_margin_m`` of it."""
+        from .geometry import project
+
+        free = np.zeros(len(points_gripper), np.int64)
+        occupied = np.zeros(len(points_gripper), np.int64)
+        H, W = self.depth_m.shape[1:]
+        for depth, behind, T, key in zip(self.depth_m, self.behind_m, self.T_camera_gripper, self.keys):
+            if key == skip:
+                continue
+            points = points_gripper @ T[:3, :3].T + T[:3, 3]
+            ahead = points[:, 2] > 0.01
+            uv, _ = project(points[ahead], self.camera)
+            u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+            inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+            index = np.flatnonzero(ahead)[inside]
+            z = points[index, 2]
+            free[index] += behind[v[inside], u[inside]] > z + config.free_margin_m
+            occupied[index] += np.abs(depth[v[inside], u[inside]] - z) <= config.surface_margin_m  # NaN: no vote
+        return free, occupied
+
+
+def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = RelabelConfig(),
+                  free_space: FreeSpace | None = None) -> Relabelled:
+    """Labels one frame from the object model and the robot's rendered meshes (see the module docstring);
+    ``free_space``: the sweep's other views, asked about the pixels without a reading colour would add."""
     camera = view.camera
     H, W = view.depth_m.shape
     render = model.render(view.T_gripper_camera, camera)
@@ -460,7 +531,7 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     v0, v1, u0, u1 = grow_box(union_box(mask_box(render.mask), mask_box(near_model)),
                               round(reach_px * W / REFERENCE_WIDTH_PX), camera)
     c = (slice(v0, v1), slice(u0, u1))
-    t, amodal = _close_render(render.depth_m[c], render.mask[c], config.close_px, W)
+    t, amodal = close_render(render.depth_m[c], render.mask[c], config.close_px, W)
     depth = view.depth_m[c]
     labels1 = view.labels[c] if view.labels is not None else None
     valid = np.isfinite(depth)
@@ -496,7 +567,9 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     if halo_px >= 1:
         obj[c] = trim_halo(obj[c], view.rgb[c], halo_px, robot_here[c])
     if config.no_depth_reach_px > 0 and colours is not None:
-        obj = _extend_without_depth(obj, view, robot_here, colours, config)
+        visible_depths = t[obj[c] & np.isfinite(t)]
+        span_m = (float(visible_depths.min()), float(visible_depths.max())) if visible_depths.size else None
+        obj = _extend_without_depth(obj, view, robot_here, colours, config, free_space, span_m)
     if config.fill_holes_px > 0:
         obj = _fill_small_holes(obj, round(config.fill_holes_px * camera.area_scale))
     full_amodal = np.zeros((H, W), bool)
@@ -547,11 +620,14 @@ def _fill_small_holes(mask: np.ndarray, max_px: int) -> np.ndarray:
 
 
 def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarray,
-                          colours: tuple[np.ndarray, np.ndarray], config: RelabelConfig) -> np.ndarray:
+                          colours: tuple[np.ndarray, np.ndarray], config: RelabelConfig,
+                          free_space: FreeSpace | None = None,
+                          span_m: tuple[float, float] | None = None) -> np.ndarray:
     """The object ``obj`` (H, W) bool grown into pixels without a reading within ``no_depth_reach_px`` of it (not on
     the robot's meshes) whose colour is likelier under the object's colour model than the background's (the
-    band's GrabCut models, ``colours``), where they join it: thin or dark parts no view reads depth on. No
-    smoothing term, so a 2 px shaft survives."""
+    band's GrabCut models, ``colours``), and (with ``free_space`` and the object's depth span ``span_m`` (near, far)
+    in this view) that the other views do not see through at every depth of the span (``free_space_views``), where
+    they join it: thin or dark parts no view reads depth on. No smoothing term, so a 2 px shaft survives."""
     camera = view.camera
     reach_px = config.no_depth_reach_px * camera.width / REFERENCE_WIDTH_PX
     v0, v1, u0, u1 = grow_box(mask_box(obj), int(np.ceil(reach_px)) + 1, camera)
@@ -569,9 +645,36 @@ def _extend_without_depth(obj: np.ndarray, view: PassView, robot_here: np.ndarra
     joined = _joined(likelier, obj[crop])
     if joined.sum() > config.no_depth_max_share * obj.sum():
         return obj  # colour does not tell the object from what lies around it (a grey tool before a white wall)
+    if free_space is not None and span_m is not None and joined.any():  # it only takes away from what colour adds
+        joined = _joined(joined & ~_seen_through(joined, (v0, u0), view, free_space, span_m, config), obj[crop])
     grown = obj.copy()
     grown[crop] |= joined
     return grown
+
+
+def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, free_space: FreeSpace,
+                  span_m: tuple[float, float], config: RelabelConfig) -> np.ndarray:
+    """(h, w) bool: of ``pixels`` (h, w) bool (a crop of ``view`` whose top-left pixel is ``origin`` (v, u)), those
+    whose ray is free space in the other views (``FreeSpace.votes``: at least ``carve_min_views`` see through and
+    fewer than ``carve_min_agreement`` of those with a word confirm) at every depth tried over ``span_m`` (near,
+    far) grown each side by what ``no_depth_reach_px`` spans there (a thin part reaching that far sideways can
+    recede as far), ``free_space_step_footprints`` apart."""
+    from .geometry import pixel_rays
+
+    f_px = float(view.camera.K[0, 0])
+    reach_m = config.no_depth_reach_px * view.camera.width / REFERENCE_WIDTH_PX * span_m[1] / f_px
+    near, far = max(span_m[0] - reach_m, 0.05), span_m[1] + reach_m
+    step_m = config.free_space_step_footprints * near / f_px
+    depths = np.arange(near, far + 1e-9, step_m, dtype=np.float64)
+    vv, uu = np.nonzero(pixels)
+    rays = pixel_rays(view.camera)[vv + origin[0], uu + origin[1]].astype(np.float64)  # (N, 3), z = 1
+    points = (rays[:, None, :] * depths[None, :, None]).reshape(-1, 3)
+    T = view.T_gripper_camera
+    free, occupied = free_space.votes(points @ T[:3, :3].T + T[:3, 3], config, skip=view.key)
+    empty = (free >= config.carve_min_views) & (occupied < config.carve_min_agreement * (free + occupied))
+    out = np.zeros(pixels.shape, bool)
+    out[vv, uu] = empty.reshape(len(vv), len(depths)).all(axis=1)
+    return out
 
 
 def _gmm_density(model: np.ndarray, bgr: np.ndarray) -> np.ndarray:
@@ -601,7 +704,7 @@ def _joined(candidates: np.ndarray, region: np.ndarray) -> np.ndarray:
     return np.isin(components, touching[touching > 0])
 
 
-def _close_render(depth_m: np.ndarray, hit: np.ndarray, close_px: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+def close_render(depth_m: np.ndarray, hit: np.ndarray, close_px: int, width: int) -> tuple[np.ndarray, np.ndarray]:
     """The rendered object with gaps up to ``close_px`` (at 640 wide) closed: (depth (H, W) with the nearest
     surface's depth in the closed gaps, mask (H, W) bool). A real gap (a mug's handle) shows the background through
     it and is opened again by the see-through test."""

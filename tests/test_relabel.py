@@ -268,3 +268,50 @@ def test_colour_does_not_extend_the_object_over_a_wall_that_looks_like_it_and_re
     assert np.array_equal(_extend_without_depth(obj, view, np.zeros_like(obj), colours, RelabelConfig()), obj)
     flooded = _extend_without_depth(obj, view, np.zeros_like(obj), colours, RelabelConfig(no_depth_max_share=100.0))
     assert flooded.sum() > 2 * obj.sum()
+
+
+def test_a_shadow_the_other_views_see_through_is_not_object_and_a_shaft_none_reads_is():
+    """Beside the held box one view reads nothing on a patch of wall the box's colour (a structured-light shadow):
+    colour alone adds it. The sweep's other views read the wall through where it would be, at every depth of the
+    box's span: it is not added, but for its pixels whose ray passes within the carving's margin of the box. A 3 mm
+    shaft on the box that no view reads depth on (and that shows the box's colour) is kept: at its own depth no view
+    sees through it."""
+    import cv2
+
+    from rslos3d.relabel import FreeSpace, _extend_without_depth
+
+    shaft_mesh = _mesh((0.06, 0.003, 0.003), make_T(t=np.array([0.06, 0.0, 0.12])))
+    views, truths = _views(10)
+    unread = []
+    for i, view in enumerate(views):
+        shaft_depth = _render([shaft_mesh], inv_T(view.T_gripper_camera))
+        shaft = np.isfinite(shaft_depth) & ~(view.depth_m < shaft_depth)
+        depth, rgb = view.depth_m.copy(), view.rgb.copy()
+        depth[shaft], rgb[shaft] = np.nan, (200, 40, 40)
+        views[i] = PassView(depth, rgb, None, view.T_gripper_camera, CAMERA, view.robot_depth_m, view.key)
+        unread.append(shaft)
+    view, box = views[0], truths[0]
+    rows, cols = np.nonzero(box)
+    shadow = np.zeros_like(box)
+    shadow[rows.min():rows.min() + 20, cols.min() - 12:cols.min()] = True  # left of the box, touching it
+    shadow &= ~box & ~unread[0] & ~np.isfinite(view.robot_depth_m)
+    depth, rgb = view.depth_m.copy(), view.rgb.copy()
+    depth[shadow], rgb[shadow] = np.nan, (200, 40, 40)
+    view = PassView(depth, rgb, None, view.T_gripper_camera, CAMERA, view.robot_depth_m, view.key)
+    views[0] = view
+    assert shadow.sum() > 100 and unread[0].sum() > 30 and shadow.sum() + unread[0].sum() < 0.5 * box.sum()
+    colours = (_gmm((40, 40, 200)), _gmm((60, 90, 120)))  # the box's and the wall's colour, BGR
+    robot_here = np.isfinite(view.robot_depth_m)
+    config = RelabelConfig()
+    by_colour = _extend_without_depth(box, view, robot_here, colours, config)
+    assert by_colour[shadow].all() and by_colour[unread[0]].all()
+    free_space = FreeSpace.of(views, config.free_space_views, len(views))
+    object_depths = _render([_mesh(BOX_EXTENTS_M, BOX_GRIPPER)], inv_T(view.T_gripper_camera))[box]
+    span_m = (float(object_depths.min()), float(object_depths.max()))
+    checked = _extend_without_depth(box, view, robot_here, colours, config, free_space, span_m)
+    # Within free_margin_m (2 cm) of the box's surface nothing is carved (sensor noise): the shadow's pixels whose ray
+    # passes that close to the box stay ambiguous; 2 cm is 13 px at 0.45 m, the box's side faces recede.
+    far_out = shadow & (cv2.distanceTransform((~box).astype(np.uint8), cv2.DIST_L2, 5) > 6)
+    assert far_out.sum() > 50 and not checked[far_out].any()
+    assert checked[shadow].mean() < 0.6
+    assert checked[unread[0]].mean() > 0.9  # a few edge pixels of the 2 px shaft may fall between the tried depths
