@@ -338,7 +338,7 @@ class CocoSummary:
 
 
 @dataclass
-class _SweepEntry:
+class SweepEntry:
     """A sweep as the export sees it: from report.json and / or its folder, or the problem finding it."""
 
     name: str
@@ -369,7 +369,7 @@ def export_coco(out: str | Path, config: CocoConfig = CocoConfig(),
         for sweep in [s for s in sweeps if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ()):
             given[sweep.name] = sweep
     notes: list[str] = []
-    entries = _sweep_entries(out, given, notes)
+    entries = sweep_entries(out, given, notes)
     kinds = ("object", "arm") if config.include_robot else ("object",)
     names_of_objects = sorted({e.object for e in entries if e.kind == "object" and e.object})
     categories = categories_for(names_of_objects, config.include_robot)
@@ -479,7 +479,7 @@ def gt_coco(out: str | Path, sweeps: Sequence[Sweep | str | Path] | None = None,
     return export_coco(out, replace(config, source="gt"), sweeps)
 
 
-def _sweep_entries(out: Path, given: dict[str, Sweep], notes: list[str]) -> list[_SweepEntry]:
+def sweep_entries(out: Path, given: dict[str, Sweep], notes: list[str]) -> list[SweepEntry]:
     """The sweeps to consider, from report.json and ``given``, each with its folder or the problem finding it."""
     report_path = out / REPORT_FILE
     report = None
@@ -492,9 +492,9 @@ def _sweep_entries(out: Path, given: dict[str, Sweep], notes: list[str]) -> list
             notes.append(f"report.json not used: {error}")
     if report is None and not notes:
         notes.append("no report.json: frames of the given sweeps are exported where label files exist")
-    entries: dict[str, _SweepEntry] = {}
+    entries: dict[str, SweepEntry] = {}
     for name, item in (report.sweeps if report is not None else {}).items():
-        entry = _SweepEntry(name, item.kind, item.object, item.root)
+        entry = SweepEntry(name, item.kind, item.object, item.root)
         entry.outcomes = {o.id: o for o in item.outcomes}
         if name in given:
             entry.sweep = given[name]
@@ -510,7 +510,7 @@ def _sweep_entries(out: Path, given: dict[str, Sweep], notes: list[str]) -> list
         entries[name] = entry
     for name, sweep in given.items():
         if name not in entries:
-            entries[name] = _SweepEntry(name, sweep.kind, sweep.object, str(sweep.root), sweep)
+            entries[name] = SweepEntry(name, sweep.kind, sweep.object, str(sweep.root), sweep)
             if report is not None:
                 notes.append(f"sweep {name} is not in report.json: its frames are exported where label files exist")
     for entry in entries.values():
@@ -525,7 +525,7 @@ def _sweep_entries(out: Path, given: dict[str, Sweep], notes: list[str]) -> list
     return [entries[name] for name in sorted(entries)]
 
 
-def _frame_labels(out: Path, entry: _SweepEntry, frame_id: str,
+def _frame_labels(out: Path, entry: SweepEntry, frame_id: str,
                   config: CocoConfig) -> tuple[np.ndarray | None, str | None, str | None]:
     """The frame's (H, W) uint8 labels (collect's or gt), or (None, reason, detail)."""
     if entry.problem:

@@ -143,6 +143,8 @@ def _collect(args: argparse.Namespace) -> int:
     if summary.clouds:
         made = [name for name, entry in summary.clouds["objects"].items() if entry["cloud"]]
         print(f"clouds: {len(made)} of {len(summary.clouds['objects'])} objects fused -> {args.out / 'clouds'}")
+        if made and (args.out / "amodal").is_dir():
+            print(f"6D pose dataset (BOP): python -m rslos3d.export_bop {args.out}")
     if summary.coco and "error" not in summary.coco:
         print(f"coco: {summary.coco['annotations']} instances -> {args.out / 'coco'}")
     if summary.view_page == "view.html":
