@@ -266,7 +266,7 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
             not_exported[entry.name] = f"the model of {name} is {record['sweep']}'s"
         else:
             mesh = trimesh.load(out / "clouds" / record["mesh"], process=False)
-            if len(mesh.faces) == 0:
+            if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
                 not_exported[entry.name] = f"empty fused model {record['mesh']}"
                 continue
             models[entry.name] = (bop_model(mesh), entry.sweep)
