@@ -6,7 +6,9 @@ Written under ``DIR`` (BOP-scenewise, ``docs/bop_datasets_format.md``):
 
 - ``models/obj_%06d.ply``: the fused mesh in millimetres, origin at the centre of its 3D bounding box, with vertex
   normals and colours (ASCII PLY, as BOP ships its models); ``models/models_info.json`` (diameter, min_x/y/z,
-  size_x/y/z, mm); ``object_ids.json``: object name -> id, kept across runs (new objects get new ids);
+  size_x/y/z, mm); ``object_ids.json``: object -> id and sweep -> scene number, kept across runs (new ones get the
+  next numbers). An object held in several sweeps has a model per sweep (each fused in its own grasp), named as
+  ``clouds/`` names them (``<object>-<sweep>``), each its own id;
 - ``camera.json``; per object sweep a numeric scene folder ``SPLIT/%06d`` with ``scene_camera.json`` (``cam_K``
   row-wise, ``depth_scale``, ``cam_R_w2c`` / ``cam_t_w2c``: the robot base is the world), ``scene_gt.json``
   (``cam_R_m2c`` row-wise, ``cam_t_m2c`` mm), ``scene_gt_info.json`` (``bbox_obj``, ``bbox_visib``,
@@ -128,9 +130,10 @@ def models_info(model: BopModel) -> dict:
         hull = vertices[np.unique(trimesh.convex.convex_hull(vertices).faces)]
     except Exception:  # noqa: BLE001 - a flat or degenerate model has no 3D hull: every vertex is a candidate
         hull = vertices
-    if len(hull) > 4000:
-        hull = hull[np.linspace(0, len(hull) - 1, 4000).astype(int)]
-    diameter = float(np.sqrt(((hull[:, None, :] - hull[None, :, :]) ** 2).sum(-1)).max()) if len(hull) else 0.0
+    diameter = 0.0
+    for start in range(0, len(hull), 1024):  # exact, 1024 rows of the distance matrix at a time
+        block = hull[start:start + 1024]
+        diameter = max(diameter, float(np.sqrt(((block[:, None, :] - hull[None, :, :]) ** 2).sum(-1)).max()))
     lo, hi = vertices.min(axis=0), vertices.max(axis=0)
     return {"diameter": diameter, "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
             "size_x": float(hi[0] - lo[0]), "size_y": float(hi[1] - lo[1]), "size_z": float(hi[2] - lo[2])}
@@ -251,47 +254,48 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
         for sweep in [s for s in sweeps if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ()):
             given[sweep.name] = sweep
     entries = [e for e in sweep_entries(out, given, []) if e.kind == "object"]
+    # fusion.json names a cloud by its object, or by "<object>-<sweep>" when several sweeps hold the object
+    # (``clouds.cloud_names``): each sweep's own model, in its own grasp's gripper frame, is its own BOP object.
+    by_sweep = {record.get("sweep"): (key, record) for key, record in (fusion.get("objects") or {}).items()}
     not_exported: dict[str, str] = {}
-    models: dict[str, tuple[BopModel, Sweep]] = {}
+    models: dict[str, tuple[str, BopModel, Sweep]] = {}  # sweep -> (model name, model, sweep)
     for entry in entries:
         name = entry.object or entry.name
         if config.objects is not None and name not in config.objects:
             continue
-        record = (fusion.get("objects") or {}).get(name) or {}
+        key, record = by_sweep.get(entry.name, (name, {}))
         if entry.sweep is None:
             not_exported[entry.name] = entry.problem or "sweep folder unknown"
         elif not record.get("mesh") or not (out / "clouds" / record["mesh"]).is_file():
             not_exported[entry.name] = f"no fused model: {record.get('reason') or 'clouds/ has none for ' + name}"
-        elif record.get("sweep") not in (None, entry.name):
-            not_exported[entry.name] = f"the model of {name} is {record['sweep']}'s"
         else:
             mesh = trimesh.load(out / "clouds" / record["mesh"], process=False)
             if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
                 not_exported[entry.name] = f"empty fused model {record['mesh']}"
                 continue
-            models[entry.name] = (bop_model(mesh), entry.sweep)
+            models[entry.name] = (key, bop_model(mesh), entry.sweep)
     if not models:
         raise InputError(out / "clouds", None, "an object sweep with a fused model and its sweep folder",
                          "none: " + "; ".join(f"{k}: {v}" for k, v in not_exported.items()) if not_exported
                          else "no object sweeps")
     folder.mkdir(parents=True, exist_ok=True)
     earlier = read_json(folder / IDS_FILE) if (folder / IDS_FILE).is_file() else {}
-    ids = object_ids([s.object or name for name, (_, s) in models.items()], earlier)
-    write_json_atomic(folder / IDS_FILE, ids)
-    _write_models(folder, {ids[s.object or name]: model for name, (model, s) in models.items()})
-    first = next(iter(models.values()))[1].camera
+    ids = object_ids([key for key, _, _ in models.values()], earlier.get("objects", earlier))
+    scene_ids = object_ids(list(models), earlier.get("scenes", {}))  # sweep -> scene number, kept the same way
+    write_json_atomic(folder / IDS_FILE, {"objects": ids, "scenes": scene_ids})
+    _write_models(folder, {ids[key]: model for key, model, _ in models.values()})
+    first = next(iter(models.values()))[2].camera
     write_json_atomic(folder / "camera.json", _camera_json(first))
     scenes, quality, frames_total = {}, {}, 0
     sheet: list[np.ndarray] = []
-    progress = tqdm(total=sum(len(s.frames) for _, s in models.values()), desc="export_bop", unit="frame")
-    for scene_number, (name, (model, sweep)) in enumerate(sorted(models.items()), start=1):
-        obj_id = ids[sweep.object or name]
+    progress = tqdm(total=sum(len(s.frames) for _, _, s in models.values()), desc="export_bop", unit="frame")
+    for name, (key, model, sweep) in sorted(models.items()):
+        obj_id = ids[key]
         scene_dir = (folder / "onboarding_dynamic" / f"obj_{obj_id:06d}" if config.split == "onboarding_dynamic"
-                     else folder / config.split / f"{scene_number:06d}")
+                     else folder / config.split / f"{scene_ids[name]:06d}")
         scenes[name] = str(scene_dir.relative_to(folder))
-        frames = _write_scene(out, scene_dir, sweep, model, obj_id, config, progress, sheet)
-        quality[name] = frames
-        frames_total += len(frames)
+        quality[name] = _write_scene(out, scene_dir, sweep, model, obj_id, config, progress, sheet)
+        frames_total += len(quality[name])
     progress.close()
     ious = [f["pose"]["iou"] for q in quality.values() for f in q.values() if f["pose"]["iou"] is not None]
     residuals = [f["pose"]["depth_residual_mm"] for q in quality.values() for f in q.values()
@@ -329,8 +333,24 @@ def _write_models(folder: Path, models: dict[int, BopModel]) -> None:
 
 def _write_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_id: int, config: BopConfig,
                  progress: tqdm, sheet: list[np.ndarray]) -> dict[str, dict]:
-    """One sweep as a BOP scene folder; returns frame id -> {image id, pose quality}. Frames without a label file
-    (collect skipped them) are not written."""
+    """One sweep as a BOP scene folder, built beside it and swapped in whole (a rerun leaves no file of an earlier
+    export; an interrupted one leaves the earlier folder); returns frame id -> {image id, pose quality}. Frames
+    without a label file (collect skipped them) are not written."""
+    building = scene_dir.with_name(scene_dir.name + ".building")
+    shutil.rmtree(building, ignore_errors=True)
+    quality = _fill_scene(out, building, sweep, model, obj_id, config, progress, sheet)
+    old = scene_dir.with_name(scene_dir.name + ".old")
+    shutil.rmtree(old, ignore_errors=True)
+    if scene_dir.exists():
+        scene_dir.rename(old)
+    building.rename(scene_dir)
+    shutil.rmtree(old, ignore_errors=True)
+    return quality
+
+
+def _fill_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_id: int, config: BopConfig,
+                progress: tqdm, sheet: list[np.ndarray]) -> dict[str, dict]:
+    """``_write_scene``'s files, into ``scene_dir``."""
     from .robot_render import render_robot, robot_mesh
 
     robot = RobotModel(sweep.robot.urdf)
@@ -340,12 +360,15 @@ def _write_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_
     K = [float(v) for v in camera.K.ravel()]
     scene_camera, scene_gt, scene_gt_info, quality = {}, {}, {}, {}
     every = max(1, len(sweep.frames) // max(1, config.sheet_frames // 4))
+    numeric = [int(f.id) if f.id.isdigit() else None for f in sweep.frames]
+    if None in numeric or len(set(numeric)) != len(numeric):
+        numeric = list(range(len(sweep.frames)))  # BOP's image ids are integers: the frames' order where ids are not
     for index, frame in enumerate(sweep.frames):
         progress.update(1)
         label_path = out / "labels" / sweep.name / f"{frame.id}.png"
         if not label_path.is_file():
             continue
-        image_id = int(frame.id) if frame.id.isdigit() else index
+        image_id = numeric[index]
         T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
         T_base_camera = robot.camera_pose(T_base_link, camera)
         T_camera_model = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link] @ model.T_gripper_model

@@ -106,8 +106,8 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
     class.
 
     ``prediction`` and ``gt`` are (H, W) uint8 label images. Precision is 0 when nothing was predicted. The boundary
-    bands are the class's outlines in each image (the truth's where it meets another known label: an ignore region
-    is no outline), less the ignored pixels.
+    bands are the class's outlines in each image where it meets another known label (an ignore region is no
+    outline), less the ignored pixels.
     """
     values = tuple(values)
     keep = gt != LABEL_IGNORE
@@ -115,9 +115,9 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
     if not truth.any():
         return None
     predicted = np.isin(prediction, values) & keep
-    # The truth's outline runs only where the class meets a known other label: against ignored pixels it is unknown
-    # (they count as the class for the bands and outlines, then leave them with ``keep``).
-    whole_prediction, whole_truth = np.isin(prediction, values), np.isin(gt, values) | ~keep
+    # An outline runs only where the class meets a known other label: against ignored pixels it is unknown (they
+    # count as the class in both images for the bands and outlines, then leave them with ``keep``).
+    whole_prediction, whole_truth = np.isin(prediction, values) | ~keep, np.isin(gt, values) | ~keep
     boundary = boundary_iou(whole_prediction, whole_truth, keep)
     outline_f = boundary_fscore(whole_prediction, whole_truth, keep)
     tp = int(np.sum(truth & predicted))

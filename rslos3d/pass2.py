@@ -178,7 +178,10 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         if len(model.triangles) == 0:
             model, reason = None, f"the views' evidence carved the whole model away ({carved} triangles)"
     frames: dict[str, FramePass2] = {}
-    free_space = FreeSpace.of(views(), config.free_space_views, len(sweep.frames)) if model is not None else None
+    free_space = None
+    if model is not None and config.no_depth_reach_px > 0:
+        with timer("pass2_relabel"):  # the views' depths kept (a sweep not held in memory is read once more for it)
+            free_space = FreeSpace.of(views(), config.free_space_views, len(sweep.frames))
 
     def final_views() -> Iterator[View | tuple[str, str]]:
         """Every frame relabelled (or its pass-1 verdict kept), its files written, as fusion takes it."""

@@ -459,6 +459,14 @@ class Relabelled:
     unexplained_px: int
 
 
+MIN_RAY_DEPTH_M = 0.05
+"""Depths along a ray nearer than this are not tried, and points nearer a view's camera than this are not asked of
+it (a held object is never within 5 cm of the camera; a projection there is meaningless)."""
+FREE_SPACE_CHUNK_POINTS = 500_000
+"""Ray points asked of the views at once (``_seen_through``): bounds the memory of a frame with many candidates at a
+wide depth span (about 12 MB per array of points)."""
+
+
 @dataclass(frozen=True, eq=False)
 class FreeSpace:
     """What a sweep's views saw through, in the gripper frame: the readings of some of its views.
@@ -502,9 +510,9 @@ class FreeSpace:
             if key == skip:
                 continue
             points = points_gripper @ T[:3, :3].T + T[:3, 3]
-            ahead = points[:, 2] > 0.01
+            ahead = points[:, 2] > MIN_RAY_DEPTH_M
             uv, _ = project(points[ahead], self.camera)
-            u, v = np.floor(uv[:, 0]).astype(np.int64), np.floor(uv[:, 1]).astype(np.int64)
+            u, v = np.rint(uv[:, 0]).astype(np.int64), np.rint(uv[:, 1]).astype(np.int64)  # pixel centres at integers
             inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
             index = np.flatnonzero(ahead)[inside]
             z = points[index, 2]
@@ -663,17 +671,21 @@ def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, f
 
     f_px = float(view.camera.K[0, 0])
     reach_m = config.no_depth_reach_px * view.camera.width / REFERENCE_WIDTH_PX * span_m[1] / f_px
-    near, far = max(span_m[0] - reach_m, 0.05), span_m[1] + reach_m
-    step_m = config.free_space_step_footprints * near / f_px
-    depths = np.arange(near, far + 1e-9, step_m, dtype=np.float64)
+    near, far = max(span_m[0] - reach_m, MIN_RAY_DEPTH_M), span_m[1] + reach_m
+    out = np.zeros(pixels.shape, bool)
+    if far <= near:
+        return out  # no depth to try: nothing is known to be free
+    depths = np.arange(near, far + 1e-9, config.free_space_step_footprints * near / f_px, dtype=np.float64)
     vv, uu = np.nonzero(pixels)
     rays = pixel_rays(view.camera)[vv + origin[0], uu + origin[1]].astype(np.float64)  # (N, 3), z = 1
-    points = (rays[:, None, :] * depths[None, :, None]).reshape(-1, 3)
     T = view.T_gripper_camera
-    free, occupied = free_space.votes(points @ T[:3, :3].T + T[:3, 3], config, skip=view.key)
-    empty = (free >= config.carve_min_views) & (occupied < config.carve_min_agreement * (free + occupied))
-    out = np.zeros(pixels.shape, bool)
-    out[vv, uu] = empty.reshape(len(vv), len(depths)).all(axis=1)
+    per_chunk = max(1, FREE_SPACE_CHUNK_POINTS // len(depths))
+    for start in range(0, len(vv), per_chunk):
+        chunk = rays[start:start + per_chunk]
+        points = (chunk[:, None, :] * depths[None, :, None]).reshape(-1, 3)
+        free, occupied = free_space.votes(points @ T[:3, :3].T + T[:3, 3], config, skip=view.key)
+        empty = (free >= config.carve_min_views) & (occupied < config.carve_min_agreement * (free + occupied))
+        out[vv[start:start + per_chunk], uu[start:start + per_chunk]] = empty.reshape(len(chunk), len(depths)).all(1)
     return out
 
 
