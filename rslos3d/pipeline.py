@@ -69,6 +69,7 @@ from .imageio import (
     write_png,
     write_text_atomic,
 )
+from .metrics import BOUNDARY_F_TOLERANCE_RATIO
 from .objectmask import ObjectConfig, compose_labels, object_mask, trim_halo
 from .pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, fits_in_memory, relabel_sweep
 from .raycast import Box, grow_box, mask_box
@@ -1158,7 +1159,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                   f"| arm + object foreground mIoU (object sweeps) | {fmt(m['foreground_miou_object_sweeps'])} |"]
         lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {fmt(m['contract']['object_miou'])} |",
                   f"| object boundary IoU (Cheng et al. 2021) | {fmt(m.get('object_boundary_iou'))} |",
-                  f"| object boundary F (outlines within 0.25 % of the diagonal) | {fmt(m.get('object_boundary_f'))} |"]
+                  f"| object boundary F (outlines within {100 * BOUNDARY_F_TOLERANCE_RATIO:g} % of the diagonal) | "
+                  f"{fmt(m.get('object_boundary_f'))} |"]
         lines += [f"| object IoU, {name} (boundary IoU) | {fmt(v)} ({fmt(m['per_object'][name].get('boundary_iou'))}) |"
                   for name, v in m["per_object_iou"].items()]
         if "pass1" in m:

@@ -270,8 +270,11 @@ def markdown(runs: dict, settings: dict) -> str:
     if quality:
         fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
         objects = sorted({o for q in quality.values() for o in q["per_object"]})
+        from rslos3d.metrics import BOUNDARY_DILATION_RATIO, BOUNDARY_F_TOLERANCE_RATIO
+
         lines += ["", "The training labels against the ground truth of the same frames (DESIGN.md's rule; boundary IoU:"
-                  " Cheng et al. 2021, band 2 % of the diagonal; boundary F: outlines within 0.25 % of it):", "",
+                  f" Cheng et al. 2021, band {100 * BOUNDARY_DILATION_RATIO:g} % of the diagonal; boundary F: outlines "
+                  f"within {100 * BOUNDARY_F_TOLERANCE_RATIO:g} % of it):", "",
                   "| labels | object mIoU | boundary IoU | boundary F | precision | recall |",
                   "|---|---|---|---|---|---|"]
         lines += [f"| {name} | {fmt(q['miou'])} | {fmt(q['boundary_iou'])} | {fmt(q['boundary_f'])} | "
