@@ -46,7 +46,7 @@ from .imageio import PNG_STRATEGY_LABELS, read_json, read_label, write_json_atom
 from .raycast import cast_mesh, mesh_scene
 from .relabel import close_render
 from .robot import RobotModel
-from .sweep import Sweep
+from .sweep import Sweep, sweeps_by_name
 from .transforms import inv_T
 
 SPLITS = ("train", "test", "onboarding_dynamic")
@@ -236,7 +236,6 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
     Raises ``InputError`` naming the file when ``out`` has no fused object models (``clouds/fusion.json``) or no
     amodal masks (``amodal/``, pass 2's), or no object sweep has both."""
     from .coco import sweep_entries
-    from .sweep import find_sweeps
 
     out = Path(out)
     folder = Path(folder) if folder is not None else out / "bop"
@@ -248,11 +247,7 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
         raise InputError(out / "amodal", None, "pass 2's amodal masks (collect --passes 2, the default)",
                          "no such folder")
     fusion = read_json(fusion_path)
-    given: dict[str, Sweep] = {}
-    if sweeps:
-        paths = [s for s in sweeps if not isinstance(s, Sweep)]
-        for sweep in [s for s in sweeps if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ()):
-            given[sweep.name] = sweep
+    given = sweeps_by_name(sweeps)
     entries = [e for e in sweep_entries(out, given, []) if e.kind == "object"]
     # fusion.json names a cloud by its object, or by "<object>-<sweep>" when several sweeps hold the object
     # (``clouds.cloud_names``): each sweep's own model, in its own grasp's gripper frame, is its own BOP object.

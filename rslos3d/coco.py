@@ -47,7 +47,7 @@ from .errors import ConfigError, InputError
 from .evaluation import MIN_OBJECT_PX
 from .imageio import read_json, read_label, read_rgb, write_json_atomic
 from .report import REPORT_FILE, FrameOutcome, read_report
-from .sweep import Sweep, find_sweeps, read_sweep
+from .sweep import Sweep, read_sweep, sweeps_by_name
 
 COCO_FORMAT = "rslos3d.coco/1"
 EXPORT_FORMAT = "rslos3d.coco_export/1"
@@ -363,11 +363,7 @@ def export_coco(out: str | Path, config: CocoConfig = CocoConfig(),
     missing report with no ``sweeps`` is an ``InputError``.
     """
     out = Path(out)
-    given: dict[str, Sweep] = {}
-    if sweeps:
-        paths = [s for s in sweeps if not isinstance(s, Sweep)]
-        for sweep in [s for s in sweeps if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ()):
-            given[sweep.name] = sweep
+    given = sweeps_by_name(sweeps)
     notes: list[str] = []
     entries = sweep_entries(out, given, notes)
     kinds = ("object", "arm") if config.include_robot else ("object",)

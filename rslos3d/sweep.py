@@ -347,6 +347,15 @@ def find_sweeps(paths: Iterable[str | Path]) -> tuple[Sweep, ...]:
     return tuple(sweeps)
 
 
+def sweeps_by_name(sweeps: Iterable[Sweep | str | Path] | None) -> dict[str, Sweep]:
+    """Sweep name -> sweep of ``sweeps``: Sweep objects as they are, sweep and dataset folders found by
+    ``find_sweeps``; {} for None (an exporter's ``--sweeps``, which locates sweeps report.json names no folder for)."""
+    sweeps = list(sweeps or ())
+    paths = [s for s in sweeps if not isinstance(s, Sweep)]
+    found = [s for s in sweeps if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
+    return {sweep.name: sweep for sweep in found}
+
+
 def finite_joints(frame: FrameRecord) -> bool:
     """True when every joint reading of ``frame`` is a finite number."""
     return all(math.isfinite(v) for v in frame.joints.values())

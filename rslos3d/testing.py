@@ -44,6 +44,16 @@ R_OPT = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=float)
 FRAMES = range(5)
 
 
+def random_box_mask(rng: np.random.Generator, shape: tuple[int, int], max_height: int, max_width: int) -> np.ndarray:
+    """(H, W) bool: up to 3 axis-aligned boxes (none to three), each under ``max_height`` x ``max_width`` px, placed
+    anywhere (cut by the image's edges and corners) — the masks the box-cropped mask operations are tested on."""
+    mask = np.zeros(shape, bool)
+    for _ in range(int(rng.integers(0, 4))):
+        v, u = rng.integers(0, shape[0]), rng.integers(0, shape[1])
+        mask[v:v + rng.integers(1, max_height), u:u + rng.integers(1, max_width)] = True
+    return mask
+
+
 def T_base_optical(HT_base_body: np.ndarray) -> np.ndarray:
     """The optical camera frame's pose in the base frame from the README's body-frame pose."""
     T_body_optical = np.eye(4)

@@ -13,6 +13,7 @@ from rslos3d.refine import REFINE_MODES, RefineConfig, dilate_mask, fill_holes, 
 from rslos3d.robot import RobotModel
 from rslos3d.sweep import read_dataset, read_sweep
 from rslos3d.synth.__main__ import main as synth_main
+from rslos3d.testing import random_box_mask
 
 CAMERA = Camera(64, 48, np.array([[50.0, 0, 31.5], [0, 50.0, 23.5], [0, 0, 1]]))
 
@@ -230,10 +231,7 @@ def test_dilation_in_the_masks_box_is_the_whole_frames():
 
     rng = np.random.default_rng(3)
     for _ in range(300):
-        mask = np.zeros((48, 80), bool)
-        for _ in range(int(rng.integers(0, 4))):
-            v, u = rng.integers(0, 48), rng.integers(0, 80)
-            mask[v:v + rng.integers(1, 15), u:u + rng.integers(1, 25)] = True
+        mask = random_box_mask(rng, (48, 80), 15, 25)
         kernel = scaled_kernel(int(rng.integers(1, 80)), 80 * int(rng.integers(1, 8)))
         whole = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
         np.testing.assert_array_equal(dilate_mask(mask, kernel), whole)
@@ -249,10 +247,7 @@ def test_distances_in_the_masks_box_are_the_whole_frames():
 
     rng = np.random.default_rng(4)
     for _ in range(300):
-        mask = np.zeros((48, 80), bool)
-        for _ in range(int(rng.integers(0, 4))):
-            v, u = rng.integers(0, 48), rng.integers(0, 80)
-            mask[v:v + rng.integers(1, 15), u:u + rng.integers(1, 25)] = True
+        mask = random_box_mask(rng, (48, 80), 15, 25)
         reach = float(rng.uniform(0.5, 40))
         to_mask = cv2.distanceTransform((~mask).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
         ours = distance_px(mask, reach)

@@ -16,6 +16,7 @@ from rslos3d.metrics import (
     mean_scores,
     outline,
 )
+from rslos3d.testing import random_box_mask
 
 
 def _square(shape, v0, u0, size):
@@ -82,10 +83,7 @@ def test_the_band_in_the_masks_box_is_the_reference_band(seed):
     at the edges and corners, several parts and none."""
     rng = np.random.default_rng(seed)
     for _ in range(100):
-        mask = np.zeros((48, 80), bool)
-        for _ in range(int(rng.integers(0, 4))):
-            v, u = rng.integers(0, 48), rng.integers(0, 80)
-            mask[v:v + rng.integers(1, 30), u:u + rng.integers(1, 40)] = True
+        mask = random_box_mask(rng, (48, 80), 30, 40)
         width = int(rng.integers(1, 12))
         np.testing.assert_array_equal(boundary_band(mask, width), _reference_band(mask, width))
 
