@@ -10,26 +10,18 @@ frame, whatever their connected components. ``export_coco`` writes::
 
 (``OUT/coco_gt/`` for ``source="gt"``: the same frames and ids from the sweeps' ground truth.)
 
-Masks are polygons (default) or COCO RLE. Polygons are traced on a 2x nearest-neighbour
-upsampling of the mask, so their vertices lie a quarter pixel inside the pixel boundary and
-pycocotools' rasteriser (pixel centres) gives back exactly the mask (tested on disks, blobs,
-1-pixel lines). A COCO polygon cannot hold a hole (several polygons are a union), so an
+Masks are polygons (default) or COCO RLE (``coco_masks``: traced so that pycocotools gives back exactly
+the mask). A COCO polygon cannot hold a hole (several polygons are a union), so an
 instance whose mask has holes (a mug's handle, an object seen between fingers) is written as
 RLE instead and counted (``holes="rle"``, the default), or its holes are filled
 (``holes="fill"``); ``fill_holes_below_px`` fills only holes smaller than that first (most holes
 in collect's labels are single pixels). Area and bbox come from pycocotools (``area`` /
 ``toBbox``) of the RLE of the annotation as written, so they describe what a reader decodes.
-
-pycocotools' ``mask.decode`` (and so ``COCO.annToMask``) emits a NumPy 2 DeprecationWarning
-on every call (its ``__array__`` lacks ``copy``), so masks are decoded here in NumPy
-(``rle_decode``, ``annotation_mask``); ``encode``, ``frPyObjects``, ``merge``, ``area``,
-``toBbox``, ``iou`` and ``COCOeval`` are warning-free.
+Scores of an export against ground truth: ``coco_eval``.
 """
 
 from __future__ import annotations
 
-import contextlib
-import io
 import os
 import shutil
 from collections import Counter
@@ -42,10 +34,11 @@ import cv2
 import numpy as np
 from pycocotools import mask as mask_utils
 
+from .coco_masks import mask_polygons, polygons_to_rle, rle_encode
 from .contract import LABEL_OBJECT, LABEL_ROBOT, REFERENCE_AREA_PX
 from .errors import ConfigError, InputError
 from .evaluation import MIN_OBJECT_PX
-from .imageio import read_json, read_label, read_rgb, write_json_atomic
+from .imageio import read_label, read_rgb, write_json_atomic
 from .report import REPORT_FILE, FrameOutcome, read_report
 from .sweep import Sweep, read_sweep, sweeps_by_name
 
@@ -82,7 +75,7 @@ class CocoConfig:
     the labels before the consistent-labels stage); ``gt``: the sweeps' ``gt/`` (the self-check, a test set)."""
     fill_holes_below_px: float = 0.0
     """Polygon mode: holes smaller than this (px at 640x480, scaled by area) are filled before tracing,
-    larger ones follow ``holes``; 0 (default) fills none. Measured on a synth + collect run (README):
+    larger ones follow ``holes``; 0 (default) fills none. Measured on a synth + collect run (docs/cli/export_coco.md):
     most holes in collect's object labels are single pixels."""
     min_area_px: float = MIN_OBJECT_PX
     """An instance smaller than this (px at 640x480, scaled by area) is dropped; the floor below which
@@ -105,102 +98,6 @@ class CocoConfig:
     @property
     def folder_name(self) -> str:
         return self.folder or {"labels": "coco", "pass1": "coco_pass1", "gt": "coco_gt"}[self.source]
-
-
-# --- masks <-> COCO segmentations (pure) ---------------------------------------------------------
-
-def rle_encode(mask: np.ndarray) -> dict:
-    """COCO compressed RLE of an (H, W) bool/uint8 mask: ``{"size": [H, W], "counts": str}`` (JSON text)."""
-    rle = mask_utils.encode(np.asfortranarray(mask, dtype=np.uint8))
-    return {"size": [int(v) for v in rle["size"]], "counts": rle["counts"].decode("ascii")}
-
-
-def rle_counts(counts: str | bytes) -> np.ndarray:
-    """(n,) int64 run lengths of a compressed COCO RLE ``counts`` string (pycocotools' ``rleFrString``).
-
-    Each count is coded in 5-bit groups, least significant first, as characters offset by 48;
-    bit 0x20 says another group follows, bit 0x10 of the last group is the sign; from the third
-    count on, each is stored as the difference to the count two before.
-    """
-    text = counts.decode("ascii") if isinstance(counts, bytes) else counts
-    values: list[int] = []
-    p, n = 0, len(text)
-    while p < n:
-        x, k, more = 0, 0, True
-        while more:
-            if p >= n:
-                raise ValueError("truncated RLE counts string")
-            c = ord(text[p]) - 48
-            x |= (c & 0x1F) << (5 * k)
-            more = bool(c & 0x20)
-            p += 1
-            k += 1
-            if not more and c & 0x10:
-                x |= -1 << (5 * k)
-        if len(values) > 2:
-            x += values[-2]
-        values.append(x)
-    return np.asarray(values, dtype=np.int64)
-
-
-def rle_decode(rle: Mapping) -> np.ndarray:
-    """(H, W) bool mask of a COCO RLE (compressed ``counts`` string or uncompressed list), in NumPy.
-
-    Runs alternate 0, 1, 0, ... over the pixels in column-major order. ``ValueError`` when the
-    runs do not add up to H x W.
-    """
-    height, width = (int(v) for v in rle["size"])
-    counts = rle["counts"]
-    runs = np.asarray(counts, dtype=np.int64) if isinstance(counts, list) else rle_counts(counts)
-    if (runs < 0).any() or int(runs.sum()) != height * width:
-        raise ValueError(f"RLE runs add up to {int(runs.sum())} px, expected {height}x{width} = {height * width}")
-    flat = np.repeat((np.arange(len(runs)) % 2).astype(bool), runs)
-    return flat.reshape(width, height).T
-
-
-def polygons_to_rle(polygons: Sequence[Sequence[float]], height: int, width: int) -> dict:
-    """The compressed RLE (bytes counts, as pycocotools returns) of the union of COCO ``polygons``."""
-    valid = [list(map(float, p)) for p in polygons if len(p) >= 6 and len(p) % 2 == 0]
-    if not valid:  # (a 4-number list would be read by frPyObjects as a box: never passed)
-        return mask_utils.encode(np.zeros((height, width), np.uint8, order="F"))
-    return mask_utils.merge(mask_utils.frPyObjects(valid, height, width))
-
-
-def annotation_mask(annotation: Mapping, height: int, width: int) -> np.ndarray:
-    """(H, W) bool mask of a COCO annotation's ``segmentation`` (polygons, RLE or uncompressed RLE).
-
-    What ``COCO.annToMask`` gives, without pycocotools' decoder (and its DeprecationWarning).
-    """
-    segmentation = annotation["segmentation"]
-    if isinstance(segmentation, list):
-        return rle_decode(polygons_to_rle(segmentation, height, width))
-    if isinstance(segmentation, dict) and "counts" in segmentation:
-        size = [int(v) for v in segmentation.get("size", (height, width))]
-        if size != [height, width]:
-            raise ValueError(f"RLE size {size[1]}x{size[0]}, expected the image's {width}x{height}")
-        return rle_decode(segmentation)
-    raise ValueError("segmentation: expected a list of polygons or an RLE object")
-
-
-def mask_polygons(mask: np.ndarray) -> tuple[list[list[float]], bool]:
-    """COCO polygons of an (H, W) bool mask's outer boundaries, and whether the mask has holes.
-
-    Contours are traced (``cv2.findContours``) on the mask upsampled 2x: each vertex is an
-    upsampled boundary pixel's centre, ``(X + 0.5) / 2`` in image pixels, a quarter pixel inside
-    the pixel edge, so every mask pixel's centre lies inside and every other one outside. Each
-    polygon is a flat ``[x0, y0, x1, y1, ...]`` (u = column, v = row) with at least 3 points.
-    """
-    up = np.repeat(np.repeat(np.ascontiguousarray(mask, dtype=np.uint8), 2, axis=0), 2, axis=1)
-    contours, hierarchy = cv2.findContours(up, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    polygons, holes = [], False
-    for contour, (_, _, _, parent) in zip(contours, hierarchy[0] if hierarchy is not None else []):
-        if parent >= 0:
-            holes = True
-            continue
-        points = (contour.reshape(-1, 2).astype(np.float64) + 0.5) / 2.0
-        if len(points) >= 3:
-            polygons.append([float(v) for v in points.reshape(-1)])  # multiples of 0.25: exact in JSON
-    return polygons, holes
 
 
 @dataclass(frozen=True)
@@ -591,92 +488,3 @@ def _remove_stale_images(folder: Path, keep: set[Path]) -> None:
     for path in sorted((p for p in folder.rglob("*") if p.is_dir()), reverse=True):
         if not any(path.iterdir()):
             path.rmdir()
-
-
-# --- evaluation with pycocotools --------------------------------------------------------------
-
-COCO_STATS = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100", "ARs", "ARm", "ARl")
-"""The 12 numbers of ``COCOeval.summarize`` in order (-1 where a size range has no instance)."""
-
-
-def load_coco(path_or_data: str | Path | dict):
-    """A pycocotools ``COCO`` of a JSON file or dict, its progress prints silenced."""
-    from pycocotools.coco import COCO
-
-    with contextlib.redirect_stdout(io.StringIO()):
-        if isinstance(path_or_data, dict):
-            coco = COCO()
-            coco.dataset = path_or_data
-            coco.createIndex()
-        else:
-            coco = COCO(str(path_or_data))
-    return coco
-
-
-def coco_eval(ground_truth, results: Sequence[dict], iou_type: str,
-              category_ids: Sequence[int] | None = None, image_ids: Sequence[int] | None = None) -> dict[str, float]:
-    """COCOeval of ``results`` (COCO result dicts) against ``ground_truth`` (a ``COCO``, a path or a dict).
-
-    ``iou_type`` is ``segm`` or ``bbox``. Returns ``COCO_STATS`` -> value; with no results every
-    AP/AR is 0 (pycocotools cannot load an empty result list).
-    """
-    from pycocotools.cocoeval import COCOeval
-
-    gt = ground_truth if hasattr(ground_truth, "getAnnIds") else load_coco(ground_truth)
-    if not results:
-        return {name: 0.0 for name in COCO_STATS}
-    with contextlib.redirect_stdout(io.StringIO()):
-        detections = gt.loadRes([dict(r) for r in results])
-        evaluator = COCOeval(gt, detections, iou_type)
-        if category_ids is not None:
-            evaluator.params.catIds = list(category_ids)
-        if image_ids is not None:
-            evaluator.params.imgIds = list(image_ids)
-        evaluator.evaluate()
-        evaluator.accumulate()
-        evaluator.summarize()
-    return {name: float(v) for name, v in zip(COCO_STATS, evaluator.stats)}
-
-
-def annotations_as_results(document: dict) -> list[dict]:
-    """The annotations of a COCO document as detections of score 1 (the self-check: AP 1.0 against itself)."""
-    return [{"image_id": a["image_id"], "category_id": a["category_id"], "segmentation": a["segmentation"],
-             "bbox": a["bbox"], "score": 1.0} for a in document["annotations"] if not a.get("iscrowd", 0)]
-
-
-def merged_document(paths: Sequence[str | Path]) -> dict:
-    """One COCO document of several written by one export (train.json + val.json: ids are unique across them)."""
-    documents = [read_json(p) for p in paths]
-    return coco_document([i for d in documents for i in d["images"]], [a for d in documents for a in d["annotations"]],
-                         documents[0]["categories"], "merged")
-
-
-def score_against_gt(labels: CocoSummary, out: str | Path, config: CocoConfig,
-                     sweeps: Sequence[Sweep | str | Path] | None = None) -> dict[str, dict[str, float]]:
-    """``score_labels`` of the export ``labels`` (of collect output ``out``) against the same frames' gt/, exported
-    beside it as exact RLE whatever the labels' format (filled holes then count as errors); the scores are added to
-    the labels' ``export.json`` as ``against_gt``."""
-    gt = export_coco(out, replace(config, source="gt", folder=None, mask_format="rle"), sweeps)
-    scores = score_labels(labels, gt)
-    report = read_json(labels.export_json)
-    report["against_gt"] = {"gt_export": str(gt.folder), **scores}
-    write_json_atomic(labels.export_json, report)
-    return scores
-
-
-def score_labels(labels: CocoSummary, gt: CocoSummary) -> dict[str, dict[str, float]]:
-    """COCO AP (``bbox``, ``segm``) of a labels export, as detections of score 1, against the gt export of
-    the same output folder (train and val together).
-
-    Scored: the frames collect labelled, i.e. those the labels export holds and those whose only
-    instance it dropped (misses here); frames collect skipped (or could not be read) are not.
-    """
-    predicted = merged_document([labels.train_json, labels.val_json])
-    truth = merged_document([gt.train_json, gt.val_json])
-    dropped = {(d["sweep"], d["id"]) for d in read_json(labels.export_json)["not_exported"]
-               if d["reason"] == "no instance kept"}
-    held = {(i["sweep"], i["frame_id"]) for i in predicted["images"]} | dropped
-    image_ids = [i["id"] for i in truth["images"] if (i["sweep"], i["frame_id"]) in held]
-    results = annotations_as_results(predicted)
-    return {iou_type: coco_eval(truth, results, iou_type, image_ids=image_ids) for iou_type in ("bbox", "segm")}
-

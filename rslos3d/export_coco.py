@@ -16,7 +16,8 @@ import sys
 from pathlib import Path
 
 from .cli import EXIT_OK, run_cli
-from .coco import HOLE_MODES, IMAGE_MODES, SOURCES, SPLITS, CocoConfig, export_coco, score_against_gt
+from .coco import HOLE_MODES, IMAGE_MODES, SOURCES, SPLITS, CocoConfig, export_coco
+from .coco_eval import score_against_gt
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -5,9 +5,9 @@ not model. Depth finds it (it touches the arm), and subtraction then calls it th
 objects are held, and it is rigid in the gripper frame, so pass 2's model keeps it too. The arm sweeps (nothing in the
 hand) say what it is: every pixel they label robot near the hand that the URDF's render does not explain (no reading
 within ``modelled_margin_m`` of it) belongs to the unmodelled hand or is noise. Fused in the gripper frame over the arm
-sweeps' views (pass 2's TSDF, ``relabel.build_model``) and carved by the views that see through it
-(``relabel.carve_model``), what stays is what several views agree on: the hand's unmodelled part, closed into a solid
-hull a few mm wider than its readings (``solid_hull``: the tool's TSDF is patchy), a mesh in the gripper frame.
+sweeps' views (pass 2's TSDF, ``object_model.build_model``) and carved by the views that see through
+it (``object_model.carve_model``), what stays is what several views agree on: the hand's unmodelled part, closed into a
+solid hull a few mm wider than its readings (``solid_hull``: the tool's TSDF is patchy), a mesh in the gripper frame.
 ``with_hand`` appends it to the robot's meshes under the gripper link, so everything that renders the
 robot (the model check, ``--arm-mask model``, pass 2's robot label, the fusion's robot test) knows it.
 """
@@ -21,10 +21,8 @@ import numpy as np
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from .errors import check_number
 from .fusion import FusionConfig
-from .relabel import (
+from .object_model import (
     ObjectModel,
-    PassView,
-    RelabelConfig,
     build_model,
     carve_model,
     carve_voxel,
@@ -32,6 +30,7 @@ from .relabel import (
     model_voxel_m,
     pixel_footprint_m,
 )
+from .relabel import PassView, RelabelConfig
 from .robot_render import RobotMesh
 
 

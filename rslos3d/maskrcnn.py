@@ -4,7 +4,7 @@
 what torchvision's detection models take: a (3, H, W) float image in [0, 1] and a target dict
 of ``boxes`` (N, 4) float32 x0 y0 x1 y1 px, ``labels`` (N,) int64, ``masks`` (N, H, W) uint8.
 Classes are mapped by category *name* (``categories``), never by id, so an export and a test
-set written apart agree. Masks are decoded by ``coco.annotation_mask`` (warning-free).
+set written apart agree. Masks are decoded by ``coco_masks.annotation_mask`` (warning-free).
 
 Weights come only from a file the user gives (a state_dict); tensors whose name and shape
 match are loaded and the rest reported. Nothing is ever downloaded.
@@ -22,7 +22,8 @@ import numpy as np
 import torch
 from torchvision.models.detection.transform import GeneralizedRCNNTransform, _resize_image_and_masks, resize_boxes
 
-from .coco import annotation_mask, coco_eval, load_coco, rle_encode
+from .coco_eval import coco_eval, load_coco
+from .coco_masks import annotation_mask, rle_encode
 from .copy_paste import CopyPasteConfig, Instance, cut_instances, training_sample
 from .errors import ConfigError, InputError
 from .imageio import read_json, read_rgb
@@ -557,7 +558,7 @@ def predict(model: torch.nn.Module, dataset: CocoMaskDataset, config: FinetuneCo
 
 @dataclass(frozen=True)
 class Evaluation:
-    """COCO AP of a model on a test set: ``bbox`` and ``segm`` stats (``coco.COCO_STATS`` -> value)."""
+    """COCO AP of a model on a test set: ``bbox`` and ``segm`` stats (``coco_eval.COCO_STATS`` -> value)."""
 
     bbox: Mapping[str, float]
     segm: Mapping[str, float]

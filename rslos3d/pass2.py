@@ -27,19 +27,17 @@ from .foreground import ForegroundConfig
 from .fusion import View
 from .geometry import pixel_rays
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
-from .raycast import Box, grow_box, intersect_boxes, mask_box
-from .relabel import (
+from .object_model import (
     FreeSpace,
-    PassView,
-    RelabelConfig,
     build_model,
     carve_model,
     carve_voxel,
     model_votes,
     model_voxel_m,
     pixel_footprint_m,
-    relabel_frame,
 )
+from .raycast import Box, grow_box, intersect_boxes, mask_box
+from .relabel import PassView, RelabelConfig, relabel_frame
 from .robot import RobotModel
 from .robot_render import RobotMesh, render_robot
 from .sweep import Sweep

@@ -37,7 +37,7 @@ class RefineConfig:
     mode: str = "depth_gated"
     """One of ``REFINE_MODES``. Default: the one that measured best on both the synthetic demo
     (structured-light noise: holes at edges) and the real Med7 frames (stereo: holes on
-    textureless walls) — see README and scripts/bench_foreground.py."""
+    textureless walls) — see docs/benchmarks/bench_foreground.md."""
     open_px: int = 8
     """Opening kernel J8 (paper)."""
     erode_px: int = 10

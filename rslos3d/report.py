@@ -22,6 +22,8 @@ REPORT_FORMAT = "rslos3d.report/1"
 #: Reports of this family are read (a later minor version adds fields, never removes them).
 REPORT_FORMAT_PREFIX = "rslos3d.report/"
 REPORT_FILE = "report.json"
+VIEW_PAGE = "view.html"
+"""The 3D view page collect writes beside the report (report.md links it)."""
 FRAME_STATUSES = ("labelled", "skipped")
 
 

@@ -27,9 +27,13 @@ NOT_COMPARED = {"journal", "report.json", "report.md", "view.html"}
 """Top-level entries that differ between equal runs: timings (journal, reports) and the viewer page's random ids."""
 
 
+SRN_RESUME = "srn/srn.pt.resume"
+"""The SRN's training state: its weights and history, and the training's wall time (``progress.seconds``)."""
+
+
 def comparable_outputs(out: Path) -> dict[str, bytes]:
     """Every output file's bytes by path under ``out``, without ``NOT_COMPARED``; fusion.json without its
-    per-view milliseconds."""
+    per-view milliseconds; the SRN's training state as its contents without the training's wall time."""
     files = {str(p.relative_to(out)): p.read_bytes() for p in sorted(Path(out).rglob("*"))
              if p.is_file() and p.relative_to(out).parts[0] not in NOT_COMPARED}
     if "clouds/fusion.json" in files:
@@ -37,7 +41,34 @@ def comparable_outputs(out: Path) -> dict[str, bytes]:
         for entry in fusion["objects"].values():
             entry.pop("stage_ms_per_view", None)
         files["clouds/fusion.json"] = json.dumps(fusion, sort_keys=True).encode()
+    if SRN_RESUME in files:
+        files[SRN_RESUME] = _checkpoint_contents(Path(out) / SRN_RESUME)
     return files
+
+
+def _checkpoint_contents(path: Path) -> bytes:
+    """A torch checkpoint's entries as bytes (tensors by dtype, shape and data; the rest as JSON), its
+    ``progress.seconds`` left out: what equal trainings write the same."""
+    import torch
+
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    progress = json.loads(payload.get("progress", "{}"))
+    progress.pop("seconds", None)
+    parts = [json.dumps(progress, sort_keys=True).encode()]
+
+    def walk(value, key: str) -> None:
+        if isinstance(value, dict):
+            for name in sorted(value, key=str):
+                walk(value[name], f"{key}/{name}")
+        elif isinstance(value, (list, tuple)):
+            for index, item in enumerate(value):
+                walk(item, f"{key}/{index}")
+        elif isinstance(value, torch.Tensor):
+            parts.append(f"{key} {value.dtype} {tuple(value.shape)}".encode() + value.numpy().tobytes())
+        elif key != "/progress":
+            parts.append(f"{key} ".encode() + json.dumps(value, sort_keys=True, default=str).encode())
+    walk(payload, "")
+    return b"\n".join(parts)
 
 
 R_OPT = np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], dtype=float)

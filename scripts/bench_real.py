@@ -37,8 +37,9 @@ import numpy as np
 from rslos3d.camera import read_camera, write_camera
 from rslos3d.evaluation import evaluate
 from rslos3d.imageio import write_json_atomic, write_text_atomic
-from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect, expected_quality
+from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect
 from rslos3d.relabel import RelabelConfig
+from rslos3d.report_markdown import expected_quality
 from rslos3d.sweep import find_sweeps
 from rslos3d.synth.composite_dataset import make_composite
 from rslos3d.testing import write_med7_sweep

@@ -32,7 +32,9 @@ import numpy as np
 from rslos3d.calibration_check import check
 from rslos3d.contract import LABEL_ROBOT
 from rslos3d.imageio import write_json_atomic, write_text_atomic
-from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
+from rslos3d.pipeline import CollectConfig
+from rslos3d.pipeline.frame import SweepContext, label_frame
+from rslos3d.pipeline.workers import robot_and_volumes, worker_mesh
 from rslos3d.robot_render import render_robot
 from rslos3d.sweep import Sweep, find_sweeps
 from rslos3d.timing import StageTimer
@@ -57,7 +59,7 @@ def robot_ious(sweep: Sweep, config: CollectConfig | None, timer: StageTimer) ->
     """Robot IoU against gt/ of every frame of an arm sweep labelled by ``label_frame`` (a skipped frame scores 0);
     ``config`` None: the URDF's meshes rendered at FK alone."""
     robot, volumes = robot_and_volumes(sweep.robot.urdf, CHECKED.foreground)
-    mesh = _worker_mesh(robot) if config is None or config.model_check.enabled else None
+    mesh = worker_mesh(robot) if config is None or config.model_check.enabled else None
     context = SweepContext(sweep, robot, volumes, None, mesh)
     ious = []
     for frame in sweep.frames:

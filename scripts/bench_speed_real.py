@@ -63,13 +63,13 @@ the labelling (``_label_all``: arm sweeps, the hand, the SRN, pass 1 and 2 of ev
 
 def run_collect_timed(phases_path: Path, argv: list[str]) -> int:
     """``collect argv`` in this process, the seconds of its phases written to ``phases_path`` (the labelling's start
-    and end, by wrapping ``pipeline._label_all``; the rest is start-up before it and the outputs after it)."""
+    and end, by wrapping ``pipeline.run._label_all``; the rest is start-up before it and the outputs after it)."""
     start = time.perf_counter()
-    import rslos3d.pipeline as pipeline
+    import rslos3d.pipeline.run as pipeline_run
     from rslos3d.collect import main as collect_main
 
     marks = {"imported_s": time.perf_counter() - start}
-    label_all = pipeline._label_all
+    label_all = pipeline_run._label_all
 
     def timed(*args, **kwargs):
         marks["labelling_start_s"] = time.perf_counter() - start
@@ -78,7 +78,7 @@ def run_collect_timed(phases_path: Path, argv: list[str]) -> int:
         finally:
             marks["labelling_end_s"] = time.perf_counter() - start
 
-    pipeline._label_all = timed
+    pipeline_run._label_all = timed
     code = collect_main(argv)
     marks["end_s"] = time.perf_counter() - start
     phases_path.write_text(json.dumps(marks))

@@ -107,7 +107,7 @@ def test_the_export_reads_back_with_the_bop_toolkit(collected, bop_toolkit, tmp_
     export = json.loads((folder / "export.json").read_text())
     assert export["format"] == "rslos3d.bop/1" and export["frames"] == 16
     # The pose check's figures are export.json's frames' (what a 320x240, 8-view fixture's labels and fragmentary
-    # models give is no benchmark: README's export of the demo is).
+    # models give is no benchmark: docs/benchmarks/bench_bop.md's export of the demo is).
     ious = [f["pose"]["iou"] for q in export["per_frame"].values() for f in q.values() if f["pose"]["iou"] is not None]
     assert summary.mean_pose_iou == pytest.approx(np.mean(ious)) and 0 < summary.mean_pose_iou <= 1
     assert summary.flagged == sum(f["pose"]["flagged"] for q in export["per_frame"].values() for f in q.values())

@@ -24,21 +24,9 @@ import torch
 import torchvision
 from pycocotools import mask as mask_utils
 
-from rslos3d.coco import (
-    CocoConfig,
-    annotation_mask,
-    annotations_as_results,
-    coco_eval,
-    export_coco,
-    gt_coco,
-    load_coco,
-    mask_instance,
-    mask_polygons,
-    polygons_to_rle,
-    rle_decode,
-    rle_encode,
-    split_val,
-)
+from rslos3d.coco import CocoConfig, export_coco, gt_coco, mask_instance, split_val
+from rslos3d.coco_eval import annotations_as_results, coco_eval, load_coco
+from rslos3d.coco_masks import annotation_mask, mask_polygons, polygons_to_rle, rle_decode, rle_encode
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.copy_paste import CopyPasteConfig
 from rslos3d.errors import InputError

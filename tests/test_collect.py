@@ -230,7 +230,8 @@ def test_paper_tables_compare_runs(dataset, srn_checkpoint, tmp_path):
 
 def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
     from rslos3d.foreground import link_volumes
-    from rslos3d.pipeline import CollectConfig, SweepContext, label_frame
+    from rslos3d.pipeline import CollectConfig
+    from rslos3d.pipeline.frame import SweepContext, label_frame
     from rslos3d.robot import RobotModel
     from rslos3d.timing import StageTimer
 
@@ -249,7 +250,8 @@ def test_one_robot_render_serves_the_model_check_the_arm_mask_and_pass_2(dataset
     inside any box within it the very depths a render there gives; a box beyond it is rendered again (None)."""
     from rslos3d.foreground import link_volumes
     from rslos3d.pass2 import Pass1Frame
-    from rslos3d.pipeline import CollectConfig, SweepContext, label_frame, model_arm_mask
+    from rslos3d.pipeline import CollectConfig
+    from rslos3d.pipeline.frame import SweepContext, label_frame, model_arm_mask
     from rslos3d.robot import RobotModel
     from rslos3d.robot_render import render_robot, robot_mesh, visible_robot_mask
     from rslos3d.timing import StageTimer
@@ -362,8 +364,8 @@ def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass
 
 
 def test_expected_quality_follows_the_agreement_of_the_two_passes():
-    from rslos3d.pipeline import expected_quality
     from rslos3d.relabel import RelabelConfig
+    from rslos3d.report_markdown import expected_quality
 
     config = RelabelConfig()
     assert expected_quality(0.9, config) == "good" and expected_quality(0.8, config) == "good"

@@ -15,7 +15,7 @@ import trimesh
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.hand_model import HandModelConfig, solid_hull, unmodelled_labels, with_hand
 from rslos3d.imageio import read_label
-from rslos3d.relabel import ObjectModel
+from rslos3d.object_model import ObjectModel
 from rslos3d.resources import DEMO_CAMERA, DEMO_ROBOT_URDF
 from rslos3d.robot_render import RobotMesh
 

@@ -13,18 +13,9 @@ import trimesh
 
 from rslos3d.camera import Camera
 from rslos3d.contract import LABEL_OBJECT, LABEL_ROBOT
+from rslos3d.object_model import ObjectModel, build_model, carve_model, model_votes, model_voxel_m, pixel_footprint_m
 from rslos3d.raycast import cast_mesh, mesh_scene
-from rslos3d.relabel import (
-    ObjectModel,
-    PassView,
-    RelabelConfig,
-    build_model,
-    carve_model,
-    model_votes,
-    model_voxel_m,
-    pixel_footprint_m,
-    relabel_frame,
-)
+from rslos3d.relabel import PassView, RelabelConfig, relabel_frame
 from rslos3d.transforms import inv_T, make_T, rotation_about_axis
 
 CAMERA = Camera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), np.zeros(5), 0.001, "base",
@@ -169,7 +160,8 @@ def test_carving_in_small_images_pools_evidence_over_pixel_footprints(tmp_path):
     import json
 
     from rslos3d.collect import main as collect_main
-    from rslos3d.relabel import RelabelConfig, carve_voxel
+    from rslos3d.object_model import carve_voxel
+    from rslos3d.relabel import RelabelConfig
     from rslos3d.synth.__main__ import main as synth_main
 
     data = tmp_path / "small"
@@ -278,7 +270,8 @@ def test_a_shadow_the_other_views_see_through_is_not_object_and_a_shaft_none_rea
     sees through it."""
     import cv2
 
-    from rslos3d.relabel import FreeSpace, _extend_without_depth
+    from rslos3d.object_model import FreeSpace
+    from rslos3d.relabel import _extend_without_depth
 
     shaft_mesh = _mesh((0.06, 0.003, 0.003), make_T(t=np.array([0.06, 0.0, 0.12])))
     views, truths = _views(10)

@@ -93,7 +93,9 @@ def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_
     """Real ZED 2i stereo depth, whose halo and holes the check is for; SAM2 masks as ground truth."""
     from dataclasses import replace
 
-    from rslos3d.pipeline import CollectConfig, SweepContext, _worker_mesh, label_frame, robot_and_volumes
+    from rslos3d.pipeline import CollectConfig
+    from rslos3d.pipeline.frame import SweepContext, label_frame
+    from rslos3d.pipeline.workers import robot_and_volumes, worker_mesh
     from rslos3d.sweep import read_sweep
     from rslos3d.testing import write_med7_sweep
     from rslos3d.timing import StageTimer
@@ -101,7 +103,7 @@ def test_real_med7_robot_labels_improve_with_the_model_check(shared_assets, tmp_
     sweep = read_sweep(write_med7_sweep(shared_assets, tmp_path))
     robot, volumes = robot_and_volumes(sweep.robot.urdf, CollectConfig().foreground)
     scores = {}
-    for name, config, mesh in (("checked", CollectConfig(), _worker_mesh(robot)),
+    for name, config, mesh in (("checked", CollectConfig(), worker_mesh(robot)),
                                ("unchecked", replace(CollectConfig(), model_check=ModelCheckConfig(enabled=False)),
                                 None)):
         context = SweepContext(sweep, robot, volumes, None, mesh)

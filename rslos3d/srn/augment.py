@@ -246,7 +246,7 @@ def coco_crops(annotation_file: Path, image_root: Path | None = None, max_crops:
 
     from pycocotools.coco import COCO
 
-    from ..coco import annotation_mask
+    from ..coco_masks import annotation_mask
 
     annotation_file = Path(annotation_file)
     try:

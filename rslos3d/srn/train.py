@@ -64,7 +64,7 @@ class TrainConfig:
     epochs: int = 12
     """One-cycle schedule length. 12: chosen on the 12-YCB HSR set of the downstream experiment (synth seed 4, 64
     training frames), not on the demo: best validation IoU 0.970 in 1.6 min on 2 cores, against 0.981 in 10 min
-    with 40 epochs (README, "SRN training time")."""
+    with 40 epochs (docs/benchmarks/bench_srn.md)."""
     samples_per_epoch: int = 256
     batch_size: int = 8
     learning_rate: float = 3e-3

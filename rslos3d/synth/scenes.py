@@ -35,7 +35,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from ..coco import CocoConfig, annotation_entry, categories_for, coco_document, mask_instance, rle_encode
+from ..coco import CocoConfig, annotation_entry, categories_for, coco_document, mask_instance
+from ..coco_masks import rle_encode
 from ..contract import LABEL_BACKGROUND
 from ..geometry import meters_to_depth_raw
 from ..imageio import PNG_STRATEGY_LABELS, write_json_atomic, write_png

@@ -1,0 +1,228 @@
+"""One frame labelled: FK, the 3D foreground, refinement, the check against the robot's meshes, the arm subtracted
+-> a label image (0 background, 1 robot, 2 object) and its outcome.
+
+``label_frame`` is pass 1 of every frame; a frame that cannot be labelled (non-finite or out-of-limit joints, no
+valid depth, robot out of view, nothing seeded, an empty or whole-image foreground, an unreadable image) comes back
+skipped with its reason. ``check_sweep`` raises the errors that would hit every frame of a sweep before any work."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import NamedTuple
+
+import numpy as np
+
+from ..browatzki import browatzki_mask
+from ..contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
+from ..errors import InputError
+from ..foreground import LinkVolumes, grasp_pixel, held_object_region, segment_foreground
+from ..hand_model import in_tool_cylinder
+from ..imageio import read_rgb
+from ..objectmask import ObjectConfig, compose_labels, object_mask, trim_halo
+from ..raycast import Box, grow_box, mask_box
+from ..refine import refine
+from ..report import FrameOutcome
+from ..robot import RobotModel
+from ..robot_check import ModelResiduals, check_robot_mask, halo_width_px, model_residuals
+from ..robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
+from ..srn.model import ArmSegmenter
+from ..sweep import FrameData, FrameRecord, Sweep
+from ..timing import StageTimer
+from ..transforms import apply_T, inv_T
+from .config import CollectConfig
+
+
+class FrameLabels(NamedTuple):
+    """``label_frame``'s result: the outcome, the label image (H, W) uint8 or None, the frame's images (overlays,
+    pass 2) or None, and the robot's render pass 1 made of it (the model check's: the image box (v0, v1, u0, u1)
+    and the z-depth (m) inside it), or None where it made none."""
+
+    outcome: FrameOutcome
+    labels: np.ndarray | None
+    data: FrameData | None
+    robot_render: tuple[Box, np.ndarray] | None = None
+
+
+#: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
+ArmMask = Callable[[FrameData, dict, np.ndarray], np.ndarray]
+
+
+@dataclass(frozen=True, eq=False)
+class SweepContext:
+    """What every frame of a sweep shares: the robot, its volumes, the sweep and (object sweeps) the arm mask."""
+
+    sweep: Sweep
+    robot: RobotModel
+    volumes: LinkVolumes
+    arm_mask: ArmMask | None = None
+    mesh: RobotMesh | None = None
+    """The robot's visual meshes where the foreground is checked against them (``CollectConfig.model_check``)."""
+
+
+def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
+    """Configuration errors that would hit every frame, raised before any work (``InputError``)."""
+    if sweep.camera.mount_link not in robot.link_names:
+        raise InputError(sweep.camera.source or sweep.json_path, "mount.link",
+                         f"a link of {robot.urdf_path.name}", sweep.camera.mount_link)
+    if sweep.robot.gripper_link not in robot.link_names:
+        raise InputError(sweep.json_path, "robot.gripper_link", f"a link of {robot.urdf_path.name}",
+                         sweep.robot.gripper_link)
+    for index, frame in enumerate(sweep.frames):
+        robot.joint_vector(frame.joints, sweep.json_path, f"frames[{index}].joints")
+    for frame in sweep.frames:  # the first readable image tells the sweep's size; a broken one is a frame's problem
+        try:
+            height, width = read_rgb(sweep.rgb_path(frame.id)).shape[:2]
+        except InputError:
+            continue
+        if (width, height) != sweep.camera.size:
+            raise InputError(sweep.camera.source or sweep.json_path, "width/height",
+                             f"the size of the sweep's images ({width}x{height}, {sweep.rgb_path(frame.id).name})",
+                             f"{sweep.camera.width}x{sweep.camera.height}")
+        break
+
+
+def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig,
+                timer: StageTimer, halo_px: float = 0.0) -> FrameLabels:
+    """Labels one frame (``FrameLabels``). The robot's meshes are rendered once, in the box of its foreground: the
+    model check, the URDF arm mask and pass 2 (``FrameLabels.robot_render``) all take that render.
+
+    ``halo_px``: the camera's halo past outlines (measured on the arm sweeps' robot at the hand; 0: none known):
+    object sweeps keep it off the robot's outline and decide the object's outline within it by colour."""
+    sweep, robot = context.sweep, context.robot
+    skip = lambda reason: FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", reason), None, None)  # noqa: E731
+    if not all(math.isfinite(v) for v in frame.joints.values()):
+        bad = sorted(k for k, v in frame.joints.items() if not math.isfinite(v))
+        return skip(f"non-finite joint reading: {', '.join(bad)}")
+    q = robot.joint_vector(frame.joints)
+    outside = robot.joints_outside_limits(q, config.joint_limit_tolerance)
+    if outside:
+        return skip(f"joints outside their URDF limits: {', '.join(outside)}")
+    with timer("read"):
+        try:  # rgb and depth only: an unreadable optional gt/ file costs the metrics, never the label
+            data = FrameData(frame, sweep.load_rgb(frame), sweep.load_depth_m(frame), None)
+        except InputError as error:
+            return skip(f"unreadable input: {error}")
+    if not np.isfinite(data.depth_m).any():
+        return skip("no valid depth (every pixel is 0)")
+    with timer("kinematics"):
+        T_base_link = robot.forward_kinematics(q)
+        T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
+    if sweep.kind == "object" and config.method == "browatzki":
+        return _label_browatzki(context, frame, data, T_base_link, T_base_camera, config, timer)
+    with timer("foreground"):
+        foreground = segment_foreground(data.depth_m, T_base_link, T_base_camera, robot, context.volumes, sweep.camera,
+                                        sweep.robot.gripper_link, sweep.kind == "object",
+                                        config.pass1_foreground(sweep))
+    if sweep.kind == "background" and (not foreground.tested_links or len(foreground.seed_pixels) == 0):
+        # The robot's view with the arm out of sight: all background, as it should be.
+        empty = np.zeros(data.depth_m.shape, np.uint8)
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0), empty, data)
+    if not foreground.tested_links:
+        return skip("robot out of view: no link origin projects into the image")
+    if len(foreground.seed_pixels) == 0:
+        return skip("nothing seeded: no link passed the depth test D <= z + lambda")
+    with timer("refine"):
+        mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
+    residuals, on_model, robot_render = None, None, None
+    if context.mesh is not None and mask.any():
+        with timer("model_check"):
+            camera = sweep.camera
+            margin_px = round(config.model_check.render_margin_px * camera.width / REFERENCE_WIDTH_PX)
+            box = grow_box(mask_box(mask), margin_px, camera)
+            render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
+            robot_render = (box, render.depth_m[box[0]:box[1], box[2]:box[3]])
+            residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check)
+            residuals = replace(residuals, halo_px=frame_halo_px(data.depth_m, render.depth_m, residuals,
+                                                                 foreground.held_region, T_base_link, T_base_camera,
+                                                                 sweep, config)).to_dict()
+            mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region,
+                                    halo_px)
+            # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
+            on_model = visible_robot_mask(render, data.depth_m, config.objects.model_occluder_margin_m)
+    area_scale = sweep.camera.area_scale
+    pixels = int(mask.sum())
+    if pixels < config.min_foreground_px * area_scale:
+        return skip(f"empty foreground ({pixels} px)")
+    if pixels >= mask.size * config.max_foreground_fraction:
+        return skip("foreground covers the whole image")
+    if sweep.kind != "object":
+        labels = np.where(mask, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels,
+                                        model=residuals), labels, data)
+    with timer(f"arm_{config.arm_mask}"):
+        if config.arm_mask == "model" and on_model is not None:
+            arm = on_model  # the URDF arm mask is the model check's render (the same meshes and occluder margin)
+        else:
+            arm = context.arm_mask(data, T_base_link, T_base_camera)
+            if on_model is not None and config.objects.subtract_model_surface:
+                arm = arm | on_model
+    with timer("object"):
+        obj = object_mask(mask, arm, config.objects, foreground.held_region)
+        if halo_px >= 1:
+            obj = trim_halo(obj, data.rgb, halo_px, arm)
+    object_px = int(obj.sum())
+    if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} "
+                                        f"arm mask leaves {object_px} object px of {pixels}", foreground.seeded_links,
+                                        pixels, object_px, model=residuals), compose_labels(mask, obj), data,
+                           robot_render)
+    outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px,
+                           model=residuals)
+    return FrameLabels(outcome, compose_labels(mask, obj), data, robot_render)
+
+
+def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: ModelResiduals,
+                  held_region: np.ndarray | None, T_base_link: dict, T_base_camera: np.ndarray, sweep: Sweep,
+                  config: CollectConfig) -> float:
+    """The sensor's halo past the robot's rendered outline in one frame (``robot_check.halo_width_px``), px: in arm
+    sweeps on the robot within the held-object sphere (the hand, where objects will be: the halo depends on what
+    lies behind), without the readings where an unmodelled tool can be (``hand_model.in_tool_cylinder``); in object
+    sweeps away from the sphere (a held object would count as halo). 0 without a depth residual to measure from."""
+    silhouette = np.isfinite(robot_depth_m)
+    if not np.isfinite(residuals.depth_residual_m) or not silhouette.any():
+        return 0.0
+    T_camera_gripper = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link]
+    if held_region is not None:
+        region, depth = silhouette & ~held_region, depth_m
+    else:
+        center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m]))
+        region = held_object_region(robot_depth_m, sweep.camera, center, config.foreground.held_object_radius_m) & \
+            silhouette
+        tool = in_tool_cylinder(depth_m, sweep.camera, T_camera_gripper, config.hand.tool_radius_m,
+                                config.hand.tool_reach_m)
+        depth = np.where(tool, np.nan, depth_m).astype(np.float32)
+    search_px = max(1, round(config.model_check.halo_search_px * sweep.camera.width / REFERENCE_WIDTH_PX))
+    return halo_width_px(depth, robot_depth_m, region, residuals.depth_residual_m, search_px,
+                         config.model_check.agree_margin_m)
+
+
+def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData, T_base_link: dict,
+                     T_base_camera: np.ndarray, config: CollectConfig, timer: StageTimer):
+    """The baseline on one object frame: boxes at the projected grasp point, object = 2, the rest 0."""
+    sweep = context.sweep
+    uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera,
+                     config.foreground.grasp_offset_m)
+    if uv is None:
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", "gripper out of view"), None, None)
+    with timer("browatzki"):
+        obj = browatzki_mask(data.rgb, (float(uv[0]), float(uv[1])), config.browatzki)
+    labels = np.where(obj, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8)
+    return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0, int(obj.sum())), labels, data)
+
+
+def srn_arm_mask(segmenter: ArmSegmenter) -> ArmMask:
+    """Marm from the SRN: the network's robot mask of the frame's RGB."""
+    return lambda data, T_base_link, T_base_camera: segmenter(data.rgb)
+
+
+def model_arm_mask(robot: RobotModel, camera, config: ObjectConfig, mesh=None) -> ArmMask:
+    """Marm from the URDF's visual meshes (``mesh``: ``robot_mesh(robot)`` when made already) ray cast at FK,
+    less what is measured in front of them."""
+    mesh = mesh if mesh is not None else robot_mesh(robot)
+
+    def arm(data: FrameData, T_base_link: dict, T_base_camera: np.ndarray) -> np.ndarray:
+        render = render_robot(mesh, T_base_link, T_base_camera, camera)
+        return visible_robot_mask(render, data.depth_m, config.model_occluder_margin_m)
+    return arm

@@ -1,0 +1,347 @@
+"""``collect``: the run over sweeps. Configuration errors first; then [calibration check, time offset] -> arm and
+background sweeps -> the robot's hand -> the SRN (trained unless given) -> object sweeps, pass 1 on the engine's
+workers and each sweep's pass 2 in a thread beside the next sweep's pass 1 -> clouds, scores against gt, COCO export,
+view page and the reports (``report_markdown``)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..calibration_check import camera_source
+from ..clouds import cloud_names, fuse_outputs, fuse_sweep
+from ..coco import export_coco
+from ..engines import make_engine
+from ..errors import InputError
+from ..imageio import remove_temporaries, write_json_atomic
+from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_sweep
+from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord
+from ..report_markdown import write_reports
+from ..srn.model import check_compatible, read_checkpoint
+from ..srn.train import TrainSummary, train_from_sweeps
+from ..sweep import Sweep
+from ..timing import StageTimer
+from .config import OUTPUT_ONLY_FIELDS, SRN_FILE, CollectConfig
+from .frame import SweepContext, check_sweep
+from .hands import hand_key, hand_report, learn_hands
+from .journal import Journal
+from .prepare import apply_time_offset, calibrate_cameras
+from .workers import label_sweep, pending_frames, robot_and_volumes, sweep_job, worker_mesh
+
+
+@dataclass(frozen=True)
+class CollectSummary:
+    """What ``collect`` did: outcomes of every frame and per-stage milliseconds per frame."""
+
+    out: Path
+    outcomes: tuple[FrameOutcome, ...]
+    stage_ms: dict[str, float]
+    resumed: int
+    srn: SrnRecord | None = None
+    """How the SRN was trained (or which checkpoint was given), for the report."""
+    metrics: dict | None = None
+    """``evaluate``'s overall figures, where the sweeps have ground truth."""
+    clouds: dict | None = None
+    """``clouds/fusion.json``: per object the views fused or why there is no cloud."""
+    cloud_scores: dict | None = None
+    """``evaluate``'s cloud scores against the true meshes, where the sweeps name them."""
+    coco: dict | None = None
+    """``coco/export.json``'s counts once written, or ``{"error": why not}``."""
+    view_page: str | None = None
+    """``view.html`` once written (the Meshcat scene as a static page), or why it was not."""
+    pass2: dict | None = None
+    """Per object sweep relabelled by pass 2: its model (views, triangles, carved) or why it has none."""
+    calibration: dict | None = None
+    """``collect --calibrate auto``: per camera file, the check's verdict, the correction and which camera labelled."""
+    time_offset: dict | None = None
+    """``collect --time-offset``: the offset applied (s), how it was found and the sweeps it moved."""
+    hand: dict | None = None
+    """Per robot (URDF, gripper link): the learned unmodelled hand (views, triangles, reach) or why there is none."""
+
+    @property
+    def labelled(self) -> int:
+        return sum(o.status == "labelled" for o in self.outcomes)
+
+    @property
+    def skipped(self) -> int:
+        return sum(o.status == "skipped" for o in self.outcomes)
+
+
+def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = CollectConfig(),
+            progress: Callable[[int], None] | None = None, force: bool = False, srn_checkpoint: Path | None = None,
+            train_progress: Callable[[str, int, int], None] | None = None) -> CollectSummary:
+    """Labels every frame of ``sweeps`` into ``out``; frames already in the journal are kept (resume).
+
+    Arm and background sweeps first, then (for object sweeps, method ``rslos`` with the SRN) the
+    SRN is trained into ``out/srn/srn.pt`` unless ``srn_checkpoint`` is given, then object sweeps.
+    ``progress(n)`` counts frames; ``train_progress`` is passed to the SRN training.
+    """
+    out = Path(out)
+    names = [s.name for s in sweeps]
+    if len(set(names)) != len(names):
+        duplicate = next(n for n in names if names.count(n) > 1)
+        raise InputError(None, "sweeps", "sweep folders with distinct names", f"'{duplicate}' twice")
+    for sweep in sweeps:  # configuration errors first, before any frame is touched
+        robot, volumes = robot_and_volumes(sweep.robot.urdf, config.foreground)  # labelling in this process reuses them
+        check_sweep(sweep, robot)
+    calibration = None
+    if config.calibrate == "auto":
+        sweeps, calibration = calibrate_cameras(sweeps, Path(out))
+    time_offset = None
+    if config.time_offset != 0:
+        sweeps, time_offset = apply_time_offset(sweeps, config)
+    contexts = [SweepContext(sweep, *robot_and_volumes(sweep.robot.urdf, config.foreground)) for sweep in sweeps]
+    object_sweeps = [c.sweep for c in contexts if c.sweep.kind == "object"]
+    needs_srn = bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "srn"
+    checkpoint = None
+    if needs_srn and srn_checkpoint is None and not any(s.kind == "arm" for s in sweeps):
+        raise InputError(object_sweeps[0].json_path, "kind", "arm sweeps among the inputs to train the SRN on, "
+                         "or a trained SRN (--srn CKPT)",
+                         f"only object/background sweeps ({len(object_sweeps)} object)")
+    if needs_srn and srn_checkpoint is not None:
+        checkpoint, _ = read_checkpoint(srn_checkpoint)
+        for sweep in object_sweeps:
+            check_compatible(checkpoint, sweep.camera.size, sweep.json_path)
+    elif needs_srn:
+        arm_sizes = {s.camera.size for s in sweeps if s.kind == "arm"}
+        for sweep in object_sweeps:
+            if sweep.camera.size not in arm_sizes:
+                raise InputError(sweep.camera.source or sweep.json_path, "width/height",
+                                 "the image size of the arm sweeps the SRN is trained on (" +
+                                 ", ".join(f"{w}x{h}" for w, h in sorted(arm_sizes)) + ")",
+                                 f"{sweep.camera.width}x{sweep.camera.height}")
+    if bool(object_sweeps) and config.method == "rslos" and config.arm_mask == "model":
+        for context in contexts:
+            if context.sweep.kind == "object" and not context.robot.visual_meshes:
+                raise InputError(context.robot.urdf_path, "visual", "visual meshes (needed by --arm-mask model)",
+                                 "none")
+
+    out.mkdir(parents=True, exist_ok=True)
+    remove_temporaries(out)  # what a killed run's writer left half-way (before any worker of this run starts)
+    settings = {"format": REPORT_FORMAT, "config": config.to_dict(without=OUTPUT_ONLY_FIELDS),
+                "srn_checkpoint": _file_digest(srn_checkpoint) if srn_checkpoint else None}
+    settings_path = out / "journal" / "settings.json"
+    journal = Journal(out)
+    if force:
+        for path in journal.folder.glob("*.jsonl"):
+            path.unlink()
+        for path in (out / SRN_FILE, out / SRN_FILE.with_name(SRN_FILE.name + ".resume")):
+            path.unlink(missing_ok=True)
+    elif settings_path.exists() and json.loads(settings_path.read_text()) != settings:
+        raise InputError(out, "journal/settings.json", "the settings of the run being resumed (use --force "
+                         "to relabel, or another --out)", "different settings")
+    write_json_atomic(settings_path, settings)
+
+    timer = StageTimer()
+    outcomes: list[FrameOutcome] = []
+    with make_engine(config.engine) as engine:
+        pass2: dict[str, dict] = {}
+        fused: dict[str, dict] = {}
+        hands: dict[tuple[str, str], dict] = {}
+        resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
+                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused, hands)
+    processed = len(outcomes) - resumed
+    clouds = None
+    later = [c for c in contexts if c.sweep.kind == "object"]
+    if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
+        with timer("fusion"):
+            clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion, fused=fused)
+    with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
+    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
+                             clouds, None, pass2=pass2 or None, calibration=calibration,
+                             time_offset=time_offset, hand=hand_report(hands, out))
+    write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json's sweeps
+    # The scores against gt (where there is any), the COCO export and the view page only read the outputs: they run
+    # side by side, the scores in threads of their own, and the report is written again with all of them.
+    with ThreadPoolExecutor(2, thread_name_prefix="scores") as pool:
+        scores = _submit_scores(pool, out, with_gt, bool(pass2))
+        if config.coco is not None and any(s.kind == "object" for s in sweeps):
+            summary = replace(summary, coco=_coco_entry(out, config, sweeps))
+        if config.view_page:
+            summary = replace(summary, view_page=_view_page(out))
+        metrics, cloud_scores = _scores_result(scores)
+    summary = replace(summary, metrics=metrics, cloud_scores=cloud_scores)
+    write_reports(summary, sweeps, config)
+    return summary
+
+
+def _submit_scores(pool: ThreadPoolExecutor, out: Path, with_gt: list[Sweep], pass1_too: bool) -> tuple | None:
+    """The scores against gt of ``with_gt``'s sweeps submitted to ``pool``: the labels' (with the clouds') and, where
+    pass 2 relabelled, pass 1's (for the side-by-side table); None without gt."""
+    if not with_gt:
+        return None
+    from ..evaluation import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
+
+    return (pool.submit(evaluate, out, with_gt),
+            pool.submit(evaluate, out, with_gt, PASS1_FOLDER) if pass1_too else None)
+
+
+def _scores_result(scores: tuple | None) -> tuple[dict | None, dict | None]:
+    """(metrics, cloud scores) of ``_submit_scores``; a broken gt/ file costs the metrics, never the labels."""
+    if scores is None:
+        return None, None
+    labels, pass1 = scores
+    try:
+        evaluation = labels.result()
+        metrics, cloud_scores = dict(evaluation["overall"]), evaluation.get("clouds")
+        if pass1 is not None:
+            metrics["pass1"] = dict(pass1.result()["overall"])
+    except (InputError, ValueError) as error:
+        return {"error": str(error)}, None
+    return metrics, cloud_scores
+
+
+def _coco_entry(out: Path, config: CollectConfig, sweeps: Sequence[Sweep]) -> dict:
+    """The COCO export of the labels and the report's entry for it (or the error: made from the labels, never worth
+    them)."""
+    try:
+        export = export_coco(out, config.coco, sweeps)
+    except (InputError, OSError) as error:
+        return {"error": str(error)}
+    return {"folder": str(export.folder.relative_to(out)), "train_images": export.train_images,
+            "val_images": export.val_images, "annotations": export.annotations,
+            "categories": list(export.categories), "rle_for_holes": export.rle_for_holes,
+            "dropped": dict(export.dropped), "not_exported": dict(export.not_exported)}
+
+
+def _view_page(out: Path) -> str:
+    """Writes the 3D view page; the report's entry (its name, or why not: a picture of the results, never worth
+    them)."""
+    from ..viewer.meshcat_scene import write_static_html
+
+    try:
+        write_static_html(out, out / VIEW_PAGE)
+    except (InputError, OSError, RuntimeError) as error:
+        return f"not written: {error}"
+    return VIEW_PAGE
+
+
+def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine, journal: Journal,
+               timer: StageTimer, outcomes: list[FrameOutcome], progress, needs_srn: bool, checkpoint,
+               srn_checkpoint: Path | None, train_progress, pass2: dict[str, dict],
+               fused: dict[str, dict], hands: dict[tuple[str, str], dict]) -> tuple[int, dict | None]:
+    """Arm and background sweeps, the learned hand of each robot (``hands``, by ``hand_key``), the SRN (trained
+    here unless given), then object sweeps, each relabelled by pass 2 after its pass 1 when ``config.passes`` is 2
+    (``pass2`` gets each sweep's summary, ``fused`` its cloud's ``fusion.json`` entry, fused from the views pass 2
+    holds): (resumed, SRN report).
+
+    A sweep's pass 2 runs in a thread of this process while the workers label the next sweep's pass 1 (one pass 2
+    at a time, so at most two sweeps' frames are held); its outcomes are folded in when it ends. Neither pass
+    depends on the other's timing: the files are those of one pass after the other."""
+    resumed = 0
+    first = [c for c in contexts if c.sweep.kind != "object"]
+    later = [c for c in contexts if c.sweep.kind == "object"]
+    names = cloud_names([c.sweep for c in later])
+    for context in first:
+        resumed += label_sweep(sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
+                                context.sweep.frames)
+    arm_halos: dict[str, list[float]] = {}  # the sensor's halo at the hand, per camera file, from the arm sweeps
+    names_of = {c.sweep.name: c.sweep for c in first if c.sweep.kind == "arm"}
+    for outcome in outcomes:
+        if outcome.sweep in names_of and outcome.model and "halo_px" in outcome.model:
+            arm_halos.setdefault(camera_source(names_of[outcome.sweep]), []).append(outcome.model["halo_px"])
+    if later and config.hand.enabled and config.method == "rslos":
+        with timer("hand_model"):
+            hands.update(learn_hands([c for c in first if c.sweep.kind == "arm"], out, config))
+    srn_report = None
+    if later:
+        no_srn = None
+        pending = any(pending_frames(c, out, journal, config) for c in later)
+        if needs_srn and checkpoint is None and not pending and (out / SRN_FILE).exists():
+            # A resumed run whose object frames are all done: the trained SRN is reported, not retrained.
+            checkpoint, _ = read_checkpoint(out / SRN_FILE)
+            srn_report = _trained_report(out, checkpoint)
+        elif needs_srn and checkpoint is None:
+            try:
+                training = train_from_sweeps([c.sweep for c in first], out / "labels", out / SRN_FILE, config.srn,
+                                             train_progress, config.foreground.grasp_offset_m)
+            except InputError as error:  # e.g. every arm frame was skipped: the object frames say so, the run ends
+                no_srn = f"no SRN to subtract the arm: {error}"
+            else:
+                srn_report = _training_report(training, out)
+        elif checkpoint is not None:
+            srn_report = SrnRecord(str(srn_checkpoint), True, checkpoint.val_iou, checkpoint.epoch, checkpoint.kind)
+        running: tuple[Future, SweepContext, int] | None = None  # the sweep whose pass 2 runs
+        with ThreadPoolExecutor(1, thread_name_prefix="pass2") as pass2_thread:
+            for context in later:
+                if no_srn:
+                    for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
+                        outcomes.append(FrameOutcome(context.sweep.name, frame.id, "skipped", no_srn))
+                        if progress:
+                            progress(1)
+                    continue
+                arm = config.arm_mask if config.method == "rslos" else "none"
+                hand_mesh = hands.get(hand_key(context.sweep), {}).get("path")
+                camera_halos = arm_halos.get(camera_source(context.sweep), ())
+                halo_px = float(np.median(camera_halos)) if camera_halos and config.objects.halo_by_colour else 0.0
+                srn = (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None
+                job = sweep_job(context, out, config, arm, srn, hand_mesh, halo_px)
+                handed: dict[str, Pass1Frame] = {}
+                resumed += label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
+                if config.relabels(context.sweep):
+                    first_of_sweep = len(outcomes) - len(context.sweep.frames)
+                    pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
+                    if running is not None:  # one pass 2 at a time: the previous sweep's ends first
+                        _fold_pass2(*running, outcomes, pass2, fused)
+                    future = pass2_thread.submit(
+                        relabel_sweep, context.sweep, context.robot,
+                        worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out, config.relabel,
+                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
+                        lambda views, context=context: fuse_sweep(out, context.sweep, views, config.fusion,
+                                                                  names[context.sweep.name]),
+                        halo_px)
+                    running = (future, context, first_of_sweep)
+            if running is not None:
+                _fold_pass2(*running, outcomes, pass2, fused)
+    return resumed, srn_report
+
+
+def _fold_pass2(future: Future, context: SweepContext, first_of_sweep: int, outcomes: list[FrameOutcome],
+                pass2: dict[str, dict], fused: dict[str, dict]) -> None:
+    """A sweep's pass 2 (``future`` of ``relabel_sweep``), once it ends, folded into the run's records: its frames'
+    outcomes (from index ``first_of_sweep``), its summary and its cloud's entry."""
+    result = future.result()
+    fused[context.sweep.name] = result.fusion
+    end = first_of_sweep + len(context.sweep.frames)
+    outcomes[first_of_sweep:end] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:end]]
+    pass2[context.sweep.name] = result.summary()
+
+
+def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:
+    """A frame's pass-1 outcome with pass 2's verdict on top (pass 1's kept under ``pass1``)."""
+    if frame.status is None:  # no model: pass 1's verdict stands
+        return replace(outcome, pass2={"note": frame.reason})
+    return replace(outcome, status=frame.status, reason=frame.reason, object_px=frame.object_px,
+                   pass1={"status": outcome.status, "reason": outcome.reason, "object_px": outcome.object_px},
+                   pass2={"depth_agreement": frame.depth_agreement, "pass1_iou": frame.pass1_iou,
+                          "amodal_px": frame.amodal_px, "unexplained_px": frame.unexplained_px})
+
+
+def _trained_report(out: Path, checkpoint) -> SrnRecord:
+    """The record of an SRN trained by an earlier run (from its resume state when present)."""
+    record = SrnRecord(str(SRN_FILE), False, checkpoint.val_iou, checkpoint.epoch, epochs_run=checkpoint.epoch,
+                       minutes=float("nan"))
+    resume = out / SRN_FILE.with_name(SRN_FILE.name + ".resume")
+    if resume.exists():
+        state = json.loads(read_checkpoint(resume)[1]["progress"])
+        record = replace(record, epochs_run=state["epoch"], minutes=state["seconds"] / 60,
+                         history=tuple(state["history"]), stopped_early=state.get("stopped_early", False))
+    return record
+
+
+def _training_report(training: TrainSummary, out: Path) -> SrnRecord:
+    return SrnRecord(str((out / SRN_FILE).relative_to(out)), False, training.best_val_iou, training.best_epoch,
+                     epochs_run=training.epochs_run, minutes=training.seconds / 60,
+                     stopped_early=training.stopped_early, train_frames=training.train_frames,
+                     val_frames=training.val_frames, history=tuple(training.history))
+
+
+def _file_digest(path: Path) -> dict:
+    import hashlib
+
+    return {"path": str(Path(path).resolve()), "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest()}

@@ -1,0 +1,260 @@
+"""A collect run's reports: ``OUT/report.json`` (``report.CollectReport``, every frame's outcome) and ``OUT/report.md``
+(what a person reads: the sweeps, scores against gt, pass 2, the model check, the hand, cameras, SRN, clouds, COCO,
+skipped frames, time per frame), from the run's ``CollectSummary``."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from .imageio import write_text_atomic
+from .metrics import BOUNDARY_F_TOLERANCE_RATIO
+from .relabel import RelabelConfig
+from .report import VIEW_PAGE, CollectReport, FrameOutcome, SweepReport, write_report
+from .robot_check import ModelCheckConfig, ModelResiduals, drift_flags
+from .sweep import Sweep
+
+if TYPE_CHECKING:  # the pipeline imports this module: its types only for the annotations
+    from .pipeline import CollectConfig, CollectSummary
+
+
+def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: CollectConfig) -> None:
+    """``report.json`` (every frame's status) and ``report.md`` (a summary a person reads)."""
+    by_sweep: dict[str, list[FrameOutcome]] = {}
+    for outcome in summary.outcomes:
+        by_sweep.setdefault(outcome.sweep, []).append(outcome)
+    notes = [
+        f"Foreground: 3D ({config.foreground.segmenter} segmenter), refinement mode '{config.refine.mode}' "
+        "(the default: best on both the synthetic structured-light demo and the real stereo Med7 frames).",
+    ]
+    if any(s.kind == "object" for s in sweeps):
+        if config.method == "browatzki":
+            notes.append("Object sweeps: the Browatzki baseline (one Gaussian of the ring between the "
+                         f"{config.browatzki.outer_box_px} and {config.browatzki.inner_box_px} px boxes around the "
+                         f"grasp point; likelihood < {config.browatzki.likelihood_threshold:g} is object, "
+                         "2); no robot label.")
+        else:
+            source = "the SRN" if config.arm_mask == "srn" else "the URDF's meshes rendered at FK"
+            notes.append(f"Object sweeps: object (2) = open(Mfg AND NOT Marm, J{config.objects.open_px}) with Marm "
+                         f"from {source}; the rest of the foreground is robot (1).")
+    model_check = model_check_summary(by_sweep, config.model_check)
+    if model_check:
+        notes.append(f"Robot mask: the refined depth foreground bounded by the robot's rendered silhouette grown by "
+                     f"{config.model_check.tolerance_px:g} px, unmodelled parts reaching beyond "
+                     f"{config.model_check.attached_reach_px:g} px kept, the silhouette filled where depth is missing "
+                     "or on the model (robot_check).")
+    elif config.model_check.enabled:
+        notes.append("Robot mask: the depth foreground as it is (the URDF has no visual meshes to check it against).")
+    else:
+        notes.append("Robot mask: the depth foreground as it is (--no-model-prior).")
+    if summary.srn and not summary.srn.given and summary.srn.stopped_early:
+        notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
+                     f"{summary.srn.epochs_run} of {config.srn.epochs} epochs.")
+    report = CollectReport(
+        {s.name: SweepReport(s.name, str(s.root), s.kind, s.object, len(s.frames), tuple(by_sweep.get(s.name, ())))
+         for s in sweeps},
+        summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
+        summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
+        summary.time_offset, tuple(notes), config.to_dict(), hand=summary.hand)
+    write_report(summary.out, report)
+    lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
+             f" ({summary.resumed} taken from an earlier run).", "",
+             "| sweep | kind | object | frames | labelled | skipped |",
+             "|---|---|---|---|---|---|"]
+    for name, entry in report.sweeps.items():
+        lines.append(f"| {name} | {entry.kind} | {entry.object or ''} | {entry.frames} | {entry.labelled} | "
+                     f"{entry.skipped} |")
+    if summary.metrics and "error" in summary.metrics:
+        lines += ["", "## Against ground truth (gt/)", "", f"Not scored: {summary.metrics['error']}"]
+    elif summary.metrics:
+        m = summary.metrics
+        fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+        lines += ["", "## Against ground truth (gt/)", "", "| metric | value |", "|---|---|",
+                  f"| object mIoU (mean of per-object means) | {fmt(m['object_miou'])} |",
+                  f"| robot mIoU (arm sweeps) | {fmt(m['robot_miou_arm_sweeps'])} |",
+                  f"| arm + object foreground mIoU (object sweeps) | {fmt(m['foreground_miou_object_sweeps'])} |"]
+        lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {fmt(m['contract']['object_miou'])} |",
+                  f"| object boundary IoU (Cheng et al. 2021) | {fmt(m.get('object_boundary_iou'))} |",
+                  f"| object boundary F (outlines within {100 * BOUNDARY_F_TOLERANCE_RATIO:g} % of the diagonal) | "
+                  f"{fmt(m.get('object_boundary_f'))} |"]
+        lines += [f"| object IoU, {name} (boundary IoU) | {fmt(v)} ({fmt(m['per_object'][name].get('boundary_iou'))}) |"
+                  for name, v in m["per_object_iou"].items()]
+        if "pass1" in m:
+            from .evaluation import passes_markdown
+
+            lines += [""] + passes_markdown({"overall": m}, {"overall": m["pass1"]})[:-1]
+    if summary.pass2:
+        lines += pass2_markdown(summary, config.relabel)
+    if model_check:
+        lines += model_check_markdown(model_check, config.model_check)
+    if summary.hand:
+        lines += ["", "## The robot's unmodelled hand (learned from the arm sweeps)", "",
+                  "Robot-labelled readings near the hand that the URDF's meshes do not explain (a tool, a flange "
+                  "adapter), fused in the gripper frame over the arm sweeps and carved by the views that see through "
+                  "them; object sweeps render it with the robot.", "",
+                  "| robot / gripper link | views | triangles | reach along z mm | mesh |", "|---|---|---|---|---|"]
+        for name, entry in summary.hand.items():
+            if entry.get("path"):
+                lines.append(f"| {name} | {entry['views']} | {entry['triangles']} | {entry['reach_mm']:.0f} | "
+                             f"[{entry['path']}]({entry['path']}) |")
+            else:
+                lines.append(f"| {name} | {entry.get('views', 0)} | – | – | none: {entry['reason']} |")
+    if summary.time_offset:
+        t = summary.time_offset
+        moved = ", ".join(t["sweeps_shifted"]) or "none"
+        lines += ["", "## Camera-joint time offset", "",
+                  f"{t['mode']}: {t['offset_s'] * 1000:+.1f} ms applied (joints read at each image's stamp + the "
+                  f"offset); sweeps moved: {moved}." + (f" {t['why']}." if t.get("why") else "")]
+    if summary.calibration:
+        lines += ["", "## Cameras (collect --calibrate auto)", "",
+                  "| camera file | check | correction mm / deg | silhouette IoU before / after | labelled with | why |",
+                  "|---|---|---|---|---|---|"]
+        for source, entry in summary.calibration.items():
+            size = (f"{entry['translation_mm']:.1f} / {entry['rotation_deg']:.2f}" if "translation_mm" in entry
+                    else "–")
+            iou = (f"{entry['silhouette_iou_before']:.3f} / {entry['silhouette_iou_after']:.3f}"
+                   if "silhouette_iou_before" in entry else "–")
+            lines.append(f"| {source} | {entry['verdict']} | {size} | {iou} | {entry['used']} | {entry['why']} |")
+    if summary.srn:
+        srn = summary.srn
+        lines += ["", "## SRN", ""]
+        if srn.given:
+            lines.append(f"Given checkpoint {srn.checkpoint} ({srn.kind}, validation IoU {srn.val_iou:.3f}).")
+        else:
+            frames = f" on {srn.train_frames} arm frames" if srn.train_frames is not None else ""
+            held_out = f", {srn.val_frames} held-out frames" if srn.val_frames is not None else ""
+            lines.append(f"Trained {srn.epochs_run} epochs in {srn.minutes:.1f} min{frames}; best validation IoU "
+                         f"{srn.val_iou:.3f} (epoch {srn.epoch}{held_out}, against collect's labels) -> "
+                         f"{srn.checkpoint}.")
+    if summary.clouds:
+        lines += ["", "## Fused object clouds (clouds/, gripper frame)", "",
+                  "| object | sweep | views fused | points | cloud | mesh |", "|---|---|---|---|---|---|"]
+        for name, entry in summary.clouds["objects"].items():
+            if entry["cloud"] is None:
+                lines.append(f"| {name} | {entry['sweep']} | no cloud: {entry['reason']} | | | |")
+            else:
+                lines.append(f"| {name} | {entry['sweep']} | {entry['views_used']} of {entry['frames']} | "
+                             f"{entry['points']} | {entry['cloud']} | {entry['mesh'] or '–'} |")
+        if summary.cloud_scores:
+            from .evaluation import clouds_markdown
+
+            lines += [""] + clouds_markdown(summary.cloud_scores)[:-1]
+    if summary.coco:
+        c = summary.coco
+        lines += ["", "## COCO export (coco/)", ""]
+        if "error" in c:
+            lines.append(f"Not exported: {c['error']}")
+        else:
+            dropped = ", ".join(f"{n} {why}" for why, n in c["dropped"].items()) or "none"
+            lines.append(f"{c['annotations']} instances of {len(c['categories'])} categories in {c['train_images']} "
+                         f"train + {c['val_images']} val images ({c['rle_for_holes']} with holes written as RLE); "
+                         f"dropped: {dropped}; {sum(c['not_exported'].values())} frames not exported "
+                         "(coco/export.json says why).")
+    if summary.view_page:
+        lines += ["", "## 3D view", "",
+                  f"[{summary.view_page}]({summary.view_page}): the fused clouds, one frame's robot, "
+                  "camera and labelled points in Meshcat (open it in a browser; `python -m rslos3d.view OUT` "
+                  "serves it live)."
+                  if summary.view_page == VIEW_PAGE else f"view.html {summary.view_page}"]
+    skipped = [o for o in summary.outcomes if o.status == "skipped"]
+    if skipped:
+        lines += ["", "## Skipped frames", "", "| sweep | frame | reason |", "|---|---|---|"]
+        lines += [f"| {o.sweep} | {o.id} | {o.reason} |" for o in skipped]
+    if summary.stage_ms:
+        lines += ["", "## Time per frame (ms)", "", "| " + " | ".join(summary.stage_ms) + " |",
+                  "|" + "---|" * len(summary.stage_ms),
+                  "| " + " | ".join(f"{v:.1f}" for v in summary.stage_ms.values()) + " |"]
+    lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+    write_text_atomic(summary.out / "report.md", "\n".join(lines) + "\n")
+
+
+def model_check_summary(by_sweep: dict[str, list[FrameOutcome]], config: ModelCheckConfig) -> dict:
+    """Per sweep whose frames the robot model checked: the median residuals and the frames far from them (drift
+    monitor: a bumped camera, a wrong joint reading)."""
+    summary = {}
+    for name, outcomes in by_sweep.items():
+        residuals = {o.id: ModelResiduals.from_dict(o.model) for o in outcomes if o.model is not None}
+        if not residuals:
+            continue
+        ious = [r.silhouette_iou for r in residuals.values() if np.isfinite(r.silhouette_iou)]
+        depths = [r.depth_residual_m for r in residuals.values() if np.isfinite(r.depth_residual_m)]
+        summary[name] = {"frames": len(residuals),
+                         "median_silhouette_iou": float(np.median(ious)) if ious else None,
+                         "median_depth_residual_m": float(np.median(depths)) if depths else None,
+                         "flagged": drift_flags(residuals, config)}
+    return summary
+
+
+def model_check_markdown(model_check: dict, config: ModelCheckConfig) -> list[str]:
+    """report.md's section on the robot model against the measurement: medians per sweep and the frames flagged."""
+    lines = ["", "## Robot model against measurement (drift monitor)", "",
+             "Per frame: IoU of the robot's rendered silhouette (at FK, with the camera it was labelled with) with the "
+             "measured depth foreground near it, and the median of measured minus rendered depth on it. Frames whose "
+             f"IoU is {config.drift_iou_drop:g} below their sweep's median, or whose depth residual is "
+             f"{config.drift_depth_m * 1000:g} mm from it, are flagged: a bumped camera, a wrong joint reading, a "
+             "time offset.", "",
+             "| sweep | frames checked | median silhouette IoU | median depth residual mm | flagged |",
+             "|---|---|---|---|---|"]
+    flagged = []
+    for name, entry in model_check.items():
+        iou = "–" if entry["median_silhouette_iou"] is None else f"{entry['median_silhouette_iou']:.3f}"
+        depth = "–" if entry["median_depth_residual_m"] is None else f"{entry['median_depth_residual_m'] * 1000:+.1f}"
+        lines.append(f"| {name} | {entry['frames']} | {iou} | {depth} | {len(entry['flagged'])} |")
+        flagged += [(name, frame_id, why) for frame_id, why in entry["flagged"].items()]
+    if flagged:
+        lines += ["", "| sweep | frame | why flagged |", "|---|---|---|"]
+        lines += [f"| {name} | {frame_id} | {why} |" for name, frame_id, why in flagged]
+    return lines
+
+
+def expected_quality(pass_agreement: float | None, config: RelabelConfig) -> str:
+    """What a sweep's own signal says of its labels, without gt: ``good``, ``check`` or ``poor`` from the median
+    object IoU between pass 1 and pass 2 over its frames (``RelabelConfig.expect_*_pass_agreement``)."""
+    if pass_agreement is None or pass_agreement < config.expect_poor_pass_agreement:
+        return "poor"
+    return "good" if pass_agreement >= config.expect_good_pass_agreement else "check"
+
+
+def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
+    """report.md's pass-2 section: each sweep's model, frames labelled by pass 1 and 2, what its signals predict, the
+    frames flagged."""
+    fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
+    lines = ["", "## Pass 2 (every object frame relabelled from the sweep's object model)", "",
+             "| sweep | model views | triangles | carved | labelled pass 1 -> 2 | median object IoU with pass 1 | "
+             "expected | median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|---|"]
+    flagged = []
+    for name, entry in summary.pass2.items():
+        outcomes = [o for o in summary.outcomes if o.sweep == name]
+        before = sum(o.pass1 is not None and o.pass1["status"] == "labelled" for o in outcomes)
+        ious = [o.pass2["pass1_iou"] for o in outcomes if o.pass2 and o.pass2.get("pass1_iou") is not None]
+        agreements = [o.pass2["depth_agreement"] for o in outcomes
+                      if o.pass2 and o.pass2.get("depth_agreement") is not None]
+        median_agreement = float(np.median(agreements)) if agreements else None
+        if median_agreement is not None:
+            flagged += [o for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None
+                        and o.pass2["depth_agreement"] < config.flag_depth_agreement * median_agreement]
+        if entry["reason"]:
+            lines.append(f"| {name} | no model: {entry['reason']} | | | pass 1's labels kept | | | | |")
+            continue
+        unexplained = [o.pass2["unexplained_px"] for o in outcomes if o.pass2 and "unexplained_px" in o.pass2]
+        pass_agreement = float(np.median(ious)) if ious else None
+        lines.append(f"| {name} | {entry['model_views']} | {entry['model_triangles']} | {entry['carved_triangles']} | "
+                     f"{before} -> {entry['labelled']} of {entry['frames']} | {fmt(pass_agreement)} | "
+                     f"{expected_quality(pass_agreement, config)} | {fmt(median_agreement)} | "
+                     f"{int(np.median(unexplained)) if unexplained else '–'} |")
+    lines += ["", f"Expected: what the sweep's own signals say without ground truth. Where pass 1 (each frame on its "
+              f"own) and pass 2 (the sweep's model) agree on the object (median IoU >= "
+              f"{config.expect_good_pass_agreement:.2f}) the labels are likely good; below "
+              f"{config.expect_poor_pass_agreement:.2f} look at the overlays first. On the real-frame development sets "
+              "(`scripts/bench_real.py --sets dev`, objects composited into recorded arm sweeps) sweeps expected good "
+              "scored object IoU 0.92 on average, 'check' 0.86, 'poor' 0.56. Depth agreement: the share of a "
+              f"frame's visible model pixels whose reading lies on the model (within "
+              f"{config.surface_margin_m * 1000:.0f} mm); a real stereo camera's good sweeps show 0.6-0.96, so it says "
+              "little on its own. Unexplained: pass 1's foreground where a held object can be that neither the object "
+              "model nor the robot's meshes explain (an unmodelled tool or cable, the SRN's mistakes; labelled robot "
+              f"where pass 1 said so). Frames below {config.flag_depth_agreement:.2f} of their sweep's median depth "
+              "agreement (a bumped camera, a wrong joint reading, a model gone wrong):"]
+    lines += [f"- {o.sweep}/{o.id}: {o.pass2['depth_agreement']:.2f}" for o in flagged] or ["- none"]
+    return lines
