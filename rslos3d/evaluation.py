@@ -286,16 +286,27 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
         lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`, `boundary_iou_vs_pixels.png`, "
                   "`boundary_f_vs_pixels.png`.", ""]
     lines += clouds_markdown(evaluation.get("clouds") or {})
-    lines += [
-             "| sweep | kind | object | labelled | class | IoU | boundary IoU | boundary F | precision | recall |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
-    for name, s in evaluation["sweeps"].items():
-        for cls, m in s["mean"].items():
-            lines.append(f"| {name} | {s['kind']} | {s['object'] or ''} | {s['labelled']}/{s['frames_with_gt']} | "
-                         f"{cls} | {m['iou']:.3f} | {fmt(m.get('boundary_iou'))} | {fmt(m.get('boundary_f'))} | "
-                         f"{m['precision']:.3f} | "
-                         f"{m['recall']:.3f} |")
+    lines += sweeps_markdown(evaluation["sweeps"])
     return "\n".join(lines) + "\n"
+
+
+def sweeps_markdown(sweeps: dict[str, dict]) -> list[str]:
+    """The per-sweep table: each class's mean scores over the frames whose gt holds it, with their count; a sweep
+    none of whose frames holds a class (the arm out of sight in every background frame) on one row of "–"."""
+    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
+    lines = ["| sweep | kind | object | labelled | class | frames scored | IoU | boundary IoU | boundary F | precision "
+             "| recall |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, s in sweeps.items():
+        head = f"| {name} | {s['kind']} | {s['object'] or ''} | {s['labelled']}/{s['frames_with_gt']} |"
+        if not s["mean"]:
+            lines.append(f"{head} – | 0 | – | – | – | – | – |")
+        for cls, m in s["mean"].items():
+            lines.append(f"{head} {cls} | {m.get('images', '–')} | {fmt(m['iou'])} | {fmt(m.get('boundary_iou'))} | "
+                         f"{fmt(m.get('boundary_f'))} | {fmt(m['precision'])} | {fmt(m['recall'])} |")
+    lines += ["", "A class is scored on the frames whose gt/ holds it (DESIGN.md's rule: a frame without a label file "
+              "scores 0 there); a frame whose gt/ holds none of it is not scored, so a sweep with nothing to find "
+              "shows \"–\" (no frame scored), never 0.", ""]
+    return lines
 
 
 def clouds_markdown(clouds: dict[str, dict]) -> list[str]:

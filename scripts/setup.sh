@@ -5,7 +5,7 @@
 #   - a virtual environment in .venv with the exact versions of requirements.lock;
 #   - rslos3d itself, editable;
 #   - with RSLOS3D_EXTRAS=ray (scripts/test.sh sets it), the optional Ray engine from requirements-ray.lock.
-# Re-running is cheap: the pip step is skipped while requirements.lock is unchanged.
+# Re-running is cheap: the pip step is skipped for every part (base, each extra) whose lock files are unchanged.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -34,24 +34,46 @@ fi
 if [ ! -x .venv/bin/python ]; then
     "$PYTHON" -m venv .venv
 fi
-stamp=.venv/.rslos3d-lock.sha256
+# One stamp per part installed: the base (requirements.lock, which holds the test tools too, and pyproject.toml) and
+# each extra on top of it (its lock and the base's). A run checks only the parts it needs, so a venv holding more
+# (the Ray extra scripts/test.sh adds) is up to date for a run that needs less (scripts/demo.sh).
+stamps=.venv/.rslos3d-stamps
 extras=${RSLOS3D_EXTRAS:-}
-locks=(requirements.lock)
-[[ " $extras " == *" ray "* ]] && locks+=(requirements-ray.lock)
-want=$( (sha256sum "${locks[@]}" pyproject.toml; echo "$extras") | sha256sum | cut -d' ' -f1)
-if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
-    echo "installing Python packages from requirements.lock (first time: a few minutes)"
-    .venv/bin/python -m pip install -q --disable-pip-version-check --upgrade pip 2>&1 | grep -v '^WARNING: Location' || true
-    for lock in "${locks[@]}"; do
-        .venv/bin/python -m pip install -q --disable-pip-version-check -r "$lock" 2>&1 | grep -v '^WARNING: Location' || true
+parts=(base)
+[[ " $extras " == *" ray "* ]] && parts+=(ray)
+part_files() {
+    case $1 in
+        base) echo requirements.lock pyproject.toml ;;
+        ray) echo requirements.lock requirements-ray.lock pyproject.toml ;;
+    esac
+}
+part_digest() { sha256sum $(part_files "$1") | sha256sum | cut -d' ' -f1; }
+stale=()
+for part in "${parts[@]}"; do
+    [ "$(cat "$stamps/$part" 2>/dev/null)" == "$(part_digest "$part")" ] || stale+=("$part")
+done
+pip_install() {
+    .venv/bin/python -m pip install -q --disable-pip-version-check "$@" 2>&1 | grep -v '^WARNING: Location' || true
+}
+if [ ${#stale[@]} -gt 0 ]; then
+    echo "installing Python packages (${stale[*]}; first time: a few minutes)"
+    pip_install --upgrade pip
+    for part in "${stale[@]}"; do
+        case $part in
+            base)
+                pip_install -r requirements.lock
+                # setuptools warns on every editable build that folders named like the package take precedence (they
+                # are this checkout): a banner a user cannot act on, silenced in the build backend only.
+                PYTHONWARNINGS=ignore pip_install --no-deps -e . ;;
+            ray) pip_install -r requirements-ray.lock ;;
+        esac
     done
-    # setuptools warns on every editable build that folders named like the package take precedence (they are
-    # this checkout): a banner a user cannot act on, silenced in the build backend only.
-    PYTHONWARNINGS=ignore .venv/bin/python -m pip install -q --disable-pip-version-check --no-deps -e . 2>&1 | grep -v '^WARNING: Location' || true
     .venv/bin/python -c 'import open3d, cv2, torch, torchvision, pytorch_kinematics, trimesh, meshcat, pycocotools, rosbags, rslos3d' \
         || { echo "set-up failed: a package does not import (see above)" >&2; exit 1; }
-    if [[ " $extras " == *" ray "* ]]; then
+    if [[ " ${parts[*]} " == *" ray "* ]]; then
         .venv/bin/python -c 'import ray' || { echo "set-up failed: ray does not import (see above)" >&2; exit 1; }
     fi
-    echo "$want" > "$stamp"
+    mkdir -p "$stamps"
+    for part in "${stale[@]}"; do part_digest "$part" > "$stamps/$part"; done
+    rm -f .venv/.rslos3d-lock.sha256  # the single stamp of earlier versions
 fi
