@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -313,13 +314,16 @@ def test_clouds_from_ground_truth_score_well_and_too_few_views_leave_no_cloud(da
     assert "reason" in score_clouds(tmp_path / "out", sweeps)["mug"]
 
 
-#: sha256 over the fixture dataset's decoded images and over collect's decoded label images (path + pixels, sorted;
+GOLDEN_DATA = Path(__file__).parent / "data" / "collect_320x240"
+"""The fixture dataset pinned as files (tests/data/README.md): the renderer's pixels differ between platforms."""
+#: sha256 over GOLDEN_DATA's decoded sweep images and over collect's decoded label images of it (path + pixels, sorted;
 #: pixels, not PNG bytes, which change with the zlib build) with ``--arm-mask model``, made by the code before pass 2
 #: existed (commit c0ea3bf, which had neither --passes nor the model check, so this run turns both off:
 #: ``--passes 1 --no-model-prior``): ``git worktree add /tmp/old c0ea3bf`` then, with this venv,
-#: ``PYTHONPATH=/tmp/old python`` running the fixture's synth call and ``collect DATA --out OUT --arm-mask model``,
-#: hashing as ``_pixels_digest`` does.
-FIXTURE_DATA_SHA256 = "3031f258f7aa0f539143d210b660175757e8873af2fc5f2e9cbad0cee42e56ba"
+#: ``PYTHONPATH=/tmp/old python -m rslos3d.collect tests/data/collect_320x240 --out OUT --arm-mask model``, hashing
+#: as ``_pixels_digest`` does (the same digest as on the machine the golden was first made on, whose render of the
+#: fixture differed in its pixels).
+GOLDEN_DATA_SHA256 = "150160adb119fa81c7c7006d9c87483796181cbca927d087d851d7c25ab1fce7"
 PASS1_LABELS_SHA256 = "9d70b506f19672034ef4e8579dea033d0b4420bb91ed055e19541661afee922e"
 
 
@@ -335,9 +339,9 @@ def _pixels_digest(root, paths) -> str:
     return digest.hexdigest()
 
 
-def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass_2(dataset, tmp_path):
-    if _pixels_digest(dataset, (dataset / "sweeps").rglob("*.png")) != FIXTURE_DATA_SHA256:
-        pytest.skip("the fixture dataset renders differently here (another platform's floating point)")
+def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass_2(tmp_path):
+    dataset = _copy(GOLDEN_DATA, tmp_path)
+    assert _pixels_digest(dataset, (dataset / "sweeps").rglob("*.png")) == GOLDEN_DATA_SHA256, "the pinned data changed"
     one = tmp_path / "one"
     assert collect_main([str(dataset), "--out", str(one), "--arm-mask", "model", "--passes", "1",
                          "--no-model-prior"]) == 0
