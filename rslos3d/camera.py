@@ -208,6 +208,8 @@ def read_ros_camera_info(
         raise InputError(path, "camera_matrix / k", "a CameraInfo intrinsic matrix", "neither key")
     if K.size != 9:
         raise InputError(path, fields["K"], "9 numbers (row-major 3x3)", f"{K.size} numbers")
+    if isinstance(width, bool) or isinstance(height, bool) or not isinstance(width, int) or not isinstance(height, int):
+        raise InputError(path, fields["width/height"], "positive integers", (width, height))
     try:
         return Camera(
             width=width,

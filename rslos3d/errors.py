@@ -74,7 +74,9 @@ def check_number(config: object, name: str, value: object, low: float | None = N
     else:
         expected = kind if high is None else f"{kind} <= {high:g}"
     ok = (isinstance(value, numbers.Integral if integer else numbers.Real) and not isinstance(value, bool)
-          and math.isfinite(value) and (low is None or (value > low if low_open else value >= low))
+          and math.isfinite(value)
+          # typeshed's numbers.Real declares only < and <= (as the ABC does); every Real has > and >= at runtime
+          and (low is None or (value > low if low_open else value >= low))  # type: ignore[operator]
           and (high is None or value <= high))
     if not ok:
         raise ConfigError(config, name, expected, value)

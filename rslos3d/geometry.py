@@ -7,11 +7,15 @@ All functions are vectorised over pixels/points and work in the camera's OpenCV 
 from __future__ import annotations
 
 from functools import lru_cache
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from .camera import Camera
+
+if TYPE_CHECKING:  # open3d is imported only by the converters that need it
+    import open3d as o3d
 
 
 def pixel_rays(camera: Camera) -> np.ndarray:
@@ -111,7 +115,7 @@ def in_image(uv: np.ndarray, camera: Camera) -> np.ndarray:
     return (u >= 0) & (u < camera.width) & (v >= 0) & (v < camera.height)
 
 
-def to_open3d_pointcloud(points: np.ndarray, colors_rgb: np.ndarray | None = None):
+def to_open3d_pointcloud(points: np.ndarray, colors_rgb: np.ndarray | None = None) -> o3d.geometry.PointCloud:
     """An ``open3d.geometry.PointCloud`` of the finite points of (N, 3) or organized (H, W, 3) ``points``.
 
     ``colors_rgb`` has the same leading shape, uint8 (0-255) or float (0-1).
@@ -128,7 +132,7 @@ def to_open3d_pointcloud(points: np.ndarray, colors_rgb: np.ndarray | None = Non
     return cloud
 
 
-def to_open3d_intrinsic(camera: Camera):
+def to_open3d_intrinsic(camera: Camera) -> o3d.camera.PinholeCameraIntrinsic:
     """An ``open3d.camera.PinholeCameraIntrinsic`` of ``camera`` (distortion is not represented)."""
     import open3d as o3d
 

@@ -7,11 +7,15 @@ import os
 import re
 import tempfile
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from .errors import InputError
+
+if TYPE_CHECKING:  # matplotlib is imported only by the writer that needs it
+    from matplotlib.figure import Figure
 
 
 def read_rgb(path: str | Path) -> np.ndarray:
@@ -108,7 +112,7 @@ def remove_temporaries(folder: str | Path) -> list[Path]:
     return removed
 
 
-def write_figure(path: str | Path, figure) -> None:
+def write_figure(path: str | Path, figure: Figure) -> None:
     """Writes a matplotlib ``figure`` as PNG to ``path`` atomically, then closes it."""
     import io
 

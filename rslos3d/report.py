@@ -224,12 +224,13 @@ def read_report(path: str | Path) -> CollectReport:
     if not isinstance(stage_ms, dict):
         raise InputError(path, "stage_ms_per_frame", "an object of milliseconds by stage", type(stage_ms).__name__)
     view_page = data.get("view_page")
-    sections["srn"] = None if data.get("srn") is None else SrnRecord.from_dict(data["srn"], path)
+    srn = None if data.get("srn") is None else SrnRecord.from_dict(data["srn"], path)
+    config = data.get("config")
     return CollectReport(MappingProxyType(sweeps), MappingProxyType(dict(stage_ms)),
-                         int(data.get("resumed_frames") or 0),
+                         int(data.get("resumed_frames") or 0), srn=srn,
                          view_page=view_page if isinstance(view_page, str) else None,
                          notes=tuple(str(n) for n in data.get("notes") or ()),
-                         config=data.get("config") if isinstance(data.get("config"), dict) else {}, **sections)
+                         config=config if isinstance(config, dict) else {}, **sections)
 
 
 def _read_sweep_entry(path: Path, name: str, entry: object) -> SweepReport:

@@ -7,6 +7,7 @@ metres exactly once, in ``Sweep.load_depth_m``.
 
 from __future__ import annotations
 
+import builtins
 import json
 import math
 import os
@@ -91,7 +92,8 @@ class Sweep:
     camera: Camera
     frames: tuple[FrameRecord, ...]
     camera_ref: str | None = None
-    extra: Mapping[str, object] = field(default_factory=lambda: MappingProxyType({}))
+    # builtins.object: in this class body a bare `object` is the field above, not the type
+    extra: Mapping[str, builtins.object] = field(default_factory=lambda: MappingProxyType({}))
 
     @property
     def name(self) -> str:
@@ -289,7 +291,7 @@ def sweep_to_dict(sweep: Sweep) -> dict:
         ordered = {key: entry[key] for key in FRAME_KEY_ORDER if key in entry}
         ordered.update((key, value) for key, value in entry.items() if key not in ordered)
         frames.append(ordered)
-    data = {
+    data: dict[str, object] = {
         "format": SWEEP_FORMAT,
         "kind": sweep.kind,
         "object": sweep.object,

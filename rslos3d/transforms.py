@@ -8,6 +8,7 @@ Rodrigues' formula is written once (``rotation_about_axis``); rpy and the rotati
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .errors import InputError
 
@@ -60,7 +61,7 @@ def rotation_angle_deg(R: np.ndarray) -> float:
     return float(np.degrees(rotation_angle_rad(R)))
 
 
-def rotation_about_axis(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+def rotation_about_axis(axis: ArrayLike, angle_rad: float) -> np.ndarray:
     """Rotation matrix (3, 3) of ``angle_rad`` about the unit vector ``axis`` (3,) (Rodrigues)."""
     axis = np.asarray(axis, dtype=float)
     axis = axis / np.linalg.norm(axis)
@@ -167,7 +168,7 @@ def rpy_to_R(rpy_rad: np.ndarray) -> np.ndarray:
     return Rz @ Ry @ Rx
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+def look_at(eye: np.ndarray, target: np.ndarray, up: ArrayLike = (0.0, 0.0, 1.0)) -> np.ndarray:
     """Pose ``T_world_camera`` of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target``."""
     eye = np.asarray(eye, dtype=float)
     z = np.asarray(target, dtype=float) - eye

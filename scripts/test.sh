@@ -3,7 +3,7 @@
 set -uo pipefail
 cd "$(dirname "$0")/.."
 RSLOS3D_EXTRAS="${RSLOS3D_EXTRAS:-} ray" bash scripts/setup.sh || exit 1
-bash scripts/lint.sh || { echo "error: lint failed (scripts/lint.sh; .venv/bin/ruff check --fix mends the marked ones)" >&2; exit 1; }
+bash scripts/lint.sh || { echo "error: lint failed (scripts/lint.sh: ruff, then mypy; the message above says which)" >&2; exit 1; }
 .venv/bin/python -m pytest "$@"
 status=$?
 if [ "$status" -eq 5 ]; then
