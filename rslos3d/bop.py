@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from .camera import Camera
 from .contract import LABEL_OBJECT
-from .errors import ConfigError, InputError, check_choice
+from .errors import InputError, check_choice, check_number
 from .imageio import PNG_STRATEGY_LABELS, read_json, read_label, write_json_atomic, write_png, write_text_atomic
 from .raycast import cast_mesh, mesh_scene
 from .relabel import close_render
@@ -82,13 +82,11 @@ class BopConfig:
 
     def __post_init__(self) -> None:
         check_choice(self, "split", self.split, SPLITS)
-        if not 0 <= self.min_pose_iou <= 1:
-            raise ConfigError(self, "min_pose_iou", "an IoU in [0, 1]", self.min_pose_iou)
-        if not (self.occluder_margin_m > 0 and self.residual_band_m > 0 and self.sheet_frames >= 1
-                and self.close_px >= 0):
-            raise ConfigError(self, "occluder_margin_m, residual_band_m, sheet_frames, close_px",
-                              "> 0, > 0, >= 1, >= 0",
-                              (self.occluder_margin_m, self.residual_band_m, self.sheet_frames, self.close_px))
+        check_number(self, "min_pose_iou", self.min_pose_iou, 0, 1)
+        for name in ("occluder_margin_m", "residual_band_m"):
+            check_number(self, name, getattr(self, name), 0, low_open=True)
+        check_number(self, "sheet_frames", self.sheet_frames, 1, integer=True)
+        check_number(self, "close_px", self.close_px, 0, integer=True)
 
 
 @dataclass(frozen=True, eq=False)

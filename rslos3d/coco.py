@@ -22,6 +22,7 @@ Scores of an export against ground truth: ``coco_eval``.
 
 from __future__ import annotations
 
+import numbers
 import os
 import shutil
 from collections import Counter
@@ -36,7 +37,7 @@ from pycocotools import mask as mask_utils
 
 from .coco_masks import mask_polygons, polygons_to_rle, rle_encode
 from .contract import LABEL_OBJECT, LABEL_ROBOT, REFERENCE_AREA_PX
-from .errors import ConfigError, InputError
+from .errors import ConfigError, InputError, check_choice, check_number
 from .evaluation import MIN_OBJECT_PX
 from .imageio import read_label, read_rgb, write_json_atomic
 from .report import REPORT_FILE, FrameOutcome, read_report
@@ -86,14 +87,14 @@ class CocoConfig:
     def __post_init__(self) -> None:
         for name, allowed in (("mask_format", MASK_FORMATS), ("holes", HOLE_MODES), ("split_by", SPLITS),
                               ("images", IMAGE_MODES), ("source", SOURCES)):
-            if getattr(self, name) not in allowed:
-                raise ConfigError(self, name, f"one of {allowed}", getattr(self, name))
-        if not 0.0 <= self.val_fraction < 1.0:
-            raise ConfigError(self, "val_fraction", "a number in [0, 1)", self.val_fraction)
-        if self.fill_holes_below_px < 0:
-            raise ConfigError(self, "fill_holes_below_px", ">= 0", self.fill_holes_below_px)
-        if self.min_area_px < 0:
-            raise ConfigError(self, "min_area_px", ">= 0", self.min_area_px)
+            check_choice(self, name, getattr(self, name), allowed)
+        # [0, 1): check_number has no open upper bound (a val fraction of 1 leaves nothing to train on), so by hand;
+        # NaN and inf fail the comparison, a bool is refused as check_number refuses it
+        if (isinstance(self.val_fraction, bool) or not isinstance(self.val_fraction, numbers.Real)
+                or not 0 <= self.val_fraction < 1):
+            raise ConfigError(self, "val_fraction", "a finite number in [0, 1)", self.val_fraction)
+        for name in ("fill_holes_below_px", "min_area_px"):  # areas scaled with the image: not whole pixels
+            check_number(self, name, getattr(self, name), 0)
 
     @property
     def folder_name(self) -> str:

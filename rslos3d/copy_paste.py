@@ -19,12 +19,14 @@ Images are (H, W, 3) uint8 RGB, masks (N, H, W) bool, labels (N,) int, boxes der
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, check_number
 
 
 @dataclass(frozen=True)
@@ -45,15 +47,19 @@ class CopyPasteConfig:
     """Instances whose box is narrower or lower than this after cropping are dropped."""
 
     def __post_init__(self) -> None:
-        if self.crop_px is not None and self.crop_px < 16:
-            raise ConfigError(self, "crop_px", "None or >= 16 px", self.crop_px)
-        if self.paste_max < 0:
-            raise ConfigError(self, "paste_max", ">= 0", self.paste_max)
-        low, high = self.paste_scale_range
-        if not 0 < low <= high:
-            raise ConfigError(self, "paste_scale_range", "0 < low <= high", self.paste_scale_range)
-        if not 0 <= self.min_visible_fraction <= 1:
-            raise ConfigError(self, "min_visible_fraction", "in [0, 1]", self.min_visible_fraction)
+        if self.crop_px is not None:  # None: whole frames
+            check_number(self, "crop_px", self.crop_px, 16, integer=True)
+        check_number(self, "paste_max", self.paste_max, 0, integer=True)
+        # a pair whose bounds relate (low <= high): by hand; NaN, inf and bools refused as check_number refuses them
+        try:
+            low, high = self.paste_scale_range
+        except (TypeError, ValueError):  # not a pair
+            low = high = None
+        finite = all(isinstance(f, numbers.Real) and not isinstance(f, bool) and math.isfinite(f) for f in (low, high))
+        if not (finite and 0 < low <= high):
+            raise ConfigError(self, "paste_scale_range", "a pair (low, high) of finite numbers with 0 < low <= high",
+                              self.paste_scale_range)
+        check_number(self, "min_visible_fraction", self.min_visible_fraction, 0, 1)
 
     @property
     def active(self) -> bool:

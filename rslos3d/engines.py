@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from .errors import ConfigError
+from .errors import check_choice, check_number
 
 ENGINES = ("local", "ray")
 
@@ -47,10 +47,8 @@ class EngineConfig:
     """A running Ray cluster to join (``ray.init(address=...)``); None starts a local one for the run."""
 
     def __post_init__(self) -> None:
-        if self.engine not in ENGINES:
-            raise ConfigError(self, "engine", f"one of {ENGINES}", self.engine)
-        if self.workers < 1:
-            raise ConfigError(self, "workers", ">= 1", self.workers)
+        check_choice(self, "engine", self.engine, ENGINES)
+        check_number(self, "workers", self.workers, 1, integer=True)
 
     @property
     def threads(self) -> int:

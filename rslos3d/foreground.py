@@ -28,7 +28,7 @@ from scipy.sparse.csgraph import connected_components
 
 from .camera import Camera
 from .contract import REFERENCE_WIDTH_PX
-from .errors import ConfigError, check_choice, check_number
+from .errors import check_choice, check_number
 from .geometry import back_project, in_image, pixel_rays, project
 from .robot import RobotModel
 from .transforms import apply_T, inv_T
@@ -373,7 +373,7 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
                                                                    config.grasp_seed_radius_m)])
     if config.segmenter == "felzenszwalb":
         mask = felzenszwalb_foreground(depth_m, seed_pixels, config)
-    elif config.segmenter == "region":
+    else:  # "region": ForegroundConfig accepts no other segmenter
         points = back_project(depth_m, camera)
         a = np.einsum("sij,sj->si", T_camera_link[:, :3, :3], volumes.starts_link) + T_camera_link[:, :3, 3]
         b = np.einsum("sij,sj->si", T_camera_link[:, :3, :3], volumes.ends_link) + T_camera_link[:, :3, 3]
@@ -385,8 +385,6 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
             radii = np.append(radii, r)
         candidates = candidate_mask(points, T_camera_base, a, b, radii, camera, config)
         mask = grow_regions(points, candidates, seed_pixels, camera.fx, config)
-    else:
-        raise ConfigError(config, "segmenter", f"one of {SEGMENTERS}", config.segmenter)
     seeded_links = tuple(link for link, s in zip(links, seeded) if s)
     tested_links = tuple(link for link, t in zip(links, tested) if t)
     return Foreground(mask, seeded_links, tested_links, seed_pixels, held_region)

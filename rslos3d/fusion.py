@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from .camera import Camera
-from .errors import ConfigError
+from .errors import check_choice, check_number
 from .geometry import back_project
 from .raycast import mask_box
 from .transforms import inv_T
@@ -88,11 +88,9 @@ class FusionConfig:
     """Which fusion ``clouds/<object>.ply`` holds: ``tsdf`` (default: least noise) or ``points``."""
 
     def __post_init__(self) -> None:
-        if self.cloud_source not in CLOUD_SOURCES:
-            raise ConfigError(self, "cloud_source", f"one of {CLOUD_SOURCES}", self.cloud_source)
-        if self.voxel_size_m <= 0 or self.point_voxel_m <= 0 or self.trunc_voxels <= 0:
-            raise ConfigError(self, "voxel_size_m, point_voxel_m, trunc_voxels", "positive numbers",
-                              (self.voxel_size_m, self.point_voxel_m, self.trunc_voxels))
+        check_choice(self, "cloud_source", self.cloud_source, CLOUD_SOURCES)
+        for name in ("voxel_size_m", "point_voxel_m", "trunc_voxels"):
+            check_number(self, name, getattr(self, name), 0, low_open=True)
 
     @property
     def trunc_m(self) -> float:

@@ -13,6 +13,7 @@ match are loaded and the rest reported. Nothing is ever downloaded.
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -25,7 +26,7 @@ from torchvision.models.detection.transform import GeneralizedRCNNTransform, _re
 from .coco_eval import coco_eval, load_coco
 from .coco_masks import annotation_mask, rle_encode
 from .copy_paste import CopyPasteConfig, Instance, cut_instances, training_sample
-from .errors import ConfigError, InputError
+from .errors import ConfigError, InputError, check_choice, check_number
 from .imageio import read_json, read_rgb
 from .srn.train import resolve_device
 
@@ -244,27 +245,29 @@ class FinetuneConfig:
     small input wants them scaled with it so the smallest objects still meet an anchor)."""
 
     def __post_init__(self) -> None:
+        check_choice(self, "backbone", self.backbone, BACKBONES)
         for name in ("epochs", "batch_size", "min_size_px", "max_size_px"):
-            if getattr(self, name) < 1:
-                raise ConfigError(self, name, "at least 1", getattr(self, name))
-        if self.lr <= 0:
-            raise ConfigError(self, "lr", "> 0", self.lr)
-        if self.backbone not in BACKBONES:
-            raise ConfigError(self, "backbone", f"one of {BACKBONES}", self.backbone)
-        if self.image_scale is not None and not 0 < self.image_scale <= 4:
-            raise ConfigError(self, "image_scale", "None or in (0, 4]", self.image_scale)
+            check_number(self, name, getattr(self, name), 1, integer=True)
+        check_number(self, "lr", self.lr, 0, low_open=True)
+        check_choice(self, "optimizer", self.optimizer, OPTIMIZERS)
+        check_choice(self, "norm", self.norm, NORMS)
+        if self.image_scale is not None:  # None: torchvision's sizing
+            check_number(self, "image_scale", self.image_scale, 0, 4, low_open=True)
         for name in ("fpn_channels", "box_head_dim"):
-            if getattr(self, name) < 8:
-                raise ConfigError(self, name, "at least 8", getattr(self, name))
-        if self.norm in ("group", "auto") and self.fpn_channels % GROUPNORM_GROUPS:
-            raise ConfigError(self, "fpn_channels", f"a multiple of {GROUPNORM_GROUPS} with group norm",
-                              self.fpn_channels)
-        if self.optimizer not in OPTIMIZERS:
-            raise ConfigError(self, "optimizer", f"one of {OPTIMIZERS}", self.optimizer)
-        if self.norm not in NORMS:
-            raise ConfigError(self, "norm", f"one of {NORMS}", self.norm)
-        if len(self.anchor_sizes_px) != 5 or any(a <= 0 for a in self.anchor_sizes_px):
-            raise ConfigError(self, "anchor_sizes_px", "5 positive sizes (one per FPN level)", self.anchor_sizes_px)
+            check_number(self, name, getattr(self, name), 8, integer=True)
+        if self.norm in ("group", "auto") and self.fpn_channels % GROUPNORM_GROUPS:  # a relation of two fields
+            raise ConfigError(self, "fpn_channels", f"an integer multiple of {GROUPNORM_GROUPS} with norm "
+                              f"{self.norm!r} (GroupNorm's groups)", self.fpn_channels)
+        # one size per FPN level: no field check takes a sequence, so by hand (NaN, inf and bools refused as
+        # check_number refuses them)
+        try:
+            sizes = tuple(self.anchor_sizes_px)
+        except TypeError:  # not a sequence
+            sizes = ()
+        if not (len(sizes) == 5 and all(isinstance(a, numbers.Real) and not isinstance(a, bool) and math.isfinite(a)
+                                        and a > 0 for a in sizes)):
+            raise ConfigError(self, "anchor_sizes_px", "5 finite numbers > 0 (one per FPN level)",
+                              self.anchor_sizes_px)
 
     def with_weights(self, weights_given: bool) -> FinetuneConfig:
         """``norm`` resolved: ``auto`` becomes ``frozen-bn`` with starting weights, ``group`` without."""

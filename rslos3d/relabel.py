@@ -29,7 +29,7 @@ import numpy as np
 
 from .camera import Camera
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
-from .errors import ConfigError
+from .errors import check_choice, check_number
 from .fusion import FusionConfig, View
 from .objectmask import trim_halo
 from .raycast import grow_box, mask_box, union_box
@@ -174,27 +174,19 @@ class RelabelConfig:
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
 
     def __post_init__(self) -> None:
-        if not self.carve_voxel_footprints >= 0:
-            raise ConfigError(self, "carve_voxel_footprints", "a number of pixel footprints >= 0",
-                              self.carve_voxel_footprints)
         for name in ("surface_margin_m", "free_margin_m", "carve_voxel_m", "occluder_margin_m", "see_through_margin_m",
-                     "band_depth_margin_m"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(self, name, "a positive length in metres", getattr(self, name))
-        if not 0 <= self.no_depth_max_share:
-            raise ConfigError(self, "no_depth_max_share", "a share >= 0", self.no_depth_max_share)
-        if not 0 <= self.carve_min_agreement <= 1:
-            raise ConfigError(self, "carve_min_agreement", "a share in [0, 1]", self.carve_min_agreement)
-        if self.free_space_views < 0 or not self.free_space_step_footprints > 0:
-            raise ConfigError(self, "free_space_views, free_space_step_footprints", ">= 0 and > 0",
-                              (self.free_space_views, self.free_space_step_footprints))
-        if self.carve_min_views < 1 or self.band_px < 0 or self.grabcut_iterations < 1:
-            raise ConfigError(self, "carve_min_views, grabcut_iterations, band_px", ">= 1, >= 1, >= 0",
-                              (self.carve_min_views, self.grabcut_iterations, self.band_px))
-        if self.carve_pass1_robot not in CARVE_PASS1_ROBOT:
-            raise ConfigError(self, "carve_pass1_robot", f"one of {CARVE_PASS1_ROBOT}", self.carve_pass1_robot)
-        if self.model_source not in MODEL_SOURCES:
-            raise ConfigError(self, "model_source", f"one of {MODEL_SOURCES}", self.model_source)
+                     "band_depth_margin_m", "free_space_step_footprints"):
+            check_number(self, name, getattr(self, name), 0, low_open=True)
+        # no_depth_max_share has no upper bound: a share above 1 never stops the extension
+        for name in ("carve_voxel_footprints", "no_depth_max_share"):
+            check_number(self, name, getattr(self, name), 0)
+        check_number(self, "carve_min_agreement", self.carve_min_agreement, 0, 1)
+        for name in ("carve_min_views", "grabcut_iterations"):
+            check_number(self, name, getattr(self, name), 1, integer=True)
+        for name in ("free_space_views", "band_px"):  # 0: no free-space check, no colour band
+            check_number(self, name, getattr(self, name), 0, integer=True)
+        check_choice(self, "carve_pass1_robot", self.carve_pass1_robot, CARVE_PASS1_ROBOT)
+        check_choice(self, "model_source", self.model_source, MODEL_SOURCES)
 
 
 @dataclass(frozen=True, eq=False)

@@ -26,7 +26,7 @@ import cv2
 import numpy as np
 
 from .contract import REFERENCE_WIDTH_PX
-from .errors import ConfigError
+from .errors import ConfigError, check_number
 from .refine import distance_px, scaled_kernel
 from .robot_render import visible_silhouette
 
@@ -69,15 +69,14 @@ class ModelCheckConfig:
 
     def __post_init__(self) -> None:
         for name in ("tolerance_px", "attached_reach_px", "agree_margin_m", "occluder_margin_m", "drift_iou_drop",
-                     "drift_depth_m", "halo_search_px"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(self, name, "a number >= 0", getattr(self, name))
-        if self.attached_reach_px < self.tolerance_px:
-            raise ConfigError(self, "attached_reach_px", f"at least tolerance_px ({self.tolerance_px})",
+                     "drift_depth_m"):
+            check_number(self, name, getattr(self, name), 0)
+        if self.attached_reach_px < self.tolerance_px:  # a relation of two fields: the bound is named
+            raise ConfigError(self, "attached_reach_px", f"a finite number >= tolerance_px ({self.tolerance_px:g})",
                               self.attached_reach_px)
-        if self.min_attached_px < 1 or self.render_margin_px < 0:
-            raise ConfigError(self, "min_attached_px, render_margin_px", ">= 1 and >= 0",
-                              (self.min_attached_px, self.render_margin_px))
+        check_number(self, "min_attached_px", self.min_attached_px, 1, integer=True)
+        for name in ("render_margin_px", "halo_search_px"):
+            check_number(self, name, getattr(self, name), 0, integer=True)
 
 
 @dataclass(frozen=True)

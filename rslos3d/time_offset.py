@@ -16,7 +16,7 @@ from types import MappingProxyType
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, check_number
 from .sweep import FrameRecord, Sweep
 
 
@@ -41,12 +41,14 @@ class TimeOffsetConfig:
     of a still robot, or one whose images do not pin the time, keeps 0."""
 
     def __post_init__(self) -> None:
-        if not (self.window_s > 0 and 0 < self.fine_step_s <= self.coarse_step_s <= self.window_s):
-            raise ConfigError(self, "window_s, coarse_step_s, fine_step_s", "0 < fine <= coarse <= window",
-                              (self.window_s, self.coarse_step_s, self.fine_step_s))
-        if self.max_frames < 1 or self.min_gain < 0 or self.rounds < 1:
-            raise ConfigError(self, "max_frames, rounds, min_gain", ">= 1, >= 1, >= 0",
-                              (self.max_frames, self.rounds, self.min_gain))
+        for name in ("window_s", "coarse_step_s", "fine_step_s"):
+            check_number(self, name, getattr(self, name), 0, low_open=True)
+        if not self.fine_step_s <= self.coarse_step_s <= self.window_s:  # relations of the fields: the bounds named
+            raise ConfigError(self, "coarse_step_s", f"a finite number in [fine_step_s, window_s] "
+                              f"([{self.fine_step_s:g}, {self.window_s:g}])", self.coarse_step_s)
+        for name in ("max_frames", "rounds"):
+            check_number(self, name, getattr(self, name), 1, integer=True)
+        check_number(self, "min_gain", self.min_gain, 0)
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,7 @@ import pytest
 
 from rslos3d.bop import BopConfig, box_xywh, export_bop, models_info, object_ids, pose_quality
 from rslos3d.contract import LABEL_OBJECT
-from rslos3d.errors import InputError
+from rslos3d.errors import ConfigError, InputError
 from rslos3d.export_bop import main as export_bop_main
 from rslos3d.imageio import read_label, write_png
 from rslos3d.sweep import find_sweeps
@@ -161,8 +161,15 @@ def test_bad_input_gets_a_clear_error(collected, tmp_path, capsys):
     shutil.copytree(out, no_amodal, ignore=shutil.ignore_patterns("amodal"))
     assert export_bop_main([str(no_amodal)]) == 2
     assert "amodal" in capsys.readouterr().err
-    with pytest.raises(Exception, match="split"):
+
+
+def test_a_bad_config_fails_naming_the_field_and_what_was_expected():
+    with pytest.raises(ConfigError, match=r"^BopConfig: field 'split': expected one of \('train', 'test', "
+                                          r"'onboarding_dynamic'\), got 'val'$"):
         BopConfig(split="val")
+    with pytest.raises(ConfigError, match=r"^BopConfig: field 'residual_band_m': expected a finite number > 0, "
+                                          r"got 0.0$"):
+        BopConfig(residual_band_m=0.0)  # each field its own message (they were checked, and named, together)
 
 
 def test_pose_quality_models_info_and_ids_on_known_arrays():

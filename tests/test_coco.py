@@ -29,7 +29,7 @@ from rslos3d.coco_eval import annotations_as_results, coco_eval, load_coco
 from rslos3d.coco_masks import annotation_mask, mask_polygons, polygons_to_rle, rle_decode, rle_encode
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.copy_paste import CopyPasteConfig
-from rslos3d.errors import InputError
+from rslos3d.errors import ConfigError, InputError
 from rslos3d.export_coco import main as export_main
 from rslos3d.imageio import read_label, read_rgb, write_png
 from rslos3d.maskrcnn import PRESETS, CocoMaskDataset, CopyPasteDataset, FinetuneConfig, build_maskrcnn, collate
@@ -482,9 +482,24 @@ def test_detector_norm_anchors_and_heads_follow_the_config():
     assert all(own[k].shape == reference[k].shape for k in own)
     assert not any(p.requires_grad for p in paper.backbone.body.layer1.parameters())  # torchvision's 3 trainable
     assert PRESETS["paper"].with_weights(False).norm == "group" and FAST.with_weights(True).norm == "frozen-bn"
-    with pytest.raises(ValueError, match="fpn_channels"):
+
+
+def test_a_bad_coco_config_fails_naming_the_field_and_what_was_expected():
+    with pytest.raises(ConfigError, match=r"^CocoConfig: field 'val_fraction': expected a finite number in \[0, 1\), "
+                                          r"got 1.0$"):
+        CocoConfig(val_fraction=1.0)  # all val, nothing to train on
+    with pytest.raises(ConfigError, match=r"^CocoConfig: field 'holes': expected one of \('rle', 'fill'\), "
+                                          r"got 'keep'$"):
+        CocoConfig(holes="keep")
+
+
+def test_a_bad_finetune_config_fails_naming_the_field_and_what_was_expected():
+    with pytest.raises(ConfigError, match=r"^FinetuneConfig: field 'fpn_channels': expected an integer multiple of "
+                                          r"32 with norm 'auto' \(GroupNorm's groups\), got 48$"):
         FinetuneConfig(fpn_channels=48)
-    with pytest.raises(ValueError, match="anchor_sizes_px"):
+    FinetuneConfig(fpn_channels=48, norm="frozen-bn")  # no groups to divide into
+    with pytest.raises(ConfigError, match=r"^FinetuneConfig: field 'anchor_sizes_px': expected 5 finite numbers > 0 "
+                                          r"\(one per FPN level\), got \(8, 16\)$"):
         FinetuneConfig(anchor_sizes_px=(8, 16))
 
 

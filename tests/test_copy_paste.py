@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from rslos3d.copy_paste import CopyPasteConfig, Instance, boxes_of, crop_window, cut_instances, paste, training_sample
+from rslos3d.errors import ConfigError
 
 
 def _frame(height: int = 120, width: int = 160) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -78,11 +79,25 @@ def test_training_sample_without_crop_or_paste_returns_the_frame():
     assert not CopyPasteConfig().active and CopyPasteConfig(paste_max=1).active
 
 
-@pytest.mark.parametrize("field, value", [("crop_px", 4), ("paste_max", -1), ("paste_scale_range", (2.0, 1.0)),
-                                          ("min_visible_fraction", 1.5)])
-def test_config_refuses_bad_values_naming_the_field(field, value):
-    with pytest.raises(ValueError, match=field):
+@pytest.mark.parametrize("field, value, expected", [
+    ("crop_px", 4, "an integer >= 16"),
+    ("crop_px", 64.0, "an integer >= 16"),
+    ("paste_max", -1, "an integer >= 0"),
+    ("paste_scale_range", (2.0, 1.0), "a pair (low, high) of finite numbers with 0 < low <= high"),
+    ("paste_scale_range", (0.5, float("inf")), "a pair (low, high) of finite numbers with 0 < low <= high"),
+    ("paste_scale_range", (1.0,), "a pair (low, high) of finite numbers with 0 < low <= high"),
+    ("min_visible_fraction", 1.5, "a finite number in [0, 1]"),
+])
+def test_config_refuses_bad_values_naming_the_field(field, value, expected):
+    with pytest.raises(ConfigError) as error:
         CopyPasteConfig(**{field: value})
+    assert str(error.value) == f"CopyPasteConfig: field '{field}': expected {expected}, got {value!r}"
+
+
+def test_config_edge_values_stay_valid():
+    assert CopyPasteConfig(crop_px=16, paste_scale_range=(1.0, 1.0), min_visible_fraction=0.0).active
+    assert not CopyPasteConfig(crop_px=None, paste_max=0, min_visible_fraction=1.0).active
+    CopyPasteConfig(paste_scale_range=[0.5, 2])  # a list, an int bound: as before
 
 
 def test_a_frame_without_instances_gets_a_crop_and_pastes():

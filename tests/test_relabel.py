@@ -7,6 +7,8 @@ patch of wall in one view); pass 2 must give back the true silhouette from the s
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import trimesh
@@ -147,11 +149,13 @@ def test_too_few_views_give_no_model():
     assert model is None and "at least 3" in reason
 
 
-@pytest.mark.parametrize("field, value", [("surface_margin_m", 0.0), ("carve_min_agreement", 1.5),
-                                          ("carve_min_views", 0), ("carve_pass1_robot", "sometimes"),
-                                          ("model_source", "everything")])
-def test_config_refuses_bad_values(field, value):
-    with pytest.raises(ValueError, match=field):
+@pytest.mark.parametrize("field, value, expected", [
+    ("surface_margin_m", 0.0, "a finite number > 0"), ("carve_min_agreement", 1.5, "a finite number in [0, 1]"),
+    ("carve_min_views", 0, "an integer >= 1"), ("carve_pass1_robot", "sometimes", "one of ('always', 'no_meshes', "
+                                                                                  "'never')"),
+    ("model_source", "everything", "one of ('object', 'foreground')")])
+def test_config_refuses_bad_values(field, value, expected):
+    with pytest.raises(ValueError, match=re.escape(f"field '{field}': expected {expected}, got {value!r}")):
         RelabelConfig(**{field: value})
 
 
@@ -174,7 +178,7 @@ def test_carving_in_small_images_pools_evidence_over_pixel_footprints(tmp_path):
               for name, entry in report["pass2"].items()}
     assert max(carved.values()) < 0.3, carved  # 0.53 of the mug's model with a fixed 4 mm
     assert report["metrics"]["contract"]["object_miou"] > 0.55  # 0.475 with a fixed 4 mm
-    with pytest.raises(ValueError, match="carve_voxel_footprints"):
+    with pytest.raises(ValueError, match=r"field 'carve_voxel_footprints': expected a finite number >= 0, got -1$"):
         RelabelConfig(carve_voxel_footprints=-1)
     assert carve_voxel(None, RelabelConfig()).carve_voxel_m == RelabelConfig().carve_voxel_m
 

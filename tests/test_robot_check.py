@@ -83,9 +83,10 @@ def test_residuals_and_drift_flags():
 
 
 def test_config_validation():
-    with pytest.raises(ValueError, match="tolerance_px"):
+    with pytest.raises(ValueError, match=r"field 'tolerance_px': expected a finite number >= 0, got -1$"):
         ModelCheckConfig(tolerance_px=-1)
-    with pytest.raises(ValueError, match="attached_reach_px"):
+    with pytest.raises(ValueError, match=r"field 'attached_reach_px': expected a finite number >= tolerance_px \(5\), "
+                                         r"got 2$"):
         ModelCheckConfig(tolerance_px=5, attached_reach_px=2)
 
 

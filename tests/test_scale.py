@@ -92,6 +92,6 @@ def test_engines_yield_in_input_order_with_a_bounded_window():
 
 def test_bad_engine_settings_are_refused(dataset, tmp_path, capsys):
     assert collect_main([str(dataset), "--out", str(tmp_path / "o"), "--workers", "0"]) == 2
-    assert "EngineConfig: field 'workers': expected >= 1, got 0" in capsys.readouterr().err
+    assert "EngineConfig: field 'workers': expected an integer >= 1, got 0" in capsys.readouterr().err
     with pytest.raises(ValueError, match="field 'engine': expected one of"):
         EngineConfig(engine="dask")

@@ -65,8 +65,11 @@ def test_joints_are_interpolated_in_time_and_held_at_the_ends():
 
 
 def test_config_validation():
-    with pytest.raises(ValueError, match="window_s"):
+    with pytest.raises(ValueError, match=r"field 'coarse_step_s': expected a finite number in \[fine_step_s, "
+                                         r"window_s\] \(\[0\.005, 0\.15\]\), got 1\.0$"):
         TimeOffsetConfig(coarse_step_s=1.0)
+    with pytest.raises(ValueError, match=r"field 'max_frames': expected an integer >= 1, got 0$"):
+        TimeOffsetConfig(max_frames=0)
 
 
 def test_a_known_shift_is_found_applied_and_reported(shifted_sweep, tmp_path):

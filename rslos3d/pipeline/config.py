@@ -13,7 +13,7 @@ from pathlib import Path
 from ..browatzki import BrowatzkiConfig
 from ..coco import CocoConfig
 from ..engines import EngineConfig
-from ..errors import ConfigError
+from ..errors import ConfigError, check_choice
 from ..foreground import ForegroundConfig
 from ..fusion import FusionConfig
 from ..hand_model import HandModelConfig
@@ -93,17 +93,14 @@ class CollectConfig:
     """A foreground covering more of the image than this is reported, not labelled (a wall at arm's length)."""
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ConfigError(self, "method", f"one of {METHODS}", self.method)
-        if self.arm_mask not in ARM_MASKS:
-            raise ConfigError(self, "arm_mask", f"one of {ARM_MASKS}", self.arm_mask)
-        if self.passes not in PASSES:
-            raise ConfigError(self, "passes", f"one of {PASSES}", self.passes)
+        check_choice(self, "method", self.method, METHODS)
+        check_choice(self, "arm_mask", self.arm_mask, ARM_MASKS)
+        check_choice(self, "passes", self.passes, PASSES)
+        # 'auto' or a finite number: no field check says both, so by hand
         if self.time_offset != "auto" and not (isinstance(self.time_offset, (int, float))
                                                 and math.isfinite(self.time_offset)):
             raise ConfigError(self, "time_offset", "'auto' or a number of seconds", self.time_offset)
-        if self.calibrate not in CALIBRATE:
-            raise ConfigError(self, "calibrate", f"one of {CALIBRATE}", self.calibrate)
+        check_choice(self, "calibrate", self.calibrate, CALIBRATE)
 
     def pass1_foreground(self, sweep: Sweep) -> ForegroundConfig:
         """The foreground settings pass 1 labels ``sweep`` with: seeds along the approach axis too where pass 2

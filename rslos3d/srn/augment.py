@@ -22,7 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..errors import ConfigError, InputError
+from ..errors import InputError, check_choice
 from ..imageio import read_rgb
 
 AUGMENT_MODES = ("orig", "fg", "bg", "fgbg", "all")
@@ -60,8 +60,7 @@ class AugmentConfig:
     """Largest Gaussian pixel noise standard deviation, 8-bit units."""
 
     def __post_init__(self) -> None:
-        if self.mode not in AUGMENT_MODES:
-            raise ConfigError(self, "mode", f"one of {AUGMENT_MODES}", self.mode)
+        check_choice(self, "mode", self.mode, AUGMENT_MODES)
 
 
 @dataclass(frozen=True, eq=False)

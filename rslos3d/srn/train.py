@@ -28,7 +28,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..errors import ConfigError, InputError
+from ..errors import InputError, check_number
 from ..foreground import ForegroundConfig
 from ..imageio import write_figure, write_png
 from ..sweep import Sweep
@@ -95,8 +95,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         for name in ("epochs", "samples_per_epoch", "batch_size", "input_width_px", "fcn_width"):
-            if getattr(self, name) < 1:
-                raise ConfigError(self, name, "a positive integer", getattr(self, name))
+            check_number(self, name, getattr(self, name), 1, integer=True)
 
 
 @dataclass(frozen=True)
