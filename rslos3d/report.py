@@ -10,7 +10,7 @@ them (their formats are documented there) and are carried as they are.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
@@ -103,6 +103,11 @@ class SrnRecord:
         return cls(**values)
 
 
+def count_status(outcomes: Iterable[FrameOutcome], status: str) -> int:
+    """How many of ``outcomes`` have ``status`` (one of ``FRAME_STATUSES``)."""
+    return sum(o.status == status for o in outcomes)
+
+
 @dataclass(frozen=True)
 class SweepReport:
     """One sweep of the report: its folder (``root``; None in an older collect's report), kind and frame outcomes."""
@@ -116,11 +121,11 @@ class SweepReport:
 
     @property
     def labelled(self) -> int:
-        return sum(o.status == "labelled" for o in self.outcomes)
+        return count_status(self.outcomes, "labelled")
 
     @property
     def skipped(self) -> int:
-        return sum(o.status == "skipped" for o in self.outcomes)
+        return count_status(self.outcomes, "skipped")
 
     def outcome(self, frame_id: str) -> FrameOutcome | None:
         """The outcome of frame ``frame_id``, or None where the report has none."""

@@ -20,7 +20,7 @@ from ..engines import make_engine
 from ..errors import InputError
 from ..imageio import remove_temporaries, write_json_atomic
 from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_sweep
-from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord
+from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord, count_status
 from ..report_markdown import write_reports
 from ..srn.model import check_compatible, read_checkpoint
 from ..srn.train import TrainSummary, train_from_sweeps
@@ -65,11 +65,11 @@ class CollectSummary:
 
     @property
     def labelled(self) -> int:
-        return sum(o.status == "labelled" for o in self.outcomes)
+        return count_status(self.outcomes, "labelled")
 
     @property
     def skipped(self) -> int:
-        return sum(o.status == "skipped" for o in self.outcomes)
+        return count_status(self.outcomes, "skipped")
 
 
 def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = CollectConfig(),
