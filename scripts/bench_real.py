@@ -123,7 +123,8 @@ def run_set(work: Path, name: str, seed: int, objects: list[str], arm_mask: str,
     per_object = {k: {"pass1": one["per_object"][k]["iou"], "pass2": v["iou"]} for k, v in two["per_object"].items()}
     return {"set": f"{name}_s{seed}", "recording": name, "seed": seed, "objects": len(objects),
             "object_miou": two["object_miou"], "pass1_miou": one["object_miou"], "precision": two["object_precision"],
-            "recall": two["object_recall"], "robot_iou": pass2.get("robot_miou_arm_sweeps"),
+            "recall": two["object_recall"], "boundary_iou": two.get("object_boundary_iou"),
+            "boundary_f": two.get("object_boundary_f"), "robot_iou": pass2.get("robot_miou_arm_sweeps"),
             "worst_pass2_minus_pass1": min(v["pass2"] - v["pass1"] for v in per_object.values()),
             "per_object": per_object, "composite_s": composite_s, "collect_s": collect_s,
             "srn": "trained" if srn is None and arm_mask == "srn" else (str(srn) if srn else arm_mask),
@@ -171,17 +172,19 @@ def markdown(results: list[dict], sets: str, arm_mask: str) -> str:
     lines = [f"# Labels on real frames: the {sets} sets", "",
              f"`collect` defaults (arm mask: {arm_mask}); object mIoU by DESIGN.md's rule (every frame with an object "
              "pixel scored, a skipped frame 0).", "",
-             "| set | objects | object mIoU (pass 2) | pass 1 | precision | recall | worst sweep pass 2 - pass 1 | "
-             "robot IoU (arm sweep) | collect s |", "|---|---|---|---|---|---|---|---|---|"]
+             "| set | objects | object mIoU (pass 2) | pass 1 | precision | recall | boundary IoU | boundary F | "
+             "worst sweep pass 2 - pass 1 | robot IoU (arm sweep) | collect s |", "|" + "---|" * 11]
+    fmt = lambda v: "–" if v is None else f"{v:.4f}"  # noqa: E731
     for r in results:
         robot = "–" if r["robot_iou"] is None else f"{r['robot_iou']:.3f}"
-        lines.append(f"| {r['set']} | {r['objects']} | **{r['object_miou']:.3f}** | {r['pass1_miou']:.3f} | "
-                     f"{r['precision']:.3f} | {r['recall']:.3f} | {r['worst_pass2_minus_pass1']:+.3f} | {robot} | "
+        lines.append(f"| {r['set']} | {r['objects']} | **{r['object_miou']:.4f}** | {r['pass1_miou']:.3f} | "
+                     f"{r['precision']:.3f} | {r['recall']:.3f} | {fmt(r.get('boundary_iou'))} | "
+                     f"{fmt(r.get('boundary_f'))} | {r['worst_pass2_minus_pass1']:+.3f} | {robot} | "
                      f"{r['collect_s']:.0f} |")
     if results:
         mean = lambda key: float(np.mean([r[key] for r in results]))  # noqa: E731
-        lines.append(f"| mean of {len(results)} | | **{mean('object_miou'):.3f}** | {mean('pass1_miou'):.3f} | "
-                     f"{mean('precision'):.3f} | {mean('recall'):.3f} | | | |")
+        lines.append(f"| mean of {len(results)} | | **{mean('object_miou'):.4f}** | {mean('pass1_miou'):.3f} | "
+                     f"{mean('precision'):.3f} | {mean('recall'):.3f} | | | | | |")
     lines += ["", "What the signals predict: sweeps grouped as report.md's 'expected' column groups them (the median "
               "object IoU between pass 1 and pass 2 over the sweep's frames with an object in gt), against their "
               "object IoU:", "", "| expected | sweeps | mean object IoU | worst | share >= 0.8 |",
