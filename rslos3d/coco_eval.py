@@ -9,16 +9,20 @@ import io
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 from .coco import CocoConfig, CocoSummary, coco_document, export_coco
 from .imageio import read_json, write_json_atomic
 from .sweep import Sweep
 
+if TYPE_CHECKING:  # pycocotools is imported only by the functions that need it
+    from pycocotools.coco import COCO
+
 COCO_STATS = ("AP", "AP50", "AP75", "APs", "APm", "APl", "AR1", "AR10", "AR100", "ARs", "ARm", "ARl")
 """The 12 numbers of ``COCOeval.summarize`` in order (-1 where a size range has no instance)."""
 
 
-def load_coco(path_or_data: str | Path | dict):
+def load_coco(path_or_data: str | Path | dict) -> COCO:
     """A pycocotools ``COCO`` of a JSON file or dict, its progress prints silenced."""
     from pycocotools.coco import COCO
 
@@ -32,7 +36,7 @@ def load_coco(path_or_data: str | Path | dict):
     return coco
 
 
-def coco_eval(ground_truth, results: Sequence[dict], iou_type: str,
+def coco_eval(ground_truth: COCO | str | Path | dict, results: Sequence[dict], iou_type: str,
               category_ids: Sequence[int] | None = None, image_ids: Sequence[int] | None = None) -> dict[str, float]:
     """COCOeval of ``results`` (COCO result dicts) against ``ground_truth`` (a ``COCO``, a path or a dict).
 
@@ -41,7 +45,7 @@ def coco_eval(ground_truth, results: Sequence[dict], iou_type: str,
     """
     from pycocotools.cocoeval import COCOeval
 
-    gt = ground_truth if hasattr(ground_truth, "getAnnIds") else load_coco(ground_truth)
+    gt: COCO = ground_truth if hasattr(ground_truth, "getAnnIds") else load_coco(ground_truth)
     if not results:
         return {name: 0.0 for name in COCO_STATS}
     with contextlib.redirect_stdout(io.StringIO()):
@@ -65,7 +69,8 @@ def annotations_as_results(document: dict) -> list[dict]:
 
 def merged_document(paths: Sequence[str | Path]) -> dict:
     """One COCO document of several written by one export (train.json + val.json: ids are unique across them)."""
-    documents = [read_json(p) for p in paths]
+    # read_json gives an object (its readers check it): these are export_coco's own files, JSON objects
+    documents = [cast(dict, read_json(p)) for p in paths]
     return coco_document([i for d in documents for i in d["images"]], [a for d in documents for a in d["annotations"]],
                          documents[0]["categories"], "merged")
 
@@ -77,7 +82,7 @@ def score_against_gt(labels: CocoSummary, out: str | Path, config: CocoConfig,
     the labels' ``export.json`` as ``against_gt``."""
     gt = export_coco(out, replace(config, source="gt", folder=None, mask_format="rle"), sweeps)
     scores = score_labels(labels, gt)
-    report = read_json(labels.export_json)
+    report = cast(dict, read_json(labels.export_json))  # export_coco's own export.json, an object
     report["against_gt"] = {"gt_export": str(gt.folder), **scores}
     write_json_atomic(labels.export_json, report)
     return scores
@@ -92,7 +97,7 @@ def score_labels(labels: CocoSummary, gt: CocoSummary) -> dict[str, dict[str, fl
     """
     predicted = merged_document([labels.train_json, labels.val_json])
     truth = merged_document([gt.train_json, gt.val_json])
-    dropped = {(d["sweep"], d["id"]) for d in read_json(labels.export_json)["not_exported"]
+    dropped = {(d["sweep"], d["id"]) for d in cast(dict, read_json(labels.export_json))["not_exported"]
                if d["reason"] == "no instance kept"}
     held = {(i["sweep"], i["frame_id"]) for i in predicted["images"]} | dropped
     image_ids = [i["id"] for i in truth["images"] if (i["sweep"], i["frame_id"]) in held]

@@ -49,6 +49,8 @@ class EngineConfig:
     def __post_init__(self) -> None:
         check_choice(self, "engine", self.engine, ENGINES)
         check_number(self, "workers", self.workers, 1, integer=True)
+        if self.threads_per_worker is not None:  # None: the cores shared out
+            check_number(self, "threads_per_worker", self.threads_per_worker, 1, integer=True)
 
     @property
     def threads(self) -> int:

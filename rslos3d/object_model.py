@@ -20,7 +20,7 @@ Nothing here reads or writes files; ``relabel`` labels the frames from these mod
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 
 import cv2
@@ -48,6 +48,7 @@ class ObjectModel:
     carved: int = 0
 
     def __post_init__(self) -> None:
+        self._scene: o3d.t.geometry.RaycastingScene | None  # declared for the type checker; set below (frozen)
         object.__setattr__(self, "_scene", mesh_scene(self.vertices_m, self.triangles) if len(self.triangles) else None)
 
     def distance_m(self, points_m: np.ndarray) -> np.ndarray:
@@ -186,7 +187,7 @@ def carve_model(model: ObjectModel, votes: Iterable[tuple[np.ndarray, np.ndarray
     return kept, CarveStats(len(voxels), len(carved_voxels), int(carved.sum()), len(confirm_keys), int(lonely.sum()))
 
 
-def _pieces(keys: np.ndarray):
+def _pieces(keys: np.ndarray) -> tuple[int, Callable[[np.ndarray], np.ndarray]]:
     """26-connected pieces of the voxels ``keys`` (K,) (``voxel_keys``): (count, key -> piece index or -1)."""
     from scipy.ndimage import label
 

@@ -224,7 +224,8 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
     lines = ["", "## Pass 2 (every object frame relabelled from the sweep's object model)", "",
              "| sweep | model views | triangles | carved | labelled pass 1 -> 2 | median object IoU with pass 1 | "
              "expected | median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|---|"]
-    flagged = []
+    assert summary.pass2 is not None  # write_reports asks for this section only where pass 2 ran
+    flagged = []  # (outcome, its depth agreement)
     for name, entry in summary.pass2.items():
         outcomes = [o for o in summary.outcomes if o.sweep == name]
         before = sum(o.pass1 is not None and o.pass1["status"] == "labelled" for o in outcomes)
@@ -233,7 +234,8 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
                       if o.pass2 and o.pass2.get("depth_agreement") is not None]
         median_agreement = float(np.median(agreements)) if agreements else None
         if median_agreement is not None:
-            flagged += [o for o in outcomes if o.pass2 and o.pass2.get("depth_agreement") is not None
+            flagged += [(o, o.pass2["depth_agreement"]) for o in outcomes if o.pass2
+                        and o.pass2.get("depth_agreement") is not None
                         and o.pass2["depth_agreement"] < config.flag_depth_agreement * median_agreement]
         if entry["reason"]:
             lines.append(f"| {name} | no model: {entry['reason']} | | | pass 1's labels kept | | | | |")
@@ -256,5 +258,5 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
               "model nor the robot's meshes explain (an unmodelled tool or cable, the SRN's mistakes; labelled robot "
               f"where pass 1 said so). Frames below {config.flag_depth_agreement:.2f} of their sweep's median depth "
               "agreement (a bumped camera, a wrong joint reading, a model gone wrong):"]
-    lines += [f"- {o.sweep}/{o.id}: {o.pass2['depth_agreement']:.2f}" for o in flagged] or ["- none"]
+    lines += [f"- {o.sweep}/{o.id}: {agreement:.2f}" for o, agreement in flagged] or ["- none"]
     return lines

@@ -65,7 +65,10 @@ def run_collect_timed(phases_path: Path, argv: list[str]) -> int:
     """``collect argv`` in this process, the seconds of its phases written to ``phases_path`` (the labelling's start
     and end, by wrapping ``pipeline.run._label_all``; the rest is start-up before it and the outputs after it)."""
     start = time.perf_counter()
-    import rslos3d.pipeline.run as pipeline_run
+    try:
+        import rslos3d.pipeline.run as pipeline_run
+    except ModuleNotFoundError:  # a baseline checkout from before the pipeline package (issue 28): one module then
+        import rslos3d.pipeline as pipeline_run
     from rslos3d.collect import main as collect_main
 
     marks = {"imported_s": time.perf_counter() - start}

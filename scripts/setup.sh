@@ -52,12 +52,13 @@ stale=()
 for part in "${parts[@]}"; do
     [ "$(cat "$stamps/$part" 2>/dev/null)" == "$(part_digest "$part")" ] || stale+=("$part")
 done
-pip_install() {
-    .venv/bin/python -m pip install -q --disable-pip-version-check "$@" 2>&1 | grep -v '^WARNING: Location' || true
+pip_install() {  # pip's own exit status (set -e stops the set-up before any stamp is written when it fails)
+    .venv/bin/python -m pip install -q --disable-pip-version-check "$@" 2>&1 | { grep -v '^WARNING: Location' || true; }
+    return "${PIPESTATUS[0]}"
 }
 if [ ${#stale[@]} -gt 0 ]; then
     echo "installing Python packages (${stale[*]}; first time: a few minutes)"
-    pip_install --upgrade pip
+    pip_install --upgrade pip || echo "pip itself not upgraded (offline?): going on with $(.venv/bin/python -m pip --version)"
     for part in "${stale[@]}"; do
         case $part in
             base)
@@ -68,8 +69,8 @@ if [ ${#stale[@]} -gt 0 ]; then
             ray) pip_install -r requirements-ray.lock ;;
         esac
     done
-    .venv/bin/python -c 'import open3d, cv2, torch, torchvision, pytorch_kinematics, trimesh, meshcat, pycocotools, rosbags, rslos3d' \
-        || { echo "set-up failed: a package does not import (see above)" >&2; exit 1; }
+    .venv/bin/python -c 'import open3d, cv2, torch, torchvision, pytorch_kinematics, trimesh, meshcat, pycocotools, rosbags
+import pytest, hypothesis, ruff, mypy, rslos3d' || { echo "set-up failed: a package does not import (see above)" >&2; exit 1; }
     if [[ " ${parts[*]} " == *" ray "* ]]; then
         .venv/bin/python -c 'import ray' || { echo "set-up failed: ray does not import (see above)" >&2; exit 1; }
     fi

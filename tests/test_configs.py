@@ -90,6 +90,7 @@ BAD = [
     (BrowatzkiConfig, "covariance_floor", [0.0, NAN]),
     (EngineConfig, "engine", ["dask", "Local", None]),
     (EngineConfig, "workers", [0, -2, 2.5, None]),
+    (EngineConfig, "threads_per_worker", [0, -1, 1.5]),
     (FusionConfig, "cloud_source", ["mesh", "TSDF"]),
     (FusionConfig, "voxel_size_m", [0.0, -0.001, NAN, INF]),
     (FusionConfig, "point_voxel_m", [0.0, -0.0015]),
@@ -135,7 +136,11 @@ BAD = [
     (CollectConfig, "arm_mask", ["urdf"]),
     (CollectConfig, "passes", [0, 3, "2"]),
     (CollectConfig, "calibrate", ["on", None]),
-    (CollectConfig, "time_offset", [NAN, INF, "soon", None]),
+    (CollectConfig, "time_offset", [NAN, INF, "soon", None, True]),
+    (CollectConfig, "overlays_per_sweep", [-1, 2.5]),
+    (CollectConfig, "joint_limit_tolerance", [-1e-3, NAN]),
+    (CollectConfig, "min_foreground_px", [-1, INF]),
+    (CollectConfig, "max_foreground_fraction", [0.0, 1.01, NAN]),
     (BopConfig, "split", ["val", None]),
     (BopConfig, "min_pose_iou", [-0.1, 1.5, NAN]),
     (BopConfig, "occluder_margin_m", [0.0, -0.02, INF]),
@@ -216,6 +221,9 @@ def test_edge_values_that_stay_valid():
     TrainConfig(epochs=1, samples_per_epoch=1, batch_size=1, input_width_px=1, fcn_width=1)
     CollectConfig(passes=1, time_offset=-0.05)
     CollectConfig(time_offset="auto")
+    CollectConfig(overlays_per_sweep=0, joint_limit_tolerance=0, min_foreground_px=0, max_foreground_fraction=1.0)
+    EngineConfig(threads_per_worker=None)
+    EngineConfig(threads_per_worker=1)
     BopConfig(min_pose_iou=0.0, occluder_margin_m=1e-6, residual_band_m=1e-6, sheet_frames=1, close_px=0)
     BopConfig(min_pose_iou=1.0)
     CocoConfig(val_fraction=0.0, fill_holes_below_px=0.0, min_area_px=0)

@@ -34,7 +34,13 @@ def checkout(tmp_path) -> Path:
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(ROOT / name, tmp_path / name)
     (tmp_path / ".venv" / "bin").mkdir(parents=True)
-    _executable(tmp_path / ".venv" / "bin" / "python", f'#!/bin/sh\necho "$*" >> "{tmp_path}/python.log"\n')
+    # Logs every call; fails a pip install of whatever lock file is named in fail_lock (the first line), if any.
+    _executable(tmp_path / ".venv" / "bin" / "python", f"""#!/bin/sh
+echo "$*" >> "{tmp_path}/python.log"
+fail=$(cat "{tmp_path}/fail_lock" 2>/dev/null)
+case "$*" in *"-r $fail"*) [ -n "$fail" ] && {{ echo "ERROR: no matching distribution" >&2; exit 1; }} ;; esac
+exit 0
+""")
     tools = tmp_path / "tools"
     tools.mkdir()
     _executable(tools / "ldconfig", "#!/bin/sh\necho 'libusb-1.0.so.0 (libc6,x86-64) => /lib/libusb-1.0.so.0'\n")
@@ -42,7 +48,7 @@ def checkout(tmp_path) -> Path:
     return tmp_path
 
 
-def _setup(checkout: Path, extras: str) -> tuple[str, list[str]]:
+def _setup(checkout: Path, extras: str, succeeds: bool = True) -> tuple[str, list[str]]:
     """Runs the copy's setup.sh with ``RSLOS3D_EXTRAS=extras``: (its stdout, the pip runs it made)."""
     log = checkout / "python.log"
     log.unlink(missing_ok=True)
@@ -50,7 +56,7 @@ def _setup(checkout: Path, extras: str) -> tuple[str, list[str]]:
            "PATH": f"{checkout / 'tools'}{os.pathsep}{os.environ['PATH']}"}
     result = subprocess.run(["bash", str(checkout / "scripts" / "setup.sh")], env=env, capture_output=True, text=True,
                             timeout=60)
-    assert result.returncode == 0, result.stderr
+    assert (result.returncode == 0) == succeeds, result.stderr
     runs = log.read_text().splitlines() if log.exists() else []
     return result.stdout, [run for run in runs if run.startswith("-m pip install")]
 
@@ -77,5 +83,16 @@ def test_only_the_parts_a_run_lacks_are_installed_and_a_changed_lock_reinstalls(
         lock.write("# a new pin\n")
     out, pips = _setup(checkout, "")  # the base's lock changed: the base again
     assert _locks(pips) == ["requirements.lock"]
-    out, pips = _setup(checkout, " ray")  # and the extra, installed on the old base
+    out, pips = _setup(checkout, " ray")  # and the extra, installed on the new base
     assert _locks(pips) == ["requirements-ray.lock"]
+
+
+def test_a_failed_install_writes_no_stamp_and_the_next_run_installs_again(checkout):
+    (checkout / "fail_lock").write_text("requirements.lock")  # the registry out of reach, say
+    _, pips = _setup(checkout, "", succeeds=False)
+    assert _locks(pips) == ["requirements.lock"] and not (checkout / ".venv" / ".rslos3d-stamps" / "base").exists()
+    (checkout / "fail_lock").unlink()
+    out, pips = _setup(checkout, "")
+    assert INSTALLING in out and _locks(pips) == ["requirements.lock"]
+    out, pips = _setup(checkout, "")
+    assert pips == []

@@ -13,7 +13,7 @@ from pathlib import Path
 from ..browatzki import BrowatzkiConfig
 from ..coco import CocoConfig
 from ..engines import EngineConfig
-from ..errors import ConfigError, check_choice
+from ..errors import ConfigError, check_choice, check_number
 from ..foreground import ForegroundConfig
 from ..fusion import FusionConfig
 from ..hand_model import HandModelConfig
@@ -97,10 +97,15 @@ class CollectConfig:
         check_choice(self, "arm_mask", self.arm_mask, ARM_MASKS)
         check_choice(self, "passes", self.passes, PASSES)
         # 'auto' or a finite number: no field check says both, so by hand
-        if self.time_offset != "auto" and not (isinstance(self.time_offset, (int, float))
-                                                and math.isfinite(self.time_offset)):
+        if self.time_offset != "auto" and (isinstance(self.time_offset, bool)
+                                            or not isinstance(self.time_offset, (int, float))
+                                            or not math.isfinite(self.time_offset)):
             raise ConfigError(self, "time_offset", "'auto' or a number of seconds", self.time_offset)
         check_choice(self, "calibrate", self.calibrate, CALIBRATE)
+        check_number(self, "overlays_per_sweep", self.overlays_per_sweep, 0, integer=True)
+        check_number(self, "joint_limit_tolerance", self.joint_limit_tolerance, 0)
+        check_number(self, "min_foreground_px", self.min_foreground_px, 0)
+        check_number(self, "max_foreground_fraction", self.max_foreground_fraction, 0, 1, low_open=True)
 
     def pass1_foreground(self, sweep: Sweep) -> ForegroundConfig:
         """The foreground settings pass 1 labels ``sweep`` with: seeds along the approach axis too where pass 2
@@ -119,7 +124,7 @@ class CollectConfig:
         return {k: _jsonable(v) for k, v in asdict(self).items() if k not in without}
 
 
-def _jsonable(value):
+def _jsonable(value: object) -> object:
     if isinstance(value, dict):
         return {k: _jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):

@@ -15,6 +15,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..browatzki import browatzki_mask
+from ..camera import Camera
 from ..contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from ..errors import InputError
 from ..foreground import LinkVolumes, grasp_pixel, held_object_region, segment_foreground
@@ -133,10 +134,10 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             box = grow_box(mask_box(mask), margin_px, camera)
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
             robot_render = (box, render.depth_m[box[0]:box[1], box[2]:box[3]])
-            residuals = model_residuals(mask, render.depth_m, data.depth_m, config.model_check)
-            residuals = replace(residuals, halo_px=frame_halo_px(data.depth_m, render.depth_m, residuals,
-                                                                 foreground.held_region, T_base_link, T_base_camera,
-                                                                 sweep, config)).to_dict()
+            measured = model_residuals(mask, render.depth_m, data.depth_m, config.model_check)
+            residuals = replace(measured, halo_px=frame_halo_px(data.depth_m, render.depth_m, measured,
+                                                                foreground.held_region, T_base_link, T_base_camera,
+                                                                sweep, config)).to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region,
                                     halo_px)
             # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
@@ -155,6 +156,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         if config.arm_mask == "model" and on_model is not None:
             arm = on_model  # the URDF arm mask is the model check's render (the same meshes and occluder margin)
         else:
+            assert context.arm_mask is not None  # every object sweep labelled by subtraction has one (workers)
             arm = context.arm_mask(data, T_base_link, T_base_camera)
             if on_model is not None and config.objects.subtract_model_surface:
                 arm = arm | on_model
@@ -199,7 +201,7 @@ def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: Mod
 
 
 def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData, T_base_link: dict,
-                     T_base_camera: np.ndarray, config: CollectConfig, timer: StageTimer):
+                     T_base_camera: np.ndarray, config: CollectConfig, timer: StageTimer) -> FrameLabels:
     """The baseline on one object frame: boxes at the projected grasp point, object = 2, the rest 0."""
     sweep = context.sweep
     uv = grasp_pixel(T_base_link, T_base_camera, sweep.robot.gripper_link, sweep.camera,
@@ -217,12 +219,13 @@ def srn_arm_mask(segmenter: ArmSegmenter) -> ArmMask:
     return lambda data, T_base_link, T_base_camera: segmenter(data.rgb)
 
 
-def model_arm_mask(robot: RobotModel, camera, config: ObjectConfig, mesh=None) -> ArmMask:
+def model_arm_mask(robot: RobotModel, camera: Camera, config: ObjectConfig, mesh: RobotMesh | None = None) -> ArmMask:
     """Marm from the URDF's visual meshes (``mesh``: ``robot_mesh(robot)`` when made already) ray cast at FK,
     less what is measured in front of them."""
     mesh = mesh if mesh is not None else robot_mesh(robot)
 
     def arm(data: FrameData, T_base_link: dict, T_base_camera: np.ndarray) -> np.ndarray:
+        assert mesh is not None  # collect refuses --arm-mask model for a URDF without visual meshes
         render = render_robot(mesh, T_base_link, T_base_camera, camera)
         return visible_robot_mask(render, data.depth_m, config.model_occluder_margin_m)
     return arm

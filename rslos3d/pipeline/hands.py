@@ -37,7 +37,7 @@ def learn_hands(arm_contexts: list[SweepContext], out: Path, config: CollectConf
     groups: dict[tuple[str, str], list[SweepContext]] = {}
     for context in arm_contexts:
         groups.setdefault(hand_key(context.sweep), []).append(context)
-    hands = {}
+    hands: dict[tuple[str, str], dict] = {}
     for key, group in groups.items():
         robot = group[0].robot
         path = out / HAND_FOLDER / f"{Path(key[0]).stem}__{key[1]}.ply"
@@ -53,7 +53,8 @@ def learn_hands(arm_contexts: list[SweepContext], out: Path, config: CollectConf
             continue
         import trimesh
 
-        write_bytes_atomic(path, trimesh.Trimesh(model.vertices_m, model.triangles, process=False).export(
+        # trimesh types export() for every format (dict | bytes | str): a PLY is bytes
+        write_bytes_atomic(path, trimesh.Trimesh(model.vertices_m, model.triangles, process=False).export(  # type: ignore[arg-type]
             file_type="ply"))
         used = np.unique(model.triangles)
         hands[key] = {"path": path, "views": len(model.views), "triangles": len(model.triangles),

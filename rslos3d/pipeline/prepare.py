@@ -18,7 +18,7 @@ from ..foreground import segment_foreground
 from ..robot_check import model_residuals
 from ..robot_render import render_robot
 from ..sweep import Sweep
-from ..time_offset import estimate_time_offset, has_stamps, joints_at, shift_frames
+from ..time_offset import Scorer, TimeOffset, estimate_time_offset, has_stamps, joints_at, shift_frames
 from .config import CALIB_FOLDER, CollectConfig
 from .workers import robot_and_volumes, worker_mesh
 
@@ -87,7 +87,7 @@ def apply_time_offset(sweeps: Sequence[Sweep], config: CollectConfig) -> tuple[l
     return [shift_frames(s, offset) for s in sweeps], report
 
 
-def estimate_sweeps_time_offset(sweeps: Sequence[Sweep], config: CollectConfig):
+def estimate_sweeps_time_offset(sweeps: Sequence[Sweep], config: CollectConfig) -> TimeOffset | str:
     """``TimeOffset`` over up to ``time_search.max_frames`` frames spread over ``sweeps`` (one robot), or why none."""
     if not sweeps:
         return "no arm or object sweep with increasing stamps"
@@ -119,7 +119,7 @@ def estimate_sweeps_time_offset(sweeps: Sequence[Sweep], config: CollectConfig):
                 samples.append((sweep, frame, depth_m, foreground))
         return samples
 
-    def score_against(samples: list):
+    def score_against(samples: list) -> Scorer:
         def score(joints: list[dict[str, float]]) -> float:
             ious = []
             for (sweep, _, depth_m, foreground), q in zip(samples, joints):
@@ -142,4 +142,5 @@ def estimate_sweeps_time_offset(sweeps: Sequence[Sweep], config: CollectConfig):
         if found.offset_s == offset:
             break
         offset = found.offset_s
+    assert found is not None  # time_search.rounds >= 1 (TimeOffsetConfig): the loop ran
     return found

@@ -6,7 +6,7 @@ view page and the reports (``report_markdown``)."""
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -16,13 +16,14 @@ import numpy as np
 from ..calibration_check import camera_source
 from ..clouds import cloud_names, fuse_outputs, fuse_sweep
 from ..coco import export_coco
-from ..engines import make_engine
+from ..engines import Engine, make_engine
 from ..errors import InputError
+from ..fusion import View
 from ..imageio import remove_temporaries, write_json_atomic
 from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_sweep
 from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord, count_status
 from ..report_markdown import write_reports
-from ..srn.model import check_compatible, read_checkpoint
+from ..srn.model import Checkpoint, check_compatible, read_checkpoint
 from ..srn.train import TrainSummary, train_from_sweeps
 from ..sweep import Sweep
 from ..timing import StageTimer
@@ -199,6 +200,7 @@ def _scores_result(scores: tuple | None) -> tuple[dict | None, dict | None]:
 def _coco_entry(out: Path, config: CollectConfig, sweeps: Sequence[Sweep]) -> dict:
     """The COCO export of the labels and the report's entry for it (or the error: made from the labels, never worth
     them)."""
+    assert config.coco is not None  # collect asks for the entry only with a COCO config
     try:
         export = export_coco(out, config.coco, sweeps)
     except (InputError, OSError) as error:
@@ -221,10 +223,11 @@ def _view_page(out: Path) -> str:
     return VIEW_PAGE
 
 
-def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine, journal: Journal,
-               timer: StageTimer, outcomes: list[FrameOutcome], progress, needs_srn: bool, checkpoint,
-               srn_checkpoint: Path | None, train_progress, pass2: dict[str, dict],
-               fused: dict[str, dict], hands: dict[tuple[str, str], dict]) -> tuple[int, dict | None]:
+def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, engine: Engine, journal: Journal,
+               timer: StageTimer, outcomes: list[FrameOutcome], progress: Callable[[int], None] | None,
+               needs_srn: bool, checkpoint: Checkpoint | None, srn_checkpoint: Path | None,
+               train_progress: Callable[[str, int, int], None] | None, pass2: dict[str, dict],
+               fused: dict[str, dict], hands: dict[tuple[str, str], dict]) -> tuple[int, SrnRecord | None]:
     """Arm and background sweeps, the learned hand of each robot (``hands``, by ``hand_key``), the SRN (trained
     here unless given), then object sweeps, each relabelled by pass 2 after its pass 1 when ``config.passes`` is 2
     (``pass2`` gets each sweep's summary, ``fused`` its cloud's ``fusion.json`` entry, fused from the views pass 2
@@ -288,13 +291,15 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                     pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
                     if running is not None:  # one pass 2 at a time: the previous sweep's ends first
                         _fold_pass2(*running, outcomes, pass2, fused)
+
+                    # a def, not a lambda: mypy cannot infer a lambda with a default argument as relabel_sweep's Fuse
+                    def fuse(views: Iterable[View | tuple[str, str]], context: SweepContext = context) -> dict:
+                        return fuse_sweep(out, context.sweep, views, config.fusion, names[context.sweep.name])
+
                     future = pass2_thread.submit(
                         relabel_sweep, context.sweep, context.robot,
                         worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out, config.relabel,
-                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed,
-                        lambda views, context=context: fuse_sweep(out, context.sweep, views, config.fusion,
-                                                                  names[context.sweep.name]),
-                        halo_px)
+                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed, fuse, halo_px)
                     running = (future, context, first_of_sweep)
             if running is not None:
                 _fold_pass2(*running, outcomes, pass2, fused)
@@ -322,7 +327,7 @@ def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:
                           "amodal_px": frame.amodal_px, "unexplained_px": frame.unexplained_px})
 
 
-def _trained_report(out: Path, checkpoint) -> SrnRecord:
+def _trained_report(out: Path, checkpoint: Checkpoint) -> SrnRecord:
     """The record of an SRN trained by an earlier run (from its resume state when present)."""
     record = SrnRecord(str(SRN_FILE), False, checkpoint.val_iou, checkpoint.epoch, epochs_run=checkpoint.epoch,
                        minutes=float("nan"))

@@ -9,6 +9,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -19,7 +20,7 @@ from ..object_model import ObjectModel
 from ..pass2 import PASS1_FOLDER, Pass1Frame, fits_in_memory
 from ..report import FrameOutcome
 from ..robot import RobotModel
-from ..robot_render import robot_mesh
+from ..robot_render import RobotMesh, robot_mesh
 from ..srn.model import ArmSegmenter, read_checkpoint
 from ..srn.train import resolve_device
 from ..sweep import FrameRecord, Sweep
@@ -28,6 +29,9 @@ from ..visualize import overlay_labels
 from .config import CollectConfig
 from .frame import SweepContext, label_frame, model_arm_mask, srn_arm_mask
 from .journal import Journal, is_finished
+
+if TYPE_CHECKING:  # the engine is made by the caller (run)
+    from ..engines import Engine
 
 
 @dataclass(frozen=True)
@@ -68,12 +72,13 @@ def robot_and_volumes(urdf: Path, foreground: ForegroundConfig) -> tuple[RobotMo
 
 
 @lru_cache(maxsize=4)
-def _robot_and_volumes(urdf: Path, stamp, foreground: ForegroundConfig) -> tuple[RobotModel, LinkVolumes]:
+def _robot_and_volumes(urdf: Path, stamp: tuple[int, int] | None,
+                       foreground: ForegroundConfig) -> tuple[RobotModel, LinkVolumes]:
     robot = RobotModel(urdf)
     return robot, link_volumes(robot, foreground)
 
 
-def worker_mesh(robot: RobotModel, hand_mesh: Path | None = None, gripper_link: str | None = None):
+def worker_mesh(robot: RobotModel, hand_mesh: Path | None = None, gripper_link: str | None = None) -> RobotMesh | None:
     """A worker's concatenated visual meshes of the robot, with the learned hand (``hand_mesh``, a PLY in the frame
     of ``gripper_link``) where there is one; once per robot model and hand file version."""
     stat = hand_mesh.stat() if hand_mesh is not None and hand_mesh.is_file() else None
@@ -82,13 +87,16 @@ def worker_mesh(robot: RobotModel, hand_mesh: Path | None = None, gripper_link: 
 
 
 @lru_cache(maxsize=4)
-def _robot_mesh_with_hand(robot: RobotModel, hand_mesh: Path | None, stamp, gripper_link: str | None):
+def _robot_mesh_with_hand(robot: RobotModel, hand_mesh: Path | None, stamp: tuple[int, int] | None,
+                          gripper_link: str | None) -> RobotMesh | None:
     mesh = robot_mesh(robot)
     if mesh is None or hand_mesh is None:
         return mesh
     import trimesh
 
     hand = trimesh.load(hand_mesh, process=False)
+    assert isinstance(hand, trimesh.Trimesh)  # learn_hands writes a mesh (trimesh.load is typed for any file)
+    assert gripper_link is not None  # every caller that gives a hand gives its gripper link
     return with_hand(mesh, ObjectModel(np.asarray(hand.vertices, np.float32), np.asarray(hand.faces, np.uint32), ()),
                      gripper_link)
 
@@ -104,6 +112,7 @@ def _worker_context(job: SweepJob) -> SweepContext:
     robot, volumes = robot_and_volumes(job.sweep.robot.urdf, job.config.foreground)
     arm = None
     if job.arm == "srn":
+        assert job.srn_checkpoint is not None  # sweep_job's callers give the checkpoint with arm 'srn'
         stat = job.srn_checkpoint.stat()
         arm = srn_arm_mask(_worker_segmenter(job.srn_checkpoint, (stat.st_mtime_ns, stat.st_size), job.device))
     elif job.arm == "model":
@@ -133,6 +142,7 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
         with timer("write"):
             write_png(job.label_path(frame.id), labels, PNG_STRATEGY_LABELS)
             if frame.id in job.overlay_ids and job.labels_folder == "labels":
+                assert data is not None  # label_frame gives labels with the frame's images
                 write_png(job.out / "overlays" / sweep.name / f"{frame.id}.png", overlay_labels(data.rgb, labels))
     outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
     handed = None
@@ -141,7 +151,7 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     return outcome, dict(timer.seconds), handed
 
 
-def label_sweep(job: SweepJob, engine, journal: Journal, timer: StageTimer, outcomes: list[FrameOutcome],
+def label_sweep(job: SweepJob, engine: Engine, journal: Journal, timer: StageTimer, outcomes: list[FrameOutcome],
                  progress: Callable[[int], None] | None, frames: Sequence[FrameRecord],
                  handed: dict[str, Pass1Frame] | None = None) -> int:
     """Labels the sweep's ``frames`` not yet in the journal on ``engine``; appends every outcome in frame order;
