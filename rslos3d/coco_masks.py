@@ -1,15 +1,13 @@
 """COCO segmentations of masks and back (pure): compressed RLE encoded by pycocotools and decoded here, polygons
 traced so that pycocotools' rasteriser gives back exactly the mask, any annotation's mask.
 
-Polygons are traced on a 2x nearest-neighbour
-upsampling of the mask, so their vertices lie a quarter pixel inside the pixel boundary and
-pycocotools' rasteriser (pixel centres) gives back exactly the mask (tested on disks, blobs,
-1-pixel lines).
+Polygons are traced on a 2x nearest-neighbour upsampling of the mask, so their vertices lie a quarter pixel inside the
+pixel boundary and pycocotools' rasteriser (pixel centres) gives back exactly the mask (tested on disks, blobs, 1-pixel
+lines).
 
-pycocotools' ``mask.decode`` (and so ``COCO.annToMask``) emits a NumPy 2 DeprecationWarning
-on every call (its ``__array__`` lacks ``copy``), so masks are decoded here in NumPy
-(``rle_decode``, ``annotation_mask``); ``encode``, ``frPyObjects``, ``merge``, ``area``,
-``toBbox``, ``iou`` and ``COCOeval`` are warning-free.
+pycocotools' ``mask.decode`` (and so ``COCO.annToMask``) emits a NumPy 2 DeprecationWarning on every call (its
+``__array__`` lacks ``copy``), so masks are decoded here in NumPy (``rle_decode``, ``annotation_mask``); ``encode``,
+``frPyObjects``, ``merge``, ``area``, ``toBbox``, ``iou`` and ``COCOeval`` are warning-free.
 """
 
 from __future__ import annotations

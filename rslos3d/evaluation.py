@@ -303,9 +303,10 @@ def sweeps_markdown(sweeps: dict[str, dict]) -> list[str]:
         for cls, m in s["mean"].items():
             lines.append(f"{head} {cls} | {m.get('images', '–')} | {fmt(m['iou'])} | {fmt(m.get('boundary_iou'))} | "
                          f"{fmt(m.get('boundary_f'))} | {fmt(m['precision'])} | {fmt(m['recall'])} |")
-    lines += ["", "A class is scored on the frames whose gt/ holds it (DESIGN.md's rule: a frame without a label file "
-              "scores 0 there); a frame whose gt/ holds none of it is not scored, so a sweep with nothing to find "
-              "shows \"–\" (no frame scored), never 0.", ""]
+    lines += ["", f"A class is scored on the frames whose gt/ holds it (a frame without a label file scores 0 there; "
+              f"the object's pixels of a frame showing less than {MIN_OBJECT_PX} px of it are ignored, as above); a "
+              "frame whose gt/ holds none of it is not scored, so a sweep with nothing to find shows \"–\" (no frame "
+              "scored), never 0.", ""]
     return lines
 
 

@@ -30,6 +30,7 @@ import open3d as o3d
 from .camera import Camera
 from .contract import LABEL_OBJECT, LABEL_ROBOT
 from .fusion import TsdfFusion, usable_mask
+from .geometry import pixel_rays, project
 from .raycast import Box, MeshRender, cast_mesh, mesh_scene
 from .relabel import MIN_RAY_DEPTH_M, PassView, RelabelConfig
 from .transforms import inv_T
@@ -215,8 +216,6 @@ def voxel_keys(points_m: np.ndarray, voxel_m: float) -> np.ndarray:
 
 def _hit_voxels(render: MeshRender, view: PassView, model: ObjectModel, voxel_m: float) -> np.ndarray:
     """Voxel keys of the model points the render's hit pixels see, in their row-major order."""
-    from .geometry import pixel_rays
-
     hit = render.mask
     points_camera = pixel_rays(view.camera)[hit] * render.depth_m[hit][:, None]
     T = view.T_gripper_camera
@@ -257,8 +256,6 @@ class FreeSpace:
         """(free, occupied) (N,) int: per point (N, 3) in the gripper frame, the views (not ``skip``) whose readings
         around its pixel (``behind_m``) all lie more than ``free_margin_m`` behind it, and those whose reading lies
         within ``surface_margin_m`` of it."""
-        from .geometry import project
-
         free = np.zeros(len(points_gripper), np.int64)
         occupied = np.zeros(len(points_gripper), np.int64)
         H, W = self.depth_m.shape[1:]

@@ -31,6 +31,7 @@ from .camera import Camera
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from .errors import check_choice, check_number
 from .fusion import FusionConfig, View
+from .geometry import pixel_rays
 from .objectmask import trim_halo
 from .raycast import grow_box, mask_box, union_box
 from .refine import GRABCUT_SEED, scaled_kernel
@@ -350,8 +351,6 @@ def _near_model(model: ObjectModel, view: PassView, robot_here: np.ndarray, conf
     candidates = (view.labels == LABEL_OBJECT) & np.isfinite(view.depth_m) & ~robot_here
     if not candidates.any():
         return near
-    from .geometry import pixel_rays
-
     points_camera = pixel_rays(view.camera)[candidates] * view.depth_m[candidates][:, None]
     T = view.T_gripper_camera
     points = (points_camera @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
@@ -409,8 +408,6 @@ def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, f
     fewer than ``carve_min_agreement`` of those with a word confirm) at every depth tried over ``span_m`` (near,
     far) grown each side by what ``no_depth_reach_px`` spans there (a thin part reaching that far sideways can
     recede as far), ``free_space_step_footprints`` apart."""
-    from .geometry import pixel_rays
-
     f_px = float(view.camera.K[0, 0])
     reach_m = config.no_depth_reach_px * view.camera.width / REFERENCE_WIDTH_PX * span_m[1] / f_px
     near, far = max(span_m[0] - reach_m, MIN_RAY_DEPTH_M), span_m[1] + reach_m

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .evaluation import clouds_markdown, passes_markdown
 from .imageio import write_text_atomic
 from .metrics import BOUNDARY_F_TOLERANCE_RATIO
 from .relabel import RelabelConfig
@@ -82,8 +83,6 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         lines += [f"| object IoU, {name} (boundary IoU) | {fmt(v)} ({fmt(m['per_object'][name].get('boundary_iou'))}) |"
                   for name, v in m["per_object_iou"].items()]
         if "pass1" in m:
-            from .evaluation import passes_markdown
-
             lines += [""] + passes_markdown({"overall": m}, {"overall": m["pass1"]})[:-1]
     if summary.pass2:
         lines += pass2_markdown(summary, config.relabel)
@@ -138,8 +137,6 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                 lines.append(f"| {name} | {entry['sweep']} | {entry['views_used']} of {entry['frames']} | "
                              f"{entry['points']} | {entry['cloud']} | {entry['mesh'] or '–'} |")
         if summary.cloud_scores:
-            from .evaluation import clouds_markdown
-
             lines += [""] + clouds_markdown(summary.cloud_scores)[:-1]
     if summary.coco:
         c = summary.coco

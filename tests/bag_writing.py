@@ -15,10 +15,7 @@ from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from scipy.spatial.transform import Rotation
 
-from rslos3d.bag import (
-    COMPRESSED_TYPE,
-    IMAGE_TYPE,
-)
+from rslos3d.bag import COMPRESSED_TYPE, IMAGE_TYPE
 from rslos3d.imageio import read_depth_raw, read_rgb
 from rslos3d.import_bag import main
 from rslos3d.sweep import read_sweep

@@ -1,4 +1,5 @@
-"""Shared fixtures: paths to ../shared/assets (skipped on a user's machine, required in CI) and small scenes."""
+"""Shared fixtures: paths to ../shared/assets (skipped on a user's machine, required in CI), small scenes and the bag
+tests' synthetic sweep."""
 
 from __future__ import annotations
 
@@ -22,6 +23,15 @@ def shared_assets() -> Path:
             pytest.fail(f"{SHARED_ASSETS} is missing; CI must run with ../shared beside the clone")
         pytest.skip("../shared/assets not present (a user's machine)")
     return SHARED_ASSETS
+
+
+@pytest.fixture(scope="session")
+def synth(tmp_path_factory):
+    """The synthetic arm sweep as arrays that the bag tests' bags are made from (``bag_writing.Synth``), rendered
+    once a session; tests read it, never change it."""
+    from bag_writing import make_synth  # the bag tests' helpers (rosbags' writers): loaded only where used
+
+    return make_synth(tmp_path_factory.mktemp("synth"))
 
 
 @pytest.fixture

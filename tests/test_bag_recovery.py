@@ -14,18 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from bag_writing import HSR, MS, REALSENSE, T0_NS, Synth, make_synth, run, standard_bag
+from bag_writing import HSR, MS, REALSENSE, T0_NS, Synth, run, standard_bag
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Writer2
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from rslos3d.imageio import read_depth_raw
 from rslos3d.sweep import read_sweep
-
-
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Synth:
-    return make_synth(tmp_path_factory.mktemp("synth"))
 
 
 # --------------------------------------------------------------------------- feature: recordings cut short, plain .mcap

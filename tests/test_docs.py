@@ -2,7 +2,7 @@
 
 The README is the front page (what rslos3d is, the two commands, the CLIs, the results, where to read on); the
 depth lives in docs/, indexed by docs/index.md. These tests fail when a CLI or a script under scripts/ is added
-without its page, when a page is not reachable from the index, or when a relative link or image points nowhere.
+without its page, when a page is not reachable from the index, or when a relative link, image or anchor points nowhere.
 """
 
 from __future__ import annotations
@@ -118,3 +118,36 @@ def test_every_docs_page_is_reachable_from_the_index():
                 todo.append(path)
     unreached = [str(page.relative_to(REPO)) for page in DOCS.rglob("*.md") if page.resolve() not in reached]
     assert not unreached, f"docs pages no link from docs/index.md leads to: {sorted(unreached)}"
+
+
+def _anchors(page: Path) -> set[str]:
+    """The anchors of a page's headings as GitHub makes them: lowercased, punctuation but '-' and '_' dropped, spaces
+    as '-', a repeated one numbered (``-1``, ``-2``)."""
+    text = re.sub(r"^```.*?^```", "", page.read_text(), flags=re.S | re.M)
+    anchors: set[str] = set()
+    for heading in re.findall(r"^#{1,6} +(.+?) *#* *$", text, flags=re.M):
+        slug = re.sub(r"[^\w\- ]", "", heading.lower()).replace(" ", "-")
+        anchor, n = slug, 0
+        while anchor in anchors:
+            n += 1
+            anchor = f"{slug}-{n}"
+        anchors.add(anchor)
+    return anchors
+
+
+def test_every_anchor_names_a_heading_of_its_page():
+    broken = []
+    for page in _pages():
+        for target in _link_targets(page):
+            if "#" not in target or target.startswith(("http://", "https://")):
+                continue
+            path, anchor = target.split("#", 1)
+            linked = (page.parent / path).resolve() if path else page
+            if linked.suffix == ".md" and linked.is_file() and anchor not in _anchors(linked):
+                broken.append(f"{page.relative_to(REPO)}: {target}")
+    assert not broken, "links to headings their page does not have:\n" + "\n".join(broken)
+
+
+def test_the_anchors_are_githubs():
+    page = DOCS / "setup.md"
+    assert "the-demo-scriptsdemosh" in _anchors(page) and "the-latest-run" in _anchors(page)

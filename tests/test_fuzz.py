@@ -23,13 +23,7 @@ from hypothesis import strategies as st
 
 from rslos3d.camera import DISTORTION_LENGTHS, Camera, read_camera, read_ros_camera_info
 from rslos3d.errors import InputError
-from rslos3d.imageio import (
-    MAX_IMAGE_PIXELS,
-    read_depth_raw,
-    read_json,
-    read_label,
-    read_rgb,
-)
+from rslos3d.imageio import MAX_IMAGE_PIXELS, read_depth_raw, read_json, read_label, read_rgb
 from rslos3d.sweep import FRAME_ID_PATTERN, SWEEP_KINDS, Sweep, read_sweep
 
 FUZZ_EXAMPLES = 2000

@@ -23,9 +23,7 @@ from bag_writing import (
     REPO,
     T0_NS,
     Bag,
-    Synth,
     assert_frames_exact,
-    make_synth,
     mount_edges,
     run,
     standard_bag,
@@ -34,12 +32,6 @@ from bag_writing import (
 from rslos3d.robot import RobotModel
 from rslos3d.sweep import find_sweeps, read_sweep, write_sweep_json
 from rslos3d.transforms import make_T
-
-
-@pytest.fixture(scope="module")
-def synth(tmp_path_factory) -> Synth:
-    return make_synth(tmp_path_factory.mktemp("synth"))
-
 
 # --------------------------------------------------------------------------- feature: exact round trips
 ROUND_TRIPS = [

@@ -19,13 +19,7 @@ import numpy as np
 import pytest
 
 from rslos3d.collect import main as collect_main
-from rslos3d.imageio import (
-    TEMP_NAME_PATTERN,
-    read_label,
-    remove_temporaries,
-    temporaries,
-    write_bytes_atomic,
-)
+from rslos3d.imageio import TEMP_NAME_PATTERN, read_label, remove_temporaries, temporaries, write_bytes_atomic
 
 FAULTY = "000001"
 """The frame each fault case breaks; frames 000000, 000002 and 000003 must come out as in the clean run."""

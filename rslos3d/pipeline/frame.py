@@ -3,7 +3,9 @@
 
 ``label_frame`` is pass 1 of every frame; a frame that cannot be labelled (non-finite or out-of-limit joints, no
 valid depth, robot out of view, nothing seeded, an empty or whole-image foreground, an unreadable image) comes back
-skipped with its reason. ``check_sweep`` raises the errors that would hit every frame of a sweep before any work."""
+skipped with its reason. ``check_sweep`` raises the errors that would hit every frame of a sweep before any work.
+``SweepContext`` is what a sweep's frames share (the robot, its volumes and meshes, the arm mask); ``srn_arm_mask``
+and ``model_arm_mask`` make the arm mask (Marm) from the SRN or from the URDF's meshes."""
 
 from __future__ import annotations
 

@@ -27,6 +27,7 @@ from .workers import worker_mesh
 
 
 def hand_key(sweep: Sweep) -> tuple[str, str]:
+    """What a learned hand belongs to: the robot (its URDF file) and the link it is fused in (the gripper)."""
     return str(sweep.robot.urdf), sweep.robot.gripper_link
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..calibration_check import camera_source
+from ..calibration_check import camera_source, check
 from ..camera import write_camera
 from ..errors import InputError
 from ..foreground import segment_foreground
@@ -27,8 +27,6 @@ def calibrate_cameras(sweeps: Sequence[Sweep], out: Path) -> tuple[list[Sweep], 
     """``collect --calibrate auto``: the calibration check on each camera file's arm and object sweeps; a camera that
     fails it (with a model-based correction) is replaced, in every sweep that uses it, by the corrected camera, written
     to ``out/calib/<camera>.corrected.json``. Returns the sweeps to label and, per camera file, what was decided."""
-    from ..calibration_check import check
-
     seen = [s for s in sweeps if s.kind != "background"]
     if not seen:
         return list(sweeps), {}

@@ -5,6 +5,7 @@ view page and the reports (``report_markdown``)."""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -18,6 +19,7 @@ from ..clouds import cloud_names, fuse_outputs, fuse_sweep
 from ..coco import export_coco
 from ..engines import Engine, make_engine
 from ..errors import InputError
+from ..evaluation import evaluate
 from ..fusion import View
 from ..imageio import remove_temporaries, write_json_atomic
 from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_sweep
@@ -176,8 +178,6 @@ def _submit_scores(pool: ThreadPoolExecutor, out: Path, with_gt: list[Sweep], pa
     pass 2 relabelled, pass 1's (for the side-by-side table); None without gt."""
     if not with_gt:
         return None
-    from ..evaluation import evaluate  # the metrics DESIGN asks the report to carry where ground truth exists
-
     return (pool.submit(evaluate, out, with_gt),
             pool.submit(evaluate, out, with_gt, PASS1_FOLDER) if pass1_too else None)
 
@@ -242,7 +242,7 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     names = cloud_names([c.sweep for c in later])
     for context in first:
         resumed += label_sweep(sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
-                                context.sweep.frames)
+                               context.sweep.frames)
     arm_halos: dict[str, list[float]] = {}  # the sensor's halo at the hand, per camera file, from the arm sweeps
     names_of = {c.sweep.name: c.sweep for c in first if c.sweep.kind == "arm"}
     for outcome in outcomes:
@@ -347,6 +347,4 @@ def _training_report(training: TrainSummary, out: Path) -> SrnRecord:
 
 
 def _file_digest(path: Path) -> dict:
-    import hashlib
-
     return {"path": str(Path(path).resolve()), "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest()}

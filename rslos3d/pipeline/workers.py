@@ -152,8 +152,8 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
 
 
 def label_sweep(job: SweepJob, engine: Engine, journal: Journal, timer: StageTimer, outcomes: list[FrameOutcome],
-                 progress: Callable[[int], None] | None, frames: Sequence[FrameRecord],
-                 handed: dict[str, Pass1Frame] | None = None) -> int:
+                progress: Callable[[int], None] | None, frames: Sequence[FrameRecord],
+                handed: dict[str, Pass1Frame] | None = None) -> int:
     """Labels the sweep's ``frames`` not yet in the journal on ``engine``; appends every outcome in frame order;
     returns how many were resumed. Workers write the label files; only this process writes the journal.
     ``handed`` collects what the workers hand over for pass 2 (``SweepJob.hand_over``), by frame id."""
@@ -182,7 +182,9 @@ def label_sweep(job: SweepJob, engine: Engine, journal: Journal, timer: StageTim
 
 
 def sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str = "none",
-               srn_checkpoint: Path | None = None, hand_mesh: Path | None = None, halo_px: float = 0.0) -> SweepJob:
+              srn_checkpoint: Path | None = None, hand_mesh: Path | None = None, halo_px: float = 0.0) -> SweepJob:
+    """The job of one sweep: its settings without its frames, the overlay frames (evenly spaced), where its labels
+    go (``pass1/`` when pass 2 follows) and whether the workers hand the frames over to pass 2."""
     sweep = context.sweep
     ids = ([sweep.frames[i].id for i in np.linspace(0, len(sweep.frames) - 1,
                                                     min(config.overlays_per_sweep, len(sweep.frames))).astype(int)]
