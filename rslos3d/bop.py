@@ -40,12 +40,22 @@ import trimesh
 from tqdm import tqdm
 
 from .camera import Camera
+from .coco import sweep_entries
 from .contract import LABEL_OBJECT
 from .errors import InputError, check_choice, check_number
-from .imageio import PNG_STRATEGY_LABELS, read_json, read_label, write_json_atomic, write_png, write_text_atomic
-from .raycast import cast_mesh, mesh_scene
+from .imageio import (
+    PNG_STRATEGY_LABELS,
+    read_json,
+    read_label,
+    write_bytes_atomic,
+    write_json_atomic,
+    write_png,
+    write_text_atomic,
+)
+from .raycast import cast_mesh, mask_box, mesh_scene
 from .relabel import close_render
 from .robot import RobotModel
+from .robot_render import render_robot, robot_mesh
 from .sweep import Sweep, sweeps_by_name
 from .transforms import inv_T
 
@@ -153,10 +163,10 @@ def model_ply(model: BopModel) -> bytes:
 
 def box_xywh(mask: np.ndarray) -> list[int]:
     """BOP's box ``[x, y, width, height]`` of a (H, W) bool mask's pixels; ``[-1, -1, -1, -1]`` when it has none."""
-    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
-    if len(rows) == 0:
+    v0, v1, u0, u1 = mask_box(mask)
+    if v1 == v0:
         return list(NO_BOX)
-    return [int(cols[0]), int(rows[0]), int(cols[-1] - cols[0] + 1), int(rows[-1] - rows[0] + 1)]
+    return [u0, v0, u1 - u0, v1 - v0]
 
 
 def gt_info(amodal: np.ndarray, visible: np.ndarray, depth_valid: np.ndarray) -> dict:
@@ -233,8 +243,6 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
 
     Raises ``InputError`` naming the file when ``out`` has no fused object models (``clouds/fusion.json``) or no
     amodal masks (``amodal/``, pass 2's), or no object sweep has both."""
-    from .coco import sweep_entries
-
     out = Path(out)
     folder = Path(folder) if folder is not None else out / "bop"
     fusion_path = out / "clouds" / "fusion.json"
@@ -315,8 +323,6 @@ def _camera_json(camera: Camera) -> dict:
 
 
 def _write_models(folder: Path, models: dict[int, BopModel]) -> None:
-    from .imageio import write_bytes_atomic
-
     info = {}
     for obj_id, model in sorted(models.items()):
         write_bytes_atomic(folder / "models" / f"obj_{obj_id:06d}.ply", model_ply(model))
@@ -344,8 +350,6 @@ def _write_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_
 def _fill_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_id: int, config: BopConfig,
                 progress: tqdm, sheet: list[np.ndarray]) -> dict[str, dict]:
     """``_write_scene``'s files, into ``scene_dir``."""
-    from .robot_render import render_robot, robot_mesh
-
     robot = RobotModel(sweep.robot.urdf)
     meshes = robot_mesh(robot)
     camera = sweep.camera
@@ -364,8 +368,8 @@ def _fill_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_i
         image_id = numeric[index]
         T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
         T_base_camera = robot.camera_pose(T_base_link, camera)
-        T_camera_model = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link] @ model.T_gripper_model
         T_camera_base = inv_T(T_base_camera)
+        T_camera_model = T_camera_base @ T_base_link[sweep.robot.gripper_link] @ model.T_gripper_model
         render = cast_mesh(scene, model.vertices_m, inv_T(T_camera_model), camera)
         model_depth, amodal = close_render(render.depth_m, render.mask, config.close_px, camera.width)
         visible = read_label(label_path) == LABEL_OBJECT

@@ -51,6 +51,14 @@ def run_cli(body: Callable[[], int | None], *expected: type[Exception]) -> int:
 # ---------------------------------------------------------------------------------------------- SRN training
 
 
+def add_sweeps_argument(parser: argparse.ArgumentParser, also: str = "") -> None:
+    """``--sweeps``: the dataset or sweep folders an exporter finds a collect output's sweeps in by name
+    (``sweep.sweeps_by_name``); ``also``: more cases it serves, for the help."""
+    parser.add_argument("--sweeps", type=Path, nargs="+", default=None, metavar="DATASET_OR_SWEEP",
+                        help="dataset or sweep folders to find sweeps in by name (report.json without 'root', "
+                             f"moved sweeps{also})")
+
+
 def add_training_arguments(parser: argparse.ArgumentParser) -> None:
     """The SRN options shared by ``train_srn`` and ``collect``; ``training_config`` reads them back."""
     defaults = TrainConfig()

@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 
 from .bop import SPLITS, BopConfig, export_bop
-from .cli import EXIT_OK, run_cli
+from .cli import EXIT_OK, add_sweeps_argument, run_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -31,9 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--min-pose-iou", type=float, default=defaults.min_pose_iou,
                         help="flag frames whose model at the exported pose overlaps the label less "
                              "(default: %(default)s)")
-    parser.add_argument("--sweeps", type=Path, nargs="+", default=None, metavar="DATASET_OR_SWEEP",
-                        help="dataset or sweep folders to find sweeps in by name (report.json without 'root', "
-                             "moved sweeps)")
+    add_sweeps_argument(parser)
     return parser
 
 

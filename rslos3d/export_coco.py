@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .cli import EXIT_OK, run_cli
+from .cli import EXIT_OK, add_sweeps_argument, run_cli
 from .coco import HOLE_MODES, IMAGE_MODES, SOURCES, SPLITS, CocoConfig, export_coco
 from .coco_eval import score_against_gt
 
@@ -48,9 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--score-gt", action="store_true",
                         help="also export the sweeps' gt/ (OUT/coco_gt, RLE) and print the COCO AP of the labels "
                              "against it (frames collect labelled; recorded in export.json as 'against_gt')")
-    parser.add_argument("--sweeps", type=Path, nargs="+", default=None, metavar="DATASET_OR_SWEEP",
-                        help="dataset or sweep folders to find sweeps in by name (report.json without 'root', "
-                             "moved sweeps, or no report.json)")
+    add_sweeps_argument(parser, ", or no report.json")
     return parser
 
 

@@ -33,7 +33,7 @@ from .fusion import TsdfFusion, usable_mask
 from .geometry import pixel_rays, project
 from .raycast import Box, MeshRender, cast_mesh, mesh_scene
 from .relabel import MIN_RAY_DEPTH_M, PassView, RelabelConfig
-from .transforms import inv_T
+from .transforms import apply_T, inv_T
 
 
 @dataclass(frozen=True, eq=False)
@@ -219,7 +219,7 @@ def _hit_voxels(render: MeshRender, view: PassView, model: ObjectModel, voxel_m:
     hit = render.mask
     points_camera = pixel_rays(view.camera)[hit] * render.depth_m[hit][:, None]
     T = view.T_gripper_camera
-    return voxel_keys(points_camera @ T[:3, :3].T + T[:3, 3], voxel_m)
+    return voxel_keys(apply_T(T, points_camera), voxel_m)
 
 
 @dataclass(frozen=True, eq=False)
@@ -262,7 +262,7 @@ class FreeSpace:
         for depth, behind, T, key in zip(self.depth_m, self.behind_m, self.T_camera_gripper, self.keys):
             if key == skip:
                 continue
-            points = points_gripper @ T[:3, :3].T + T[:3, 3]
+            points = apply_T(T, points_gripper)
             ahead = points[:, 2] > MIN_RAY_DEPTH_M
             uv, _ = project(points[ahead], self.camera)
             u, v = np.rint(uv[:, 0]).astype(np.int64), np.rint(uv[:, 1]).astype(np.int64)  # pixel centres at integers

@@ -35,6 +35,7 @@ from .geometry import pixel_rays
 from .objectmask import trim_halo
 from .raycast import grow_box, mask_box, union_box
 from .refine import GRABCUT_SEED, scaled_kernel
+from .transforms import apply_T
 
 if TYPE_CHECKING:  # object_model builds on this module's config and views: its types only for the annotations
     from .object_model import FreeSpace, ObjectModel
@@ -353,7 +354,7 @@ def _near_model(model: ObjectModel, view: PassView, robot_here: np.ndarray, conf
         return near
     points_camera = pixel_rays(view.camera)[candidates] * view.depth_m[candidates][:, None]
     T = view.T_gripper_camera
-    points = (points_camera @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    points = apply_T(T, points_camera).astype(np.float32)
     near[candidates] = model.distance_m(points) <= config.pass1_proximity_m
     return near
 
@@ -422,7 +423,7 @@ def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, f
     for start in range(0, len(vv), per_chunk):
         chunk = rays[start:start + per_chunk]
         points = (chunk[:, None, :] * depths[None, :, None]).reshape(-1, 3)
-        free, occupied = free_space.votes(points @ T[:3, :3].T + T[:3, 3], config, skip=view.key)
+        free, occupied = free_space.votes(apply_T(T, points), config, skip=view.key)
         empty = (free >= config.carve_min_views) & (occupied < config.carve_min_agreement * (free + occupied))
         out[vv[start:start + per_chunk], uu[start:start + per_chunk]] = empty.reshape(len(chunk), len(depths)).all(1)
     return out
