@@ -150,6 +150,11 @@ def contract_scores(sweeps_out: dict[str, dict]) -> dict:
             "robot_miou_arm_sweeps": _mean(robot), "per_object": objects}
 
 
+def figure(value: float | None, digits: int = 3) -> str:
+    """A figure for a markdown table: ``digits`` decimals, "–" where there is none."""
+    return "–" if value is None else f"{value:.{digits}f}"
+
+
 def object_saturation(rgb: np.ndarray, mask: np.ndarray) -> float:
     """Mean HSV saturation in [0, 1] of the (H, W, 3) uint8 RGB pixels under the (H, W) bool mask."""
     saturation = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)[..., 1]
@@ -164,7 +169,6 @@ def object_summary(evaluation: dict) -> dict[str, float | None]:
 
 def paper_tables(evaluations: dict[str, dict]) -> str:
     """Markdown of the paper's Table III (one row per method / ablation) and Table IV (per object, every method)."""
-    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["## Table III: object segmentation (means of per-object means)", "",
              "mIoU, precision, recall: frames showing fewer than 100 object px (at 640x480) ignored, as before; "
              "DESIGN mIoU: every frame with an object pixel scored, a skipped frame 0 (DESIGN.md, the held-back "
@@ -174,9 +178,9 @@ def paper_tables(evaluations: dict[str, dict]) -> str:
     for name, evaluation in evaluations.items():
         row = object_summary(evaluation)
         contract = evaluation["overall"]["contract"]
-        lines.append(f"| {name} | {fmt(row['iou'])} | {fmt(row['precision'])} | {fmt(row['recall'])} | "
-                     f"{fmt(contract['object_miou'])} | {fmt(contract['object_precision'])} | "
-                     f"{fmt(contract['object_recall'])} |")
+        lines.append(f"| {name} | {figure(row['iou'])} | {figure(row['precision'])} | {figure(row['recall'])} | "
+                     f"{figure(contract['object_miou'])} | {figure(contract['object_precision'])} | "
+                     f"{figure(contract['object_recall'])} |")
     objects = sorted({o for e in evaluations.values() for o in e["overall"]["per_object"]})
     names = list(evaluations)
     lines += ["", "## Table IV: object mIoU per object", "",
@@ -185,9 +189,9 @@ def paper_tables(evaluations: dict[str, dict]) -> str:
     for obj in objects:
         any_entry = next(e["overall"]["per_object"][obj] for e in evaluations.values()
                          if obj in e["overall"]["per_object"])
-        cells = [fmt(e["overall"]["per_object"].get(obj, {}).get("iou")) for e in evaluations.values()]
-        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {fmt(any_entry['saturation'])} | " + " | ".join(cells)
-                     + " |")
+        cells = [figure(e["overall"]["per_object"].get(obj, {}).get("iou")) for e in evaluations.values()]
+        lines.append(f"| {obj} | {any_entry['object_px']:.0f} | {figure(any_entry['saturation'])} | "
+                     + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -234,13 +238,12 @@ def _mean(values: list[float]) -> float | None:
 
 def passes_markdown(final: dict, pass1: dict) -> list[str]:
     """Pass 1 and pass 2 side by side (object mIoU both ways, precision, recall, per object): markdown lines."""
-    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     rows = []
     for name, e in (("pass 1 (each frame on its own)", pass1), ("pass 2 (from the sweep's object model)", final)):
         o, c = e["overall"], e["overall"]["contract"]
-        rows.append(f"| {name} | {fmt(o['object_miou'])} | {fmt(c['object_miou'])} | {fmt(c['object_precision'])} | "
-                    f"{fmt(c['object_recall'])} | " + " | ".join(fmt(v["iou"]) for v in c["per_object"].values())
-                    + " |")
+        rows.append(f"| {name} | {figure(o['object_miou'])} | {figure(c['object_miou'])} | "
+                    f"{figure(c['object_precision'])} | {figure(c['object_recall'])} | "
+                    + " | ".join(figure(v["iou"]) for v in c["per_object"].values()) + " |")
     objects = list(final["overall"]["contract"]["per_object"])
     return ["## Pass 1 and pass 2", "",
             "Object mIoU with the 100 px floor and by DESIGN.md's rule (every frame with an object pixel scored, "
@@ -252,21 +255,20 @@ def passes_markdown(final: dict, pass1: dict) -> list[str]:
 def markdown(evaluation: dict, pass1: dict | None = None) -> str:
     """The evaluation as a markdown report (with pass 1's beside it, when given)."""
     o = evaluation["overall"]
-    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["# rslos3d evaluation", "",
              f"{o['labelled']} of {o['frames']} frames with ground truth were labelled (unlabelled frames score as "
              f"empty). {o['tiny_objects']} frames show less than {MIN_OBJECT_PX} px (at 640x480) of the object: its "
              "pixels there are ignored, not scored.", "",
              "| metric | value |", "|---|---|",
-             f"| robot mIoU (arm sweeps) | {fmt(o['robot_miou_arm_sweeps'])} |",
-             f"| arm + object foreground mIoU (object sweeps) | {fmt(o['foreground_miou_object_sweeps'])} |",
-             f"| object mIoU (mean of per-object means) | {fmt(o['object_miou'])} |",
+             f"| robot mIoU (arm sweeps) | {figure(o['robot_miou_arm_sweeps'])} |",
+             f"| arm + object foreground mIoU (object sweeps) | {figure(o['foreground_miou_object_sweeps'])} |",
+             f"| object mIoU (mean of per-object means) | {figure(o['object_miou'])} |",
              f"| object mIoU, every frame scored (DESIGN.md's rule, the held-back benchmarks') | "
-             f"{fmt(o['contract']['object_miou'])} |",
+             f"{figure(o['contract']['object_miou'])} |",
              f"| object boundary IoU (Cheng et al. 2021, band {BOUNDARY_DILATION_RATIO:g} of the diagonal; mean of "
-             f"per-object means) | {fmt(o.get('object_boundary_iou'))} |",
+             f"per-object means) | {figure(o.get('object_boundary_iou'))} |",
              f"| object boundary F (outlines within {BOUNDARY_F_TOLERANCE_RATIO:g} of the diagonal; mean of "
-             f"per-object means) | {fmt(o.get('object_boundary_f'))} |",
+             f"per-object means) | {figure(o.get('object_boundary_f'))} |",
              f"| object frames labelled, of those showing >= {MIN_OBJECT_PX} object px | "
              f"{o['object_in_view_labelled']} of {o['object_in_view']} |", ""]
     if pass1 is not None:
@@ -279,10 +281,10 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
                   "| recall |",
                   "|---|---|---|---|---|---|---|---|---|"]
         for name, v in o["per_object"].items():
-            lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {fmt(v['saturation'])} | "
-                         f"{fmt(v['iou'])} | {fmt(v.get('boundary_iou'))} | {fmt(v.get('boundary_f'))} | "
-                         f"{fmt(v['precision'])} | "
-                         f"{fmt(v['recall'])} |")
+            lines.append(f"| {name} | {v['frames']} | {v['object_px']:.0f} | {figure(v['saturation'])} | "
+                         f"{figure(v['iou'])} | {figure(v.get('boundary_iou'))} | {figure(v.get('boundary_f'))} | "
+                         f"{figure(v['precision'])} | "
+                         f"{figure(v['recall'])} |")
         lines += ["", "Plots: `miou_vs_pixels.png`, `miou_vs_saturation.png`, `boundary_iou_vs_pixels.png`, "
                   "`boundary_f_vs_pixels.png`.", ""]
     lines += clouds_markdown(evaluation.get("clouds") or {})
@@ -293,7 +295,6 @@ def markdown(evaluation: dict, pass1: dict | None = None) -> str:
 def sweeps_markdown(sweeps: dict[str, dict]) -> list[str]:
     """The per-sweep table: each class's mean scores over the frames whose gt holds it, with their count; a sweep
     none of whose frames holds a class (the arm out of sight in every background frame) on one row of "–"."""
-    fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
     lines = ["| sweep | kind | object | labelled | class | frames scored | IoU | boundary IoU | boundary F | precision "
              "| recall |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, s in sweeps.items():
@@ -301,8 +302,9 @@ def sweeps_markdown(sweeps: dict[str, dict]) -> list[str]:
         if not s["mean"]:
             lines.append(f"{head} – | 0 | – | – | – | – | – |")
         for cls, m in s["mean"].items():
-            lines.append(f"{head} {cls} | {m.get('images', '–')} | {fmt(m['iou'])} | {fmt(m.get('boundary_iou'))} | "
-                         f"{fmt(m.get('boundary_f'))} | {fmt(m['precision'])} | {fmt(m['recall'])} |")
+            lines.append(f"{head} {cls} | {m.get('images', '–')} | {figure(m['iou'])} | "
+                         f"{figure(m.get('boundary_iou'))} | {figure(m.get('boundary_f'))} | "
+                         f"{figure(m['precision'])} | {figure(m['recall'])} |")
     lines += ["", f"A class is scored on the frames whose gt/ holds it (a frame without a label file scores 0 there; "
               f"the object's pixels of a frame showing less than {MIN_OBJECT_PX} px of it are ignored, as above); a "
               "frame whose gt/ holds none of it is not scored, so a sweep with nothing to find shows \"–\" (no frame "
@@ -314,7 +316,6 @@ def clouds_markdown(clouds: dict[str, dict]) -> list[str]:
     """The fused clouds' table (Chamfer, precision / recall / F at 5 mm), markdown lines; none without clouds."""
     if not clouds:
         return []
-    fmt = lambda v, p=3: "–" if v is None else f"{v:.{p}f}"  # noqa: E731
     lines = ["## Fused object clouds against the true mesh", "",
              "Gripper frame. Precision: fused points within 5 mm of the true surface. Recall: true-surface points "
              "with a fused point within 5 mm, on the whole surface and on the part some view saw (observed). "
@@ -327,9 +328,10 @@ def clouds_markdown(clouds: dict[str, dict]) -> list[str]:
             lines.append(f"| {name} | no cloud: {c['reason']} | | | | | | | |")
             continue
         s, o = c["surface"], c["observed"]
-        lines.append(f"| {name} | {s['points']} | {fmt(s['precision@5mm'])} | {fmt(s['recall@5mm'])} | "
-                     f"{fmt(s['fscore@5mm'])} | {fmt(s['chamfer_mm'], 2)} | {fmt(c['observed_fraction'], 2)} | "
-                     f"{fmt(o['recall@5mm'])} | {fmt(o['fscore@5mm'])} |")
+        lines.append(f"| {name} | {s['points']} | {figure(s['precision@5mm'])} | {figure(s['recall@5mm'])} | "
+                     f"{figure(s['fscore@5mm'])} | {figure(s['chamfer_mm'], 2)} | "
+                     f"{figure(c['observed_fraction'], 2)} | "
+                     f"{figure(o['recall@5mm'])} | {figure(o['fscore@5mm'])} |")
     scored = [c for c in clouds.values() if "surface" in c]
     if scored:
         mean = lambda key: float(np.mean([c["surface"][key] for c in scored]))  # noqa: E731

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .evaluation import clouds_markdown, passes_markdown
+from .evaluation import clouds_markdown, figure, passes_markdown
 from .imageio import write_text_atomic
 from .metrics import BOUNDARY_F_TOLERANCE_RATIO
 from .relabel import RelabelConfig
@@ -71,17 +71,16 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         lines += ["", "## Against ground truth (gt/)", "", f"Not scored: {summary.metrics['error']}"]
     elif summary.metrics:
         m = summary.metrics
-        fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
         lines += ["", "## Against ground truth (gt/)", "", "| metric | value |", "|---|---|",
-                  f"| object mIoU (mean of per-object means) | {fmt(m['object_miou'])} |",
-                  f"| robot mIoU (arm sweeps) | {fmt(m['robot_miou_arm_sweeps'])} |",
-                  f"| arm + object foreground mIoU (object sweeps) | {fmt(m['foreground_miou_object_sweeps'])} |"]
-        lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {fmt(m['contract']['object_miou'])} |",
-                  f"| object boundary IoU (Cheng et al. 2021) | {fmt(m.get('object_boundary_iou'))} |",
+                  f"| object mIoU (mean of per-object means) | {figure(m['object_miou'])} |",
+                  f"| robot mIoU (arm sweeps) | {figure(m['robot_miou_arm_sweeps'])} |",
+                  f"| arm + object foreground mIoU (object sweeps) | {figure(m['foreground_miou_object_sweeps'])} |"]
+        lines += [f"| object mIoU, every frame scored (DESIGN.md's rule) | {figure(m['contract']['object_miou'])} |",
+                  f"| object boundary IoU (Cheng et al. 2021) | {figure(m.get('object_boundary_iou'))} |",
                   f"| object boundary F (outlines within {100 * BOUNDARY_F_TOLERANCE_RATIO:g} % of the diagonal) | "
-                  f"{fmt(m.get('object_boundary_f'))} |"]
-        lines += [f"| object IoU, {name} (boundary IoU) | {fmt(v)} ({fmt(m['per_object'][name].get('boundary_iou'))}) |"
-                  for name, v in m["per_object_iou"].items()]
+                  f"{figure(m.get('object_boundary_f'))} |"]
+        lines += [f"| object IoU, {name} (boundary IoU) | {figure(v)} "
+                  f"({figure(m['per_object'][name].get('boundary_iou'))}) |" for name, v in m["per_object_iou"].items()]
         if "pass1" in m:
             lines += [""] + passes_markdown({"overall": m}, {"overall": m["pass1"]})[:-1]
     if summary.pass2:
@@ -217,7 +216,6 @@ def expected_quality(pass_agreement: float | None, config: RelabelConfig) -> str
 def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
     """report.md's pass-2 section: each sweep's model, frames labelled by pass 1 and 2, what its signals predict, the
     frames flagged."""
-    fmt = lambda v: "–" if v is None else f"{v:.2f}"  # noqa: E731
     lines = ["", "## Pass 2 (every object frame relabelled from the sweep's object model)", "",
              "| sweep | model views | triangles | carved | labelled pass 1 -> 2 | median object IoU with pass 1 | "
              "expected | median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|---|"]
@@ -240,8 +238,8 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
         unexplained = [o.pass2["unexplained_px"] for o in outcomes if o.pass2 and "unexplained_px" in o.pass2]
         pass_agreement = float(np.median(ious)) if ious else None
         lines.append(f"| {name} | {entry['model_views']} | {entry['model_triangles']} | {entry['carved_triangles']} | "
-                     f"{before} -> {entry['labelled']} of {entry['frames']} | {fmt(pass_agreement)} | "
-                     f"{expected_quality(pass_agreement, config)} | {fmt(median_agreement)} | "
+                     f"{before} -> {entry['labelled']} of {entry['frames']} | {figure(pass_agreement, 2)} | "
+                     f"{expected_quality(pass_agreement, config)} | {figure(median_agreement, 2)} | "
                      f"{int(np.median(unexplained)) if unexplained else '–'} |")
     lines += ["", f"Expected: what the sweep's own signals say without ground truth. Where pass 1 (each frame on its "
               f"own) and pass 2 (the sweep's model) agree on the object (median IoU >= "
