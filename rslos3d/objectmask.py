@@ -7,13 +7,14 @@ rest of the foreground (the arm), 0 elsewhere.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from .errors import check_number
+from .no_reading import NoReadingConfig, colour_density, colour_index
 from .refine import distance_px, inside_distance_px, scaled_kernel
 
 
@@ -38,6 +39,9 @@ class ObjectConfig:
     nearer than it by ``model_occluder_margin_m``, whatever ``Marm`` says (Marm = the SRN's OR the model's): an SRN
     trained on a few real arm frames misses parts of the arm next to the object, and an unmodelled tool is rendered
     once it is learned."""
+    no_reading: NoReadingConfig = field(default_factory=NoReadingConfig)
+    """Object pixels without a depth reading only on positive evidence (``no_reading``): pass 1 has no object model,
+    so a pixel without a reading is object only inside the outline of the object's readings and of its colour."""
 
     def __post_init__(self) -> None:
         for name in ("open_px", "min_object_px"):
@@ -64,10 +68,6 @@ def compose_labels(foreground: np.ndarray, obj: np.ndarray) -> np.ndarray:
     return labels
 
 
-HALO_COLOUR_BINS = 8
-"""Bins per RGB channel of the colour histograms that decide the halo ring (``_trim_halo``)."""
-
-
 def trim_halo(obj: np.ndarray, rgb: np.ndarray, halo_px: float, robot_here: np.ndarray) -> np.ndarray:
     """``obj`` (h, w) bool (``rgb`` (h, w, 3) uint8, ``robot_here`` (h, w) bool: pixels never taken as background
     samples) without the pixels within ``halo_px`` of its outline whose colour is likelier the
@@ -82,14 +82,7 @@ def trim_halo(obj: np.ndarray, rgb: np.ndarray, halo_px: float, robot_here: np.n
     around = ~obj & (outside <= 2 * halo_px + 2) & ~robot_here
     if not ring.any() or core.sum() < 10 or around.sum() < 10:
         return obj
-    bins = (rgb // (256 // HALO_COLOUR_BINS)).astype(np.int32)
-    index = (bins[..., 0] * HALO_COLOUR_BINS + bins[..., 1]) * HALO_COLOUR_BINS + bins[..., 2]
-
-    def density(where: np.ndarray) -> np.ndarray:
-        counts = np.bincount(index[where], minlength=HALO_COLOUR_BINS ** 3).astype(np.float64) + 0.5
-        counts = cv2.GaussianBlur(counts.reshape(HALO_COLOUR_BINS, HALO_COLOUR_BINS ** 2), (3, 3), 0).ravel()
-        return counts / counts.sum()
-
+    index = colour_index(rgb)
     trimmed = obj.copy()
-    trimmed[ring] = density(core)[index[ring]] > density(around)[index[ring]]
+    trimmed[ring] = colour_density(index, core)[index[ring]] > colour_density(index, around)[index[ring]]
     return trimmed

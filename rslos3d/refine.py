@@ -104,7 +104,7 @@ def dilate_mask(mask: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     by the kernel's half size: the same pixels as dilating the whole frame (nothing farther is reached), at the
     cost of the box (a hand's region is a few percent of a 1280x720 frame)."""
     out = np.zeros(mask.shape, bool)
-    v0, v1, u0, u1 = _grown_box(mask, max(kernel.shape) // 2)
+    v0, v1, u0, u1 = grown_mask_box(mask, max(kernel.shape) // 2)
     if v1 > v0:
         out[v0:v1, u0:u1] = cv2.dilate(mask[v0:v1, u0:u1].astype(np.uint8), kernel).astype(bool)
     return out
@@ -115,7 +115,7 @@ def distance_px(mask: np.ndarray, reach_px: float) -> np.ndarray:
     it), computed only in the mask's box grown past ``reach_px``: exact up to ``reach_px``, beyond it possibly +inf
     (every caller asks "within reach?"). Without mask pixels, +inf everywhere."""
     out = np.full(mask.shape, np.inf, np.float32)
-    v0, v1, u0, u1 = _grown_box(mask, int(np.ceil(reach_px)) + 1)
+    v0, v1, u0, u1 = grown_mask_box(mask, int(np.ceil(reach_px)) + 1)
     if v1 > v0:
         out[v0:v1, u0:u1] = cv2.distanceTransform((~mask[v0:v1, u0:u1]).astype(np.uint8), cv2.DIST_L2,
                                                   cv2.DIST_MASK_PRECISE)
@@ -127,14 +127,14 @@ def inside_distance_px(mask: np.ndarray) -> np.ndarray:
     (the image border is not outside: OpenCV's rule), 0 off it; computed in the mask's box grown by 1 px, whose rim
     is outside: the whole frame's values."""
     out = np.zeros(mask.shape, np.float32)
-    v0, v1, u0, u1 = _grown_box(mask, 1)
+    v0, v1, u0, u1 = grown_mask_box(mask, 1)
     if v1 > v0:
         out[v0:v1, u0:u1] = cv2.distanceTransform(mask[v0:v1, u0:u1].astype(np.uint8), cv2.DIST_L2,
                                                   cv2.DIST_MASK_PRECISE)
     return out
 
 
-def _grown_box(mask: np.ndarray, margin_px: int) -> tuple[int, int, int, int]:
+def grown_mask_box(mask: np.ndarray, margin_px: int) -> tuple[int, int, int, int]:
     """(v0, v1, u0, u1): the box of ``mask``'s pixels grown by ``margin_px``, clipped to the image; empty: (0,0,0,0)."""
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
     if len(rows) == 0:

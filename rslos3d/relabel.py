@@ -32,6 +32,7 @@ from .contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WID
 from .errors import check_choice, check_number
 from .fusion import FusionConfig, View
 from .geometry import pixel_rays
+from .no_reading import NoReadingConfig, supported_without_reading
 from .objectmask import trim_halo
 from .raycast import grow_box, mask_box, union_box
 from .refine import GRABCUT_SEED, scaled_kernel
@@ -174,6 +175,10 @@ class RelabelConfig:
     """... and poor (to be checked by eye first) below this: such sweeps scored 0.56 there, none 0.8 or more."""
     min_object_px: int = 20
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
+    no_reading: NoReadingConfig = field(default_factory=NoReadingConfig)
+    """The final object's pixels without a depth reading only on positive evidence (``no_reading``): the model rendered
+    at the frame's pose covers them, or they lie inside the outline of the object's readings and are of its colour.
+    GrabCut's band, pass 1's colour decisions and the no-depth extension propose; this disposes."""
 
     def __post_init__(self) -> None:
         for name in ("surface_margin_m", "free_margin_m", "carve_voxel_m", "occluder_margin_m", "see_through_margin_m",
@@ -295,6 +300,8 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         robot = view.robot_depth_m
         # The robot's meshes in front of the object model hide it, unless the reading says the object is seen.
         visible &= ~((robot[c] < t - config.surface_margin_m) & ~on_object)
+    covered = np.zeros((H, W), bool)  # the model rendered at the pose, where nothing measured hides it
+    covered[c] = visible
     with_reading = visible & valid
     depth_agreement = float(on_object[with_reading].mean()) if with_reading.any() else None
     kept = np.zeros(depth.shape, bool)
@@ -322,6 +329,7 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         visible_depths = t[obj[c] & np.isfinite(t)]
         span_m = (float(visible_depths.min()), float(visible_depths.max())) if visible_depths.size else None
         obj = _extend_without_depth(obj, view, robot_here, colours, config, free_space, span_m)
+    obj = supported_without_reading(obj, view.depth_m, view.rgb, robot_here, config.no_reading, covered)
     if config.fill_holes_px > 0:
         obj = _fill_small_holes(obj, round(config.fill_holes_px * camera.area_scale))
     full_amodal = np.zeros((H, W), bool)

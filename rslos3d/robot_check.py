@@ -63,6 +63,12 @@ class ModelCheckConfig:
     halo_search_px: int = 16
     """The sensor's halo past the robot's outline (``halo_width_px``) is measured up to this far out, px at 640 wide
     (the stereo halo is 1.5-10 px at 640 wide: ``synth.noise.StereoNoiseConfig``)."""
+    outline_by_colour: bool = True
+    """Arm sweeps: the robot label's outline within the frame's measured halo plus ``tolerance_px`` is decided by
+    colour (``objectmask.trim_halo``: the label's core against the ring outside it), as the object's is: the sensor's
+    halo and the render's overhang (calibration and mesh error) keep depth's and the model's outline a few px too fat.
+    Chosen on panda_far's arm sweep (synthetic stereo, 4.5 px halo, camera 4 mm / 0.3 deg off: robot IoU 0.908 ->
+    0.947), checked on the real Med7 frames against their SAM2 masks (0.923 -> 0.932, worst frame 0.894 -> 0.908)."""
     drift_depth_m: float = 0.015
     """... or whose median depth residual is this far from the sweep's median, m (a bumped camera: about 1 cm
     per degree at 0.6 m)."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,9 @@ from rslos3d.collect import main as collect_main
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.evaluate import main as evaluate_main
 from rslos3d.imageio import read_label, write_png
-from rslos3d.sweep import read_dataset
+from rslos3d.no_reading import NoReadingConfig
+from rslos3d.pipeline import CollectConfig, collect
+from rslos3d.sweep import find_sweeps, read_dataset
 from rslos3d.synth.__main__ import main as synth_main
 from rslos3d.train_srn import main as train_srn_main
 
@@ -231,7 +234,6 @@ def test_paper_tables_compare_runs(dataset, srn_checkpoint, tmp_path):
 
 def test_an_all_robot_foreground_is_reported_not_labelled(dataset):
     from rslos3d.foreground import link_volumes
-    from rslos3d.pipeline import CollectConfig
     from rslos3d.pipeline.frame import SweepContext, label_frame
     from rslos3d.robot import RobotModel
     from rslos3d.timing import StageTimer
@@ -251,7 +253,6 @@ def test_one_robot_render_serves_the_model_check_the_arm_mask_and_pass_2(dataset
     inside any box within it the very depths a render there gives; a box beyond it is rendered again (None)."""
     from rslos3d.foreground import link_volumes
     from rslos3d.pass2 import Pass1Frame
-    from rslos3d.pipeline import CollectConfig
     from rslos3d.pipeline.frame import SweepContext, label_frame, model_arm_mask
     from rslos3d.robot import RobotModel
     from rslos3d.robot_render import render_robot, robot_mesh, visible_robot_mask
@@ -295,7 +296,6 @@ def test_train_srn_needs_arm_sweeps(dataset, tmp_path, capsys):
 
 def test_clouds_from_ground_truth_score_well_and_too_few_views_leave_no_cloud(dataset, tmp_path):
     from rslos3d.clouds import fuse_outputs, score_clouds
-    from rslos3d.sweep import find_sweeps
 
     data = _copy(dataset, tmp_path)
     sweeps = [s for s in find_sweeps([data]) if s.kind == "object"]
@@ -323,8 +323,12 @@ GOLDEN_DATA = Path(__file__).parent / "data" / "collect_320x240"
 #: ``PYTHONPATH=/tmp/old python -m rslos3d.collect tests/data/collect_320x240 --out OUT --arm-mask model``, hashing
 #: as ``_pixels_digest`` does (the same digest as on the machine the golden was first made on, whose render of the
 #: fixture differed in its pixels).
+#: Since issue 33 pass 1 keeps a pixel without a reading as object only on positive evidence (``rslos3d.no_reading``):
+#: with that rule off (``ObjectConfig.no_reading``) the labels are still c0ea3bf's, ``PASS1_LABELS_SHA256``; the command
+#: line's labels, with it, are ``PASS1_NO_READING_LABELS_SHA256`` (this code's, hashed the same way).
 GOLDEN_DATA_SHA256 = "150160adb119fa81c7c7006d9c87483796181cbca927d087d851d7c25ab1fce7"
 PASS1_LABELS_SHA256 = "9d70b506f19672034ef4e8579dea033d0b4420bb91ed055e19541661afee922e"
+PASS1_NO_READING_LABELS_SHA256 = "9caa348ddd5c8ac96f2b7222b0f347d589142ea3229e027fed26ce1f60eff7ff"
 
 
 def _pixels_digest(root, paths) -> str:
@@ -345,9 +349,16 @@ def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass
     one = tmp_path / "one"
     assert collect_main([str(dataset), "--out", str(one), "--arm-mask", "model", "--passes", "1",
                          "--no-model-prior"]) == 0
-    assert _pixels_digest(one, (one / "labels").rglob("*.png")) == PASS1_LABELS_SHA256
+    assert _pixels_digest(one, (one / "labels").rglob("*.png")) == PASS1_NO_READING_LABELS_SHA256
     assert not (one / "pass1").exists() and not (one / "amodal").exists()
     assert json.loads((one / "report.json").read_text())["pass2"] is None
+    # The same run with pixels without a reading decided as before issue 33: c0ea3bf's labels, pixel for pixel.
+    config = CollectConfig(arm_mask="model", passes=1)
+    config = replace(config, model_check=replace(config.model_check, enabled=False),
+                     objects=replace(config.objects, no_reading=NoReadingConfig(enabled=False)))
+    old = tmp_path / "old"
+    collect(find_sweeps([dataset]), old, config)
+    assert _pixels_digest(old, (old / "labels").rglob("*.png")) == PASS1_LABELS_SHA256
     # Two passes: pass 1's labels of the object sweep in pass1/, the final ones and the amodal masks beside them.
     two = tmp_path / "two"
     assert collect_main([str(dataset), "--out", str(two), "--arm-mask", "model", "--no-model-prior"]) == 0

@@ -23,6 +23,7 @@ from ..errors import InputError
 from ..foreground import LinkVolumes, grasp_pixel, held_object_region, segment_foreground
 from ..hand_model import in_tool_cylinder
 from ..imageio import read_rgb
+from ..no_reading import supported_without_reading
 from ..objectmask import ObjectConfig, compose_labels, object_mask, trim_halo
 from ..raycast import Box, grow_box, mask_box
 from ..refine import refine
@@ -142,6 +143,10 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
                                                                 sweep, config)).to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region,
                                     halo_px)
+            if sweep.kind != "object" and config.model_check.outline_by_colour:
+                tolerance_px = config.model_check.tolerance_px * camera.width / REFERENCE_WIDTH_PX
+                band_px = residuals["halo_px"] + tolerance_px  # the outline's uncertainty: halo, render overhang
+                mask = trim_halo(mask, data.rgb, band_px, np.zeros_like(mask))
             # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
             on_model = visible_robot_mask(render, data.depth_m, config.objects.model_occluder_margin_m)
     area_scale = sweep.camera.area_scale
@@ -166,6 +171,9 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         obj = object_mask(mask, arm, config.objects, foreground.held_region)
         if halo_px >= 1:
             obj = trim_halo(obj, data.rgb, halo_px, arm)
+        supported = supported_without_reading(obj, data.depth_m, data.rgb, arm, config.objects.no_reading)
+        mask = mask & ~(obj & ~supported)  # a hole beside a link that is neither arm nor object is background
+        obj = supported
     object_px = int(obj.sum())
     if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows
         return FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} "
