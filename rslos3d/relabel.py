@@ -55,6 +55,12 @@ class RelabelConfig:
     such seeds add wrongly (a table behind the hand) is inconsistent in the gripper frame and carved here."""
     model: FusionConfig = field(default_factory=FusionConfig)
     """How the pass-1 object pixels are fused into the model (the TSDF of ``clouds/``, same defaults but the voxel)."""
+    model_min_view_px: int = 20
+    """A view joins the object model with at least this many fusable pixels (px at 640x480, scaled by area; the
+    clouds' fusion asks 100): a 17 mm cube 2 m away is 200-700 px at 1280x720, 70-230 at 640x480, less after the depth
+    edges, and with the cloud's 100 it had no model at all, so pass 1's verdict stood: the SRN took it for the arm in
+    most frames (skipped). One view's noise is carved (``carve_min_views``, ``min_piece_views``); ``model.min_views``
+    still asks for views enough to tell the object from one view's noise."""
     model_voxel_footprints: float = 1.5
     """The model's TSDF voxel edge in pixel footprints (z / f) at the gripper's median depth, at least the fusion's
     voxel: a voxel finer than a pixel's footprint leaves holes between a view's rays that rays of another view
@@ -175,6 +181,17 @@ class RelabelConfig:
     """... and poor (to be checked by eye first) below this: such sweeps scored 0.56 there, none 0.8 or more."""
     min_object_px: int = 20
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
+    zorder_sigmas: float = 2.5
+    """Where the object model rendered at the pose lies in front of the robot's meshes (the learned hand included) by
+    more than this many of the sensor's noise sigmas at that range, and the reading (if any) agrees with the model as
+    closely, the pixel is object, not robot (a thin object between the flange and the camera). The noise is measured
+    on the view's own robot (``sensor_sigma_m``) and grows as z^2, a stereo camera's sigma_z = z^2 sigma_d / (f B);
+    2.5 sigmas: a reading on the hand is told from one on the object 99 % of the time (0: off)."""
+    zorder_min_m: float = 0.005
+    """... never closer than this, m: a structured-light or synthetic camera's robot residual is mostly mesh error, not
+    noise, and a model a few mm in front of a link's mesh is that mesh's own error."""
+    sigma_min_px: int = 200
+    """The noise is measured on at least this many of the robot's readings; fewer: ``zorder_min_m`` alone."""
     no_reading: NoReadingConfig = field(default_factory=NoReadingConfig)
     """The final object's pixels without a depth reading only on positive evidence (``no_reading``): the model rendered
     at the frame's pose covers them, or they lie inside the outline of the object's readings and are of its colour.
@@ -185,12 +202,12 @@ class RelabelConfig:
                      "band_depth_margin_m", "free_space_step_footprints"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
         # no_depth_max_share has no upper bound: a share above 1 never stops the extension
-        for name in ("carve_voxel_footprints", "no_depth_max_share"):
+        for name in ("carve_voxel_footprints", "no_depth_max_share", "zorder_sigmas", "zorder_min_m"):
             check_number(self, name, getattr(self, name), 0)
         check_number(self, "carve_min_agreement", self.carve_min_agreement, 0, 1)
         for name in ("carve_min_views", "grabcut_iterations"):
             check_number(self, name, getattr(self, name), 1, integer=True)
-        for name in ("free_space_views", "band_px"):  # 0: no free-space check, no colour band
+        for name in ("free_space_views", "band_px", "model_min_view_px", "sigma_min_px"):  # 0: no check, no band
             check_number(self, name, getattr(self, name), 0, integer=True)
         check_choice(self, "carve_pass1_robot", self.carve_pass1_robot, CARVE_PASS1_ROBOT)
         check_choice(self, "model_source", self.model_source, MODEL_SOURCES)
@@ -300,6 +317,18 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         robot = view.robot_depth_m
         # The robot's meshes in front of the object model hide it, unless the reading says the object is seen.
         visible &= ~((robot[c] < t - config.surface_margin_m) & ~on_object)
+    if view.robot_depth_m is not None and config.zorder_sigmas > 0:
+        # The object model in front of the robot's meshes, and the reading not contradicting it beyond the sensor's
+        # noise at that range: the object, not the hand it is in front of (a fork before the flange).
+        robot = view.robot_depth_m[c]
+        sigma = sensor_sigma_m(view.depth_m, view.robot_depth_m, config)
+        tolerance = np.maximum(config.zorder_sigmas * _sigma_at(sigma, t), config.zorder_min_m)
+        agrees = ~valid | (np.abs(depth - t) <= tolerance)
+        before_robot = amodal & (t < robot - tolerance) & agrees
+        robot_here[c] &= ~before_robot
+        visible |= before_robot
+    else:
+        before_robot = np.zeros(depth.shape, bool)
     covered = np.zeros((H, W), bool)  # the model rendered at the pose, where nothing measured hides it
     covered[c] = visible
     with_reading = visible & valid
@@ -321,8 +350,8 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     ambiguous = labels1 == LABEL_ROBOT if view.robot_depth_m is None and labels1 is not None else None
     obj = np.zeros((H, W), bool)
     halo_px = view.halo_px
-    obj[c], colours = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept, config, camera,
-                                   halo_px)
+    obj[c], colours = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept | before_robot,
+                                   config, camera, halo_px)
     if halo_px >= 1:
         obj[c] = trim_halo(obj[c], view.rgb[c], halo_px, robot_here[c])
     if config.no_depth_reach_px > 0 and colours is not None:
@@ -347,6 +376,28 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         union = int((before | obj).sum())
         pass1_iou = float((before & obj).sum() / union) if union else None
     return Relabelled(labels, full_amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()))
+
+
+def sensor_sigma_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, config: RelabelConfig) -> tuple[float, float] | None:
+    """The sensor's depth noise measured on the view's own robot: (sigma_m, at_depth_m), the robust standard
+    deviation (1.4826 MAD) of measured minus rendered z-depth over the rendered robot's readings within
+    ``see_through_margin_m`` of it, and their median rendered depth; None with fewer than ``sigma_min_px`` such
+    readings. Arrays (H, W) float32 m, NaN = none. A stereo camera's noise grows as z^2 / (f B) (``_sigma_at``)."""
+    residual = depth_m - robot_depth_m
+    near = np.isfinite(residual) & (np.abs(residual) <= config.see_through_margin_m)
+    if near.sum() < config.sigma_min_px:
+        return None
+    values = residual[near]
+    sigma = 1.4826 * float(np.median(np.abs(values - np.median(values))))
+    return sigma, float(np.median(robot_depth_m[near]))
+
+
+def _sigma_at(sigma: tuple[float, float] | None, depth_m: np.ndarray) -> np.ndarray | float:
+    """The measured noise (``sensor_sigma_m``) at z-depths ``depth_m`` (m): sigma (z / z_measured)^2, 0 unknown."""
+    if sigma is None:
+        return 0.0
+    with np.errstate(invalid="ignore"):
+        return sigma[0] * (np.nan_to_num(depth_m, nan=sigma[1]) / sigma[1]) ** 2
 
 
 def _near_model(model: ObjectModel, view: PassView, robot_here: np.ndarray, config: RelabelConfig) -> np.ndarray:

@@ -17,7 +17,7 @@ from rslos3d.camera import Camera
 from rslos3d.contract import LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.object_model import ObjectModel, build_model, carve_model, model_votes, model_voxel_m, pixel_footprint_m
 from rslos3d.raycast import cast_mesh, mesh_scene
-from rslos3d.relabel import PassView, RelabelConfig, relabel_frame
+from rslos3d.relabel import PassView, RelabelConfig, _sigma_at, relabel_frame, sensor_sigma_m
 from rslos3d.transforms import inv_T, make_T, rotation_about_axis
 
 CAMERA = Camera(320, 240, np.array([[300.0, 0, 159.5], [0, 300.0, 119.5], [0, 0, 1]]), np.zeros(5), 0.001, "base",
@@ -312,3 +312,45 @@ def test_a_shadow_the_other_views_see_through_is_not_object_and_a_shaft_none_rea
     assert far_out.sum() > 50 and not checked[far_out].any()
     assert checked[shadow].mean() < 0.6
     assert checked[unread[0]].mean() > 0.9  # a few edge pixels of the 2 px shaft may fall between the tried depths
+
+
+def _thin_bar_before_a_plate(bar_gap_m: float):
+    """(model, view, bar mask): a thin bar (the object, 8 mm wide: a fork's handle) held ``bar_gap_m`` in front of a
+    robot plate (the flange) 1.2 m from the camera, a wall behind; the bar's colour close to the plate's, so colour
+    cannot tell them; readings with 2 mm noise; pass 1 labelled the bar robot (the plate's render covers it)."""
+    rng = np.random.default_rng(5)
+    T_camera_gripper = make_T(t=np.array([0.0, 0.0, 1.2]))
+    plate_z = 0.02
+    bar = _mesh((0.008, 0.16, 0.008), make_T(t=np.array([0.0, 0.0, plate_z - bar_gap_m - 0.004])))
+    plate = _mesh((0.12, 0.2, 0.02), make_T(t=np.array([0.0, 0.0, plate_z + 0.01])))
+    wall = _mesh((3.0, 3.0, 0.01), make_T(t=np.array([0.0, 0.0, 2.5])))
+    bar_depth, plate_depth = _render([bar], T_camera_gripper), _render([plate], T_camera_gripper)
+    depth = np.fmin(np.fmin(bar_depth, plate_depth), _render([wall], np.eye(4))).astype(np.float32)
+    depth = (depth + rng.normal(0, 0.002, depth.shape)).astype(np.float32)
+    truth = np.isfinite(bar_depth)
+    rgb = np.full((*depth.shape, 3), (150, 140, 120), np.uint8)
+    rgb[np.isfinite(plate_depth)] = (95, 95, 100)
+    rgb[truth] = (90, 92, 98)
+    labels = np.where(np.isfinite(plate_depth) | truth, LABEL_ROBOT, 0).astype(np.uint8)
+    view = PassView(depth, rgb, labels, inv_T(T_camera_gripper), CAMERA, plate_depth.astype(np.float32), "s/000000")
+    model = ObjectModel(np.asarray(bar.vertices, np.float32), np.asarray(bar.faces, np.uint32), ("s/000000",))
+    return model, view, truth
+
+
+def test_a_thin_object_in_front_of_the_hand_is_object_not_robot():
+    model, view, bar = _thin_bar_before_a_plate(0.02)
+    result = relabel_frame(model, view, RelabelConfig())
+    assert (result.labels[bar] == LABEL_OBJECT).mean() > 0.9
+    assert (result.labels[np.isfinite(view.robot_depth_m) & ~bar] == LABEL_ROBOT).mean() > 0.95
+    # Without readings on it (a dark fork the stereo camera cannot match), the model in front of the hand decides.
+    dark = PassView(np.where(bar, np.nan, view.depth_m).astype(np.float32), view.rgb, view.labels,
+                    view.T_gripper_camera, CAMERA, view.robot_depth_m, view.key)
+    assert (relabel_frame(model, dark, RelabelConfig()).labels[bar] == LABEL_OBJECT).mean() > 0.9
+
+
+def test_the_sensor_noise_is_measured_on_the_robot_and_grows_with_depth_squared():
+    _, view, bar = _thin_bar_before_a_plate(0.02)
+    sigma_m, at_m = sensor_sigma_m(view.depth_m, view.robot_depth_m, RelabelConfig())
+    assert sigma_m == pytest.approx(0.002, rel=0.15) and at_m == pytest.approx(1.22, abs=0.01)  # 2 mm drawn at 1.22 m
+    assert _sigma_at((sigma_m, at_m), np.array([2 * at_m]))[0] == pytest.approx(4 * sigma_m)
+    assert sensor_sigma_m(view.depth_m, np.where(bar, view.robot_depth_m, np.nan), RelabelConfig()) is None  # too few
