@@ -147,7 +147,7 @@ def _box(extents: tuple[float, float, float], center: tuple[float, float, float]
 
 def fork() -> Surface:
     """Steel table fork lying along y: a flat handle 4 mm thick, a neck and four tines 1.8 mm wide (a thin object)."""
-    steel = Material((0.62, 0.63, 0.66), "grain", 0.02, 0.25)
+    steel = Material((0.62, 0.63, 0.66), "grain", 0.02, 0.25, shiny=True)
     parts = [(_box((0.014, 0.11, 0.004), (0, -0.045, 0.002)), steel),
              (_box((0.008, 0.03, 0.003), (0, 0.025, 0.0015)), steel),
              (_box((0.024, 0.012, 0.003), (0, 0.046, 0.0015)), steel)]
@@ -158,12 +158,16 @@ def fork() -> Surface:
 
 def spoon() -> Surface:
     """Steel tea spoon lying along y: a thin handle and a shallow ellipsoidal bowl 1 cm deep."""
-    steel = Material((0.66, 0.67, 0.7), "grain", 0.02, 0.2)
+    return _spoon("spoon", Material((0.66, 0.67, 0.7), "grain", 0.02, 0.2, shiny=True))
+
+
+def _spoon(name: str, material: Material) -> Surface:
+    """A tea spoon of ``material`` lying along y: a handle 10 x 120 x 3 mm and a shallow bowl 38 x 56 x 10 mm."""
     bowl = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     bowl.apply_scale((0.019, 0.028, 0.005))
     bowl.apply_translation((0, 0.06, 0.005))
-    return surface_from_parts("spoon", LABEL_OBJECT,
-                              [(_box((0.01, 0.12, 0.003), (0, -0.028, 0.0015)), steel), (bowl, steel)])
+    return surface_from_parts(name, LABEL_OBJECT,
+                              [(_box((0.01, 0.12, 0.003), (0, -0.028, 0.0015)), material), (bowl, material)])
 
 
 def screwdriver() -> Surface:
@@ -186,11 +190,98 @@ def dice() -> Surface:
                                                       Material((0.92, 0.92, 0.9), "dots", 0.008, 0.8))])
 
 
+def small_cube() -> Surface:
+    """A 17 mm grey-blue plastic cube (a small part: a few pixels at 2 m)."""
+    return surface_from_parts("small_cube", LABEL_OBJECT, [(_box((0.017, 0.017, 0.017), (0, 0, 0.0085)),
+                                                            Material((0.35, 0.45, 0.6), "speckle", 0.004, 0.3))])
+
+
+def tiny_cube() -> Surface:
+    """A 15 mm orange plastic cube."""
+    return surface_from_parts("tiny_cube", LABEL_OBJECT, [(_box((0.015, 0.015, 0.015), (0, 0, 0.0075)),
+                                                           Material((0.9, 0.45, 0.1), "speckle", 0.004, 0.3))])
+
+
+def small_ball() -> Surface:
+    """A 20 mm green rubber ball."""
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.01)
+    ball.apply_translation((0, 0, 0.01))
+    return surface_from_parts("small_ball", LABEL_OBJECT, [(ball, Material((0.2, 0.6, 0.25), "speckle", 0.004, 0.3))])
+
+
+def bottle_cap() -> Surface:
+    """A red plastic bottle cap, 25 mm across and 12 mm tall, open side down."""
+    body = _revolved([(0, 0.012), (0.0125, 0.012), (0.0125, 0.0), (0.0112, 0.0), (0.0112, 0.0105), (0, 0.0105)], 32)
+    return surface_from_parts("bottle_cap", LABEL_OBJECT, [(body, Material((0.8, 0.1, 0.1), "stripes", 0.002, 0.2))])
+
+
+def eraser() -> Surface:
+    """A pink rubber eraser, 25 x 15 x 8 mm."""
+    return surface_from_parts("eraser", LABEL_OBJECT, [(_box((0.025, 0.015, 0.008), (0, 0, 0.004)),
+                                                        Material((0.93, 0.6, 0.62), "speckle", 0.003, 0.25))])
+
+
+def nut() -> Surface:
+    """An M12 steel hex nut: 19 mm across the flats, 10 mm thick, a 12 mm hole (shiny)."""
+    corner_m = 0.0095 / np.cos(np.pi / 6)
+    body = _revolved([(0.006, 0.0), (corner_m, 0.0), (corner_m, 0.01), (0.006, 0.01)], sections=6)
+    return surface_from_parts("nut", LABEL_OBJECT, [(body, Material((0.6, 0.6, 0.63), "grain", 0.01, 0.2,
+                                                                     shiny=True))])
+
+
+def dark_spoon() -> Surface:
+    """A black plastic tea spoon (albedo 0.04: the IR pattern is absorbed, few readings)."""
+    return _spoon("dark_spoon", Material((0.04, 0.04, 0.045), "grain", 0.02, 0.2))
+
+
+def black_knife() -> Surface:
+    """A black-coated table knife lying along y: a blade 20 mm wide and 2 mm thick, a black handle 12 mm thick."""
+    black = Material((0.035, 0.035, 0.04), "grain", 0.02, 0.2)
+    return surface_from_parts("black_knife", LABEL_OBJECT, [(_box((0.02, 0.11, 0.002), (0, 0.055, 0.005)), black),
+                                                            (_box((0.018, 0.1, 0.012), (0, -0.05, 0.006)), black)])
+
+
+def black_pen() -> Surface:
+    """A black pen lying along y: 9 mm across, 140 mm long, albedo 0.05."""
+    pen = trimesh.creation.cylinder(radius=0.0045, height=0.14, sections=16)
+    pen.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, (1, 0, 0)))
+    pen.apply_translation((0, 0, 0.0045))
+    return surface_from_parts("black_pen", LABEL_OBJECT, [(pen, Material((0.05, 0.05, 0.055), "grain", 0.02, 0.2))])
+
+
+def steel_knife() -> Surface:
+    """A polished steel table knife lying along y: blade 20 x 110 x 2 mm, handle 14 x 100 x 8 mm (shiny)."""
+    steel = Material((0.7, 0.71, 0.74), "grain", 0.02, 0.15, shiny=True)
+    return surface_from_parts("steel_knife", LABEL_OBJECT, [(_box((0.02, 0.11, 0.002), (0, 0.055, 0.004)), steel),
+                                                            (_box((0.014, 0.1, 0.008), (0, -0.05, 0.004)), steel)])
+
+
+def dark_fork() -> Surface:
+    """A black plastic fork lying along y: a handle 14 x 110 x 4 mm, four tines 2.5 mm wide (albedo 0.04)."""
+    black = Material((0.04, 0.04, 0.045), "grain", 0.02, 0.2)
+    parts = [(_box((0.014, 0.11, 0.004), (0, -0.045, 0.002)), black),
+             (_box((0.024, 0.012, 0.003), (0, 0.016, 0.0015)), black)]
+    for x in (-0.0105, -0.0035, 0.0035, 0.0105):
+        parts.append((_box((0.0025, 0.04, 0.003), (x, 0.042, 0.0015)), black))
+    return surface_from_parts("dark_fork", LABEL_OBJECT, parts)
+
+
+def steel_ruler() -> Surface:
+    """A 150 mm steel ruler, 20 mm wide and 1 mm thick (thin and shiny: few readings edge-on or at all)."""
+    return surface_from_parts("steel_ruler", LABEL_OBJECT, [(_box((0.02, 0.15, 0.001), (0, 0, 0.0005)),
+                                                             Material((0.72, 0.72, 0.74), "stripes", 0.001, 0.3,
+                                                                      shiny=True))])
+
+
 #: The built-in objects by name.
 PROCEDURAL_OBJECTS: dict[str, Callable[[], Surface]] = {
     "mug": mug, "bowl": bowl, "banana": banana, "apple": apple, "brick": brick,
     "marker": marker, "hammer": hammer, "plate": plate, "can": can,
     "fork": fork, "spoon": spoon, "screwdriver": screwdriver, "dice": dice,
+    "small_cube": small_cube, "tiny_cube": tiny_cube, "small_ball": small_ball, "bottle_cap": bottle_cap,
+    "eraser": eraser, "nut": nut,
+    "dark_spoon": dark_spoon, "black_knife": black_knife, "black_pen": black_pen, "steel_knife": steel_knife,
+    "dark_fork": dark_fork, "steel_ruler": steel_ruler,
 }
 
 

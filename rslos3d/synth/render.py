@@ -81,6 +81,7 @@ class Render:
         incidence_rad: float32 angle between camera ray and surface normal.
         projector_visible: bool, the pattern projector (``baseline_m`` along camera +x) sees the point.
         albedo_luma: float32 albedo luminance 0-1 (for IR absorption).
+        shiny: bool specular surface (``Material.shiny``), or None where no placed surface has one.
     """
 
     rgb: np.ndarray
@@ -90,6 +91,7 @@ class Render:
     incidence_rad: np.ndarray
     projector_visible: np.ndarray
     albedo_luma: np.ndarray
+    shiny: np.ndarray | None = None
 
 
 def build_scene(placed: list[Placed]) -> o3d.t.geometry.RaycastingScene:
@@ -163,7 +165,21 @@ def render(
     luma[idx] = albedo @ np.array([0.2126, 0.7152, 0.0722], np.float32)
     depth = depth.reshape(H, W)
     return Render(rgb, depth, label.reshape(H, W), surface_index.reshape(H, W),
-                  incidence.reshape(H, W), projector_visibility(depth, camera.fx, baseline_m), luma.reshape(H, W))
+                  incidence.reshape(H, W), projector_visibility(depth, camera.fx, baseline_m), luma.reshape(H, W),
+                  _shiny(placed, g, p, idx, H, W))
+
+
+def _shiny(placed: list[Placed], g: np.ndarray, p: np.ndarray, idx, height: int, width: int) -> np.ndarray | None:
+    """(H, W) bool the hits ``g`` (surface), ``p`` (face) at pixels ``idx`` on specular faces; None where no placed
+    surface has one."""
+    if all(item.surface.face_shiny is None for item in placed):
+        return None
+    face_shiny = np.concatenate([item.surface.face_shiny if item.surface.face_shiny is not None
+                                 else np.zeros(item.surface.n_faces, bool) for item in placed])
+    offsets = np.cumsum([0] + [item.surface.n_faces for item in placed])
+    shiny = np.zeros(height * width, bool)
+    shiny[idx] = face_shiny[offsets[g] + p]
+    return shiny.reshape(height, width)
 
 
 def _add_sensor_noise(rgb: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:

@@ -18,13 +18,16 @@ class Material:
     """A Lambertian material: sRGB albedo (3,) in 0-1, optionally modulated by a procedural texture.
 
     ``pattern`` names a texture of ``textures.PATTERNS`` (None = plain), ``tile_m`` is one tile's
-    size in metres and ``strength`` scales the modulation (0 = plain, 1 = full).
+    size in metres and ``strength`` scales the modulation (0 = plain, 1 = full). ``shiny`` marks a
+    specular surface (polished steel): the shading stays Lambertian, the stereo sensor profiles
+    (``noise.StereoHolesConfig``) lose readings on it.
     """
 
     rgb: tuple[float, float, float]
     pattern: str | None = None
     tile_m: float = 0.2
     strength: float = 1.0
+    shiny: bool = False
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,6 +42,7 @@ class Surface:
         face_pattern: (F,) int16 texture index (-1 plain); face_tile_m, face_strength: (F,) float32.
         texture: (H, W, 3) uint8 image texture or None; face_uv: (F, 3, 2) float32 UVs (OpenGL, v up) or None.
             Where given, the image texture replaces ``face_rgb`` for every face.
+        face_shiny: (F,) bool specular faces, or None where no face is (``Material.shiny``).
     """
 
     name: str
@@ -51,6 +55,7 @@ class Surface:
     face_strength: np.ndarray
     texture: np.ndarray | None = None
     face_uv: np.ndarray | None = None
+    face_shiny: np.ndarray | None = None
 
     @property
     def n_faces(self) -> int:
@@ -59,7 +64,7 @@ class Surface:
 
 def surface_from_parts(name: str, label: int, parts: Sequence[tuple[trimesh.Trimesh, Material]]) -> Surface:
     """One surface from meshes that each carry one material (e.g. a hammer's handle and head)."""
-    vertices, faces, rgb, pattern, tile, strength = [], [], [], [], [], []
+    vertices, faces, rgb, pattern, tile, strength, shiny = [], [], [], [], [], [], []
     offset = 0
     for mesh, material in parts:
         n = len(mesh.faces)
@@ -70,8 +75,11 @@ def surface_from_parts(name: str, label: int, parts: Sequence[tuple[trimesh.Trim
         pattern.append(np.full(n, -1 if material.pattern is None else pattern_index(material.pattern), np.int16))
         tile.append(np.full(n, material.tile_m, np.float32))
         strength.append(np.full(n, material.strength, np.float32))
+        shiny.append(np.full(n, material.shiny, bool))
+    face_shiny = np.concatenate(shiny)
     return Surface(name, label, np.concatenate(vertices), np.concatenate(faces).astype(np.int32),
-                   np.concatenate(rgb), np.concatenate(pattern), np.concatenate(tile), np.concatenate(strength))
+                   np.concatenate(rgb), np.concatenate(pattern), np.concatenate(tile), np.concatenate(strength),
+                   face_shiny=face_shiny if face_shiny.any() else None)
 
 
 def surface_from_trimesh(name: str, label: int, mesh: trimesh.Trimesh, fallback_rgb: Sequence[float] | None = None,
