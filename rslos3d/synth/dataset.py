@@ -76,7 +76,8 @@ class SynthConfig:
     background_tries: int = 40
     """Candidate views tried per background frame before taking the one showing least arm."""
     noise: SensorConfig = field(default_factory=DepthNoiseConfig)
-    """The depth sensor model: structured light (default, ``DepthNoiseConfig``) or stereo (``StereoNoiseConfig``)."""
+    """The depth sensor model: structured light (default, ``DepthNoiseConfig``), stereo (``StereoNoiseConfig``) or a
+    stereo sensor profile with its holes (``StereoHolesConfig``: ``noise.SENSORS``)."""
     lighting: LightingConfig = field(default_factory=LightingConfig)
     room: RoomConfig = field(default_factory=RoomConfig)
     package_paths: tuple[Path, ...] = ()
@@ -137,7 +138,7 @@ class SceneRenderer:
                           self.config.noise.baseline_m)
         with self.timer("depth_noise"):
             depth_m = apply_sensor_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
-                                         view.rgb, self.camera.fx, self.rng, self.config.noise)
+                                         view.rgb, self.camera.fx, self.rng, self.config.noise, view.shiny)
             depth_raw = meters_to_depth_raw(depth_m, self.camera.depth_unit_m)
         return view.rgb, depth_raw, view.label
 

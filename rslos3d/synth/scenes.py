@@ -216,7 +216,7 @@ def make_scenes(folder: Path, renderer, profile, objects: Sequence[Surface], obj
         placed += [Placed(t[2], t[3]) for t in placed_things]
         view = render(placed, camera, T_world_camera, rng, synth.lighting, synth.noise.baseline_m)
         depth_m = apply_sensor_noise(view.depth_m, view.incidence_rad, view.projector_visible, view.albedo_luma,
-                                     view.rgb, camera.fx, rng, synth.noise)
+                                     view.rgb, camera.fx, rng, synth.noise, view.shiny)
         instance_map = np.zeros(view.label.shape, np.uint16)
         instances, distractor_records = [], []
         for k, (is_target, name, _, pose) in enumerate(placed_things):
