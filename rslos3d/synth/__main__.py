@@ -14,8 +14,9 @@ from tqdm import tqdm
 
 from ..cli import EXIT_OK, run_cli
 from ..resources import DEMO_OBJECTS
+from .composite import PLACEMENTS, CompositeConfig
 from .dataset import SynthConfig, make_dataset
-from .noise import SENSORS
+from .noise import SENSOR_PROFILES, SENSORS
 from .objects import PROCEDURAL_OBJECTS
 from .render import LIGHTING_PRESETS, lighting_preset
 
@@ -53,9 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lighting", choices=tuple(LIGHTING_PRESETS), default="default",
                         help="lighting of the room (default: %(default)s)")
     parser.add_argument("--sensor", choices=tuple(SENSORS), default="structured-light",
-                        help="depth sensor model: structured light (Kinect / Xtion class, the HSR's; default) or "
+                        help="depth sensor model: structured light (Kinect / Xtion class, the HSR's; default), "
                              "stereo (RealSense D4xx / ZED class: foreground fattening at edges, holes on textureless "
-                             "surfaces, z^2 noise)")
+                             "surfaces, z^2 noise), or a stereo sensor with its holes: realsense-d435 (occlusion bands "
+                             "beside depth edges, the colour registration's share, dark / shiny / grazing dropout), "
+                             "realsense-d435-filled (the same after librealsense's hole filling: wrong readings in "
+                             "the holes), zed2i (passive, 120 mm baseline)")
     parser.add_argument("--package-path", type=Path, action="append", default=[],
                         help="folder to resolve package:// mesh paths in (repeatable)")
     return parser
@@ -72,6 +76,15 @@ def build_composite_parser() -> argparse.ArgumentParser:
                         help=f"objects to hold: mesh files or built-in names ({', '.join(PROCEDURAL_OBJECTS)})")
     parser.add_argument("--out", type=Path, required=True, help="dataset folder to write")
     parser.add_argument("--seed", type=int, default=0, help="random seed (placements, noise)")
+    parser.add_argument("--sensor-holes", choices=tuple(SENSOR_PROFILES), metavar="PROFILE",
+                        help="also give the object this stereo profile's holes: the occlusion band it casts onto the "
+                             f"background, dark / shiny / grazing dropout ({', '.join(SENSOR_PROFILES)}; default: "
+                             "the recording's measured halo and holes only)")
+    parser.add_argument("--placement", choices=PLACEMENTS, default="beyond",
+                        help="hold the objects beyond the hand along the gripper's z (default) or in front of the "
+                             "hand, between it and the camera")
+    parser.add_argument("--touching-share", type=float, metavar="SHARE",
+                        help="share of placements touching the hand, the rest held 1-5 cm clear (default 0.5)")
     return parser
 
 
@@ -95,8 +108,14 @@ def _composite(args: argparse.Namespace) -> int:
     from .composite_dataset import make_composite
 
     frames = len(read_sweep(args.arm_sweep).frames)
+    overrides: dict = {"placement": args.placement}
+    if args.sensor_holes is not None:
+        overrides["sensor_holes"] = SENSOR_PROFILES[args.sensor_holes]
+    if args.touching_share is not None:
+        overrides["touching_share"] = args.touching_share
+    config = CompositeConfig(**overrides)
     with tqdm(total=2 * frames, unit="frame", desc="composite", file=sys.stderr) as bar:
-        summary = make_composite(args.arm_sweep, args.objects, args.out, args.seed, progress=bar.update)
+        summary = make_composite(args.arm_sweep, args.objects, args.out, args.seed, config, progress=bar.update)
     sensor = summary.sensor
     print(f"wrote {summary.frames} frames x {len(summary.sweeps)} sweeps to {summary.root} ({summary.seconds:.1f} s)")
     print(f"sensor near the hand: bias {sensor.bias_m * 1000:+.1f} mm, noise {sensor.sigma_m * 1000:.1f} mm at "

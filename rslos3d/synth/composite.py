@@ -15,12 +15,19 @@ into it gives a labelling benchmark with exact ground truth on real frames. Pure
 2. **Placement** (``place_object``): a random orientation (grasp roll and tilt), the object's nearest point a
    random gap beyond the hand along the gripper's z (touching it, or a few cm clear), a random lateral offset;
    a placement is kept when the object comes no closer than ``clearance_m`` to any link in any frame, no link
-   vertex lies inside its convex hull, and it projects into most frames.
+   vertex lies inside its convex hull, and it projects into most frames. ``placement="front"`` puts it between the
+   hand and the camera instead (pushed from the hand's middle towards the camera, as seen in the gripper frame of the
+   sweep's mean or of one frame, until it clears the links by the gap; kept when it is nearer the camera than the
+   hand in most frames): it hides part of the hand.
 3. **Compositing** (``composite_frame``): the object rendered alone at the frame's FK; it is seen where no real
    reading is nearer than its biased depth and, where the recording has no reading, where the URDF render of the
    robot is not nearer. Its depth gets the bias, the measured noise (growing with z^2, partly correlated), holes
    at the measured rate, the measured halo onto the farther background and flying pixels on its outline; its
-   colour the frame's gain, a slight blur and an anti-aliased edge.
+   colour the frame's gain, a slight blur and an anti-aliased edge. With a stereo hole profile (``sensor_holes``,
+   ``synth composite --sensor-holes PROFILE``: ``noise.SENSOR_PROFILES``) the object also casts that sensor's
+   occlusion band onto the background beside it (what the object hides from the second imager loses its reading;
+   the halo spreads only onto the other side, where the registration share opens past it), its dark, shiny and
+   grazing surfaces drop out, and a hole-filling profile fills those new holes with its (wrong) readings.
 4. **Ground truth**: the recording's robot mask where it has one (gt/), else the URDF render with an ignore band
    (255) on its outline; the object (2) wherever it is seen.
 """
@@ -36,14 +43,18 @@ from scipy.spatial import ConvexHull
 
 from ..camera import Camera
 from ..contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
-from ..errors import check_number
+from ..errors import check_choice, check_number
 from ..geometry import back_project, in_image, project
 from ..hand_model import in_tool_cylinder
 from ..robot_check import NO_DEPTH_M, halo_width_px
 from ..robot_render import RobotMesh, posed_vertices, visible_silhouette
 from ..transforms import apply_T, inv_T
+from .noise import StereoHolesConfig, fill_holes, material_dropout, occlusion_bands
 from .render import LightingConfig, Placed, render
 from .surfaces import Surface
+
+PLACEMENTS = ("beyond", "front")
+"""``CompositeConfig.placement``: beyond the hand along the gripper's z, or between the hand and the camera."""
 
 
 @dataclass(frozen=True)
@@ -118,6 +129,16 @@ class CompositeConfig:
     """The object's outline is blended over the recording with an alpha of its mask blurred by this, px at 640 wide."""
     lighting: LightingConfig = field(default_factory=LightingConfig)
     """The renderer's lights (world = the robot's base frame); the gain then maps them to the recording's exposure."""
+    placement: str = "beyond"
+    """Where the object is held (``PLACEMENTS``): beyond the hand along the gripper's z, or in front of the hand
+    (between it and the camera)."""
+    front_step_m: float = 0.01
+    """A front placement is pushed towards the camera in steps of this, then bisected to the gap, m."""
+    front_max_m: float = 0.5
+    """... at most this far from the hand's middle, m."""
+    sensor_holes: StereoHolesConfig | None = None
+    """The stereo sensor profile whose occlusion bands and dropout the object gets (``noise.SENSOR_PROFILES``;
+    ``synth composite --sensor-holes``); None: the recording's measured halo and holes only."""
 
     def __post_init__(self) -> None:
         for name in ("gap_touching_m", "gap_clear_m", "gain_range"):
@@ -137,6 +158,9 @@ class CompositeConfig:
             check_number(self, name, getattr(self, name), 1, integer=True)
         for name in ("min_measure_px", "hand_reach_min_px", "halo_search_px", "ignore_band_px"):
             check_number(self, name, getattr(self, name), 0, integer=True)
+        check_choice(self, "placement", self.placement, PLACEMENTS)
+        check_number(self, "front_step_m", self.front_step_m, 0, low_open=True)
+        check_number(self, "front_max_m", self.front_max_m, self.front_step_m)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -284,11 +308,15 @@ class Placement:
     touching: bool
     in_view: tuple[int, ...]
     min_link_distance_m: float
+    placement: str = "beyond"
 
     def to_dict(self) -> dict:
-        return {"T_gripper_object": np.round(self.T_gripper_object, 6).tolist(), "gap_mm": round(self.gap_m * 1000, 2),
-                "touching": self.touching, "frames_in_view": list(self.in_view),
-                "min_link_distance_mm": round(self.min_link_distance_m * 1000, 2)}
+        out = {"T_gripper_object": np.round(self.T_gripper_object, 6).tolist(), "gap_mm": round(self.gap_m * 1000, 2),
+               "touching": self.touching, "frames_in_view": list(self.in_view),
+               "min_link_distance_mm": round(self.min_link_distance_m * 1000, 2)}
+        if self.placement != "beyond":  # the field is new: beyond placements' provenance reads as it did
+            out["placement"] = self.placement
+        return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -368,7 +396,8 @@ def place_object(surface: Surface, hand: HandGeometry, T_camera_grippers: list[n
                  rng: np.random.Generator, config: CompositeConfig = CompositeConfig()) -> Placement | None:
     """A placement of ``surface`` at the hand (module docstring, 2): the first of ``placement_tries`` random ones that
     intersects no link and is in view in ``min_in_view_share`` of the frames, else the one in view in most frames
-    among those that intersect nothing; None when every try intersects a link.
+    among those that intersect nothing; None when every try intersects a link. A front placement counts the frames it
+    is in view and nearer the camera than the hand's middle.
 
     ``T_camera_grippers``: per frame (4, 4) the gripper in the camera frame (the view test).
     """
@@ -376,15 +405,27 @@ def place_object(surface: Surface, hand: HandGeometry, T_camera_grippers: list[n
     hull = ConvexHull(surface.vertices)
     best: Placement | None = None
     need = config.min_in_view_share * len(T_camera_grippers)
-    for _ in range(config.placement_tries):
+    cameras = _cameras_in_gripper(T_camera_grippers) if config.placement == "front" else None
+    middle = np.array([0.0, 0.0, hand.hand_z_m / 2])
+    best_score = -1
+    for index in range(config.placement_tries):
         R = random_rotation(rng)
         rotated = samples @ R.T
         touching = bool(rng.random() < config.touching_share)
         gap = float(rng.uniform(*(config.gap_touching_m if touching else config.gap_clear_m)))
         angle, radius = rng.uniform(0, 2 * np.pi), config.lateral_offset_m * np.sqrt(rng.random())
-        center_xy = (rotated[:, :2].max(axis=0) + rotated[:, :2].min(axis=0)) / 2
-        t = np.array([radius * np.cos(angle) - center_xy[0], radius * np.sin(angle) - center_xy[1],
-                      hand.hand_z_m + gap - rotated[:, 2].min()])
+        if cameras is None:
+            center_xy = (rotated[:, :2].max(axis=0) + rotated[:, :2].min(axis=0)) / 2
+            t = np.array([radius * np.cos(angle) - center_xy[0], radius * np.sin(angle) - center_xy[1],
+                          hand.hand_z_m + gap - rotated[:, 2].min()])
+        else:
+            # Towards the camera: its mean direction first, then its direction in a frame drawn at random (a wrist
+            # that turns puts the camera on another side of the hand in each frame).
+            towards = cameras.mean(axis=0) if index == 0 else cameras[rng.integers(len(cameras))]
+            direction = (towards - middle) / max(np.linalg.norm(towards - middle), 1e-9)
+            t = _front_offset(rotated, hand, hull, R, direction, angle, radius, max(gap, config.clearance_m), config)
+            if t is None:
+                continue
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, t
         points = (rotated + t).astype(np.float32)
@@ -394,12 +435,56 @@ def place_object(surface: Surface, hand: HandGeometry, T_camera_grippers: list[n
         in_view = tuple(i for i, T_camera_gripper in enumerate(T_camera_grippers)
                         if _in_view_share(apply_T(T_camera_gripper, points.astype(np.float64)), camera)
                         >= config.in_view_point_share)
-        placement = Placement(T, gap, touching, in_view, distance)
-        if len(in_view) >= need:
+        placement = Placement(T, gap if cameras is None else distance, touching, in_view, distance,
+                              config.placement)
+        score = len(in_view)
+        if cameras is not None:  # front: the frames it is in view *and* nearer the camera than the hand's middle
+            center = (rotated.max(axis=0) + rotated.min(axis=0)) / 2 + t
+            nearer = np.linalg.norm(cameras - center, axis=1) < np.linalg.norm(cameras - middle, axis=1)
+            score = sum(1 for i in in_view if nearer[i])
+        if score >= need:
             return placement
-        if best is None or len(in_view) > len(best.in_view):
-            best = placement
+        if score > best_score:
+            best, best_score = placement, score
     return best
+
+
+def _cameras_in_gripper(T_camera_grippers: list[np.ndarray]) -> np.ndarray:
+    """(F, 3) the camera's origin in the gripper frame in each frame, m."""
+    return np.array([inv_T(T_camera_gripper)[:3, 3] for T_camera_gripper in T_camera_grippers])
+
+
+def _front_offset(rotated: np.ndarray, hand: HandGeometry, hull: ConvexHull, R: np.ndarray, direction: np.ndarray,
+                  angle: float, radius: float, gap_m: float, config: CompositeConfig) -> np.ndarray | None:
+    """(3,) the translation that puts the rotated samples (``rotated`` (N, 3), gripper frame, m) between the hand and
+    the camera: their centre ``radius`` off the line from the hand's middle along ``direction`` (at ``angle`` about
+    it), pushed along it in ``front_step_m`` steps until the nearest link is ``gap_m`` away, then bisected to it;
+    None where no step up to ``front_max_m`` clears the links."""
+    center = (rotated.max(axis=0) + rotated.min(axis=0)) / 2
+    helper = np.array([1.0, 0.0, 0.0]) if abs(direction[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    side = np.cross(direction, helper)
+    side /= np.linalg.norm(side)
+    lateral = radius * (np.cos(angle) * side + np.sin(angle) * np.cross(direction, side))
+    start = np.array([0.0, 0.0, hand.hand_z_m / 2]) + lateral - center
+
+    def distance(s: float) -> float:
+        t = start + s * direction
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        return _min_link_distance((rotated + t).astype(np.float32), hand, T, hull)
+
+    low = 0.0
+    for high in np.arange(config.front_step_m, config.front_max_m + 1e-9, config.front_step_m):
+        if distance(float(high)) >= gap_m:
+            for _ in range(6):  # to a 64th of a step
+                middle = (low + high) / 2
+                if distance(middle) >= gap_m:
+                    high = middle
+                else:
+                    low = middle
+            return start + high * direction
+        low = float(high)
+    return None
 
 
 def _min_link_distance(points_gripper: np.ndarray, hand: HandGeometry, T_gripper_object: np.ndarray,
@@ -488,14 +573,47 @@ def composite_frame(rgb: np.ndarray, depth_m: np.ndarray, robot_depth_m: np.ndar
 
     depth = depth_m.copy()
     noisy = _object_depth(z_sensor, visible, view.incidence_rad, view.rgb, sensor, scale, rng, config)
+    profile = config.sensor_holes
+    dropout = np.zeros(visible.shape, bool)
+    if profile is not None:
+        dropout = visible & material_dropout(view.albedo_luma, getattr(view, "shiny", None), view.incidence_rad, rng,
+                                             profile)
+        noisy[dropout] = np.nan
     depth[visible] = noisy[visible]
     depth = _halo_and_flying(depth, np.where(visible, z_sensor, np.nan).astype(np.float32), visible,
-                             sensor.halo_px, rng, config)
+                             sensor.halo_px, rng, config, one_sided=profile is not None)
+    if profile is not None:
+        depth = _sensor_holes(depth, depth_m, z_sensor, visible, dropout, camera.fx, profile)
 
     out_rgb = _blend_colour(rgb, view.rgb, visible, sensor.gain_rgb, scale, config)
     gt = gt_robot.copy()
     gt[visible] = LABEL_OBJECT
     return Composite(out_rgb, depth, gt, visible, np.where(hit, z_object, np.nan).astype(np.float32))
+
+
+def _sensor_holes(depth_m: np.ndarray, recorded_m: np.ndarray, z_sensor: np.ndarray, visible: np.ndarray,
+                  dropout: np.ndarray, focal_px: float, profile: StereoHolesConfig) -> np.ndarray:
+    """The composited ``depth_m`` (H, W) float32, m, NaN = no reading, with the holes the object makes in
+    ``profile``'s sensor (module docstring, 3): the background the object (``z_sensor`` over ``visible``) hides from
+    the second imager and, past the object and its halo, from the reference imager (the registration share), where
+    the recording (``recorded_m``) had them seen; ``dropout`` (the object's own lost readings) and the second
+    imager's band filled by a hole-filling profile, the registration share left empty (the filter runs before
+    registration)."""
+    out = depth_m.copy()
+    second_before, reference_before = occlusion_bands(recorded_m, focal_px, profile)
+    second_after, _ = occlusion_bands(np.where(visible, z_sensor, recorded_m).astype(np.float32), focal_px, profile)
+    # New holes only: on the object wherever an imager does not see it (its own parts or a nearer reading hide it),
+    # off it where the recording's own surfaces did not already hide the pixel.
+    band = second_after & ~(second_before & ~visible)
+    reached = visible | (np.isfinite(depth_m) & ~(depth_m == recorded_m))  # the object and its halo / flying pixels
+    _, reference_after = occlusion_bands(np.where(reached, depth_m, recorded_m).astype(np.float32), focal_px, profile)
+    share = reference_after & ~(reference_before & ~reached)
+    out[band] = np.nan
+    if profile.hole_fill != "none":
+        holes = band | dropout
+        out[holes] = fill_holes(out, profile.hole_fill)[holes]
+    out[share] = np.nan
+    return out
 
 
 def _correlated_noise(shape: tuple[int, int], blob_px: float, rng: np.random.Generator) -> np.ndarray:
@@ -540,9 +658,11 @@ def _object_depth(z_sensor: np.ndarray, visible: np.ndarray, incidence_rad: np.n
 
 
 def _halo_and_flying(depth_m: np.ndarray, object_sensor_m: np.ndarray, visible: np.ndarray, halo_px: float,
-                     rng: np.random.Generator, config: CompositeConfig) -> np.ndarray:
+                     rng: np.random.Generator, config: CompositeConfig, one_sided: bool = False) -> np.ndarray:
     """``depth_m`` with the object's depth spread ``halo_px`` onto farther background (foreground fattening, the
-    recording's own width) and ``flying_share`` of the pixels just past that read between object and background."""
+    recording's own width) and ``flying_share`` of the pixels just past that read between object and background.
+    ``one_sided``: the halo spreads right, up and down only, not onto the second imager's side (a stereo hole
+    profile: that side is the occlusion band)."""
     if not visible.any():
         return depth_m
     radius = int(round(halo_px))
@@ -551,6 +671,8 @@ def _halo_and_flying(depth_m: np.ndarray, object_sensor_m: np.ndarray, visible: 
     spread = np.zeros(visible.shape, bool)
     if radius >= 1:
         kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * radius + 1, 2 * radius + 1))
+        if one_sided:
+            kernel[:, radius + 1:] = 0  # a pixel takes the object's reading to its left (or above / below) only
         nearest = cv2.erode(near, kernel)
         nearest[nearest >= NO_DEPTH_M] = np.nan
         # Onto readings clearly farther than the object only (NaN compares False): the matcher spreads the nearer,

@@ -199,10 +199,27 @@ def make_composite(arm_sweep: str | Path, objects: Sequence[str], out: str | Pat
         "sensor": median.to_dict(), "sensor_by_frame": {f.record.id: f.sensor.to_dict() for f in frames},
         "hand_reach_mm": round(hand.hand_z_m * 1000, 1),
         "placements": {name: p.to_dict() for name, p in placements.items()},
+        **_config_provenance(config),
     })
     sheet = write_contact_sheet(out, out / "contact_sheet.png")
     return CompositeSummary(out, tuple(sweep_names), len(frames), skipped, median, placements, sheet,
                             time.perf_counter() - start, sensors)
+
+
+def _config_provenance(config: CompositeConfig) -> dict:
+    """composite.json's record of the config fields a set may override (only those not at their defaults, so the
+    provenance of a dataset made with the defaults reads as it did before they existed)."""
+    default = CompositeConfig()
+    out: dict = {}
+    if config.sensor_holes is not None:
+        out["sensor_holes"] = config.sensor_holes.name
+    if config.placement != default.placement:
+        out["placement"] = config.placement
+    if config.touching_share != default.touching_share:
+        out["touching_share"] = config.touching_share
+    if config.gap_clear_m != default.gap_clear_m:
+        out["gap_clear_mm"] = [round(v * 1000, 2) for v in config.gap_clear_m]
+    return out
 
 
 def _load(sweep: Sweep, frame: FrameRecord, robot: RobotModel,
