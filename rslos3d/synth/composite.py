@@ -16,9 +16,9 @@ into it gives a labelling benchmark with exact ground truth on real frames. Pure
    random gap beyond the hand along the gripper's z (touching it, or a few cm clear), a random lateral offset;
    a placement is kept when the object comes no closer than ``clearance_m`` to any link in any frame, no link
    vertex lies inside its convex hull, and it projects into most frames. ``placement="front"`` puts it between the
-   hand and the camera instead (pushed from the hand's middle towards the camera, as seen in the gripper frame of the
-   sweep's mean or of one frame, until it clears the links by the gap; kept when it is nearer the camera than the
-   hand in most frames): it hides part of the hand.
+   hand and the camera instead (on the line from the hand's middle towards the camera, as seen in the gripper frame
+   of the sweep's mean or of one frame, moved in from 50 cm out until its nearest link is the gap away; kept when it
+   is nearer the camera than the hand in most frames): it hides part of the hand.
 3. **Compositing** (``composite_frame``): the object rendered alone at the frame's FK; it is seen where no real
    reading is nearer than its biased depth and, where the recording has no reading, where the URDF render of the
    robot is not nearer. Its depth gets the bias, the measured noise (growing with z^2, partly correlated), holes
@@ -132,10 +132,13 @@ class CompositeConfig:
     placement: str = "beyond"
     """Where the object is held (``PLACEMENTS``): beyond the hand along the gripper's z, or in front of the hand
     (between it and the camera)."""
-    front_step_m: float = 0.01
-    """A front placement is pushed towards the camera in steps of this, then bisected to the gap, m."""
     front_max_m: float = 0.5
-    """... at most this far from the hand's middle, m."""
+    """A front placement starts this far from the hand's middle towards the camera and is moved in towards the hand
+    until its nearest link is the gap away, m (from outside: it cannot end inside a link)."""
+    front_tolerance_m: float = 0.001
+    """... to within this of the gap, m."""
+    front_steps: int = 40
+    """... in at most this many steps (each as long as the clearance left: it never comes nearer than the gap)."""
     sensor_holes: StereoHolesConfig | None = None
     """The stereo sensor profile whose occlusion bands and dropout the object gets (``noise.SENSOR_PROFILES``;
     ``synth composite --sensor-holes``); None: the recording's measured halo and holes only."""
@@ -159,8 +162,9 @@ class CompositeConfig:
         for name in ("min_measure_px", "hand_reach_min_px", "halo_search_px", "ignore_band_px"):
             check_number(self, name, getattr(self, name), 0, integer=True)
         check_choice(self, "placement", self.placement, PLACEMENTS)
-        check_number(self, "front_step_m", self.front_step_m, 0, low_open=True)
-        check_number(self, "front_max_m", self.front_max_m, self.front_step_m)
+        check_number(self, "front_max_m", self.front_max_m, 0, low_open=True)
+        check_number(self, "front_tolerance_m", self.front_tolerance_m, 0, low_open=True)
+        check_number(self, "front_steps", self.front_steps, 1, integer=True)
 
 
 # ---------------------------------------------------------------------------------------------------------------------
@@ -435,6 +439,8 @@ def place_object(surface: Surface, hand: HandGeometry, T_camera_grippers: list[n
         in_view = tuple(i for i, T_camera_gripper in enumerate(T_camera_grippers)
                         if _in_view_share(apply_T(T_camera_gripper, points.astype(np.float64)), camera)
                         >= config.in_view_point_share)
+        if cameras is not None:  # where the march stopped decides (a link inside its hull stops it early)
+            touching = distance <= config.gap_touching_m[1] + config.front_tolerance_m
         placement = Placement(T, gap if cameras is None else distance, touching, in_view, distance,
                               config.placement)
         score = len(in_view)
@@ -458,8 +464,9 @@ def _front_offset(rotated: np.ndarray, hand: HandGeometry, hull: ConvexHull, R: 
                   angle: float, radius: float, gap_m: float, config: CompositeConfig) -> np.ndarray | None:
     """(3,) the translation that puts the rotated samples (``rotated`` (N, 3), gripper frame, m) between the hand and
     the camera: their centre ``radius`` off the line from the hand's middle along ``direction`` (at ``angle`` about
-    it), pushed along it in ``front_step_m`` steps until the nearest link is ``gap_m`` away, then bisected to it;
-    None where no step up to ``front_max_m`` clears the links."""
+    it), started ``front_max_m`` out along it and moved in by the clearance left over ``gap_m`` each step (the samples'
+    distance changes no faster than they move, so no step comes nearer than the gap) until within
+    ``front_tolerance_m`` of it or at the hand's middle; None where the start is already nearer than the gap."""
     center = (rotated.max(axis=0) + rotated.min(axis=0)) / 2
     helper = np.array([1.0, 0.0, 0.0]) if abs(direction[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     side = np.cross(direction, helper)
@@ -473,18 +480,19 @@ def _front_offset(rotated: np.ndarray, hand: HandGeometry, hull: ConvexHull, R: 
         T[:3, :3], T[:3, 3] = R, t
         return _min_link_distance((rotated + t).astype(np.float32), hand, T, hull)
 
-    low = 0.0
-    for high in np.arange(config.front_step_m, config.front_max_m + 1e-9, config.front_step_m):
-        if distance(float(high)) >= gap_m:
-            for _ in range(6):  # to a 64th of a step
-                middle = (low + high) / 2
-                if distance(middle) >= gap_m:
-                    high = middle
-                else:
-                    low = middle
-            return start + high * direction
-        low = float(high)
-    return None
+    s = config.front_max_m
+    clearance = distance(s)
+    if clearance < gap_m:
+        return None
+    for _ in range(config.front_steps):
+        if clearance - gap_m <= config.front_tolerance_m or s <= 0:
+            break
+        nearer = max(s - (clearance - gap_m), 0.0)
+        next_clearance = distance(nearer)
+        if next_clearance < gap_m:  # a link inside the object's hull (-1): stay where it was clear
+            break
+        s, clearance = nearer, next_clearance
+    return start + s * direction
 
 
 def _min_link_distance(points_gripper: np.ndarray, hand: HandGeometry, T_gripper_object: np.ndarray,
