@@ -9,11 +9,28 @@ Recordings (``WORK/recordings/``):
   through 10 poses 1.9 m from a stand camera, the camera file then put 4 mm / 0.3 deg off (a real calibration is
   never exact; the objects are placed with the file's camera, the robot was seen by the true one).
 
+- ``panda_d435`` (issue 33): a synthetic RealSense D435 recording (1280x720, ``synth --sensor realsense-d435``: the
+  occlusion bands beside every depth edge, the colour registration's share on the other side, dark / shiny / grazing
+  dropout) of the Panda moving its whole arm through 10 poses 1.75 m from a stand camera on the other side than
+  panda_far (the D435's colour intrinsics, fx 920 px), the camera file put 4 mm / 0.3 deg off as panda_far's;
+- ``panda_d435_filled``: the same scene and seed with ``--sensor realsense-d435-filled`` (librealsense's hole filling:
+  the bands hold wrong readings instead of none).
+
 Sets: each a composite dataset (``synth composite REC --objects ... --seed S``) of one recording. ``dev`` is what
 labelling changes are chosen on; ``check`` (other seeds *and* other objects) is only looked at to check them::
 
     .venv/bin/python scripts/bench_real.py --work WORK --sets dev      # choose on these
     .venv/bin/python scripts/bench_real.py --work WORK --sets check    # then check here, once
+
+The far sets (issue 33: ``far_dev``, ``far_check``, ``far_holdout``) composite into the D435 recordings with the
+sensor's own holes on the object (``CompositeConfig.sensor_holes``): objects held 2-6 cm off the hand touching
+nothing (``clear``), in front of the hand between it and the camera (``front``), small ones of 15-25 mm
+(``small``), dark and shiny thin ones with few readings (``dark``), and a mix in the hole-filled recording
+(``mixed``). ``far_dev`` is chosen on, ``far_check`` (other seeds and objects) checks it, and ``far_holdout`` (other
+seeds and objects again) is **never tuned on**: it is run once, when a change is final::
+
+    .venv/bin/python scripts/bench_real.py --work WORK --sets far_dev
+    .venv/bin/python scripts/bench_real.py --work WORK --sets far_dev --composite-only   # build the sets, no collect
 
 Each set is labelled by ``collect`` with its defaults (the SRN trained on the set's own arm sweep; the sets of one
 recording share that arm sweep, so the SRN is trained once per recording and given to the others with ``--srn``:
@@ -41,7 +58,9 @@ from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect
 from rslos3d.relabel import RelabelConfig
 from rslos3d.report_markdown import expected_quality
 from rslos3d.sweep import find_sweeps
+from rslos3d.synth.composite import CompositeConfig
 from rslos3d.synth.composite_dataset import make_composite
+from rslos3d.synth.noise import SENSOR_PROFILES
 from rslos3d.testing import write_med7_sweep
 from rslos3d.transforms import T_from_twist
 
@@ -67,6 +86,57 @@ PANDA_FAR_PROFILE = {
 PANDA_FAR_CAMERA_ERROR = (0.004, 0.3)
 """(m, deg) the panda_far camera file is put off by, in a fixed random direction (seed 7)."""
 
+PANDA_D435_PROFILE = {**PANDA_FAR_PROFILE, "stand_distance_m": 1.75, "stand_azimuth_rad": -0.9,
+                      "stand_elevation_rad": 0.35}
+"""The Panda's whole arm through 10 poses seen from 1.75 m on the other side than panda_far (the hand 1.5-2 m away)."""
+D435_COLOR_FX_PX = 920.0
+"""The D435's colour camera at 1280x720, px (datasheet: RGB field of view 69 x 42 deg, so fx about 931, fy 938;
+factory calibrations read 905-925): the registered depth is in this camera."""
+D435_RECORDINGS = {"panda_d435": "realsense-d435", "panda_d435_filled": "realsense-d435-filled"}
+"""The D435 recordings and their ``synth --sensor`` profile: the same scene, seed and poses, the second with hole
+filling."""
+D435_SEED, D435_CAMERA_ERROR_SEED = 31, 8
+"""The D435 recordings' synth seed and the seed of their camera file's error direction (of PANDA_FAR_CAMERA_ERROR's
+size)."""
+RECORDINGS = ("med7", "panda_far", *D435_RECORDINGS)
+
+
+def _ycb(*names: str) -> list[str]:
+    return [str(YCB / n / "textured.obj") for n in names]
+
+
+FAR_VARIANTS: dict[str, dict] = {
+    "clear": {"touching_share": 0.0, "gap_clear_m": (0.02, 0.06)},
+    "front": {"placement": "front"},
+    "small": {},
+    "dark": {},
+    "mixed": {},
+}
+"""``CompositeConfig`` overrides of each kind of far set: ``clear`` objects held 2-6 cm off the hand touching nothing;
+``front`` between the hand and the camera (touching it or held 1-5 cm clear, as by default); the others as by default.
+Every far set also takes its recording's sensor profile as ``sensor_holes``."""
+FAR_SETS = {
+    "far_dev": [("panda_d435", 100, _ycb("apple", "banana") + ["marker", "screwdriver"], "clear"),
+                ("panda_d435", 101, _ycb("mug", "foam_brick") + ["can"], "front"),
+                ("panda_d435", 102, ["small_cube", "tiny_cube"], "small"),
+                ("panda_d435", 103, ["dark_spoon", "black_knife"], "dark"),
+                ("panda_d435_filled", 104, _ycb("banana") + ["small_cube", "black_knife", "can"], "mixed")],
+    "far_check": [("panda_d435", 200, _ycb("bowl", "hammer") + ["brick", "fork"], "clear"),
+                  ("panda_d435", 201, _ycb("mustard_bottle", "sponge") + ["plate"], "front"),
+                  ("panda_d435", 202, ["small_ball", "bottle_cap"], "small"),
+                  ("panda_d435", 203, ["black_pen", "steel_knife"], "dark"),
+                  ("panda_d435_filled", 204, _ycb("hammer") + ["small_ball", "steel_knife", "plate"], "mixed")],
+    "far_holdout": [("panda_d435", 300, _ycb("power_drill", "spatula"), "clear"),
+                    ("panda_d435", 301, ["mug", "hammer"], "front"),
+                    ("panda_d435", 302, ["nut", "eraser"], "small"),
+                    ("panda_d435", 303, ["dark_fork", "steel_ruler"], "dark"),
+                    ("panda_d435_filled", 304, _ycb("spatula") + ["nut", "dark_fork", "mug"], "mixed")],
+}
+"""(recording, composite seed, objects, kind) of the far sets (issue 33): far_dev is chosen on, far_check checks it
+(other seeds, other objects), far_holdout is never tuned on (other seeds and objects again; the procedural mug and
+hammer, not the YCB scans)."""
+ALL_SETS = {**SETS, **FAR_SETS}
+
 
 def recording(name: str, work: Path) -> Path:
     """The recorded arm sweep ``name`` (made once into ``work/recordings/<name>``)."""
@@ -79,6 +149,8 @@ def recording(name: str, work: Path) -> Path:
     sweep = root / "sweeps" / "arm_00"
     if (sweep / "sweep.json").exists():
         return sweep
+    if name in D435_RECORDINGS:
+        return _d435_recording(name, work)
     from rslos3d.synth.__main__ import main as synth_main
 
     profile = work / "recordings" / "panda_far_profile.json"
@@ -88,24 +160,71 @@ def recording(name: str, work: Path) -> Path:
                    str(profile), "--objects", "mug", "--frames", "10", "--arm-sweeps", "1", "--background-frames",
                    "1", "--size", "1280x720", "--sensor", "stereo", "--seed", "21", "--lighting", "side"]) != 0:
         raise SystemExit("could not render the panda_far recording")
-    rng = np.random.default_rng(7)
+    _put_camera_off(root / "calib" / "stand_camera.json", 7)
+    return sweep
+
+
+def _put_camera_off(camera_file: Path, seed: int) -> None:
+    """The camera file's mount put ``PANDA_FAR_CAMERA_ERROR`` off in a random direction (``seed``): a real calibration
+    is never exact."""
+    rng = np.random.default_rng(seed)
     axis, direction = rng.normal(size=3), rng.normal(size=3)
     offset_m, angle_deg = PANDA_FAR_CAMERA_ERROR
     error = T_from_twist(np.concatenate([axis / np.linalg.norm(axis) * np.deg2rad(angle_deg),
                                          direction / np.linalg.norm(direction) * offset_m]))
-    camera_file = root / "calib" / "stand_camera.json"
     camera = read_camera(camera_file)
     write_camera(camera_file, replace(camera, T_link_camera=camera.T_link_camera @ error))
-    return sweep
 
 
-def run_set(work: Path, name: str, seed: int, objects: list[str], arm_mask: str, srns: dict[str, Path]) -> dict:
-    """Composite, collect and score one set; returns its figures."""
-    dataset = work / "sets" / f"{name}_s{seed}"
-    out = work / "out" / f"{name}_s{seed}"
-    start = time.perf_counter()
+def _d435_recording(name: str, work: Path) -> Path:
+    """A D435 recording (``D435_RECORDINGS``) rendered into ``work/recordings/<name>``, its camera file put off as
+    panda_far's (another direction)."""
+    from rslos3d.synth.__main__ import main as synth_main
+
+    root = work / "recordings" / name
+    profile = work / "recordings" / "panda_d435_profile.json"
+    camera_template = work / "recordings" / "d435_color_1280x720.json"
+    profile.parent.mkdir(parents=True, exist_ok=True)
+    profile.write_text(json.dumps(PANDA_D435_PROFILE))
+    camera_template.write_text(json.dumps({
+        "format": "rslos3d.camera/1", "width": 1280, "height": 720,
+        "K": [[D435_COLOR_FX_PX, 0.0, 639.5], [0.0, D435_COLOR_FX_PX, 359.5], [0.0, 0.0, 1.0]],
+        "distortion": [0.0] * 5, "depth_unit_m": 0.001,
+        "mount": {"link": "panda_link0", "T_link_camera": np.eye(4).tolist()}}))
+    if synth_main(["--out", str(root), "--robot", str(ASSETS / "robots" / "panda" / "panda.urdf"), "--profile",
+                   str(profile), "--camera", str(camera_template), "--objects", "mug", "--frames", "10",
+                   "--arm-sweeps", "1", "--background-frames", "1", "--size", "1280x720", "--sensor",
+                   D435_RECORDINGS[name], "--seed", str(D435_SEED)]) != 0:
+        raise SystemExit(f"could not render the {name} recording")
+    _put_camera_off(root / "calib" / "stand_camera.json", D435_CAMERA_ERROR_SEED)
+    return root / "sweeps" / "arm_00"
+
+
+def set_config(name: str, kind: str | None) -> CompositeConfig:
+    """The composite config of a set: the defaults for the frozen dev / check sets (``kind`` None), else the far set
+    kind's overrides (``FAR_VARIANTS``) with the recording's sensor profile's holes."""
+    if kind is None:
+        return CompositeConfig()
+    return CompositeConfig(**FAR_VARIANTS[kind], sensor_holes=SENSOR_PROFILES[D435_RECORDINGS[name]])
+
+
+def build_set(work: Path, name: str, seed: int, objects: list[str], kind: str | None = None) -> Path:
+    """The composite dataset of one set under ``work/sets`` (made once; ``<recording>_s<seed>``, a far set's with its
+    kind appended)."""
+    label = f"{name}_s{seed}" if kind is None else f"{name}_s{seed}_{kind}"
+    dataset = work / "sets" / label
     if not (dataset / "composite.json").exists():
-        make_composite(recording(name, work), objects, dataset, seed)
+        make_composite(recording(name, work), objects, dataset, seed, set_config(name, kind))
+    return dataset
+
+
+def run_set(work: Path, name: str, seed: int, objects: list[str], arm_mask: str, srns: dict[str, Path],
+            kind: str | None = None) -> dict:
+    """Composite, collect and score one set; returns its figures."""
+    label = f"{name}_s{seed}" if kind is None else f"{name}_s{seed}_{kind}"
+    out = work / "out" / label
+    start = time.perf_counter()
+    dataset = build_set(work, name, seed, objects, kind)
     composite_s = time.perf_counter() - start
     if out.exists():
         shutil.rmtree(out)
@@ -121,7 +240,7 @@ def run_set(work: Path, name: str, seed: int, objects: list[str], arm_mask: str,
     pass2, pass1 = evaluation2["overall"], evaluation1["overall"]
     two, one = pass2["contract"], pass1["contract"]
     per_object = {k: {"pass1": one["per_object"][k]["iou"], "pass2": v["iou"]} for k, v in two["per_object"].items()}
-    return {"set": f"{name}_s{seed}", "recording": name, "seed": seed, "objects": len(objects),
+    return {"set": label, "recording": name, "seed": seed, "objects": len(objects),
             "object_miou": two["object_miou"], "pass1_miou": one["object_miou"], "precision": two["object_precision"],
             "recall": two["object_recall"], "boundary_iou": two.get("object_boundary_iou"),
             "boundary_f": two.get("object_boundary_f"), "robot_iou": pass2.get("robot_miou_arm_sweeps"),
@@ -208,21 +327,33 @@ def markdown(results: list[dict], sets: str, arm_mask: str) -> str:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, required=True)
-    parser.add_argument("--sets", choices=tuple(SETS), default="dev")
-    parser.add_argument("--recordings", nargs="+", choices=("med7", "panda_far"), default=("med7", "panda_far"))
+    parser.add_argument("--sets", choices=tuple(ALL_SETS), default="dev")
+    parser.add_argument("--recordings", nargs="+", choices=RECORDINGS, default=RECORDINGS,
+                        help="only the sets of these recordings (default: every recording of --sets)")
     parser.add_argument("--arm-mask", choices=ARM_MASKS, default="srn")
+    parser.add_argument("--composite-only", action="store_true",
+                        help="build the recordings and the sets' composite datasets under WORK/sets, then stop "
+                             "(no collect, no scores)")
     args = parser.parse_args()
     if not ASSETS.is_dir():
         parser.error(f"{ASSETS} is missing (the real Med7 frames and the YCB meshes)")
     results, srns = [], {}
-    for name, seed, objects in SETS[args.sets]:
+    for name, seed, objects, *kind in ALL_SETS[args.sets]:
         if name not in args.recordings:
             continue
-        print(f"== {name} seed {seed} ({len(objects)} objects)", flush=True)
-        result = run_set(args.work, name, seed, objects, args.arm_mask, srns)
+        variant = kind[0] if kind else None
+        print(f"== {name} seed {seed}{'' if variant is None else ' ' + variant} ({len(objects)} objects)", flush=True)
+        if args.composite_only:
+            start = time.perf_counter()
+            print(f"   {build_set(args.work, name, seed, objects, variant)} ({time.perf_counter() - start:.0f} s)",
+                  flush=True)
+            continue
+        result = run_set(args.work, name, seed, objects, args.arm_mask, srns, variant)
         print(f"   object mIoU {result['object_miou']:.3f} (pass 1 {result['pass1_miou']:.3f}), precision "
               f"{result['precision']:.3f}, recall {result['recall']:.3f}, {result['collect_s']:.0f} s", flush=True)
         results.append(result)
+    if args.composite_only:
+        return 0
     text = markdown(results, args.sets, args.arm_mask)
     suffix = "" if args.arm_mask == "srn" else f"_{args.arm_mask}"
     write_text_atomic(args.work / f"bench_real_{args.sets}{suffix}.md", text)
