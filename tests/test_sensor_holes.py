@@ -229,6 +229,22 @@ def test_hole_stats_find_the_band_left_of_the_robot_not_right():
     assert stats.far.share == 0.0
 
 
+def test_the_real_zed2i_frames_have_their_band_left_of_the_robot(shared_assets, tmp_path):
+    """The real Med7 / ZED 2i frames (second imager at +x): beside depth edges 5-30 px out, the left misses more than
+    twice the right's share (docs/benchmarks/bench_holes.md: 19-27 % against 6-9 %)."""
+    from rslos3d.contract import LABEL_ROBOT
+    from rslos3d.testing import write_med7_sweep
+
+    sweep = read_sweep(write_med7_sweep(shared_assets, tmp_path))
+    stats = [hole_stats(sweep.load_depth_m(f), sweep.load_gt(f) == LABEL_ROBOT) for f in sweep.frames]
+    total = stats[0]
+    for more in stats[1:]:
+        total = total + more
+    for band in ((5, 10), (10, 20), (20, 30)):
+        left, right = total.bands[band]["left"].edge_share, total.bands[band]["right"].edge_share
+        assert left > 2 * right > 0, (band, left, right)
+
+
 def test_the_zed2i_profile_has_its_band_left_of_a_near_strip():
     config = replace(ZED2I, **QUIET, band_fill_share=0.0, edge_holes_px=0.0)
     out, depth = _step(config)

@@ -592,7 +592,7 @@ def fill_holes(depth_m: np.ndarray, mode: str) -> np.ndarray:
     d = np.where(np.isfinite(depth_m), depth_m, 0.0).astype(np.float64)  # 0 = empty, as in librealsense
     height, width = d.shape
     if mode == "fill_from_left":
-        filled = _run_fill(d, np.zeros_like(d), np.maximum)  # max with 0 = the left neighbour's value
+        filled = _run_fill(d, np.zeros_like(d))  # the largest of 0 and the left neighbour: the left neighbour
     else:
         filled = d.copy()
         for j in range(1, height - 1):
@@ -601,7 +601,7 @@ def fill_holes(depth_m: np.ndarray, mode: str) -> np.ndarray:
             neighbours = (up[1:], up[:-1], down[:-1], down[1:])
             if mode == "farest_from_around":
                 around[1:] = np.maximum.reduce(neighbours)
-                filled[j] = _run_fill(filled[j:j + 1], around[None], np.maximum)[0]
+                filled[j] = _run_fill(filled[j:j + 1], around[None])[0]
             else:
                 # The up neighbour starts the comparison: an empty one (0) leaves the hole (librealsense's rule).
                 big = np.inf
@@ -614,9 +614,9 @@ def fill_holes(depth_m: np.ndarray, mode: str) -> np.ndarray:
     return out
 
 
-def _run_fill(rows: np.ndarray, around: np.ndarray, combine) -> np.ndarray:
-    """(R, W) rows (0 = empty) with every empty pixel from column 1 on set to ``combine`` (max) of ``around`` at it and
-    the (already filled) pixel to its left: a running maximum over each run of empty pixels that starts at the
+def _run_fill(rows: np.ndarray, around: np.ndarray) -> np.ndarray:
+    """(R, W) rows (0 = empty) with every empty pixel from column 1 on set to the largest of ``around`` (R, W) at it
+    and the (already filled) pixel to its left: a running maximum over each run of empty pixels that starts at the
     reading before it."""
     out = rows.copy()
     empty = rows <= 0
@@ -624,7 +624,7 @@ def _run_fill(rows: np.ndarray, around: np.ndarray, combine) -> np.ndarray:
     values = np.where(empty, around, rows)
     segment = np.cumsum(~empty, axis=1).astype(np.float64)
     offset = segment * 1e6  # depths < 1e6 m: a running max never crosses a segment
-    running = combine.accumulate(values + offset, axis=1) - offset
+    running = np.maximum.accumulate(values + offset, axis=1) - offset
     out[empty] = running[empty]
     return out
 
