@@ -317,14 +317,17 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         robot = view.robot_depth_m
         # The robot's meshes in front of the object model hide it, unless the reading says the object is seen.
         visible &= ~((robot[c] < t - config.surface_margin_m) & ~on_object)
-    if view.robot_depth_m is not None and config.zorder_sigmas > 0:
+    if view.robot_depth_m is not None and config.zorder_sigmas > 0 and amodal.any():
         # The object model in front of the robot's meshes, and the reading not contradicting it beyond the sensor's
         # noise at that range: the object, not the hand it is in front of (a fork before the flange).
         robot = view.robot_depth_m[c]
         sigma = sensor_sigma_m(view.depth_m, view.robot_depth_m, config)
         tolerance = np.maximum(config.zorder_sigmas * _sigma_at(sigma, t), config.zorder_min_m)
-        agrees = ~valid | (np.abs(depth - t) <= tolerance)
-        before_robot = amodal & (t < robot - tolerance) & agrees
+        # A reading decides where there is one; where there is none, only the model's interior does (its outline is
+        # uncertain by the band, and a stereo shadow beside the outline reads nothing either).
+        interior = cv2.erode(render.mask[c].astype(np.uint8), scaled_kernel(2 * config.band_px + 1, W)).astype(bool)
+        agrees = np.where(valid, amodal & (np.abs(depth - t) <= tolerance), interior)
+        before_robot = (t < robot - tolerance) & agrees
         robot_here[c] &= ~before_robot
         visible |= before_robot
     else:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
@@ -314,14 +315,14 @@ def test_a_shadow_the_other_views_see_through_is_not_object_and_a_shaft_none_rea
     assert checked[unread[0]].mean() > 0.9  # a few edge pixels of the 2 px shaft may fall between the tried depths
 
 
-def _thin_bar_before_a_plate(bar_gap_m: float):
+def _thin_bar_before_a_plate(bar_gap_m: float, bar_width_m: float = 0.008):
     """(model, view, bar mask): a thin bar (the object, 8 mm wide: a fork's handle) held ``bar_gap_m`` in front of a
     robot plate (the flange) 1.2 m from the camera, a wall behind; the bar's colour close to the plate's, so colour
     cannot tell them; readings with 2 mm noise; pass 1 labelled the bar robot (the plate's render covers it)."""
     rng = np.random.default_rng(5)
     T_camera_gripper = make_T(t=np.array([0.0, 0.0, 1.2]))
     plate_z = 0.02
-    bar = _mesh((0.008, 0.16, 0.008), make_T(t=np.array([0.0, 0.0, plate_z - bar_gap_m - 0.004])))
+    bar = _mesh((bar_width_m, 0.16, 0.008), make_T(t=np.array([0.0, 0.0, plate_z - bar_gap_m - 0.004])))
     plate = _mesh((0.12, 0.2, 0.02), make_T(t=np.array([0.0, 0.0, plate_z + 0.01])))
     wall = _mesh((3.0, 3.0, 0.01), make_T(t=np.array([0.0, 0.0, 2.5])))
     bar_depth, plate_depth = _render([bar], T_camera_gripper), _render([plate], T_camera_gripper)
@@ -342,10 +343,14 @@ def test_a_thin_object_in_front_of_the_hand_is_object_not_robot():
     result = relabel_frame(model, view, RelabelConfig())
     assert (result.labels[bar] == LABEL_OBJECT).mean() > 0.9
     assert (result.labels[np.isfinite(view.robot_depth_m) & ~bar] == LABEL_ROBOT).mean() > 0.95
-    # Without readings on it (a dark fork the stereo camera cannot match), the model in front of the hand decides.
+    # Without readings on it (a dark handle the stereo camera cannot match), the model in front of the hand decides
+    # inside its outline band; the band itself, without readings, could be a stereo shadow beside the model.
+    model, view, bar = _thin_bar_before_a_plate(0.02, 0.04)
     dark = PassView(np.where(bar, np.nan, view.depth_m).astype(np.float32), view.rgb, view.labels,
                     view.T_gripper_camera, CAMERA, view.robot_depth_m, view.key)
-    assert (relabel_frame(model, dark, RelabelConfig()).labels[bar] == LABEL_OBJECT).mean() > 0.9
+    labels = relabel_frame(model, dark, RelabelConfig()).labels
+    interior = cv2.erode(bar.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    assert (labels[interior] == LABEL_OBJECT).all()
 
 
 def test_the_sensor_noise_is_measured_on_the_robot_and_grows_with_depth_squared():
@@ -354,3 +359,11 @@ def test_the_sensor_noise_is_measured_on_the_robot_and_grows_with_depth_squared(
     assert sigma_m == pytest.approx(0.002, rel=0.15) and at_m == pytest.approx(1.22, abs=0.01)  # 2 mm drawn at 1.22 m
     assert _sigma_at((sigma_m, at_m), np.array([2 * at_m]))[0] == pytest.approx(4 * sigma_m)
     assert sensor_sigma_m(view.depth_m, np.where(bar, view.robot_depth_m, np.nan), RelabelConfig()) is None  # too few
+
+
+def test_a_frame_where_the_model_is_out_of_view_is_labelled_without_an_object():
+    model, view, bar = _thin_bar_before_a_plate(0.02)
+    behind = PassView(view.depth_m, view.rgb, np.zeros_like(view.labels), make_T(t=np.array([0.0, 0.0, 5.0])),
+                      CAMERA, view.robot_depth_m, view.key)  # the gripper (and the model) behind the camera
+    result = relabel_frame(model, behind, RelabelConfig())
+    assert result.object_px == 0 and not (result.labels == LABEL_OBJECT).any()
