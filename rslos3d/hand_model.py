@@ -91,7 +91,7 @@ class HandModelConfig:
         """Pass 2's config with the hand's TSDF weight threshold and view count."""
         fusion: FusionConfig = replace(self.relabel.model, weight_threshold=self.view_weight,
                                        min_views=self.min_views)
-        return replace(self.relabel, model=fusion, model_source="object", model_min_view_px=fusion.min_view_px,
+        return replace(self.relabel, model=fusion, model_source="object",
                        min_piece_views=self.min_piece_views)
 
 

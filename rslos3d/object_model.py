@@ -98,10 +98,9 @@ def build_model(views: Iterable[PassView], config: RelabelConfig = RelabelConfig
     ``voxel_m``: the TSDF voxel edge (``model_voxel_m`` of the views; default the fusion config's); ``fused_pixels``:
     what the views' fused pixels are, for the reason (the hand model fuses the arm's unmodelled pixels).
     """
-    fusion = replace(config.model, min_view_px=config.model_min_view_px)
-    if voxel_m is not None:
-        fusion = replace(fusion, voxel_size_m=voxel_m, trunc_voxels=config.model_trunc_voxels,
-                         block_count=config.model_block_count)
+    fusion = config.model if voxel_m is None else replace(config.model, voxel_size_m=voxel_m,
+                                                           trunc_voxels=config.model_trunc_voxels,
+                                                           block_count=config.model_block_count)
     tsdf = TsdfFusion(fusion)
     used = []
     for view in views:

@@ -55,12 +55,6 @@ class RelabelConfig:
     such seeds add wrongly (a table behind the hand) is inconsistent in the gripper frame and carved here."""
     model: FusionConfig = field(default_factory=FusionConfig)
     """How the pass-1 object pixels are fused into the model (the TSDF of ``clouds/``, same defaults but the voxel)."""
-    model_min_view_px: int = 20
-    """A view joins the object model with at least this many fusable pixels (px at 640x480, scaled by area; the
-    clouds' fusion asks 100): a 17 mm cube 2 m away is 200-700 px at 1280x720, 70-230 at 640x480, less after the depth
-    edges, and with the cloud's 100 it had no model at all, so pass 1's verdict stood: the SRN took it for the arm in
-    most frames (skipped). One view's noise is carved (``carve_min_views``, ``min_piece_views``); ``model.min_views``
-    still asks for views enough to tell the object from one view's noise."""
     model_voxel_footprints: float = 1.5
     """The model's TSDF voxel edge in pixel footprints (z / f) at the gripper's median depth, at least the fusion's
     voxel: a voxel finer than a pixel's footprint leaves holes between a view's rays that rays of another view
@@ -181,12 +175,15 @@ class RelabelConfig:
     """... and poor (to be checked by eye first) below this: such sweeps scored 0.56 there, none 0.8 or more."""
     min_object_px: int = 20
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
-    zorder_sigmas: float = 2.5
-    """Where the object model rendered at the pose lies in front of the robot's meshes (the learned hand included) by
-    more than this many of the sensor's noise sigmas at that range, and the reading (if any) agrees with the model as
-    closely, the pixel is object, not robot (a thin object between the flange and the camera). The noise is measured
-    on the view's own robot (``sensor_sigma_m``) and grows as z^2, a stereo camera's sigma_z = z^2 sigma_d / (f B);
-    2.5 sigmas: a reading on the hand is told from one on the object 99 % of the time (0: off)."""
+    zorder_sigmas: float = 0.0
+    """Z-order with the hand (0: off, the default): where the object model rendered at the pose lies in front of the
+    robot's meshes (the learned hand included) by more than this many of the sensor's noise sigmas at that range, and
+    the reading agrees with the model as closely (without a reading: the model's interior, less its outline band), the
+    pixel is object, not robot (a thin object between the flange and the camera). The noise is measured on the view's
+    own robot (``sensor_sigma_m``) and grows as z^2, a stereo camera's sigma_z = z^2 sigma_d / (f B). Off by default:
+    at 2.5 sigmas the development sets gave panda_far seed 0 object mIoU 0.646 against 0.712 off (the model's own
+    errors beside the hand lie in front of its meshes too), the Med7 seed 0 set 0.856 either way, and the far front set
+    (objects between hand and camera) was not yet one a labeller could call held when it was chosen."""
     zorder_min_m: float = 0.005
     """... never closer than this, m: a structured-light or synthetic camera's robot residual is mostly mesh error, not
     noise, and a model a few mm in front of a link's mesh is that mesh's own error."""
@@ -207,7 +204,7 @@ class RelabelConfig:
         check_number(self, "carve_min_agreement", self.carve_min_agreement, 0, 1)
         for name in ("carve_min_views", "grabcut_iterations"):
             check_number(self, name, getattr(self, name), 1, integer=True)
-        for name in ("free_space_views", "band_px", "model_min_view_px", "sigma_min_px"):  # 0: no check, no band
+        for name in ("free_space_views", "band_px", "sigma_min_px"):  # 0: no free-space check, no colour band
             check_number(self, name, getattr(self, name), 0, integer=True)
         check_choice(self, "carve_pass1_robot", self.carve_pass1_robot, CARVE_PASS1_ROBOT)
         check_choice(self, "model_source", self.model_source, MODEL_SOURCES)

@@ -107,13 +107,15 @@ def _ycb(*names: str) -> list[str]:
 
 FAR_VARIANTS: dict[str, dict] = {
     "clear": {"touching_share": 0.0, "gap_clear_m": (0.02, 0.06)},
-    "front": {"placement": "front"},
+    "front": {"placement": "front", "front_max_m": 0.15},
     "small": {},
     "dark": {},
     "mixed": {},
 }
 """``CompositeConfig`` overrides of each kind of far set: ``clear`` objects held 2-6 cm off the hand touching nothing;
-``front`` between the hand and the camera (touching it or held 1-5 cm clear, as by default); the others as by default.
+``front`` between the hand and the camera (touching it or held 1-5 cm clear, as by default), started 15 cm out from the
+hand's middle (held: from 50 cm out the objects ended 9-34 cm before the hand, outside the held-object sphere, and no
+labeller could call them held); the others as by default.
 Every far set also takes its recording's sensor profile as ``sensor_holes``."""
 FAR_SETS = {
     "far_dev": [("panda_d435", 100, _ycb("apple", "banana") + ["marker", "screwdriver"], "clear"),

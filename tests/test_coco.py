@@ -428,7 +428,9 @@ def test_downstream_script_trains_on_both_label_sources_and_reports_the_ratio(co
     result = json.loads((work / "result.json").read_text())
     runs = result["runs"]["0"]
     assert set(runs) == {"rslos3d", "ground truth"}
-    assert runs["rslos3d"]["train_images"] == runs["ground truth"]["train_images"] >= 4  # the same frames
+    # The same frames, but for one whose labelled object falls under COCO's min area (the banana of frame 2 is 25 px
+    # in gt at 320x240, the area's floor; its label, without the pixels no reading supports, 19).
+    assert runs["ground truth"]["train_images"] >= runs["rslos3d"]["train_images"] >= 4
     assert runs["rslos3d"]["classes"] == ["banana", "mug"]
     config = result["settings"]["config"]
     assert ((config["backbone"], config["norm"], config["epochs"], config["augment"]["crop_px"])

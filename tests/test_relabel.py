@@ -339,8 +339,9 @@ def _thin_bar_before_a_plate(bar_gap_m: float, bar_width_m: float = 0.008):
 
 
 def test_a_thin_object_in_front_of_the_hand_is_object_not_robot():
+    zorder = RelabelConfig(zorder_sigmas=2.5)
     model, view, bar = _thin_bar_before_a_plate(0.02)
-    result = relabel_frame(model, view, RelabelConfig())
+    result = relabel_frame(model, view, zorder)
     assert (result.labels[bar] == LABEL_OBJECT).mean() > 0.9
     assert (result.labels[np.isfinite(view.robot_depth_m) & ~bar] == LABEL_ROBOT).mean() > 0.95
     # Without readings on it (a dark handle the stereo camera cannot match), the model in front of the hand decides
@@ -348,7 +349,7 @@ def test_a_thin_object_in_front_of_the_hand_is_object_not_robot():
     model, view, bar = _thin_bar_before_a_plate(0.02, 0.04)
     dark = PassView(np.where(bar, np.nan, view.depth_m).astype(np.float32), view.rgb, view.labels,
                     view.T_gripper_camera, CAMERA, view.robot_depth_m, view.key)
-    labels = relabel_frame(model, dark, RelabelConfig()).labels
+    labels = relabel_frame(model, dark, zorder).labels
     interior = cv2.erode(bar.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
     assert (labels[interior] == LABEL_OBJECT).all()
 
@@ -365,5 +366,5 @@ def test_a_frame_where_the_model_is_out_of_view_is_labelled_without_an_object():
     model, view, bar = _thin_bar_before_a_plate(0.02)
     behind = PassView(view.depth_m, view.rgb, np.zeros_like(view.labels), make_T(t=np.array([0.0, 0.0, 5.0])),
                       CAMERA, view.robot_depth_m, view.key)  # the gripper (and the model) behind the camera
-    result = relabel_frame(model, behind, RelabelConfig())
+    result = relabel_frame(model, behind, RelabelConfig(zorder_sigmas=2.5))
     assert result.object_px == 0 and not (result.labels == LABEL_OBJECT).any()
