@@ -21,6 +21,7 @@ from rslos3d.foreground import SEGMENTERS, ForegroundConfig
 from rslos3d.fusion import FusionConfig
 from rslos3d.maskrcnn import FinetuneConfig
 from rslos3d.metrics import CLASSES
+from rslos3d.no_reading import NoReadingConfig
 from rslos3d.objectmask import ObjectConfig
 from rslos3d.pipeline import CollectConfig
 from rslos3d.refine import REFINE_MODES, RefineConfig
@@ -84,6 +85,14 @@ BAD = [
     (ObjectConfig, "open_px", [-3, 3.5]),
     (ObjectConfig, "min_object_px", [-50]),
     (ObjectConfig, "model_occluder_margin_m", [-0.02, NAN]),
+    (NoReadingConfig, "outline_close_px", [-1, 2.5]),
+    (NoReadingConfig, "outline_band_px", [-0.5, NAN]),
+    (NoReadingConfig, "background_ring_px", [-12, 1.5]),
+    (NoReadingConfig, "colour_odds", [0.0, -1.0, NAN]),
+    (NoReadingConfig, "min_samples_px", [-10]),
+    (RelabelConfig, "zorder_sigmas", [-1.0, NAN]),
+    (RelabelConfig, "zorder_min_m", [-0.005, NAN]),
+    (RelabelConfig, "sigma_min_px", [-1, 2.5]),
     (BrowatzkiConfig, "inner_box_px", [0, -270, 270.5]),
     (BrowatzkiConfig, "outer_box_px", [270, 200]),  # not beyond the inner box: no ring to sample
     (BrowatzkiConfig, "likelihood_threshold", [0.0, -1e-15, INF]),
@@ -195,11 +204,12 @@ def test_a_bad_field_fails_naming_it(config, name, value):
 
 
 def test_every_numeric_and_choice_field_is_validated():
-    """Each field of the five configs is in ``BAD`` (switches, bools, are the only ones left out)."""
+    """Each field of the six configs is in ``BAD`` (switches, bools, and nested configs, checked as their own class,
+    are the only ones left out)."""
     covered = {(config, name) for config, name, _ in BAD}
-    for config in (ForegroundConfig, RefineConfig, CalibConfig, ObjectConfig, BrowatzkiConfig):
+    for config in (ForegroundConfig, RefineConfig, CalibConfig, ObjectConfig, BrowatzkiConfig, NoReadingConfig):
         for f in fields(config):
-            if not isinstance(getattr(config(), f.name), bool):
+            if not isinstance(getattr(config(), f.name), (bool, NoReadingConfig)):
                 assert (config, f.name) in covered, f"{config.__name__}.{f.name}"
 
 
