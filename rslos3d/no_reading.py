@@ -109,10 +109,10 @@ def supported_without_reading(obj: np.ndarray, depth_m: np.ndarray, rgb: np.ndar
     without = candidate & ~valid
     if not without.any():
         return obj
-    keep = candidate & valid
+    with_reading = candidate & valid
+    keep = with_reading.copy()
     if covered is not None:
         keep |= without & covered[c]
-    with_reading = candidate & valid
     if with_reading.any():
         closed = cv2.morphologyEx(with_reading.astype(np.uint8), cv2.MORPH_CLOSE, close_kernel).astype(bool)
         band_px = max(MIN_OUTLINE_BAND_PX, config.outline_band_px * scale)

@@ -204,7 +204,7 @@ class RelabelConfig:
         check_number(self, "carve_min_agreement", self.carve_min_agreement, 0, 1)
         for name in ("carve_min_views", "grabcut_iterations"):
             check_number(self, name, getattr(self, name), 1, integer=True)
-        for name in ("free_space_views", "band_px", "sigma_min_px"):  # 0: no free-space check, no colour band
+        for name in ("free_space_views", "band_px", "sigma_min_px"):  # 0: no free-space check, no band, no noise
             check_number(self, name, getattr(self, name), 0, integer=True)
         check_choice(self, "carve_pass1_robot", self.carve_pass1_robot, CARVE_PASS1_ROBOT)
         check_choice(self, "model_source", self.model_source, MODEL_SOURCES)
