@@ -99,18 +99,25 @@ class ModelResiduals:
     model_px: int
     halo_px: float = 0.0
     """The sensor's halo past the silhouette (``halo_width_px``), px of this image; 0 where it was not measured."""
+    hand_nearer_m: float = float("nan")
+    """Arm sweeps: how much nearer than the rendered hand the empty hand's own readings come (``nearer_quantile_m``
+    over the hand's readings, m): mesh error, noise and calibration together; NaN where not measured."""
 
     @classmethod
     def from_dict(cls, data: dict) -> ModelResiduals:
         """The inverse of ``to_dict`` (report.json's per-frame ``model``)."""
-        depth = data["depth_residual_m"]
+        depth, nearer = data["depth_residual_m"], data.get("hand_nearer_m")
         return cls(data["silhouette_iou"], float("nan") if depth is None else depth, data["model_px"],
-                   float(data.get("halo_px") or 0.0))
+                   float(data.get("halo_px") or 0.0), float("nan") if nearer is None else float(nearer))
 
     def to_dict(self) -> dict:
-        return {"silhouette_iou": round(self.silhouette_iou, 4),
-                "depth_residual_m": None if not np.isfinite(self.depth_residual_m) else round(self.depth_residual_m, 5),
-                "model_px": self.model_px, "halo_px": round(self.halo_px, 2)}
+        fields = {"silhouette_iou": round(self.silhouette_iou, 4),
+                  "depth_residual_m": None if not np.isfinite(self.depth_residual_m) else round(self.depth_residual_m,
+                                                                                                5),
+                  "model_px": self.model_px, "halo_px": round(self.halo_px, 2)}
+        if np.isfinite(self.hand_nearer_m):
+            fields["hand_nearer_m"] = round(self.hand_nearer_m, 5)
+        return fields
 
 
 def _grow(mask: np.ndarray, radius_px: float) -> np.ndarray:
@@ -186,6 +193,20 @@ def model_residuals(foreground: np.ndarray, model_depth_m: np.ndarray, depth_m: 
     residual = (depth_m - model_depth_m)[inner & np.isfinite(depth_m)]
     residual = residual[residual <= 0.1]  # readings far behind the model are the background through a gap
     return ModelResiduals(iou, float(np.median(residual)) if residual.size else float("nan"), int(visible.sum()))
+
+
+def nearer_quantile_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, region: np.ndarray, quantile: float,
+                      min_readings: int) -> float:
+    """How much nearer than the rendered robot its own readings come inside ``region``: the ``quantile`` of rendered
+    minus measured z-depth (m, positive = the reading in front of the mesh) over the region's readings on the render,
+    NaN with fewer than ``min_readings`` of them. Measured on the empty hand of arm sweeps, it is what a reading in
+    front of the hand's mesh can be without anything held: mesh error, the sensor's noise at that range and
+    calibration, all at once. Arrays (H, W): ``depth_m`` / ``robot_depth_m`` float z-depth (NaN: none), ``region``
+    bool."""
+    nearer = (robot_depth_m - depth_m)[region & np.isfinite(robot_depth_m) & np.isfinite(depth_m)]
+    if nearer.size < max(min_readings, 1):
+        return float("nan")
+    return float(np.quantile(nearer, quantile))
 
 
 HALO_SECTORS = 8

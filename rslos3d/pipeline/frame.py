@@ -29,7 +29,7 @@ from ..raycast import Box, grow_box, mask_box
 from ..refine import refine
 from ..report import FrameOutcome
 from ..robot import RobotModel
-from ..robot_check import ModelResiduals, check_robot_mask, halo_width_px, model_residuals
+from ..robot_check import ModelResiduals, check_robot_mask, halo_width_px, model_residuals, nearer_quantile_m
 from ..robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
 from ..srn.model import ArmSegmenter
 from ..sweep import FrameData, FrameRecord, Sweep
@@ -88,12 +88,16 @@ def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
 
 
 def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig,
-                timer: StageTimer, halo_px: float = 0.0) -> FrameLabels:
+                timer: StageTimer, halo_px: float = 0.0, occluder_margin_m: float | None = None,
+                srn_overruled: bool = False) -> FrameLabels:
     """Labels one frame (``FrameLabels``). The robot's meshes are rendered once, in the box of its foreground: the
     model check, the URDF arm mask and pass 2 (``FrameLabels.robot_render``) all take that render.
 
     ``halo_px``: the camera's halo past outlines (measured on the arm sweeps' robot at the hand; 0: none known):
-    object sweeps keep it off the robot's outline and decide the object's outline within it by colour."""
+    object sweeps keep it off the robot's outline and decide the object's outline within it by colour.
+    ``occluder_margin_m``: a reading this much nearer than the rendered robot is something in front of it (the
+    arm sweeps' ``occluder_margin_m``); None: ``ObjectConfig.model_occluder_margin_m``. ``srn_overruled``: such a
+    reading is not arm whatever the SRN says (``objectmask.srn_overruled``)."""
     sweep, robot = context.sweep, context.robot
     skip = lambda reason: FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", reason), None, None)  # noqa: E731
     if not all(math.isfinite(v) for v in frame.joints.values()):
@@ -129,7 +133,9 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return skip("nothing seeded: no link passed the depth test D <= z + lambda")
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
-    residuals, on_model, robot_render = None, None, None
+    residuals, on_model, in_front, robot_render = None, None, None, None
+    if occluder_margin_m is None:
+        occluder_margin_m = config.objects.model_occluder_margin_m
     if context.mesh is not None and mask.any():
         with timer("model_check"):
             camera = sweep.camera
@@ -138,9 +144,14 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
             robot_render = (box, render.depth_m[box[0]:box[1], box[2]:box[3]])
             measured = model_residuals(mask, render.depth_m, data.depth_m, config.model_check)
-            residuals = replace(measured, halo_px=frame_halo_px(data.depth_m, render.depth_m, measured,
-                                                                foreground.held_region, T_base_link, T_base_camera,
-                                                                sweep, config)).to_dict()
+            measured = replace(measured, halo_px=frame_halo_px(data.depth_m, render.depth_m, measured,
+                                                               foreground.held_region, T_base_link, T_base_camera,
+                                                               sweep, config))
+            if sweep.kind == "arm":
+                measured = replace(measured, hand_nearer_m=frame_hand_nearer_m(data.depth_m, render.depth_m,
+                                                                               T_base_link, T_base_camera, sweep,
+                                                                               config))
+            residuals = measured.to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region,
                                     halo_px)
             if sweep.kind != "object" and config.model_check.outline_by_colour:
@@ -148,7 +159,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
                 band_px = residuals["halo_px"] + tolerance_px  # the outline's uncertainty: halo, render overhang
                 mask = trim_halo(mask, data.rgb, band_px, np.zeros_like(mask))
             # The rendered robot (its URDF meshes and the learned hand) where nothing measured is in front of it.
-            on_model = visible_robot_mask(render, data.depth_m, config.objects.model_occluder_margin_m)
+            on_model = visible_robot_mask(render, data.depth_m, occluder_margin_m)
+            in_front = np.isfinite(render.depth_m) & ~on_model  # a reading that far in front of the meshes
     area_scale = sweep.camera.area_scale
     pixels = int(mask.sum())
     if pixels < config.min_foreground_px * area_scale:
@@ -167,6 +179,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             arm = context.arm_mask(data, T_base_link, T_base_camera)
             if on_model is not None and config.objects.subtract_model_surface:
                 arm = arm | on_model
+                if srn_overruled and in_front is not None:
+                    arm &= ~in_front
     with timer("object"):
         obj = object_mask(mask, arm, config.objects, foreground.held_region)
         if halo_px >= 1:
@@ -195,19 +209,37 @@ def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: Mod
     silhouette = np.isfinite(robot_depth_m)
     if not np.isfinite(residuals.depth_residual_m) or not silhouette.any():
         return 0.0
-    T_camera_gripper = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link]
     if held_region is not None:
         region, depth = silhouette & ~held_region, depth_m
     else:
-        center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m]))
-        region = held_object_region(robot_depth_m, sweep.camera, center, config.foreground.held_object_radius_m) & \
-            silhouette
-        tool = in_tool_cylinder(depth_m, sweep.camera, T_camera_gripper, config.hand.tool_radius_m,
-                                config.hand.tool_reach_m)
-        depth = np.where(tool, np.nan, depth_m).astype(np.float32)
+        region, depth = _empty_hand(depth_m, robot_depth_m, T_base_link, T_base_camera, sweep, config)
     search_px = max(1, round(config.model_check.halo_search_px * sweep.camera.width / REFERENCE_WIDTH_PX))
     return halo_width_px(depth, robot_depth_m, region, residuals.depth_residual_m, search_px,
                          config.model_check.agree_margin_m)
+
+
+def frame_hand_nearer_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, T_base_link: dict, T_base_camera: np.ndarray,
+                        sweep: Sweep, config: CollectConfig) -> float:
+    """Arm sweeps: how much nearer than the rendered hand its own readings come in one frame (m,
+    ``robot_check.nearer_quantile_m`` over the render within the held-object sphere, without the tool cylinder's
+    readings); NaN with too few readings. The object sweeps' occluder margin is taken from it (``ObjectConfig``)."""
+    region, depth = _empty_hand(depth_m, robot_depth_m, T_base_link, T_base_camera, sweep, config)
+    objects = config.objects
+    return nearer_quantile_m(depth, robot_depth_m, region, objects.occluder_quantile,
+                             round(objects.occluder_min_readings * sweep.camera.area_scale))
+
+
+def _empty_hand(depth_m: np.ndarray, robot_depth_m: np.ndarray, T_base_link: dict, T_base_camera: np.ndarray,
+                sweep: Sweep, config: CollectConfig) -> tuple[np.ndarray, np.ndarray]:
+    """An arm frame's rendered robot within the held-object sphere ((H, W) bool) and its depth (m) without the
+    readings where an unmodelled tool can be (NaN there): the empty hand, as the object sweeps will hold things."""
+    T_camera_gripper = inv_T(T_base_camera) @ T_base_link[sweep.robot.gripper_link]
+    center = apply_T(T_camera_gripper, np.array([0.0, 0.0, config.foreground.grasp_offset_m]))
+    region = held_object_region(robot_depth_m, sweep.camera, center, config.foreground.held_object_radius_m) & \
+        np.isfinite(robot_depth_m)
+    tool = in_tool_cylinder(depth_m, sweep.camera, T_camera_gripper, config.hand.tool_radius_m,
+                            config.hand.tool_reach_m)
+    return region, np.where(tool, np.nan, depth_m).astype(np.float32)
 
 
 def _label_browatzki(context: SweepContext, frame: FrameRecord, data: FrameData, T_base_link: dict,

@@ -22,6 +22,7 @@ from ..errors import InputError
 from ..evaluation import evaluate
 from ..fusion import View
 from ..imageio import remove_temporaries, write_json_atomic
+from ..objectmask import occluder_margin_m, srn_overruled
 from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_sweep
 from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord, count_status
 from ..report_markdown import write_reports
@@ -244,10 +245,13 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
         resumed += label_sweep(sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
                                context.sweep.frames)
     arm_halos: dict[str, list[float]] = {}  # the sensor's halo at the hand, per camera file, from the arm sweeps
+    arm_nearer: dict[str, list[float]] = {}  # how near the empty hand's readings come, likewise
     names_of = {c.sweep.name: c.sweep for c in first if c.sweep.kind == "arm"}
     for outcome in outcomes:
         if outcome.sweep in names_of and outcome.model and "halo_px" in outcome.model:
             arm_halos.setdefault(camera_source(names_of[outcome.sweep]), []).append(outcome.model["halo_px"])
+        if outcome.sweep in names_of and outcome.model and outcome.model.get("hand_nearer_m") is not None:
+            arm_nearer.setdefault(camera_source(names_of[outcome.sweep]), []).append(outcome.model["hand_nearer_m"])
     if later and config.hand.enabled and config.method == "rslos":
         with timer("hand_model"):
             hands.update(learn_hands([c for c in first if c.sweep.kind == "arm"], out, config))
@@ -283,7 +287,9 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 camera_halos = arm_halos.get(camera_source(context.sweep), ())
                 halo_px = float(np.median(camera_halos)) if camera_halos and config.objects.halo_by_colour else 0.0
                 srn = (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None
-                job = sweep_job(context, out, config, arm, srn, hand_mesh, halo_px)
+                nearer = arm_nearer.get(camera_source(context.sweep), ())
+                job = sweep_job(context, out, config, arm, srn, hand_mesh, halo_px,
+                                occluder_margin_m(nearer, config.objects), srn_overruled(nearer, config.objects))
                 handed: dict[str, Pass1Frame] = {}
                 resumed += label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
                 if config.relabels(context.sweep):

@@ -59,6 +59,11 @@ class SweepJob:
     """The robot's learned unmodelled hand (``OUT/hand/*.ply``, gripper frame), added to its meshes; None: none."""
     halo_px: float = 0.0
     """The camera's halo past outlines (median over its arm sweep frames, at the hand), px; 0: none known."""
+    occluder_margin_m: float | None = None
+    """A reading this much nearer than the rendered robot is in front of it (``occluder_margin_m`` of the camera's
+    arm sweeps), m; None: the config's fixed margin."""
+    srn_overruled: bool = False
+    """Such a reading is not arm whatever the SRN says (``objectmask.srn_overruled`` of the camera's arm sweeps)."""
 
     def label_path(self, frame_id: str) -> Path:
         return self.out / self.labels_folder / self.sweep.name / f"{frame_id}.png"
@@ -134,7 +139,7 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     sweep = job.sweep
     try:
         outcome, labels, data, robot_render = label_frame(_worker_context(job), frame, job.config, timer,
-                                                          job.halo_px)
+                                                          job.halo_px, job.occluder_margin_m, job.srn_overruled)
     except Exception as error:  # one bad frame never stops a sweep: it is reported instead
         outcome, labels, data, robot_render = FrameOutcome(sweep.name, frame.id, "skipped",
                                                            f"failed: {type(error).__name__}: {error}"), None, None, None
@@ -182,7 +187,8 @@ def label_sweep(job: SweepJob, engine: Engine, journal: Journal, timer: StageTim
 
 
 def sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str = "none",
-              srn_checkpoint: Path | None = None, hand_mesh: Path | None = None, halo_px: float = 0.0) -> SweepJob:
+              srn_checkpoint: Path | None = None, hand_mesh: Path | None = None, halo_px: float = 0.0,
+              occluder_margin_m: float | None = None, srn_overruled: bool = False) -> SweepJob:
     """The job of one sweep: its settings without its frames, the overlay frames (evenly spaced), where its labels
     go (``pass1/`` when pass 2 follows) and whether the workers hand the frames over to pass 2."""
     sweep = context.sweep
@@ -192,7 +198,8 @@ def sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str 
     relabels = config.relabels(sweep)
     return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
                     str(resolve_device(config.srn.device)), frozenset(ids),
-                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep), hand_mesh, halo_px)
+                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep), hand_mesh, halo_px,
+                    occluder_margin_m, srn_overruled)
 
 
 def pending_frames(context: SweepContext, out: Path, journal: Journal, config: CollectConfig) -> list[FrameRecord]:
