@@ -48,13 +48,13 @@ PNG_STRATEGY_LABELS = cv2.IMWRITE_PNG_STRATEGY_RLE
 
 
 def write_png(path: str | Path, image: np.ndarray, strategy: int = PNG_STRATEGY_PHOTO) -> None:
-    """Writes ``image`` as PNG atomically: (H, W) uint8/uint16 or (H, W, 3) uint8 RGB.
+    """Writes ``image`` as PNG atomically: (H, W) uint8/uint16, (H, W, 3) uint8 RGB or (H, W, 4) uint8 RGBA.
 
     Huffman-only coding of camera images is ~1.5x faster than OpenCV's default and, on sensor
     noise, gives smaller files (measured: 16 vs 34 ms and 463 vs 529 KB for a 640x480 render).
     """
     if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+        image = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
     ok, encoded = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, strategy])
     if not ok:
         raise ValueError(f"{path}: OpenCV could not encode an image of {_describe(image)} as PNG")

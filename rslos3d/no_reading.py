@@ -8,12 +8,14 @@ lies inside the held-object region; grown into by GrabCut's smoothing or a regio
 large as the object. So (both passes) a candidate object pixel without a reading stays object only where
 
 1. the sweep's object model, rendered at the frame's pose, covers it (pass 2's ``covered``), or
-2. it lies inside the outline of the candidate's pixels that *have* readings (their closing by ``outline_close_px``,
+2. behind a fixed camera whose static scene is known there (``static_scene``): its colour is not the scene's (a pixel
+   showing the scene's own colour is the scene, whatever else says), or, where the scene is unknown,
+3. it lies inside the outline of the candidate's pixels that *have* readings (their closing by ``outline_close_px``,
    holes filled: a dark stripe across a mug, a specular spot; and the rim ``outline_band_px`` wide that a depth edge
    costs on the object's own side) **and** its colour is likelier the object's (learned
    from those pixels with readings) than the local background's (the ring around the candidate, off the robot).
 
-A pixel that fails both is not object. Pure functions over arrays; the thresholds are ``NoReadingConfig``'s.
+A pixel that fails these is not object. Pure functions over arrays; the thresholds are ``NoReadingConfig``'s.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import numpy as np
 from .contract import REFERENCE_WIDTH_PX
 from .errors import check_number
 from .refine import fill_holes, grown_mask_box, scaled_kernel
+from .static_scene import SceneChange
 
 MIN_OUTLINE_BAND_PX = 2.0
 """The rim band is never narrower than this in the image's own pixels: a depth edge costs a reading on each side of it
@@ -81,7 +84,7 @@ def colour_density(index: np.ndarray, where: np.ndarray) -> np.ndarray:
 
 def supported_without_reading(obj: np.ndarray, depth_m: np.ndarray, rgb: np.ndarray, robot_here: np.ndarray,
                               config: NoReadingConfig = NoReadingConfig(),
-                              covered: np.ndarray | None = None) -> np.ndarray:
+                              covered: np.ndarray | None = None, change: SceneChange | None = None) -> np.ndarray:
     """``obj`` (H, W) bool less its pixels without a reading that have no positive evidence (module docstring).
 
     Args:
@@ -90,10 +93,13 @@ def supported_without_reading(obj: np.ndarray, depth_m: np.ndarray, rgb: np.ndar
         rgb: (H, W, 3) uint8 the frame's image.
         robot_here: (H, W) bool pixels never sampled as background (the robot: its rendered meshes, the arm mask).
         covered: (H, W) bool where the object model rendered at the frame's pose covers the image (pass 2), or None.
+        change: where the frame's colour is not the static scene's, and where that scene is known
+            (``static_scene.scene_change``), or None (a moving camera).
 
     Returns:
-        (H, W) bool, a subset of ``obj``: every pixel with a reading kept, a pixel without one kept where covered or
-        inside the outline of the readings and likelier the object's colour.
+        (H, W) bool, a subset of ``obj``: every pixel with a reading kept, a pixel without one kept where covered, or
+        (scene known) not the scene's colour, or (scene unknown) inside the outline of the readings and likelier the
+        object's colour.
     """
     if not config.enabled or not obj.any():
         return obj
@@ -113,7 +119,10 @@ def supported_without_reading(obj: np.ndarray, depth_m: np.ndarray, rgb: np.ndar
     keep = with_reading.copy()
     if covered is not None:
         keep |= without & covered[c]
-    if with_reading.any():
+    if change is not None:  # behind a fixed camera: the scene's colour decides wherever it is known
+        keep |= without & change.changed[c]
+        without = without & ~change.known[c]
+    if with_reading.any() and without.any():
         closed = cv2.morphologyEx(with_reading.astype(np.uint8), cv2.MORPH_CLOSE, close_kernel).astype(bool)
         band_px = max(MIN_OUTLINE_BAND_PX, config.outline_band_px * scale)
         outline = cv2.distanceTransform((~fill_holes(closed)).astype(np.uint8), cv2.DIST_L2, 3) <= band_px

@@ -23,7 +23,7 @@ import numpy as np
 
 from .contract import LABEL_BACKGROUND, LABEL_OBJECT, REFERENCE_WIDTH_PX
 from .errors import InputError
-from .foreground import ForegroundConfig
+from .foreground import ForegroundConfig, held_object_region
 from .fusion import View
 from .geometry import pixel_rays
 from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
@@ -40,6 +40,7 @@ from .raycast import Box, grow_box, intersect_boxes, mask_box
 from .relabel import PassView, RelabelConfig, relabel_frame
 from .robot import RobotModel
 from .robot_render import RobotMesh, render_robot
+from .static_scene import SceneColour, StaticSceneConfig, scene_change
 from .sweep import Sweep
 from .timing import StageTimer
 from .transforms import apply_T, inv_T
@@ -136,14 +137,16 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                   foreground: ForegroundConfig = ForegroundConfig(), overlay_ids: frozenset[str] = frozenset(),
                   progress: Callable[[int], None] | None = None, timer: StageTimer | None = None,
                   pass1_labelled: frozenset[str] = frozenset(), handed: Mapping[str, Pass1Frame] | None = None,
-                  fuse: Fuse | None = None, halo_px: float = 0.0) -> SweepPass2:
+                  fuse: Fuse | None = None, halo_px: float = 0.0, scene: SceneColour | None = None,
+                  scene_config: StaticSceneConfig = StaticSceneConfig()) -> SweepPass2:
     """Pass 2 of ``sweep`` from its pass-1 labels in ``out/pass1``: writes labels/, amodal/, overlays/ (see above).
 
     ``mesh``: the robot's visual meshes (None without any); ``foreground``: pass 1's settings (the held region);
     ``pass1_labelled``: the frames pass 1 labelled (without a model, their pass-1 labels become the labels);
     ``handed``: frame id -> what pass 1 kept in memory (those frames are not read, nor their robot rendered again);
     ``fuse``: fuses the final views into the sweep's cloud as they are relabelled (``SweepPass2.fusion``);
-    ``halo_px``: the sweep's sensor halo past outlines (pass 1's median measurement on the robot's outline), px.
+    ``halo_px``: the sweep's sensor halo past outlines (pass 1's median measurement on the robot's outline), px;
+    ``scene``: the fixed camera's static scene colour (``static_scene``; each view's ``PassView.change``), or None.
     ``timer`` accumulates seconds under ``pass2_read`` (images, FK, robot render), ``pass2_model``, ``pass2_carve``,
     ``pass2_relabel``, ``pass2_write`` and ``pass2_fusion``; a sweep too long to hold in memory counts its re-reads
     in the stages.
@@ -156,7 +159,8 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         for frame in sweep.frames:
             view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable, handed.get(frame.id))
             if view is not None:
-                yield replace(view, halo_px=halo_px)
+                change = scene_change(view.rgb, scene, scene_config) if scene is not None else None
+                yield replace(view, halo_px=halo_px, change=change)
 
     if fits_in_memory(sweep, mesh is not None):
         with timer("pass2_read"):
@@ -254,9 +258,10 @@ def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, o
     T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
     T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
     T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera
-    held, within = None, None
+    held, within, reach = None, None, None
     if labels is not None:  # where a held object can be, among pass 1's foreground (the model's source)
         center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, foreground.grasp_offset_m]))
+        reach = held_object_region(depth_m, sweep.camera, center, foreground.held_object_radius_m)
         held = labels != LABEL_BACKGROUND
         points = pixel_rays(sweep.camera)[held] * depth_m[held][:, None]
         held[held] = np.sum((points - center) ** 2, axis=1) < foreground.held_object_radius_m ** 2
@@ -268,7 +273,8 @@ def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, o
         robot_depth = handed.robot_depth_within(within) if handed is not None else None
         if robot_depth is None:
             robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=within).depth_m
-    return PassView(depth_m, rgb, labels, T_gripper_camera, sweep.camera, robot_depth, f"{sweep.name}/{frame.id}", held)
+    return PassView(depth_m, rgb, labels, T_gripper_camera, sweep.camera, robot_depth, f"{sweep.name}/{frame.id}", held,
+                    reach=reach)
 
 
 def _pass1_labels(path: Path, shape: tuple[int, int]) -> np.ndarray | None:

@@ -36,6 +36,7 @@ from .no_reading import NoReadingConfig, supported_without_reading
 from .objectmask import trim_halo
 from .raycast import grow_box, mask_box, union_box
 from .refine import GRABCUT_SEED, scaled_kernel
+from .static_scene import SceneChange, extend_through_change
 from .transforms import apply_T
 
 if TYPE_CHECKING:  # object_model builds on this module's config and views: its types only for the annotations
@@ -227,6 +228,9 @@ class PassView:
             pass 2 works), or None.
         halo_px: the sensor's halo past an outline in this view (stereo foreground fattening, measured on the robot's
             outline: ``robot_check.halo_width_px``), px; 0 where there is none.
+        change: the view against its fixed camera's static scene (``static_scene.SceneChange``), or None.
+        reach: (H, W) bool where a held object can be: the held-object sphere's readings and its image disk's pixels
+            without one (``foreground.held_object_region``); None where pass 1 skipped the frame.
     """
 
     depth_m: np.ndarray
@@ -238,6 +242,8 @@ class PassView:
     key: str = ""
     held_region: np.ndarray | None = None
     halo_px: float = 0.0
+    change: SceneChange | None = None
+    reach: np.ndarray | None = None
 
     def fusion_view(self, source: str = "object") -> View:
         """The view as fusion takes it: the pass-1 object pixels, or (``source='foreground'``) the whole pass-1
@@ -358,7 +364,11 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         visible_depths = t[obj[c] & np.isfinite(t)]
         span_m = (float(visible_depths.min()), float(visible_depths.max())) if visible_depths.size else None
         obj = _extend_without_depth(obj, view, robot_here, colours, config, free_space, span_m)
-    obj = supported_without_reading(obj, view.depth_m, view.rgb, robot_here, config.no_reading, covered)
+    if view.change is not None and view.reach is not None and view.labels is not None:
+        # Behind a fixed camera, pass 1's object pixels whose colour is not the scene's are no patch of the scene the
+        # model should carve: they stay (off the robot), and the object grows from them through the scene changes.
+        obj = extend_through_change(obj, view.change, view.reach, robot_here, view.labels == LABEL_OBJECT)
+    obj = supported_without_reading(obj, view.depth_m, view.rgb, robot_here, config.no_reading, covered, view.change)
     if config.fill_holes_px > 0:
         obj = _fill_small_holes(obj, round(config.fill_holes_px * camera.area_scale))
     full_amodal = np.zeros((H, W), bool)

@@ -161,6 +161,9 @@ class CollectReport:
     """The collect configuration, as JSON."""
     hand: dict | None = None
     """Per robot, the unmodelled hand learned from the arm sweeps (``hand_model``) or why there is none."""
+    cameras: dict | None = None
+    """Per camera file of the object sweeps: what its arm sweeps measured (halo px, occluder margin m, whether depth
+    overrules the SRN, the fixed camera's static scene image or null)."""
 
     def labelled_frames(self) -> list[tuple[str, str]]:
         """(sweep, id) of every labelled frame in report order, object sweeps first."""
@@ -184,6 +187,7 @@ class CollectReport:
             "calibration": self.calibration,
             "time_offset": self.time_offset,
             "hand": self.hand,
+            "cameras": self.cameras,
             "notes": list(self.notes),
             "config": self.config,
         }
@@ -220,7 +224,7 @@ def read_report(path: str | Path) -> CollectReport:
     sweeps = {name: _read_sweep_entry(path, name, entry) for name, entry in raw_sweeps.items()}
     sections = {}
     for key in ("metrics", "clouds", "coco", "cloud_scores", "pass2", "model_check", "calibration", "time_offset",
-                "hand"):
+                "hand", "cameras"):
         value = data.get(key)
         if value is not None and not isinstance(value, dict):
             raise InputError(path, key, "an object or null", type(value).__name__)

@@ -58,7 +58,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
          for s in sweeps},
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
-        summary.time_offset, tuple(notes), config.to_dict(), hand=summary.hand)
+        summary.time_offset, tuple(notes), config.to_dict(), hand=summary.hand, cameras=summary.cameras)
     write_report(summary.out, report)
     lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
              f" ({summary.resumed} taken from an earlier run).", "",
@@ -99,6 +99,18 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
                              f"[{entry['path']}]({entry['path']}) |")
             else:
                 lines.append(f"| {name} | {entry.get('views', 0)} | – | – | none: {entry['reason']} |")
+    if summary.cameras:
+        lines += ["", "## What the arm sweeps measured of each camera", "",
+                  "The sensor's halo past the robot's outline, how much nearer than the rendered robot a reading must "
+                  "be to be something in front of it (and whether it then overrules the SRN), and for a fixed camera "
+                  "the static scene's colour, against which object frames' pixels without a reading are told.", "",
+                  "| camera | halo px | occluder margin mm | depth overrules SRN | static scene |",
+                  "|---|---|---|---|---|"]
+        for source, entry in summary.cameras.items():
+            margin = "fixed" if entry["occluder_margin_m"] is None else f"{1000 * entry['occluder_margin_m']:.1f}"
+            scene = f"[{entry['scene']}]({entry['scene']})" if entry["scene"] else "none (a moving camera, or too few)"
+            lines.append(f"| {source} | {entry['halo_px']:.1f} | {margin} | {'yes' if entry['srn_overruled'] else 'no'}"
+                         f" | {scene} |")
     if summary.time_offset:
         t = summary.time_offset
         moved = ", ".join(t["sweeps_shifted"]) or "none"

@@ -29,6 +29,7 @@ from rslos3d.relabel import RelabelConfig
 from rslos3d.robot_check import ModelCheckConfig
 from rslos3d.srn.augment import AugmentConfig
 from rslos3d.srn.train import TrainConfig
+from rslos3d.static_scene import StaticSceneConfig
 from rslos3d.time_offset import TimeOffsetConfig
 
 NAN, INF = float("nan"), float("inf")
@@ -85,6 +86,17 @@ BAD = [
     (ObjectConfig, "open_px", [-3, 3.5]),
     (ObjectConfig, "min_object_px", [-50]),
     (ObjectConfig, "model_occluder_margin_m", [-0.02, NAN]),
+    (ObjectConfig, "occluder_quantile", [-0.1, 1.5, NAN]),
+    (ObjectConfig, "occluder_min_m", [-0.004, NAN]),
+    (ObjectConfig, "occluder_min_readings", [0, 200.5]),
+    (StaticSceneConfig, "max_camera_motion_m", [-0.002, NAN]),
+    (StaticSceneConfig, "max_camera_motion_deg", [-0.2, INF]),
+    (StaticSceneConfig, "min_frames", [0, 3.5]),
+    (StaticSceneConfig, "robot_margin_px", [-4, 1.5]),
+    (StaticSceneConfig, "change_min_level", [-30.0, NAN]),
+    (StaticSceneConfig, "noise_sigmas", [-4.0, NAN]),
+    (StaticSceneConfig, "shadow_chroma", [-0.03, NAN]),
+    (StaticSceneConfig, "shadow_ratio", [(0.9, 0.5), (-0.1, 0.9), (0.35, 1.5)]),
     (NoReadingConfig, "outline_close_px", [-1, 2.5]),
     (NoReadingConfig, "outline_band_px", [-0.5, NAN]),
     (NoReadingConfig, "background_ring_px", [-12, 1.5]),

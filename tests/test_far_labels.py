@@ -122,3 +122,30 @@ def test_the_robots_outline_halo_is_trimmed_on_a_stereo_arm_frame(tmp_path):
     assert trimmed_iou > untrimmed_iou + 0.005, (trimmed_iou, untrimmed_iou)  # 0.893 against 0.825 when written
     outcomes = json.loads((tmp_path / "out" / "report.json").read_text())["sweeps"][sweeps[0].name]["outcomes"]
     assert np.median([o["model"]["halo_px"] for o in outcomes if o.get("model")]) >= 1.0  # a halo to trim
+
+
+def test_dark_objects_held_clear_before_a_fixed_stereo_camera_are_found_by_the_scene_colour(shared_assets, tmp_path):
+    """A Panda seen from 1.75 m by a stand D435 (960x540, its holes and dark dropout), holding a dark spoon and a black
+    knife 4 cm off the fingers: few readings of their own. The scene colour learned from the arm sweep (its frames'
+    own noise: rendered apart from the object sweeps, no composite) finds them; without it they are half lost."""
+    width, height, fx = 960, 540, 690.0
+    profile, camera_file = tmp_path / "profile.json", tmp_path / "camera.json"
+    joints = [f"panda_joint{i}" for i in range(1, 7)]
+    ranges = dict(zip(joints, ([-0.8, 0.8], [-0.6, 0.6], [-0.8, 0.8], [-2.4, -1.2], [-1.0, 1.0], [1.0, 2.6])))
+    profile.write_text(json.dumps({"sweep_joints": joints, "sweep_ranges": ranges, "stand_distance_m": 1.75,
+                                   "stand_azimuth_rad": -0.9, "stand_elevation_rad": 0.35}))
+    camera_file.write_text(json.dumps({
+        "format": "rslos3d.camera/1", "width": width, "height": height,
+        "K": [[fx, 0, (width - 1) / 2], [0, fx, (height - 1) / 2], [0, 0, 1]], "distortion": [0.0] * 5,
+        "depth_unit_m": 0.001, "mount": {"link": "panda_link0", "T_link_camera": np.eye(4).tolist()}}))
+    sweeps = _render(tmp_path / "data", robot_urdf=shared_assets / "robots" / "panda" / "panda.urdf",
+                     profile_path=profile, camera_path=camera_file, objects=("dark_spoon", "black_knife"),
+                     frames_per_sweep=6, background_frames=1, size=(width, height), seed=4,
+                     held_clearance_m=0.04, noise=SENSORS["realsense-d435"]())
+    config = CollectConfig(arm_mask="model", coco=None, view_page=False)
+    collect(sweeps, tmp_path / "on", config)
+    collect(sweeps, tmp_path / "off", replace(config, static_scene=replace(config.static_scene, enabled=False)))
+    on = evaluate(tmp_path / "on", sweeps)["overall"]["contract"]["object_miou"]
+    off = evaluate(tmp_path / "off", sweeps)["overall"]["contract"]["object_miou"]
+    assert list((tmp_path / "on" / "scene").glob("*.png")), "the fixed camera's scene colour is written"
+    assert on >= 0.55 and on >= off + 0.2, (on, off)  # 0.711 against 0.363 when written

@@ -49,12 +49,13 @@ def test_one_worker_two_workers_and_ray_write_identicalcomparable_outputs(datase
         assert outputs.keys() == reference.keys(), name
         assert [k for k in reference if outputs[k] != reference[k]] == [], name
         assert _statuses(tmp_path / name) == _statuses(tmp_path / "1")
-    # The SRN held by each Ray actor: the same masks as in this process (this tiny SRN leaves no object,
-    # so the per-frame object pixel counts in the reasons are what is compared, with the arm labels).
+    # The SRN held by each Ray actor: the same masks as in this process (the per-frame object pixel counts and the
+    # labels are compared; the SRN's masks are not the URDF's, so the SRN was used).
     for name, flags in {"srn_1": [], "srn_ray": ["--workers", "2", "--engine", "ray"]}.items():
         assert collect_main([str(dataset), "--out", str(tmp_path / name), "--srn", str(srn), *flags]) == 0
     assert _statuses(tmp_path / "srn_ray") == _statuses(tmp_path / "srn_1")
-    assert any("srn arm mask leaves" in (status[3] or "") for status in _statuses(tmp_path / "srn_1"))
+    srn_objects = [status[5] for status in _statuses(tmp_path / "srn_1") if status[0].startswith("object_")]
+    assert srn_objects != [status[5] for status in _statuses(tmp_path / "1") if status[0].startswith("object_")]
     assert comparable_outputs(tmp_path / "srn_ray") == comparable_outputs(tmp_path / "srn_1")
 
 

@@ -22,6 +22,7 @@ from ..refine import RefineConfig
 from ..relabel import RelabelConfig
 from ..robot_check import ModelCheckConfig
 from ..srn.train import TrainConfig
+from ..static_scene import StaticSceneConfig
 from ..sweep import Sweep
 from ..time_offset import TimeOffsetConfig
 
@@ -57,6 +58,10 @@ class CollectConfig:
     """The robot's unmodelled hand (a tool on the flange) learned from the arm sweeps and added to its meshes for the
     object sweeps (``hand_model``; ``enabled=False``: ``collect --no-hand-model``)."""
     objects: ObjectConfig = field(default_factory=ObjectConfig)
+    static_scene: StaticSceneConfig = field(default_factory=StaticSceneConfig)
+    """Behind a fixed camera, the static scene's colour learned from the arm sweeps (``static_scene``): a pixel
+    without a reading is object where its colour is not the scene's, and the object grows through such pixels in the
+    held region (both passes; ``enabled=False``: neither)."""
     browatzki: BrowatzkiConfig = field(default_factory=BrowatzkiConfig)
     srn: TrainConfig = field(default_factory=TrainConfig)
     """How the SRN is trained when no checkpoint is given."""

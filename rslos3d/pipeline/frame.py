@@ -32,10 +32,12 @@ from ..robot import RobotModel
 from ..robot_check import ModelResiduals, check_robot_mask, halo_width_px, model_residuals, nearer_quantile_m
 from ..robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
 from ..srn.model import ArmSegmenter
+from ..static_scene import extend_through_change, scene_change
 from ..sweep import FrameData, FrameRecord, Sweep
 from ..timing import StageTimer
 from ..transforms import apply_T, inv_T
 from .config import CollectConfig
+from .measures import CameraMeasures
 
 
 class FrameLabels(NamedTuple):
@@ -88,16 +90,15 @@ def check_sweep(sweep: Sweep, robot: RobotModel) -> None:
 
 
 def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig,
-                timer: StageTimer, halo_px: float = 0.0, occluder_margin_m: float | None = None,
-                srn_overruled: bool = False) -> FrameLabels:
+                timer: StageTimer, measures: CameraMeasures = CameraMeasures()) -> FrameLabels:
     """Labels one frame (``FrameLabels``). The robot's meshes are rendered once, in the box of its foreground: the
     model check, the URDF arm mask and pass 2 (``FrameLabels.robot_render``) all take that render.
 
-    ``halo_px``: the camera's halo past outlines (measured on the arm sweeps' robot at the hand; 0: none known):
-    object sweeps keep it off the robot's outline and decide the object's outline within it by colour.
-    ``occluder_margin_m``: a reading this much nearer than the rendered robot is something in front of it (the
-    arm sweeps' ``occluder_margin_m``); None: ``ObjectConfig.model_occluder_margin_m``. ``srn_overruled``: such a
-    reading is not arm whatever the SRN says (``objectmask.srn_overruled``)."""
+    ``measures``: what the camera's arm sweeps measured (``CameraMeasures``; none known: the defaults): object sweeps
+    keep its halo off the robot's outline and decide the object's outline within it by colour, take a reading nearer
+    than the rendered robot by its occluder margin as something in front of the robot (and not arm whatever the SRN
+    says, where ``srn_overruled``), and behind a fixed camera take the pixels that are not the static scene's colour as
+    the object's evidence where depth has none."""
     sweep, robot = context.sweep, context.robot
     skip = lambda reason: FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", reason), None, None)  # noqa: E731
     if not all(math.isfinite(v) for v in frame.joints.values()):
@@ -134,6 +135,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
     residuals, on_model, in_front, robot_render = None, None, None, None
+    halo_px = measures.halo_px
+    occluder_margin_m = measures.occluder_margin_m
     if occluder_margin_m is None:
         occluder_margin_m = config.objects.model_occluder_margin_m
     if context.mesh is not None and mask.any():
@@ -179,14 +182,20 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             arm = context.arm_mask(data, T_base_link, T_base_camera)
             if on_model is not None and config.objects.subtract_model_surface:
                 arm = arm | on_model
-                if srn_overruled and in_front is not None:
+                if measures.srn_overruled and in_front is not None:
                     arm &= ~in_front
     with timer("object"):
         obj = object_mask(mask, arm, config.objects, foreground.held_region)
         if halo_px >= 1:
             obj = trim_halo(obj, data.rgb, halo_px, arm)
-        supported = supported_without_reading(obj, data.depth_m, data.rgb, arm, config.objects.no_reading)
-        mask = mask & ~(obj & ~supported)  # a hole beside a link that is neither arm nor object is background
+        change, scene = None, measures.scene()
+        if scene is not None and config.static_scene.enabled:
+            change = scene_change(data.rgb, scene, config.static_scene)
+            if foreground.held_region is not None:
+                obj = extend_through_change(obj, change, foreground.held_region, arm)
+        supported = supported_without_reading(obj, data.depth_m, data.rgb, arm, config.objects.no_reading,
+                                              change=change)
+        mask = (mask & ~(obj & ~supported)) | supported  # a hole beside a link that is neither arm nor object: scene
         obj = supported
     object_px = int(obj.sum())
     if object_px < config.objects.min_object_px * area_scale:  # the labels go on to pass 2's model, if it follows

@@ -22,7 +22,6 @@ from ..errors import InputError
 from ..evaluation import evaluate
 from ..fusion import View
 from ..imageio import remove_temporaries, write_json_atomic
-from ..objectmask import occluder_margin_m, srn_overruled
 from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_sweep
 from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord, count_status
 from ..report_markdown import write_reports
@@ -34,6 +33,7 @@ from .config import OUTPUT_ONLY_FIELDS, SRN_FILE, CollectConfig
 from .frame import SweepContext, check_sweep
 from .hands import hand_key, hand_report, learn_hands
 from .journal import Journal
+from .measures import CameraMeasures, camera_measures, camera_scene, keeps_pose
 from .prepare import apply_time_offset, calibrate_cameras
 from .workers import label_sweep, pending_frames, robot_and_volumes, sweep_job, worker_mesh
 
@@ -66,6 +66,8 @@ class CollectSummary:
     """``collect --time-offset``: the offset applied (s), how it was found and the sweeps it moved."""
     hand: dict | None = None
     """Per robot (URDF, gripper link): the learned unmodelled hand (views, triangles, reach) or why there is none."""
+    cameras: dict | None = None
+    """Per camera file of the object sweeps: what its arm sweeps measured (``measures.CameraMeasures.to_dict``)."""
 
     @property
     def labelled(self) -> int:
@@ -147,8 +149,10 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         pass2: dict[str, dict] = {}
         fused: dict[str, dict] = {}
         hands: dict[tuple[str, str], dict] = {}
+        cameras: dict[str, dict] = {}
         resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
-                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused, hands)
+                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused, hands,
+                                         cameras)
     processed = len(outcomes) - resumed
     clouds = None
     later = [c for c in contexts if c.sweep.kind == "object"]
@@ -158,7 +162,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
     summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
                              clouds, None, pass2=pass2 or None, calibration=calibration,
-                             time_offset=time_offset, hand=hand_report(hands, out))
+                             time_offset=time_offset, hand=hand_report(hands, out), cameras=cameras or None)
     write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json's sweeps
     # The scores against gt (where there is any), the COCO export and the view page only read the outputs: they run
     # side by side, the scores in threads of their own, and the report is written again with all of them.
@@ -228,11 +232,12 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                timer: StageTimer, outcomes: list[FrameOutcome], progress: Callable[[int], None] | None,
                needs_srn: bool, checkpoint: Checkpoint | None, srn_checkpoint: Path | None,
                train_progress: Callable[[str, int, int], None] | None, pass2: dict[str, dict],
-               fused: dict[str, dict], hands: dict[tuple[str, str], dict]) -> tuple[int, SrnRecord | None]:
+               fused: dict[str, dict], hands: dict[tuple[str, str], dict],
+               cameras: dict[str, dict]) -> tuple[int, SrnRecord | None]:
     """Arm and background sweeps, the learned hand of each robot (``hands``, by ``hand_key``), the SRN (trained
     here unless given), then object sweeps, each relabelled by pass 2 after its pass 1 when ``config.passes`` is 2
     (``pass2`` gets each sweep's summary, ``fused`` its cloud's ``fusion.json`` entry, fused from the views pass 2
-    holds): (resumed, SRN report).
+    holds, ``cameras`` what the arm sweeps measured of each object sweep's camera): (resumed, SRN report).
 
     A sweep's pass 2 runs in a thread of this process while the workers label the next sweep's pass 1 (one pass 2
     at a time, so at most two sweeps' frames are held); its outcomes are folded in when it ends. Neither pass
@@ -244,14 +249,9 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     for context in first:
         resumed += label_sweep(sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
                                context.sweep.frames)
-    arm_halos: dict[str, list[float]] = {}  # the sensor's halo at the hand, per camera file, from the arm sweeps
-    arm_nearer: dict[str, list[float]] = {}  # how near the empty hand's readings come, likewise
-    names_of = {c.sweep.name: c.sweep for c in first if c.sweep.kind == "arm"}
-    for outcome in outcomes:
-        if outcome.sweep in names_of and outcome.model and "halo_px" in outcome.model:
-            arm_halos.setdefault(camera_source(names_of[outcome.sweep]), []).append(outcome.model["halo_px"])
-        if outcome.sweep in names_of and outcome.model and outcome.model.get("hand_nearer_m") is not None:
-            arm_nearer.setdefault(camera_source(names_of[outcome.sweep]), []).append(outcome.model["hand_nearer_m"])
+    arm_sweeps = [c.sweep for c in first if c.sweep.kind == "arm"]
+    measures = camera_measures(arm_sweeps, outcomes, config)  # per camera file: halo, occluder margin
+    scenes: dict[str, tuple[Path, np.ndarray] | None] = {}  # per camera file: its static scene, where it is fixed
     if later and config.hand.enabled and config.method == "rslos":
         with timer("hand_model"):
             hands.update(learn_hands([c for c in first if c.sweep.kind == "arm"], out, config))
@@ -284,12 +284,17 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                     continue
                 arm = config.arm_mask if config.method == "rslos" else "none"
                 hand_mesh = hands.get(hand_key(context.sweep), {}).get("path")
-                camera_halos = arm_halos.get(camera_source(context.sweep), ())
-                halo_px = float(np.median(camera_halos)) if camera_halos and config.objects.halo_by_colour else 0.0
                 srn = (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None
-                nearer = arm_nearer.get(camera_source(context.sweep), ())
-                job = sweep_job(context, out, config, arm, srn, hand_mesh, halo_px,
-                                occluder_margin_m(nearer, config.objects), srn_overruled(nearer, config.objects))
+                source = camera_source(context.sweep)
+                camera = measures.get(source, CameraMeasures())
+                if source not in scenes and config.method == "rslos":
+                    with timer("static_scene"):
+                        scenes[source] = camera_scene(source, arm_sweeps, context.robot, out, config)
+                scene = scenes.get(source)
+                if scene is not None and keeps_pose(context.sweep, context.robot, scene[1], config):
+                    camera = replace(camera, scene_path=scene[0])
+                cameras.setdefault(source, camera.to_dict(out))
+                job = sweep_job(context, out, config, arm, srn, hand_mesh, camera)
                 handed: dict[str, Pass1Frame] = {}
                 resumed += label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
                 if config.relabels(context.sweep):
@@ -305,7 +310,8 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                     future = pass2_thread.submit(
                         relabel_sweep, context.sweep, context.robot,
                         worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out, config.relabel,
-                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed, fuse, halo_px)
+                        config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed, fuse,
+                        camera.halo_px, camera.scene() if config.static_scene.enabled else None, config.static_scene)
                     running = (future, context, first_of_sweep)
             if running is not None:
                 _fold_pass2(*running, outcomes, pass2, fused)

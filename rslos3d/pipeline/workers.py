@@ -29,6 +29,7 @@ from ..visualize import overlay_labels
 from .config import CollectConfig
 from .frame import SweepContext, label_frame, model_arm_mask, srn_arm_mask
 from .journal import Journal, is_finished
+from .measures import CameraMeasures
 
 if TYPE_CHECKING:  # the engine is made by the caller (run)
     from ..engines import Engine
@@ -57,13 +58,8 @@ class SweepJob:
     """Return each frame's rgb, depth and labels to the caller (pass 2 follows and the sweep fits in memory)."""
     hand_mesh: Path | None = None
     """The robot's learned unmodelled hand (``OUT/hand/*.ply``, gripper frame), added to its meshes; None: none."""
-    halo_px: float = 0.0
-    """The camera's halo past outlines (median over its arm sweep frames, at the hand), px; 0: none known."""
-    occluder_margin_m: float | None = None
-    """A reading this much nearer than the rendered robot is in front of it (``occluder_margin_m`` of the camera's
-    arm sweeps), m; None: the config's fixed margin."""
-    srn_overruled: bool = False
-    """Such a reading is not arm whatever the SRN says (``objectmask.srn_overruled`` of the camera's arm sweeps)."""
+    measures: CameraMeasures = CameraMeasures()
+    """What the camera's arm sweeps measured (halo, occluder margin, static scene); the defaults: nothing known."""
 
     def label_path(self, frame_id: str) -> Path:
         return self.out / self.labels_folder / self.sweep.name / f"{frame_id}.png"
@@ -139,7 +135,7 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     sweep = job.sweep
     try:
         outcome, labels, data, robot_render = label_frame(_worker_context(job), frame, job.config, timer,
-                                                          job.halo_px, job.occluder_margin_m, job.srn_overruled)
+                                                          job.measures)
     except Exception as error:  # one bad frame never stops a sweep: it is reported instead
         outcome, labels, data, robot_render = FrameOutcome(sweep.name, frame.id, "skipped",
                                                            f"failed: {type(error).__name__}: {error}"), None, None, None
@@ -187,8 +183,8 @@ def label_sweep(job: SweepJob, engine: Engine, journal: Journal, timer: StageTim
 
 
 def sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str = "none",
-              srn_checkpoint: Path | None = None, hand_mesh: Path | None = None, halo_px: float = 0.0,
-              occluder_margin_m: float | None = None, srn_overruled: bool = False) -> SweepJob:
+              srn_checkpoint: Path | None = None, hand_mesh: Path | None = None,
+              measures: CameraMeasures = CameraMeasures()) -> SweepJob:
     """The job of one sweep: its settings without its frames, the overlay frames (evenly spaced), where its labels
     go (``pass1/`` when pass 2 follows) and whether the workers hand the frames over to pass 2."""
     sweep = context.sweep
@@ -198,8 +194,7 @@ def sweep_job(context: SweepContext, out: Path, config: CollectConfig, arm: str 
     relabels = config.relabels(sweep)
     return SweepJob(replace(sweep, frames=(), extra={}), config, out, arm, srn_checkpoint,
                     str(resolve_device(config.srn.device)), frozenset(ids),
-                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep), hand_mesh, halo_px,
-                    occluder_margin_m, srn_overruled)
+                    PASS1_FOLDER if relabels else "labels", relabels and fits_in_memory(sweep), hand_mesh, measures)
 
 
 def pending_frames(context: SweepContext, out: Path, journal: Journal, config: CollectConfig) -> list[FrameRecord]:
