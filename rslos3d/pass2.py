@@ -159,7 +159,7 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         for frame in sweep.frames:
             view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable, handed.get(frame.id))
             if view is not None:
-                change = scene_change(view.rgb, scene, scene_config) if scene is not None else None
+                change = scene_change(view.rgb, scene, scene_config, view.reach) if scene is not None else None
                 yield replace(view, halo_px=halo_px, change=change)
 
     if fits_in_memory(sweep, mesh is not None):

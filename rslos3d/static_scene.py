@@ -30,7 +30,7 @@ import numpy as np
 from .contract import REFERENCE_WIDTH_PX
 from .errors import ConfigError, InputError, check_number
 from .imageio import read_json, write_json_atomic, write_png
-from .refine import distance_px
+from .refine import distance_px, grown_mask_box
 
 SCENE_FORMAT = "rslos3d.scene/1"
 
@@ -121,11 +121,18 @@ def scene_colour(frames: Iterable[tuple[np.ndarray, np.ndarray]],
         stack.append(colour)
     if len(stack) < config.min_frames:
         return None
-    frames_rgb = np.stack(stack)
-    seen = np.isfinite(frames_rgb[..., 0]).sum(axis=0) >= config.min_frames
-    median = np.full(frames_rgb.shape[1:], np.nan, np.float32)
-    median[seen] = np.nanmedian(frames_rgb[:, seen], axis=0)
-    deviation = np.abs(frames_rgb[:, seen] - median[seen]).max(axis=-1)
+    frames_rgb = np.stack(stack)  # (N, H, W, 3), NaN where the robot was
+    counts = np.isfinite(frames_rgb[..., 0]).sum(axis=0)  # (H, W) frames that saw the pixel
+    seen = counts >= config.min_frames
+    # The per-pixel median of the frames that saw it: NaN sorts last, so the valid values lead each column.
+    ordered = np.sort(frames_rgb, axis=0)
+    low = np.maximum(counts - 1, 0)[None, ..., None] // 2
+    high = counts[None, ..., None] // 2
+    median = 0.5 * (np.take_along_axis(ordered, low, axis=0) + np.take_along_axis(ordered, high, axis=0))[0]
+    median[~seen] = np.nan
+    # The scene's frame-to-frame spread, on a sparse grid of its pixels (every 4th row and column is plenty).
+    grid = (slice(None), slice(None, None, 4), slice(None, None, 4))
+    deviation = np.abs(frames_rgb[grid] - median[grid[1:]]).max(axis=-1)
     deviation = deviation[np.isfinite(deviation)]
     noise = float(1.4826 * np.median(deviation)) if deviation.size else 0.0
     return SceneColour(median, noise, len(stack))
@@ -141,9 +148,20 @@ class SceneChange(NamedTuple):
     robot_margin_px: int
 
 
-def scene_change(rgb: np.ndarray, scene: SceneColour, config: StaticSceneConfig = StaticSceneConfig()) -> SceneChange:
-    """``rgb`` (H, W, 3) uint8 against ``scene`` (``changed``; ``known``: the scene's ``seen``)."""
-    return SceneChange(changed(rgb, scene, config), scene.seen, config.robot_margin_px)
+def scene_change(rgb: np.ndarray, scene: SceneColour, config: StaticSceneConfig = StaticSceneConfig(),
+                 within: np.ndarray | None = None) -> SceneChange:
+    """``rgb`` (H, W, 3) uint8 against ``scene`` (``changed``; ``known``: the scene's ``seen``), only inside the box
+    of ``within`` (H, W) bool where given (the held-object region: the only place the change is asked about; outside
+    it nothing is changed or known)."""
+    if within is None:
+        return SceneChange(changed(rgb, scene, config), scene.seen, config.robot_margin_px)
+    v0, v1, u0, u1 = grown_mask_box(within, 0)
+    found, known = np.zeros(within.shape, bool), np.zeros(within.shape, bool)
+    if v1 > v0:
+        box = (slice(v0, v1), slice(u0, u1))
+        found[box] = changed(rgb[box], SceneColour(scene.rgb[box], scene.noise_level, scene.frames), config)
+        known[box] = scene.seen[box]
+    return SceneChange(found, known, config.robot_margin_px)
 
 
 def extend_through_change(obj: np.ndarray, change: SceneChange, held: np.ndarray, robot: np.ndarray,
@@ -154,14 +172,22 @@ def extend_through_change(obj: np.ndarray, change: SceneChange, held: np.ndarray
     rest of an object whose readings were too few to grow through (a dark handle, a black blade), found by its colour
     against the scene."""
     guard_px = change.robot_margin_px * obj.shape[1] / REFERENCE_WIDTH_PX
-    allowed = change.changed & held & (distance_px(robot, guard_px) > guard_px)
-    start = obj | (seeds & allowed) if seeds is not None else obj
+    # Nothing is added outside the changes' box; grown by the guard, it holds every robot pixel that guards them.
+    v0, v1, u0, u1 = grown_mask_box(held & change.changed, int(np.ceil(guard_px)) + 1)
+    if v1 <= v0:
+        return obj
+    box = (slice(v0, v1), slice(u0, u1))
+    allowed = change.changed[box] & held[box] & (distance_px(robot[box], guard_px) > guard_px)
+    start = obj[box] | (seeds[box] & allowed) if seeds is not None else obj[box]
     candidates = allowed & ~start
+    out = obj.copy()
     if not start.any() or not candidates.any():
-        return start
+        out[box] |= start
+        return out
     count, pieces = cv2.connectedComponents((candidates | start).astype(np.uint8), connectivity=8)
     touching = np.unique(pieces[start])
-    return start | (np.isin(pieces, touching[touching > 0]) & candidates)
+    out[box] |= start | (np.isin(pieces, touching[touching > 0]) & candidates)
+    return out
 
 
 def changed(rgb: np.ndarray, scene: SceneColour, config: StaticSceneConfig = StaticSceneConfig()) -> np.ndarray:

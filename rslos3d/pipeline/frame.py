@@ -190,7 +190,7 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             obj = trim_halo(obj, data.rgb, halo_px, arm)
         change, scene = None, measures.scene()
         if scene is not None and config.static_scene.enabled:
-            change = scene_change(data.rgb, scene, config.static_scene)
+            change = scene_change(data.rgb, scene, config.static_scene, foreground.held_region)
             if foreground.held_region is not None:
                 obj = extend_through_change(obj, change, foreground.held_region, arm)
         supported = supported_without_reading(obj, data.depth_m, data.rgb, arm, config.objects.no_reading,
