@@ -6,6 +6,9 @@ import json
 import os
 import re
 import tempfile
+import time
+from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -215,3 +218,44 @@ def _describe(image: np.ndarray) -> str:
     channels = 1 if image.ndim == 2 else image.shape[2]
     bits = image.dtype.itemsize * 8
     return f"{bits}-bit {channels}-channel {image.shape[1]}x{image.shape[0]} ({image.dtype})"
+
+
+class FileWriter:
+    """Writes files on a thread of its own, at most ``in_flight`` writes queued (the caller waits beyond that, so the
+    images held stay few), as a context manager: leaving it waits for every write and raises the first one's error.
+    PNG encoding and file I/O release the GIL, so the caller's next frame runs beside the writes. ``seconds``: the
+    writes' own time, summed (for the stage timings)."""
+
+    def __init__(self, in_flight: int = 4) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="writer")
+        self._pending: deque = deque()
+        self._in_flight = max(1, in_flight)
+        self.seconds = 0.0
+
+    def submit(self, write: Callable[..., None], *args: object) -> None:
+        """Queues ``write(*args)``; raises an earlier write's error."""
+        while len(self._pending) >= self._in_flight:
+            self.seconds += self._pending.popleft().result()
+        self._pending.append(self._pool.submit(_timed, write, *args))
+
+    def __enter__(self) -> FileWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        try:
+            while self._pending:
+                future = self._pending.popleft()
+                if exc[0] is None:
+                    self.seconds += future.result()
+                else:  # already failing: the writes end, their own errors give way to the first
+                    future.exception()
+        finally:
+            self._pool.shutdown(wait=True)
+
+
+def _timed(write: Callable[..., None], *args: object) -> float:
+    start = time.perf_counter()
+    write(*args)
+    return time.perf_counter() - start

@@ -94,6 +94,11 @@ def boundary_fscore(prediction: np.ndarray, truth: np.ndarray, keep: np.ndarray 
         return 1.0
     if not a.any() or not b.any():
         return 0.0
+    # In the box of both outlines: it holds every pixel of each, so a distance to the nearest of them is the same
+    # as over the whole image (an exact Euclidean transform), at the cost of the outlines' pixels, not the frame's.
+    rows, cols = np.flatnonzero((a | b).any(axis=1)), np.flatnonzero((a | b).any(axis=0))
+    box = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+    a, b = a[box], b[box]
     to_a = cv2.distanceTransform((~a).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     to_b = cv2.distanceTransform((~b).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     precision = float(np.mean(to_b[a] <= tolerance_px))
@@ -111,13 +116,15 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
     """
     values = tuple(values)
     keep = gt != LABEL_IGNORE
-    truth = np.isin(gt, values) & keep
+    in_gt = _of_class(gt, values)
+    truth = in_gt & keep
     if not truth.any():
         return None
-    predicted = np.isin(prediction, values) & keep
+    in_prediction = _of_class(prediction, values)
+    predicted = in_prediction & keep
     # An outline runs only where the class meets a known other label: against ignored pixels it is unknown (they
     # count as the class in both images for the bands and outlines, then leave them with ``keep``).
-    whole_prediction, whole_truth = np.isin(prediction, values) | ~keep, np.isin(gt, values) | ~keep
+    whole_prediction, whole_truth = in_prediction | ~keep, in_gt | ~keep
     boundary = boundary_iou(whole_prediction, whole_truth, keep)
     outline_f = boundary_fscore(whole_prediction, whole_truth, keep)
     tp = int(np.sum(truth & predicted))
@@ -131,6 +138,12 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
         "boundary_f": outline_f,
         "gt_px": int(truth.sum()),
     }
+
+
+def _of_class(labels: np.ndarray, values: tuple[int, ...]) -> np.ndarray:
+    """(H, W) bool: the pixels of ``labels`` whose value is one of ``values`` (one comparison for a single value:
+    ``np.isin``'s sort is most of a frame's scoring at 1280x720)."""
+    return labels == values[0] if len(values) == 1 else np.isin(labels, values)
 
 
 def image_scores(prediction: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, float]]:

@@ -26,7 +26,7 @@ from .errors import InputError
 from .foreground import ForegroundConfig, held_object_region
 from .fusion import View
 from .geometry import pixel_rays
-from .imageio import PNG_STRATEGY_LABELS, read_label, write_png
+from .imageio import PNG_STRATEGY_LABELS, FileWriter, read_label, write_png
 from .object_model import (
     FreeSpace,
     build_model,
@@ -50,6 +50,8 @@ PASS1_FOLDER = "pass1"
 """Where pass 1's labels of object sweeps go when pass 2 follows (``OUT/pass1/<sweep>/<id>.png``)."""
 AMODAL_FOLDER = "amodal"
 """Pass 2's amodal masks: ``OUT/amodal/<sweep>/<id>.png`` (2 on the whole model silhouette, 0 elsewhere)."""
+WRITES_IN_FLIGHT = 4
+"""Frames whose label, amodal and overlay files may wait for pass 2's writer thread (each holds its images)."""
 RENDER_MARGIN_PX = 32
 """The robot's meshes are rendered in the box of pass 1's foreground inside the held region, grown by this (px at
 640 wide: the outline band, the confirmation reach and the gap closing of ``relabel`` fit inside); outside it the
@@ -185,8 +187,10 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         with timer("pass2_relabel"):  # the views' depths kept (a sweep not held in memory is read once more for it)
             free_space = FreeSpace.of(views(), config.free_space_views, len(sweep.frames))
 
+    writer = FileWriter(WRITES_IN_FLIGHT)
+
     def final_views() -> Iterator[View | tuple[str, str]]:
-        """Every frame relabelled (or its pass-1 verdict kept), its files written, as fusion takes it."""
+        """Every frame relabelled (or its pass-1 verdict kept), its files handed to the writer, as fusion takes it."""
         for view in views():
             frame_id = view.key.split("/", 1)[1]
             if model is None:
@@ -196,8 +200,8 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
             else:
                 with timer("pass2_relabel"):
                     result = relabel_frame(model, view, config, free_space)
-                with timer("pass2_write"):
-                    _write_frame(out, sweep.name, frame_id, result, view.rgb if frame_id in overlay_ids else None)
+                writer.submit(_write_frame, out, sweep.name, frame_id, result,
+                              view.rgb if frame_id in overlay_ids else None)
                 frames[frame_id] = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()),
                                               result.depth_agreement, result.pass1_iou, result.unexplained_px)
                 labels = result.labels
@@ -218,16 +222,17 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                 yield f"{sweep.name}/{frame.id}", frames[frame.id].reason
 
     fusion = None
-    if fuse is not None:
-        start = timer.seconds.get("pass2_relabel", 0.0) + timer.seconds.get("pass2_write", 0.0)
-        with timer("pass2_fusion"):
-            fusion = fuse(final_views())
-        # The relabelling done while fusion pulled the views is counted under its own names, not twice.
-        timer.seconds["pass2_fusion"] -= (timer.seconds.get("pass2_relabel", 0.0)
-                                          + timer.seconds.get("pass2_write", 0.0) - start)
-    else:
-        for _ in final_views():
-            pass
+    with writer:  # every file written (or the first write's error raised) before pass 2 reports the sweep
+        if fuse is not None:
+            start = timer.seconds.get("pass2_relabel", 0.0)
+            with timer("pass2_fusion"):
+                fusion = fuse(final_views())
+            # The relabelling done while fusion pulled the views is counted under its own name, not twice.
+            timer.seconds["pass2_fusion"] -= timer.seconds.get("pass2_relabel", 0.0) - start
+        else:
+            for _ in final_views():
+                pass
+    timer.seconds["pass2_write"] += writer.seconds  # the writer thread's time: off this thread's path
     ordered = {frame.id: frames[frame.id] for frame in sweep.frames}
     return SweepPass2(sweep.name, len(model.views) if model else 0, len(model.triangles) if model else 0, carved,
                       ordered, reason if model is None else None, fusion)

@@ -226,3 +226,23 @@ def test_frame_record_is_read_only():
     frame = FrameRecord("0", 0.0, MappingProxyType({"a": 1.0}))
     with pytest.raises(TypeError):
         frame.joints["a"] = 2.0
+
+
+def test_the_file_writer_writes_everything_before_it_is_left_and_raises_the_first_error(tmp_path):
+    from rslos3d.imageio import FileWriter, read_label
+
+    images = [np.full((40, 60), i, np.uint8) for i in range(10)]
+    with FileWriter(in_flight=2) as writer:
+        for i, image in enumerate(images):
+            writer.submit(write_png, tmp_path / f"{i}.png", image)
+    assert all(np.array_equal(read_label(tmp_path / f"{i}.png"), images[i]) for i in range(10))
+    assert writer.seconds > 0
+
+    def full_disk(path: Path) -> None:
+        raise OSError(28, "No space left on device", str(path))
+
+    with pytest.raises(OSError, match="No space left"):
+        with FileWriter() as writer:
+            writer.submit(full_disk, tmp_path / "a.png")
+            writer.submit(write_png, tmp_path / "b.png", images[1])
+    assert (tmp_path / "b.png").exists()  # the writes queued after a failed one still ran: nothing half-written
