@@ -117,9 +117,11 @@ def camera_scene(source: str, arm_sweeps: Sequence[Sweep], robot: RobotModel, ou
                 if not label.exists():  # a skipped arm frame: no robot label to leave out
                     continue
                 try:
-                    yield sweep.load_rgb(frame), read_label(label) == LABEL_ROBOT
+                    rgb, robot = sweep.load_rgb(frame), read_label(label) == LABEL_ROBOT
                 except InputError:
                     continue
+                if rgb.shape[:2] == robot.shape == (sweep.camera.height, sweep.camera.width):  # else a bad frame
+                    yield rgb, robot
 
     scene = scene_colour(frames(), config.static_scene)
     if scene is None:
