@@ -148,4 +148,7 @@ def test_dark_objects_held_clear_before_a_fixed_stereo_camera_are_found_by_the_s
     on = evaluate(tmp_path / "on", sweeps)["overall"]["contract"]["object_miou"]
     off = evaluate(tmp_path / "off", sweeps)["overall"]["contract"]["object_miou"]
     assert list((tmp_path / "on" / "scene").glob("*.png")), "the fixed camera's scene colour is written"
+    cameras = json.loads((tmp_path / "on" / "report.json").read_text())["cameras"]
+    assert [entry["scene"].startswith("scene/") for entry in cameras.values()] == [True]
+    assert "What the arm sweeps measured of each camera" in (tmp_path / "on" / "report.md").read_text()
     assert on >= 0.55 and on >= off + 0.2, (on, off)  # 0.711 against 0.363 when written
