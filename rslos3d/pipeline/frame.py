@@ -147,13 +147,14 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             render = render_robot(context.mesh, T_base_link, T_base_camera, camera, threads=1, within=box)
             robot_render = (box, render.depth_m[box[0]:box[1], box[2]:box[3]])
             measured = model_residuals(mask, render.depth_m, data.depth_m, config.model_check)
+            hand = None  # an arm frame's empty hand, where both the halo and the occluder margin are measured
+            if foreground.held_region is None:
+                hand = empty_hand(data.depth_m, render.depth_m, T_base_link, T_base_camera, sweep, config)
             measured = replace(measured, halo_px=frame_halo_px(data.depth_m, render.depth_m, measured,
                                                                foreground.held_region, T_base_link, T_base_camera,
-                                                               sweep, config))
-            if sweep.kind == "arm":
-                measured = replace(measured, hand_nearer_m=frame_hand_nearer_m(data.depth_m, render.depth_m,
-                                                                               T_base_link, T_base_camera, sweep,
-                                                                               config))
+                                                               sweep, config, hand))
+            if sweep.kind == "arm" and hand is not None:
+                measured = replace(measured, hand_nearer_m=frame_hand_nearer_m(render.depth_m, hand, sweep, config))
             residuals = measured.to_dict()
             mask = check_robot_mask(mask, render.depth_m, data.depth_m, config.model_check, foreground.held_region,
                                     halo_px)
@@ -210,35 +211,36 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
 
 def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: ModelResiduals,
                   held_region: np.ndarray | None, T_base_link: dict, T_base_camera: np.ndarray, sweep: Sweep,
-                  config: CollectConfig) -> float:
+                  config: CollectConfig, hand: tuple[np.ndarray, np.ndarray] | None = None) -> float:
     """The sensor's halo past the robot's rendered outline in one frame (``robot_check.halo_width_px``), px: in arm
     sweeps on the robot within the held-object sphere (the hand, where objects will be: the halo depends on what
-    lies behind), without the readings where an unmodelled tool can be (``hand_model.in_tool_cylinder``); in object
-    sweeps away from the sphere (a held object would count as halo). 0 without a depth residual to measure from."""
+    lies behind), without the readings where an unmodelled tool can be (``hand_model.in_tool_cylinder``; ``hand``:
+    that ``empty_hand`` when made already); in object sweeps away from the sphere (a held object would count as
+    halo). 0 without a depth residual to measure from."""
     silhouette = np.isfinite(robot_depth_m)
     if not np.isfinite(residuals.depth_residual_m) or not silhouette.any():
         return 0.0
     if held_region is not None:
         region, depth = silhouette & ~held_region, depth_m
     else:
-        region, depth = _empty_hand(depth_m, robot_depth_m, T_base_link, T_base_camera, sweep, config)
+        region, depth = hand or empty_hand(depth_m, robot_depth_m, T_base_link, T_base_camera, sweep, config)
     search_px = max(1, round(config.model_check.halo_search_px * sweep.camera.width / REFERENCE_WIDTH_PX))
     return halo_width_px(depth, robot_depth_m, region, residuals.depth_residual_m, search_px,
                          config.model_check.agree_margin_m)
 
 
-def frame_hand_nearer_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, T_base_link: dict, T_base_camera: np.ndarray,
-                        sweep: Sweep, config: CollectConfig) -> float:
-    """Arm sweeps: how much nearer than the rendered hand its own readings come in one frame (m,
-    ``robot_check.nearer_quantile_m`` over the render within the held-object sphere, without the tool cylinder's
-    readings); NaN with too few readings. The object sweeps' occluder margin is taken from it (``ObjectConfig``)."""
-    region, depth = _empty_hand(depth_m, robot_depth_m, T_base_link, T_base_camera, sweep, config)
+def frame_hand_nearer_m(robot_depth_m: np.ndarray, hand: tuple[np.ndarray, np.ndarray], sweep: Sweep,
+                        config: CollectConfig) -> float:
+    """Arm sweeps: how much nearer than the rendered hand (``robot_depth_m``) its own readings come in one frame (m,
+    ``robot_check.nearer_quantile_m`` over ``hand``, the frame's ``empty_hand``); NaN with too few readings. The
+    object sweeps' occluder margin is taken from it (``ObjectConfig``)."""
+    region, depth = hand
     objects = config.objects
     return nearer_quantile_m(depth, robot_depth_m, region, objects.occluder_quantile,
                              round(objects.occluder_min_readings * sweep.camera.area_scale))
 
 
-def _empty_hand(depth_m: np.ndarray, robot_depth_m: np.ndarray, T_base_link: dict, T_base_camera: np.ndarray,
+def empty_hand(depth_m: np.ndarray, robot_depth_m: np.ndarray, T_base_link: dict, T_base_camera: np.ndarray,
                 sweep: Sweep, config: CollectConfig) -> tuple[np.ndarray, np.ndarray]:
     """An arm frame's rendered robot within the held-object sphere ((H, W) bool) and its depth (m) without the
     readings where an unmodelled tool can be (NaN there): the empty hand, as the object sweeps will hold things."""
