@@ -67,7 +67,7 @@ def _read_scene(path: Path, stamp: tuple[int, int]) -> SceneColour:
 def camera_measures(arm_sweeps: Sequence[Sweep], outcomes: Sequence[FrameOutcome], config: CollectConfig,
                     ) -> dict[str, CameraMeasures]:
     """Per camera file (``calibration_check.camera_source``) of ``arm_sweeps``: their frames' halo and hand
-    measurements (``FrameOutcome.model``) folded into ``CameraMeasures`` (no scene yet: ``with_scenes``)."""
+    measurements (``FrameOutcome.model``) folded into ``CameraMeasures`` (no scene yet: ``camera_scene`` makes it)."""
     names = {s.name: camera_source(s) for s in arm_sweeps}
     halos: dict[str, list[float]] = {}
     nearer: dict[str, list[float]] = {}
