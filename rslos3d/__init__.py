@@ -15,7 +15,7 @@ Architecture (one module per topic, one stage per module):
   the stages (pure functions over arrays); ``srn/`` the self-recognition network; ``bag/`` the bag import
 - ``engines``    where per-frame work runs (this process, local workers, Ray actors)
 - ``pipeline/``  ``collect``: config, one frame, journal, workers, the hand, calibration / time offset, the run;
-  ``report_markdown`` its reports; ``clouds`` its fusion step; ``pass2``, ``relabel``, ``object_model`` pass 2
+  ``pipeline.report_markdown`` its reports; ``clouds`` its fusion step; ``pass2``, ``relabel``, ``object_model`` pass 2
 - ``collect``, ``train_srn``, ``evaluate``, ``export_coco``, ``export_bop``, ``view``, ``calib``, ``import_bag``,
   ``synth``: the CLIs (docs/cli/)
 - ``synth/``     the synthetic RGB-D sweep renderer (the embedded demo)

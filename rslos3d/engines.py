@@ -105,8 +105,15 @@ class LocalProcesses(Engine):
 
             self._pool = ProcessPoolExecutor(self.workers, multiprocessing.get_context("spawn"),
                                              initializer=limit_threads, initargs=(self.threads,))
-        return _ordered(lambda item: self._pool.submit(fn, job, item), lambda future: future.result(), items,
-                        self.workers * IN_FLIGHT_PER_WORKER)
+        return self._map(fn, job, items)
+
+    def _map(self, fn, job, items):
+        shipped = ShippedJob.of(job)
+        try:
+            yield from _ordered(lambda item: self._pool.submit(_run_shipped, fn, shipped, item),
+                                lambda future: future.result(), items, self.workers * IN_FLIGHT_PER_WORKER)
+        finally:
+            shipped.remove()
 
     def close(self, abort: bool = False) -> None:
         if self._pool is not None:
@@ -164,6 +171,67 @@ class _Actor:
 
     def run(self, fn, job, item):
         return fn(job, item)
+
+
+SHIP_INLINE_BYTES = 1 << 20
+"""A job whose pickle is larger than this (pass 2's object model and the views' free space: tens of MB at 1280x720)
+goes to local workers as a file, read once per worker, not with every item."""
+
+
+@dataclass(frozen=True)
+class ShippedJob:
+    """A job as local worker processes get it: its pickle inline when small, else the path of a temporary file
+    holding it (``SHIP_INLINE_BYTES``), which each worker reads once (``_shipped_job``)."""
+
+    data: bytes | None = None
+    path: str | None = None
+
+    @classmethod
+    def of(cls, job: Any) -> ShippedJob:
+        import pickle
+        import tempfile
+
+        data = pickle.dumps(job, protocol=pickle.HIGHEST_PROTOCOL)
+        if len(data) <= SHIP_INLINE_BYTES:
+            return cls(data=data)
+        folder = "/dev/shm" if os.path.isdir("/dev/shm") and os.access("/dev/shm", os.W_OK) else None
+        fd, path = tempfile.mkstemp(prefix="rslos3d-job-", suffix=".pickle", dir=folder)
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        return cls(path=path)
+
+    def remove(self) -> None:
+        if self.path is not None:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+
+
+def _run_shipped(fn: Callable[[Any, Any], Any], shipped: ShippedJob, item: Any) -> Any:
+    """A local worker's unit: ``fn(job, item)`` with the job unpickled once per worker and shipment."""
+    return fn(_shipped_job(shipped), item)
+
+
+_SHIPPED: dict[ShippedJob, Any] = {}
+"""The jobs this worker process unpickled, by shipment (the last two: a sweep's pass 1 and the one before's pass 2
+may interleave)."""
+
+
+def _shipped_job(shipped: ShippedJob) -> Any:
+    import pickle
+
+    if shipped not in _SHIPPED:
+        if shipped.data is not None:
+            job = pickle.loads(shipped.data)
+        else:
+            assert shipped.path is not None  # ShippedJob.of gives one or the other
+            with open(shipped.path, "rb") as handle:
+                job = pickle.load(handle)
+        while len(_SHIPPED) >= 2:
+            _SHIPPED.pop(next(iter(_SHIPPED)))
+        _SHIPPED[shipped] = job
+    return _SHIPPED[shipped]
 
 
 def _ordered(submit: Callable[[Any], Any], result: Callable[[Any], Any], items: Iterable[Any],

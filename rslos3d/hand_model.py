@@ -30,7 +30,7 @@ from .object_model import (
     model_voxel_m,
     pixel_footprint_m,
 )
-from .relabel import PassView, RelabelConfig
+from .relabel_config import PassView, RelabelConfig
 from .robot_render import RobotMesh
 
 

@@ -56,12 +56,18 @@ def write_png(path: str | Path, image: np.ndarray, strategy: int = PNG_STRATEGY_
     Huffman-only coding of camera images is ~1.5x faster than OpenCV's default and, on sensor
     noise, gives smaller files (measured: 16 vs 34 ms and 463 vs 529 KB for a 640x480 render).
     """
+    write_bytes_atomic(path, encode_png(image, strategy, path))
+
+
+def encode_png(image: np.ndarray, strategy: int = PNG_STRATEGY_PHOTO, path: str | Path | None = None) -> bytes:
+    """``image`` as PNG bytes, as ``write_png`` writes them (compression level 1, zlib ``strategy``); ``path``: the
+    file they are for, named in the error."""
     if image.ndim == 3:
         image = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
     ok, encoded = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, strategy])
     if not ok:
-        raise ValueError(f"{path}: OpenCV could not encode an image of {_describe(image)} as PNG")
-    write_bytes_atomic(path, encoded.tobytes())
+        raise ValueError(f"{path or 'PNG'}: OpenCV could not encode an image of {_describe(image)} as PNG")
+    return encoded.tobytes()
 
 
 _UMASK = os.umask(0o022)

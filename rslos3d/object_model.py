@@ -32,7 +32,7 @@ from .contract import LABEL_OBJECT, LABEL_ROBOT
 from .fusion import TsdfFusion, usable_mask
 from .geometry import pixel_rays, project
 from .raycast import Box, MeshRender, cast_mesh, mesh_scene
-from .relabel import MIN_RAY_DEPTH_M, PassView, RelabelConfig
+from .relabel_config import MIN_RAY_DEPTH_M, PassView, RelabelConfig
 from .transforms import apply_T, inv_T
 
 
@@ -51,6 +51,10 @@ class ObjectModel:
     def __post_init__(self) -> None:
         self._scene: o3d.t.geometry.RaycastingScene | None  # declared for the type checker; set below (frozen)
         object.__setattr__(self, "_scene", mesh_scene(self.vertices_m, self.triangles) if len(self.triangles) else None)
+
+    def __reduce__(self) -> tuple:
+        """Pickled as its arrays (sent to pass 2's workers); the ray-casting scene is built again where it lands."""
+        return ObjectModel, (self.vertices_m, self.triangles, self.views, self.carved)
 
     def distance_m(self, points_m: np.ndarray) -> np.ndarray:
         """(N,) float32 distance of each point (N, 3) in the gripper frame to the model's surface, m."""

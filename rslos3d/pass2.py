@@ -14,7 +14,9 @@ Pass 2 is deterministic in the pass-1 files, so a resumed run simply runs it aga
 
 from __future__ import annotations
 
+import itertools
 import math
+import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -26,9 +28,10 @@ from .errors import InputError
 from .foreground import ForegroundConfig, held_object_region
 from .fusion import View
 from .geometry import pixel_rays
-from .imageio import PNG_STRATEGY_LABELS, FileWriter, read_label, write_png
+from .imageio import PNG_STRATEGY_LABELS, FileWriter, encode_png, read_label, write_bytes_atomic, write_png
 from .object_model import (
     FreeSpace,
+    ObjectModel,
     build_model,
     carve_model,
     carve_voxel,
@@ -37,11 +40,12 @@ from .object_model import (
     pixel_footprint_m,
 )
 from .raycast import Box, grow_box, intersect_boxes, mask_box
-from .relabel import PassView, RelabelConfig, relabel_frame
+from .relabel import relabel_frame
+from .relabel_config import PassView, RelabelConfig
 from .robot import RobotModel
 from .robot_render import RobotMesh, render_robot
 from .static_scene import SceneColour, StaticSceneConfig, scene_change
-from .sweep import Sweep
+from .sweep import FrameRecord, Sweep
 from .timing import StageTimer
 from .transforms import apply_T, inv_T
 from .visualize import overlay_labels
@@ -84,6 +88,7 @@ class Pass1Frame:
         depth = np.full(self.depth_m.shape, np.nan, np.float32)
         v0, v1, u0, u1 = within
         b0, _, c0, _ = self.robot_box
+        assert self.robot_depth_box_m is not None  # given with its box
         depth[v0:v1, u0:u1] = self.robot_depth_box_m[v0 - b0:v1 - b0, u0 - c0:u1 - c0]
         return depth
 
@@ -123,6 +128,59 @@ class SweepPass2:
                 "labelled": sum(f.status == "labelled" for f in self.frames.values()), "frames": len(self.frames)}
 
 
+@dataclass(frozen=True, eq=False)
+class RelabelJob:
+    """What relabelling one sweep's frames needs once its model is carved (picklable: an engine ships it to each
+    worker once per sweep, ``engines``): the model, what the views saw through, the settings, and where the files go
+    (paths relative to the output folder: the caller writes them)."""
+
+    model: ObjectModel
+    free_space: FreeSpace | None
+    config: RelabelConfig
+    sweep: str
+    overlay_ids: frozenset[str] = frozenset()
+
+
+@dataclass(frozen=True, eq=False)
+class RelabelledFrame:
+    """One frame relabelled by ``relabel_and_encode``: its outcome, its labels (H, W) uint8 (for the fusion), its
+    files encoded (path relative to the output folder -> PNG bytes) and the seconds of its stages."""
+
+    frame: FramePass2
+    labels: np.ndarray
+    files: dict[str, bytes]
+    seconds: dict[str, float]
+
+
+def relabel_and_encode(job: RelabelJob, view: PassView) -> RelabelledFrame:
+    """Pass 2 of one frame (``relabel.relabel_frame``) and its label, amodal and (a sampled frame) overlay PNGs
+    encoded: the unit of pass 2 every engine runs. It depends on nothing but its inputs, so every engine and worker
+    count gives the same frames."""
+    timer = StageTimer()
+    frame_id = view.key.split("/", 1)[1]
+    with timer("pass2_relabel"):
+        result = relabel_frame(job.model, view, job.config, job.free_space)
+    with timer("pass2_write"):  # the encoding; the caller's writer thread writes the bytes
+        files = {f"labels/{job.sweep}/{frame_id}.png": encode_png(result.labels, PNG_STRATEGY_LABELS),
+                 f"{AMODAL_FOLDER}/{job.sweep}/{frame_id}.png":
+                     encode_png(np.where(result.amodal, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8),
+                                PNG_STRATEGY_LABELS)}
+        if frame_id in job.overlay_ids:
+            files[f"overlays/{job.sweep}/{frame_id}.png"] = encode_png(overlay_labels(view.rgb, result.labels))
+    outcome = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()), result.depth_agreement,
+                         result.pass1_iou, result.unexplained_px)
+    return RelabelledFrame(outcome, result.labels, files, dict(timer.seconds))
+
+
+#: Runs ``relabel_and_encode`` over a sweep's views, results in the views' order (``engines.Engine.map``'s contract).
+RelabelMap = Callable[[RelabelJob, Iterable[PassView]], Iterator[RelabelledFrame]]
+
+
+def relabel_here(job: RelabelJob, views: Iterable[PassView]) -> Iterator[RelabelledFrame]:
+    """``RelabelMap`` in the calling thread (no engine)."""
+    return (relabel_and_encode(job, view) for view in views)
+
+
 def fits_in_memory(sweep: Sweep, with_robot_render: bool = True) -> bool:
     """Whether the sweep's views (rgb, depth, labels, robot render) fit in ``CACHE_BYTES``: then pass 1 hands its
     frames over and pass 2 reads nothing again; a longer sweep is read again in each of pass 2's loops."""
@@ -140,7 +198,8 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                   progress: Callable[[int], None] | None = None, timer: StageTimer | None = None,
                   pass1_labelled: frozenset[str] = frozenset(), handed: Mapping[str, Pass1Frame] | None = None,
                   fuse: Fuse | None = None, halo_px: float = 0.0, scene: SceneColour | None = None,
-                  scene_config: StaticSceneConfig = StaticSceneConfig()) -> SweepPass2:
+                  scene_config: StaticSceneConfig = StaticSceneConfig(),
+                  relabel_map: RelabelMap = relabel_here) -> SweepPass2:
     """Pass 2 of ``sweep`` from its pass-1 labels in ``out/pass1``: writes labels/, amodal/, overlays/ (see above).
 
     ``mesh``: the robot's visual meshes (None without any); ``foreground``: pass 1's settings (the held region);
@@ -148,7 +207,9 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
     ``handed``: frame id -> what pass 1 kept in memory (those frames are not read, nor their robot rendered again);
     ``fuse``: fuses the final views into the sweep's cloud as they are relabelled (``SweepPass2.fusion``);
     ``halo_px``: the sweep's sensor halo past outlines (pass 1's median measurement on the robot's outline), px;
-    ``scene``: the fixed camera's static scene colour (``static_scene``; each view's ``PassView.change``), or None.
+    ``scene``: the fixed camera's static scene colour (``static_scene``; each view's ``PassView.change``), or None;
+    ``relabel_map``: where the frames are relabelled once the model is carved (``RelabelMap``: an engine's workers,
+    or this thread); their files are written by this thread's writer as they come back, in the frames' order.
     ``timer`` accumulates seconds under ``pass2_read`` (images, FK, robot render), ``pass2_model``, ``pass2_carve``,
     ``pass2_relabel``, ``pass2_write`` and ``pass2_fusion``; a sweep too long to hold in memory counts its re-reads
     in the stages.
@@ -164,12 +225,11 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                 change = scene_change(view.rgb, scene, scene_config, view.reach) if scene is not None else None
                 yield replace(view, halo_px=halo_px, change=change)
 
+    views: Callable[[], Iterable[PassView]] = read
     if fits_in_memory(sweep, mesh is not None):
         with timer("pass2_read"):
             cached = list(read())
         views = lambda: cached  # noqa: E731
-    else:
-        views = read
     with timer("pass2_model"):
         footprint_m = pixel_footprint_m(views())  # the model's and the carving's voxels scale with it
         model, reason = build_model(views(), config, model_voxel_m(footprint_m, config))
@@ -188,23 +248,32 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
             free_space = FreeSpace.of(views(), config.free_space_views, len(sweep.frames))
 
     writer = FileWriter(WRITES_IN_FLIGHT)
+    job = RelabelJob(model, free_space, config, sweep.name, overlay_ids) if model is not None else None
+
+    def relabelled() -> Iterator[tuple[PassView, RelabelledFrame | None]]:
+        """Every view with its relabelled frame (None without a model), in the views' order."""
+        if job is None:
+            yield from ((view, None) for view in views())
+            return
+        submitted, pending = itertools.tee(views())  # the views in flight on the workers, kept for the fusion
+        for frame in relabel_map(job, submitted):
+            yield next(pending), frame
 
     def final_views() -> Iterator[View | tuple[str, str]]:
         """Every frame relabelled (or its pass-1 verdict kept), its files handed to the writer, as fusion takes it."""
-        for view in views():
+        for view, relabelled_frame in relabelled():
             frame_id = view.key.split("/", 1)[1]
-            if model is None:
+            if relabelled_frame is None:
                 frames[frame_id] = _keep_pass1(sweep, frame_id, out, overlay_ids, frame_id in pass1_labelled,
                                                f"pass 1's verdict kept: no object model ({reason})", view)
                 labels = view.labels if frame_id in pass1_labelled else None
             else:
-                with timer("pass2_relabel"):
-                    result = relabel_frame(model, view, config, free_space)
-                writer.submit(_write_frame, out, sweep.name, frame_id, result,
-                              view.rgb if frame_id in overlay_ids else None)
-                frames[frame_id] = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()),
-                                              result.depth_agreement, result.pass1_iou, result.unexplained_px)
-                labels = result.labels
+                for stage, seconds in relabelled_frame.seconds.items():
+                    timer.seconds[stage] += seconds
+                for name, data in relabelled_frame.files.items():
+                    writer.submit(write_bytes_atomic, out / name, data)
+                frames[frame_id] = relabelled_frame.frame
+                labels = relabelled_frame.labels
             if progress:
                 progress(1)
             if labels is None:
@@ -219,16 +288,16 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                     (out / folder / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)
                 if progress:
                     progress(1)
-                yield f"{sweep.name}/{frame.id}", frames[frame.id].reason
+                yield f"{sweep.name}/{frame.id}", frames[frame.id].reason or "not read"
 
     fusion = None
     with writer:  # every file written (or the first write's error raised) before pass 2 reports the sweep
         if fuse is not None:
-            start = timer.seconds.get("pass2_relabel", 0.0)
+            pulled = _Pulled(final_views())
             with timer("pass2_fusion"):
-                fusion = fuse(final_views())
-            # The relabelling done while fusion pulled the views is counted under its own name, not twice.
-            timer.seconds["pass2_fusion"] -= timer.seconds.get("pass2_relabel", 0.0) - start
+                fusion = fuse(pulled)
+            # The fusion's own time: not the frames' relabelling (or the wait for it) while fusion pulled them.
+            timer.seconds["pass2_fusion"] -= pulled.seconds
         else:
             for _ in final_views():
                 pass
@@ -238,8 +307,9 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                       ordered, reason if model is None else None, fusion)
 
 
-def _read_view(sweep: Sweep, frame, robot: RobotModel, mesh: RobotMesh | None, out: Path, foreground: ForegroundConfig,
-               unreadable: dict[str, str], handed: Pass1Frame | None = None) -> PassView | None:
+def _read_view(sweep: Sweep, frame: FrameRecord, robot: RobotModel, mesh: RobotMesh | None, out: Path,
+               foreground: ForegroundConfig, unreadable: dict[str, str],
+               handed: Pass1Frame | None = None) -> PassView | None:
     """The frame as pass 2 needs it, or None (its reason in ``unreadable``) when it cannot be used.
 
     ``handed``: what pass 1 kept in memory (images, labels, its robot render); else the images and pass 1's label
@@ -293,15 +363,6 @@ def _pass1_labels(path: Path, shape: tuple[int, int]) -> np.ndarray | None:
     return labels if labels.shape == shape else None
 
 
-def _write_frame(out: Path, sweep: str, frame_id: str, result, rgb: np.ndarray | None) -> None:
-    """Pass 2's label, amodal mask and (given ``rgb``) overlay of one frame, each written atomically."""
-    write_png(out / "labels" / sweep / f"{frame_id}.png", result.labels, PNG_STRATEGY_LABELS)
-    write_png(out / AMODAL_FOLDER / sweep / f"{frame_id}.png",
-              np.where(result.amodal, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8), PNG_STRATEGY_LABELS)
-    if rgb is not None:
-        write_png(out / "overlays" / sweep / f"{frame_id}.png", overlay_labels(rgb, result.labels))
-
-
 def _keep_pass1(sweep: Sweep, frame_id: str, out: Path, overlay_ids: frozenset[str], labelled: bool, reason: str,
                 view: PassView) -> FramePass2:
     """Pass 1's verdict on the frame stands (no model for the sweep): its label copied into labels/ if it had one."""
@@ -314,3 +375,21 @@ def _keep_pass1(sweep: Sweep, frame_id: str, out: Path, overlay_ids: frozenset[s
     if frame_id in overlay_ids:
         write_png(out / "overlays" / sweep.name / f"{frame_id}.png", overlay_labels(view.rgb, view.labels))
     return FramePass2(None, reason, int((view.labels == LABEL_OBJECT).sum()))
+
+
+class _Pulled:
+    """An iterator that counts the seconds spent producing its items (``seconds``), so a consumer's own time can be
+    told from its producer's."""
+
+    def __init__(self, items: Iterator[object]) -> None:
+        self._items, self.seconds = items, 0.0
+
+    def __iter__(self) -> _Pulled:
+        return self
+
+    def __next__(self) -> object:
+        start = time.perf_counter()
+        try:
+            return next(self._items)
+        finally:
+            self.seconds += time.perf_counter() - start

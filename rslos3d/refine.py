@@ -228,3 +228,55 @@ def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: Ref
     out = np.zeros((H, W), bool)
     out[v0:v1, u0:u1] = foreground
     return out
+
+
+def grabcut_resampled(bgr: np.ndarray, codes: np.ndarray, iterations: int,
+                      scale: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """GrabCut of ``bgr`` (h, w, 3) uint8 initialised with ``codes`` (h, w) uint8 (OpenCV's GC_* codes) whose colour
+    models are fitted at ``scale`` (0 < scale <= 1) of the resolution: (foreground (h, w) bool, object GMM (1, 65),
+    background GMM (1, 65)).
+
+    At ``scale`` < 1 the ``iterations`` that fit the colour models run on every 1/scale-th pixel (nearest neighbour:
+    the colours themselves, not averages, so the models are those of the full image), then one graph cut at full
+    resolution with the models frozen (``GC_EVAL_FREEZE_MODEL``) decides the outline, its smoothing at the pixels'
+    own scale, so a thin part is kept as a full-resolution GrabCut keeps it. The fitting's cost follows the working
+    pixels; the one cut at full resolution costs what one of the iterations there did. At ``scale`` 1: GrabCut as
+    OpenCV runs it.
+    """
+    h, w = codes.shape
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    working = codes.copy()
+    image = bgr
+    if scale < 1.0:
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
+        image = cv2.resize(bgr, size, interpolation=cv2.INTER_NEAREST)
+        working = cv2.resize(codes, size, interpolation=cv2.INTER_NEAREST)
+    has_object = ((working == cv2.GC_FGD) | (working == cv2.GC_PR_FGD)).any()
+    has_background = ((working == cv2.GC_BGD) | (working == cv2.GC_PR_BGD)).any()
+    if scale < 1.0 and not (has_object and has_background):
+        return grabcut_resampled(bgr, codes, iterations, 1.0)  # the working pixels lost one side: fit at full size
+    if not (has_object and has_background):
+        return (codes == cv2.GC_FGD) | (codes == cv2.GC_PR_FGD), fgd, bgd
+    cv2.setRNGSeed(GRABCUT_SEED)
+    cv2.grabCut(np.ascontiguousarray(image), working, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
+    if scale < 1.0:
+        working = codes.copy()
+        cv2.grabCut(np.ascontiguousarray(bgr), working, None, bgd, fgd, 1, cv2.GC_EVAL_FREEZE_MODEL)
+    return (working == cv2.GC_FGD) | (working == cv2.GC_PR_FGD), fgd, bgd
+
+
+def gmm_density(model: np.ndarray, bgr: np.ndarray) -> np.ndarray:
+    """(N,) density of colours (N, 3) BGR 0-255 under an OpenCV GrabCut GMM ``model`` (1, 65): 5 weights, 5 means
+    (3), 5 covariances (3x3), as ``cv2.grabCut`` leaves them."""
+    model = model.reshape(-1)
+    weights, means, covariances = model[:5], model[5:20].reshape(5, 3), model[20:65].reshape(5, 3, 3)
+    density = np.zeros(len(bgr))
+    for weight, mean, covariance in zip(weights, means, covariances):
+        if weight <= 0:
+            continue
+        covariance = covariance + np.eye(3) * 0.01  # OpenCV's own regularisation of a flat component
+        inverse = np.linalg.inv(covariance)
+        offset = bgr - mean
+        mahalanobis = np.einsum("ni,ij,nj->n", offset, inverse, offset)
+        density += weight * np.exp(-0.5 * mahalanobis) / np.sqrt((2 * np.pi) ** 3 * np.linalg.det(covariance))
+    return density

@@ -55,8 +55,8 @@ from rslos3d.camera import read_camera, write_camera
 from rslos3d.evaluation import evaluate
 from rslos3d.imageio import write_json_atomic, write_text_atomic
 from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect
+from rslos3d.pipeline.report_markdown import expected_quality
 from rslos3d.relabel import RelabelConfig
-from rslos3d.report_markdown import expected_quality
 from rslos3d.sweep import find_sweeps
 from rslos3d.synth.composite import CompositeConfig
 from rslos3d.synth.composite_dataset import make_composite

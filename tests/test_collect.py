@@ -387,8 +387,8 @@ def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass
 
 
 def test_expected_quality_follows_the_agreement_of_the_two_passes():
+    from rslos3d.pipeline.report_markdown import expected_quality
     from rslos3d.relabel import RelabelConfig
-    from rslos3d.report_markdown import expected_quality
 
     config = RelabelConfig()
     assert expected_quality(0.9, config) == "good" and expected_quality(0.8, config) == "good"

@@ -30,7 +30,7 @@ disagrees with the images, a mount link the URDF lacks) stop the run before any 
 
 One concern per module: ``config`` (CollectConfig), ``frame`` (one frame labelled), ``journal`` (resume),
 ``workers`` (what a worker runs and caches), ``hands`` (the learned hand), ``prepare`` (calibration, time offset),
-``run`` (``collect`` itself); ``rslos3d.report_markdown`` writes the reports.
+``run`` (``collect`` itself); ``report_markdown`` writes the reports and ``summary`` holds what they are made from.
 """
 
 from .config import ARM_MASKS, CALIBRATE, METHODS, OUTPUT_ONLY_FIELDS, PASSES, CollectConfig

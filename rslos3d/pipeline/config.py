@@ -19,7 +19,7 @@ from ..fusion import FusionConfig
 from ..hand_model import HandModelConfig
 from ..objectmask import ObjectConfig
 from ..refine import RefineConfig
-from ..relabel import RelabelConfig
+from ..relabel_config import RelabelConfig
 from ..robot_check import ModelCheckConfig
 from ..srn.train import TrainConfig
 from ..static_scene import StaticSceneConfig

@@ -15,7 +15,7 @@ from ..errors import InputError
 from ..foreground import segment_foreground
 from ..hand_model import build_hand_model, unmodelled_labels
 from ..imageio import write_bytes_atomic
-from ..relabel import PassView
+from ..relabel_config import PassView
 from ..robot import RobotModel
 from ..robot_check import model_residuals
 from ..robot_render import RobotMesh, render_robot

@@ -1,7 +1,7 @@
 """``collect``: the run over sweeps. Configuration errors first; then [calibration check, time offset] -> arm and
 background sweeps -> the robot's hand -> the SRN (trained unless given) -> object sweeps, pass 1 on the engine's
-workers and each sweep's pass 2 in a thread beside the next sweep's pass 1 -> clouds, scores against gt, COCO export,
-view page and the reports (``report_markdown``)."""
+workers and each sweep's pass 2 beside the next sweep's pass 1 (its model in a thread, its frames on the workers) ->
+clouds, scores against gt, COCO export, view page and the reports (``report_markdown``)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ import hashlib
 import json
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -22,9 +23,8 @@ from ..errors import InputError
 from ..evaluation import evaluate
 from ..fusion import View
 from ..imageio import remove_temporaries, write_json_atomic
-from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_sweep
-from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord, count_status
-from ..report_markdown import write_reports
+from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_and_encode, relabel_sweep
+from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord
 from ..srn.model import Checkpoint, check_compatible, read_checkpoint
 from ..srn.train import TrainSummary, train_from_sweeps
 from ..sweep import Sweep
@@ -35,47 +35,9 @@ from .hands import hand_key, hand_report, learn_hands
 from .journal import Journal
 from .measures import CameraMeasures, camera_measures, camera_scene, keeps_pose
 from .prepare import apply_time_offset, calibrate_cameras
+from .report_markdown import write_reports
+from .summary import CollectSummary
 from .workers import label_sweep, pending_frames, robot_and_volumes, sweep_job, worker_mesh
-
-
-@dataclass(frozen=True)
-class CollectSummary:
-    """What ``collect`` did: outcomes of every frame and per-stage milliseconds per frame."""
-
-    out: Path
-    outcomes: tuple[FrameOutcome, ...]
-    stage_ms: dict[str, float]
-    resumed: int
-    srn: SrnRecord | None = None
-    """How the SRN was trained (or which checkpoint was given), for the report."""
-    metrics: dict | None = None
-    """``evaluate``'s overall figures, where the sweeps have ground truth."""
-    clouds: dict | None = None
-    """``clouds/fusion.json``: per object the views fused or why there is no cloud."""
-    cloud_scores: dict | None = None
-    """``evaluate``'s cloud scores against the true meshes, where the sweeps name them."""
-    coco: dict | None = None
-    """``coco/export.json``'s counts once written, or ``{"error": why not}``."""
-    view_page: str | None = None
-    """``view.html`` once written (the Meshcat scene as a static page), or why it was not."""
-    pass2: dict | None = None
-    """Per object sweep relabelled by pass 2: its model (views, triangles, carved) or why it has none."""
-    calibration: dict | None = None
-    """``collect --calibrate auto``: per camera file, the check's verdict, the correction and which camera labelled."""
-    time_offset: dict | None = None
-    """``collect --time-offset``: the offset applied (s), how it was found and the sweeps it moved."""
-    hand: dict | None = None
-    """Per robot (URDF, gripper link): the learned unmodelled hand (views, triangles, reach) or why there is none."""
-    cameras: dict | None = None
-    """Per camera file of the object sweeps: what its arm sweeps measured (``measures.CameraMeasures.to_dict``)."""
-
-    @property
-    def labelled(self) -> int:
-        return count_status(self.outcomes, "labelled")
-
-    @property
-    def skipped(self) -> int:
-        return count_status(self.outcomes, "skipped")
 
 
 def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = CollectConfig(),
@@ -240,8 +202,11 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     holds, ``cameras`` what the arm sweeps measured of each object sweep's camera): (resumed, SRN report).
 
     A sweep's pass 2 runs in a thread of this process while the workers label the next sweep's pass 1 (one pass 2
-    at a time, so at most two sweeps' frames are held); its outcomes are folded in when it ends. Neither pass
-    depends on the other's timing: the files are those of one pass after the other."""
+    at a time, so at most two sweeps' frames are held): the thread builds and carves the sweep's model, the
+    engine's workers relabel its frames (``pass2.relabel_and_encode``, the model shipped to each once) beside the
+    next sweep's pass 1, and the thread writes and fuses what they return, in the frames' order; its outcomes are
+    folded in when it ends. Neither pass depends on the other's timing: the files are those of one pass after the
+    other."""
     resumed = 0
     first = [c for c in contexts if c.sweep.kind != "object"]
     later = [c for c in contexts if c.sweep.kind == "object"]
@@ -311,7 +276,8 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                         relabel_sweep, context.sweep, context.robot,
                         worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out, config.relabel,
                         config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed, fuse,
-                        camera.halo_px, camera.scene() if config.static_scene.enabled else None, config.static_scene)
+                        camera.halo_px, camera.scene() if config.static_scene.enabled else None, config.static_scene,
+                        partial(engine.map, relabel_and_encode))
                     running = (future, context, first_of_sweep)
             if running is not None:
                 _fold_pass2(*running, outcomes, pass2, fused)

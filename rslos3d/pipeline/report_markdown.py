@@ -5,20 +5,18 @@ skipped frames, time per frame), from the run's ``CollectSummary``."""
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .evaluation import clouds_markdown, figure, passes_markdown
-from .imageio import write_text_atomic
-from .metrics import BOUNDARY_F_TOLERANCE_RATIO
-from .relabel import RelabelConfig
-from .report import VIEW_PAGE, CollectReport, FrameOutcome, SweepReport, write_report
-from .robot_check import ModelCheckConfig, ModelResiduals, drift_flags
-from .sweep import Sweep
-
-if TYPE_CHECKING:  # the pipeline imports this module: its types only for the annotations
-    from .pipeline import CollectConfig, CollectSummary
+from ..evaluation import clouds_markdown, figure, passes_markdown
+from ..imageio import write_text_atomic
+from ..metrics import BOUNDARY_F_TOLERANCE_RATIO
+from ..relabel_config import RelabelConfig
+from ..report import VIEW_PAGE, CollectReport, FrameOutcome, SweepReport, write_report
+from ..robot_check import ModelCheckConfig, ModelResiduals, drift_flags
+from ..sweep import Sweep
+from .config import CollectConfig
+from .summary import CollectSummary
 
 
 def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: CollectConfig) -> None:
