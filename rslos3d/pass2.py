@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Generic, TypeVar
 
 import numpy as np
 
@@ -377,17 +378,20 @@ def _keep_pass1(sweep: Sweep, frame_id: str, out: Path, overlay_ids: frozenset[s
     return FramePass2(None, reason, int((view.labels == LABEL_OBJECT).sum()))
 
 
-class _Pulled:
+Item = TypeVar("Item")
+
+
+class _Pulled(Generic[Item]):
     """An iterator that counts the seconds spent producing its items (``seconds``), so a consumer's own time can be
     told from its producer's."""
 
-    def __init__(self, items: Iterator[object]) -> None:
+    def __init__(self, items: Iterator[Item]) -> None:
         self._items, self.seconds = items, 0.0
 
-    def __iter__(self) -> _Pulled:
+    def __iter__(self) -> _Pulled[Item]:
         return self
 
-    def __next__(self) -> object:
+    def __next__(self) -> Item:
         start = time.perf_counter()
         try:
             return next(self._items)
