@@ -23,4 +23,9 @@ Architecture (one module per topic, one stage per module):
 docs/architecture.md lists every module.
 """
 
+import time as _time
+
 __version__ = "0.1.0"
+IMPORTED_AT = _time.perf_counter()
+"""``time.perf_counter()`` when the package was first imported: where a run's start-up is counted from
+(``report.json``'s ``wall_s``)."""

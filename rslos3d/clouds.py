@@ -228,13 +228,13 @@ def cloud_scores(points_gripper_m: np.ndarray, truth: SurfaceTruth) -> dict:
     return {"surface": surface, "observed": observed, "observed_fraction": truth.observed_fraction}
 
 
-def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds") -> dict[str, dict]:
+def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds",
+                 scored: Mapping[str, dict] | None = None) -> dict[str, dict]:
     """Scores of every ``out/<folder>/<object>.ply`` whose sweep names its true mesh, by cloud name.
 
-    An object without a cloud gets ``{"reason": ...}`` (from fusion.json when it says why).
+    An object without a cloud gets ``{"reason": ...}`` (from fusion.json when it says why). ``scored``: cloud name ->
+    its scores from ``score_cloud`` made earlier (by ``collect`` as each sweep's cloud was fused), not made again.
     """
-    import open3d as o3d
-
     out = Path(out)
     report_path = out / folder / "fusion.json"
     reasons = {}
@@ -248,13 +248,26 @@ def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds
             continue
         name = names[sweep.name]
         path = out / folder / f"{name}.ply"
-        if path.exists():
-            truth = surface_truth(sweep, _robot(models, sweep))
-            if truth is not None:
-                results[name] = cloud_scores(np.asarray(o3d.io.read_point_cloud(str(path)).points), truth)
+        if scored and name in scored:
+            results[name] = scored[name]
+        elif path.exists():
+            scores = score_cloud(path, sweep, _robot(models, sweep))
+            if scores is not None:
+                results[name] = scores
         elif true_surface(sweep) is not None:
             results[name] = {"reason": reasons.get(name) or f"no {path.name} (fusion not run)"}
     return results
+
+
+def score_cloud(path: Path, sweep: Sweep, robot: RobotModel) -> dict | None:
+    """The cloud at ``path`` (a PLY, gripper frame) of ``sweep`` against its true surface (``cloud_scores``), or None
+    when the sweep names no true mesh."""
+    import open3d as o3d
+
+    truth = surface_truth(sweep, robot)
+    if truth is None:
+        return None
+    return cloud_scores(np.asarray(o3d.io.read_point_cloud(str(path)).points), truth)
 
 
 def _robot(models: dict[Path, RobotModel], sweep: Sweep) -> RobotModel:

@@ -8,7 +8,7 @@ predictions) is ``contract``. ``python -m rslos3d.evaluate`` is the command line
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
 import cv2
@@ -30,55 +30,27 @@ PASS1_FOLDER = "pass1"
 """Pass 1's labels of the object sweeps pass 2 relabelled (``collect``'s ``OUT/pass1/<sweep>/``)."""
 
 
-def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = "labels") -> dict:
+def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = "labels",
+             scored: Mapping[str, dict | None] | None = None, scored_clouds: Mapping[str, dict] | None = None) -> dict:
     """The evaluation of ``out/labels`` against the ground truth of the sweeps (or dataset / sweep folders)
     ``gt_inputs``.
 
     ``labels_folder="pass1"`` scores pass 1's labels instead, for the object sweeps that have them there (the other
-    sweeps' labels are pass 1's anyway).
+    sweeps' labels are pass 1's anyway). ``scored``: sweep name -> its entry from ``score_sweep`` made earlier (by
+    ``collect`` as each sweep finished: the same figures, not read again); the other sweeps are scored here;
+    ``scored_clouds``: the same for the clouds' scores (``clouds.score_clouds``' ``scored``).
     """
     out = Path(out)
     if not (out / "labels").is_dir():
         raise InputError(out, None, "a collect output folder with labels/", "no labels/ folder")
+    scored = scored or {}
     sweeps_out = {}
     paths = [p for p in gt_inputs if not isinstance(p, Sweep)]
     sweeps = [s for s in gt_inputs if isinstance(s, Sweep)] + list(find_sweeps(paths) if paths else ())
     for sweep in sweeps:
-        images, labelled, with_gt, tiny, visible, visible_labelled = [], 0, 0, 0, 0, 0
-        min_object_px = MIN_OBJECT_PX * sweep.camera.area_scale
-        for frame in sweep.frames:
-            gt = sweep.load_gt(frame)
-            if gt is None:
-                continue
-            with_gt += 1
-            object_px = int(np.sum(gt == LABEL_OBJECT))
-            folder = labels_folder if (out / labels_folder / sweep.name).is_dir() else "labels"
-            path = out / folder / sweep.name / f"{frame.id}.png"
-            prediction = read_label(path) if path.exists() else np.zeros_like(gt)  # unlabelled: an empty prediction
-            contract = image_scores(prediction, gt)  # DESIGN's rule: every frame with an object pixel is scored
-            if 0 < object_px < min_object_px:
-                gt = np.where(gt == LABEL_OBJECT, LABEL_IGNORE, gt).astype(np.uint8)
-                tiny += 1
-            labelled += path.exists()
-            if object_px >= min_object_px:  # the object in plain view: a frame that should have a label
-                visible += 1
-                visible_labelled += path.exists()
-            scores = image_scores(prediction, gt)
-            image = {"id": frame.id, "labelled": path.exists(), "scores": scores, "contract": contract}
-            if "object" in scores:  # what the paper plots per-object IoU against
-                try:
-                    image["object_saturation"] = object_saturation(sweep.load_rgb(frame), gt == LABEL_OBJECT)
-                except InputError:  # an unreadable RGB frame: scored, but it has no colour to report
-                    image["object_saturation"] = float("nan")
-            images.append(image)
-        if with_gt == 0:
-            continue
-        sweeps_out[sweep.name] = {
-            "kind": sweep.kind, "object": sweep.object, "frames_with_gt": with_gt, "labelled": labelled,
-            "tiny_objects": tiny, "object_in_view": visible, "object_in_view_labelled": visible_labelled,
-            "mean": mean_scores(image["scores"] for image in images),
-            "contract_mean": mean_scores(image["contract"] for image in images), "images": images,
-        }
+        entry = scored[sweep.name] if sweep.name in scored else score_sweep(out, sweep, labels_folder)
+        if entry is not None:
+            sweeps_out[sweep.name] = entry
     if not sweeps_out:
         raise InputError(paths[0] if paths else None, "gt/", "sweeps with ground-truth label images", "none")
 
@@ -120,8 +92,52 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
     if (out / "clouds").is_dir() and labels_folder == "labels":
         from .clouds import score_clouds
 
-        evaluation["clouds"] = score_clouds(out, sweeps)
+        evaluation["clouds"] = score_clouds(out, sweeps, scored=scored_clouds)
     return evaluation
+
+
+def score_sweep(out: Path, sweep: Sweep, labels_folder: str = "labels",
+                rgb_of: Callable[[str], np.ndarray | None] | None = None) -> dict | None:
+    """One sweep's entry of ``evaluate``'s ``sweeps``: every frame with gt scored (``image_scores``: DESIGN.md's rule
+    as ``contract``, and with tiny objects ignored as ``scores``), or None when the sweep has no gt.
+
+    ``rgb_of``: frame id -> its RGB image where the caller holds it (for the object's saturation; None: read)."""
+    out = Path(out)
+    images, labelled, with_gt, tiny, visible, visible_labelled = [], 0, 0, 0, 0, 0
+    min_object_px = MIN_OBJECT_PX * sweep.camera.area_scale
+    folder = labels_folder if (out / labels_folder / sweep.name).is_dir() else "labels"
+    for frame in sweep.frames:
+        gt = sweep.load_gt(frame)
+        if gt is None:
+            continue
+        with_gt += 1
+        object_px = int(np.sum(gt == LABEL_OBJECT))
+        path = out / folder / sweep.name / f"{frame.id}.png"
+        prediction = read_label(path) if path.exists() else np.zeros_like(gt)  # unlabelled: an empty prediction
+        contract = image_scores(prediction, gt)  # DESIGN's rule: every frame with an object pixel is scored
+        scores = contract
+        if 0 < object_px < min_object_px:
+            scores = image_scores(prediction, np.where(gt == LABEL_OBJECT, LABEL_IGNORE, gt).astype(np.uint8))
+            tiny += 1
+        labelled += path.exists()
+        if object_px >= min_object_px:  # the object in plain view: a frame that should have a label
+            visible += 1
+            visible_labelled += path.exists()
+        image = {"id": frame.id, "labelled": path.exists(), "scores": scores, "contract": contract}
+        if "object" in scores:  # what the paper plots per-object IoU against
+            rgb = rgb_of(frame.id) if rgb_of is not None else None
+            try:
+                rgb = sweep.load_rgb(frame) if rgb is None else rgb
+                image["object_saturation"] = object_saturation(rgb, gt == LABEL_OBJECT)
+            except InputError:  # an unreadable RGB frame: scored, but it has no colour to report
+                image["object_saturation"] = float("nan")
+        images.append(image)
+    if with_gt == 0:
+        return None
+    return {"kind": sweep.kind, "object": sweep.object, "frames_with_gt": with_gt, "labelled": labelled,
+            "tiny_objects": tiny, "object_in_view": visible, "object_in_view_labelled": visible_labelled,
+            "mean": mean_scores(image["scores"] for image in images),
+            "contract_mean": mean_scores(image["contract"] for image in images), "images": images}
 
 
 def contract_scores(sweeps_out: dict[str, dict]) -> dict:

@@ -106,14 +106,19 @@ def boundary_fscore(prediction: np.ndarray, truth: np.ndarray, keep: np.ndarray 
     return 2 * precision * recall / (precision + recall) if precision + recall else 0.0
 
 
-def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) -> dict[str, float] | None:
+def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int],
+                 image_shape: tuple[int, ...] | None = None) -> dict[str, float] | None:
     """IoU, precision, recall, boundary IoU and boundary F of one class on one image, or None when ``gt`` lacks the
     class.
 
     ``prediction`` and ``gt`` are (H, W) uint8 label images. Precision is 0 when nothing was predicted. The boundary
     bands are the class's outlines in each image where it meets another known label (an ignore region is no
-    outline), less the ignored pixels.
+    outline), less the ignored pixels. ``image_shape``: the whole image's (H, W) where the two are a crop of it (the
+    boundary widths follow its diagonal; ``image_scores``); None: theirs.
     """
+    shape = image_shape or gt.shape
+    width_px = boundary_width_px(shape)
+    tolerance_px = BOUNDARY_F_TOLERANCE_RATIO * float(np.hypot(shape[0], shape[1]))
     values = tuple(values)
     keep = gt != LABEL_IGNORE
     in_gt = _of_class(gt, values)
@@ -125,8 +130,8 @@ def class_scores(prediction: np.ndarray, gt: np.ndarray, values: Iterable[int]) 
     # An outline runs only where the class meets a known other label: against ignored pixels it is unknown (they
     # count as the class in both images for the bands and outlines, then leave them with ``keep``).
     whole_prediction, whole_truth = in_prediction | ~keep, in_gt | ~keep
-    boundary = boundary_iou(whole_prediction, whole_truth, keep)
-    outline_f = boundary_fscore(whole_prediction, whole_truth, keep)
+    boundary = boundary_iou(whole_prediction, whole_truth, keep, width_px)
+    outline_f = boundary_fscore(whole_prediction, whole_truth, keep, tolerance_px)
     tp = int(np.sum(truth & predicted))
     fp = int(np.sum(predicted & ~truth))
     fn = int(np.sum(truth & ~predicted))
@@ -147,12 +152,23 @@ def _of_class(labels: np.ndarray, values: tuple[int, ...]) -> np.ndarray:
 
 
 def image_scores(prediction: np.ndarray, gt: np.ndarray) -> dict[str, dict[str, float]]:
-    """Scores of every class present in ``gt``."""
+    """Scores of every class present in ``gt``.
+
+    Computed in the box of both images' labelled pixels (robot, object, ignored) grown past the boundary band's
+    width: outside it both are background, which no class counts and no band or outline reaches, so the scores are
+    the whole image's, at the cost of the robot's and the object's pixels (issue 34)."""
     if prediction.shape != gt.shape:
         raise ValueError(f"prediction is {prediction.shape}, ground truth {gt.shape}")
+    labelled = (prediction != 0) | (gt != 0)
+    rows, cols = np.flatnonzero(labelled.any(axis=1)), np.flatnonzero(labelled.any(axis=0))
+    if len(rows) == 0:
+        return {}  # no class in gt
+    margin = boundary_width_px(gt.shape) + 2
+    box = (slice(max(rows[0] - margin, 0), min(rows[-1] + 1 + margin, gt.shape[0])),
+           slice(max(cols[0] - margin, 0), min(cols[-1] + 1 + margin, gt.shape[1])))
     scores = {}
     for name, values in CLASSES.items():
-        result = class_scores(prediction, gt, values)
+        result = class_scores(prediction[box], gt[box], values, gt.shape)
         if result is not None:
             scores[name] = result
     return scores

@@ -54,6 +54,11 @@ class RefineConfig:
     """Resample the crop by this factor for GrabCut (1 = full resolution); the mask is upsampled back."""
     grabcut_min_width_px: int = 48
     """Crops that would be narrower than this after resampling run at full resolution (they are cheap)."""
+    grabcut_fit_width_px: int = 640
+    """GrabCut's colour models are fitted on the crop resampled (beyond ``grabcut_scale``) as if the frame were this
+    wide, and the cut is then made once at ``grabcut_scale`` with them (``grabcut_resampled``; 0: fit at
+    ``grabcut_scale`` too): the iterations' cost stops growing with the frame (issue 34). At 640 wide, the pixel
+    sizes' reference, it changes nothing."""
     depth_background_margin_m: float = 0.05
     """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background,
     m."""
@@ -69,7 +74,7 @@ class RefineConfig:
     def __post_init__(self) -> None:
         check_choice(self, "mode", self.mode, REFINE_MODES)
         for name in ("open_px", "erode_px", "dilate_px", "crop_margin_px", "grabcut_min_width_px", "gate_band_px",
-                     "held_band_px"):
+                     "held_band_px", "grabcut_fit_width_px"):
             check_number(self, name, getattr(self, name), 0, integer=True)
         check_number(self, "grabcut_iterations", self.grabcut_iterations, 1, integer=True)
         check_number(self, "grabcut_scale", self.grabcut_scale, 0, 1, low_open=True)
@@ -214,14 +219,11 @@ def _grabcut(rgb: np.ndarray, codes: np.ndarray, region: np.ndarray, config: Ref
         size = (max(1, round((u1 - u0) * scale)), max(1, round((v1 - v0) * scale)))
         image = cv2.resize(image, size, interpolation=cv2.INTER_AREA)
         crop = cv2.resize(crop, size, interpolation=cv2.INTER_NEAREST)
-    if (not np.any((crop == cv2.GC_BGD) | (crop == cv2.GC_PR_BGD))
-            or not np.any((crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD))):
-        foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
-    else:
-        bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-        cv2.setRNGSeed(GRABCUT_SEED)
-        cv2.grabCut(image, crop, None, bgd, fgd, config.grabcut_iterations, cv2.GC_INIT_WITH_MASK)
-        foreground = (crop == cv2.GC_FGD) | (crop == cv2.GC_PR_FGD)
+    # The colour models are fitted as if the frame were grabcut_fit_width_px wide, the cut made at grabcut_scale.
+    fit_scale = min(1.0, config.grabcut_fit_width_px / W) if config.grabcut_fit_width_px else 1.0
+    if crop.shape[1] * fit_scale < config.grabcut_min_width_px:
+        fit_scale = 1.0
+    foreground = grabcut_resampled(image, crop, config.grabcut_iterations, fit_scale)[0]
     if scale != 1.0:
         foreground = cv2.resize(foreground.astype(np.uint8), (u1 - u0, v1 - v0),
                                 interpolation=cv2.INTER_NEAREST).astype(bool)

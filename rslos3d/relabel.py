@@ -282,7 +282,7 @@ def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, f
             free, occupied = free_space.votes(apply_T(T, points), config, skip=view.key)
             empty = (free >= config.carve_min_views) & (occupied < config.carve_min_agreement * (free + occupied))
             still.append(rays_here[empty.reshape(len(rays_here), len(tried)).all(1)])
-        alive = np.concatenate(still) if still else alive[:0]
+        alive = np.concatenate(still)
         if len(alive) == 0:
             break
     out[vv[alive], uu[alive]] = True
@@ -291,7 +291,7 @@ def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, f
 
 SEEN_THROUGH_DEPTHS_AT_ONCE = 8
 """Depths per ray asked of the other views at once by ``_seen_through`` (few: a ray leaves at its first occupied
-depth; enough that numpy's per-call overhead is shared)."""
+depth; measured: more depths a call while few rays are left asks more points and saves nothing)."""
 
 
 def _coarse_to_fine(count: int) -> np.ndarray:

@@ -164,6 +164,9 @@ class CollectReport:
     cameras: dict | None = None
     """Per camera file of the object sweeps: what its arm sweeps measured (halo px, occluder margin m, whether depth
     overrules the SRN, the fixed camera's static scene image or null)."""
+    wall_s: dict | None = None
+    """Where the run's wall time went, s: ``start_up`` (from the package's import to the first frame's work),
+    ``labelling`` (to the last final label), ``outputs`` (fusion, scores, COCO, view page, reports) and ``total``."""
 
     def labelled_frames(self) -> list[tuple[str, str]]:
         """(sweep, id) of every labelled frame in report order, object sweeps first."""
@@ -188,6 +191,7 @@ class CollectReport:
             "time_offset": self.time_offset,
             "hand": self.hand,
             "cameras": self.cameras,
+            "wall_s": self.wall_s,
             "notes": list(self.notes),
             "config": self.config,
         }
@@ -224,7 +228,7 @@ def read_report(path: str | Path) -> CollectReport:
     sweeps = {name: _read_sweep_entry(path, name, entry) for name, entry in raw_sweeps.items()}
     sections = {}
     for key in ("metrics", "clouds", "coco", "cloud_scores", "pass2", "model_check", "calibration", "time_offset",
-                "hand", "cameras"):
+                "hand", "cameras", "wall_s"):
         value = data.get(key)
         if value is not None and not isinstance(value, dict):
             raise InputError(path, key, "an object or null", type(value).__name__)

@@ -56,7 +56,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
          for s in sweeps},
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
-        summary.time_offset, tuple(notes), config.to_dict(), hand=summary.hand, cameras=summary.cameras)
+        summary.time_offset, tuple(notes), config.to_dict(), hand=summary.hand, cameras=summary.cameras,
+        wall_s=summary.wall_s)
     write_report(summary.out, report)
     lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
              f" ({summary.resumed} taken from an earlier run).", "",
@@ -168,6 +169,10 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
     if skipped:
         lines += ["", "## Skipped frames", "", "| sweep | frame | reason |", "|---|---|---|"]
         lines += [f"| {o.sweep} | {o.id} | {o.reason} |" for o in skipped]
+    if summary.wall_s:
+        wall = summary.wall_s
+        lines += ["", "## Wall time", "", f"{wall['total']:.1f} s: start-up {wall['start_up']:.1f} s, labelling "
+                  f"{wall['labelling']:.1f} s, outputs after the last label {wall['outputs']:.1f} s."]
     if summary.stage_ms:
         lines += ["", "## Time per frame (ms)", "", "| " + " | ".join(summary.stage_ms) + " |",
                   "|" + "---|" * len(summary.stage_ms),

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import IMPORTED_AT
 from ..calibration_check import camera_source
 from ..clouds import cloud_names, fuse_outputs, fuse_sweep
 from ..coco import export_coco
@@ -34,6 +36,7 @@ from .frame import SweepContext, check_sweep
 from .hands import hand_key, hand_report, learn_hands
 from .journal import Journal
 from .measures import CameraMeasures, camera_measures, camera_scene, keeps_pose
+from .outputs import StreamedScores
 from .prepare import apply_time_offset, calibrate_cameras
 from .report_markdown import write_reports
 from .summary import CollectSummary
@@ -107,46 +110,56 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
 
     timer = StageTimer()
     outcomes: list[FrameOutcome] = []
-    with make_engine(config.engine) as engine:
-        pass2: dict[str, dict] = {}
-        fused: dict[str, dict] = {}
-        hands: dict[tuple[str, str], dict] = {}
-        cameras: dict[str, dict] = {}
-        resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
-                                         needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused, hands,
-                                         cameras)
-    processed = len(outcomes) - resumed
-    clouds = None
-    later = [c for c in contexts if c.sweep.kind == "object"]
-    if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
-        with timer("fusion"):
-            clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion, fused=fused)
-    with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
-    summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
-                             clouds, None, pass2=pass2 or None, calibration=calibration,
-                             time_offset=time_offset, hand=hand_report(hands, out), cameras=cameras or None)
-    write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json's sweeps
-    # The scores against gt (where there is any), the COCO export and the view page only read the outputs: they run
-    # side by side, the scores in threads of their own, and the report is written again with all of them.
-    with ThreadPoolExecutor(2, thread_name_prefix="scores") as pool:
-        scores = _submit_scores(pool, out, with_gt, bool(pass2))
-        if config.coco is not None and any(s.kind == "object" for s in sweeps):
-            summary = replace(summary, coco=_coco_entry(out, config, sweeps))
-        if config.view_page:
-            summary = replace(summary, view_page=_view_page(out))
-        metrics, cloud_scores = _scores_result(scores)
-    summary = replace(summary, metrics=metrics, cloud_scores=cloud_scores)
-    write_reports(summary, sweeps, config)
-    return summary
+    with StreamedScores(out) as streamed:  # the scores of each sweep made as it finishes (outputs)
+        with make_engine(config.engine) as engine:
+            pass2: dict[str, dict] = {}
+            fused: dict[str, dict] = {}
+            hands: dict[tuple[str, str], dict] = {}
+            cameras: dict[str, dict] = {}
+            labelling_start = time.perf_counter()
+            resumed, srn_report = _label_all(contexts, out, config, engine, journal, timer, outcomes, progress,
+                                             needs_srn, checkpoint, srn_checkpoint, train_progress, pass2, fused, hands,
+                                             cameras, streamed)
+            labelling_end = time.perf_counter()
+        processed = len(outcomes) - resumed
+        clouds = None
+        later = [c for c in contexts if c.sweep.kind == "object"]
+        if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
+            with timer("fusion"):
+                clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion, fused=fused)
+        with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
+        summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
+                                 clouds, None, pass2=pass2 or None, calibration=calibration,
+                                 time_offset=time_offset, hand=hand_report(hands, out), cameras=cameras or None)
+        write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json's sweeps
+        # The scores against gt (where there is any; most made already, sweep by sweep, beside the labelling), the COCO
+        # export and the view page only read the outputs: they run side by side, the scores in threads of their own, and
+        # the report is written again with all of them.
+        with ThreadPoolExecutor(2, thread_name_prefix="scores") as pool:
+            scores = _submit_scores(pool, out, with_gt, bool(pass2), streamed)
+            if config.coco is not None and any(s.kind == "object" for s in sweeps):
+                summary = replace(summary, coco=_coco_entry(out, config, sweeps))
+            if config.view_page:
+                summary = replace(summary, view_page=_view_page(out))
+            metrics, cloud_scores = _scores_result(scores)
+        end = time.perf_counter()
+        wall = {"start_up": labelling_start - IMPORTED_AT, "labelling": labelling_end - labelling_start,
+                "outputs": end - labelling_end, "total": end - IMPORTED_AT}
+        summary = replace(summary, metrics=metrics, cloud_scores=cloud_scores,
+                          wall_s={k: round(v, 3) for k, v in wall.items()})
+        write_reports(summary, sweeps, config)
+        return summary
 
 
-def _submit_scores(pool: ThreadPoolExecutor, out: Path, with_gt: list[Sweep], pass1_too: bool) -> tuple | None:
+def _submit_scores(pool: ThreadPoolExecutor, out: Path, with_gt: list[Sweep], pass1_too: bool,
+                   streamed: StreamedScores) -> tuple | None:
     """The scores against gt of ``with_gt``'s sweeps submitted to ``pool``: the labels' (with the clouds') and, where
-    pass 2 relabelled, pass 1's (for the side-by-side table); None without gt."""
+    pass 2 relabelled, pass 1's (for the side-by-side table); None without gt. What ``streamed`` scored already is
+    taken as it is."""
     if not with_gt:
         return None
-    return (pool.submit(evaluate, out, with_gt),
-            pool.submit(evaluate, out, with_gt, PASS1_FOLDER) if pass1_too else None)
+    return (pool.submit(lambda: evaluate(out, with_gt, "labels", streamed.labels(), streamed.clouds())),
+            pool.submit(lambda: evaluate(out, with_gt, PASS1_FOLDER, streamed.pass1())) if pass1_too else None)
 
 
 def _scores_result(scores: tuple | None) -> tuple[dict | None, dict | None]:
@@ -195,11 +208,12 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                needs_srn: bool, checkpoint: Checkpoint | None, srn_checkpoint: Path | None,
                train_progress: Callable[[str, int, int], None] | None, pass2: dict[str, dict],
                fused: dict[str, dict], hands: dict[tuple[str, str], dict],
-               cameras: dict[str, dict]) -> tuple[int, SrnRecord | None]:
+               cameras: dict[str, dict], streamed: StreamedScores) -> tuple[int, SrnRecord | None]:
     """Arm and background sweeps, the learned hand of each robot (``hands``, by ``hand_key``), the SRN (trained
     here unless given), then object sweeps, each relabelled by pass 2 after its pass 1 when ``config.passes`` is 2
     (``pass2`` gets each sweep's summary, ``fused`` its cloud's ``fusion.json`` entry, fused from the views pass 2
-    holds, ``cameras`` what the arm sweeps measured of each object sweep's camera): (resumed, SRN report).
+    holds, ``cameras`` what the arm sweeps measured of each object sweep's camera): (resumed, SRN report). Each sweep
+    is handed to ``streamed`` to be scored once its files are final.
 
     A sweep's pass 2 runs in a thread of this process while the workers label the next sweep's pass 1 (one pass 2
     at a time, so at most two sweeps' frames are held): the thread builds and carves the sweep's model, the
@@ -214,6 +228,7 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
     for context in first:
         resumed += label_sweep(sweep_job(context, out, config), engine, journal, timer, outcomes, progress,
                                context.sweep.frames)
+        streamed.sweep_done(context.sweep, False)
     arm_sweeps = [c.sweep for c in first if c.sweep.kind == "arm"]
     measures = camera_measures(arm_sweeps, outcomes, config)  # per camera file: halo, occluder margin
     scenes: dict[str, tuple[Path, np.ndarray] | None] = {}  # per camera file: its static scene, where it is fixed
@@ -238,7 +253,8 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 srn_report = _training_report(training, out)
         elif checkpoint is not None:
             srn_report = SrnRecord(str(srn_checkpoint), True, checkpoint.val_iou, checkpoint.epoch, checkpoint.kind)
-        running: tuple[Future, SweepContext, int] | None = None  # the sweep whose pass 2 runs
+        # the sweep whose pass 2 runs: its future, context, first outcome's index and pass 1's frames (its images)
+        running: tuple[Future, SweepContext, int, dict[str, Pass1Frame]] | None = None
         with ThreadPoolExecutor(1, thread_name_prefix="pass2") as pass2_thread:
             for context in later:
                 if no_srn:
@@ -262,11 +278,13 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                 job = sweep_job(context, out, config, arm, srn, hand_mesh, camera)
                 handed: dict[str, Pass1Frame] = {}
                 resumed += label_sweep(job, engine, journal, timer, outcomes, progress, context.sweep.frames, handed)
-                if config.relabels(context.sweep):
+                if not config.relabels(context.sweep):
+                    streamed.sweep_done(context.sweep, False)
+                else:
                     first_of_sweep = len(outcomes) - len(context.sweep.frames)
                     pass1_labelled = frozenset(o.id for o in outcomes[first_of_sweep:] if o.status == "labelled")
                     if running is not None:  # one pass 2 at a time: the previous sweep's ends first
-                        _fold_pass2(*running, outcomes, pass2, fused)
+                        _fold_pass2(*running, outcomes, pass2, fused, streamed, names)
 
                     # a def, not a lambda: mypy cannot infer a lambda with a default argument as relabel_sweep's Fuse
                     def fuse(views: Iterable[View | tuple[str, str]], context: SweepContext = context) -> dict:
@@ -278,21 +296,29 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                         config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed, fuse,
                         camera.halo_px, camera.scene() if config.static_scene.enabled else None, config.static_scene,
                         partial(engine.map, relabel_and_encode))
-                    running = (future, context, first_of_sweep)
+                    running = (future, context, first_of_sweep, handed)
             if running is not None:
-                _fold_pass2(*running, outcomes, pass2, fused)
+                _fold_pass2(*running, outcomes, pass2, fused, streamed, names)
     return resumed, srn_report
 
 
-def _fold_pass2(future: Future, context: SweepContext, first_of_sweep: int, outcomes: list[FrameOutcome],
-                pass2: dict[str, dict], fused: dict[str, dict]) -> None:
+def _fold_pass2(future: Future, context: SweepContext, first_of_sweep: int, handed: dict[str, Pass1Frame],
+                outcomes: list[FrameOutcome], pass2: dict[str, dict], fused: dict[str, dict],
+                streamed: StreamedScores, names: dict[str, str]) -> None:
     """A sweep's pass 2 (``future`` of ``relabel_sweep``), once it ends, folded into the run's records: its frames'
-    outcomes (from index ``first_of_sweep``), its summary and its cloud's entry."""
+    outcomes (from index ``first_of_sweep``), its summary and its cloud's entry; then the sweep is scored
+    (``streamed``, with pass 1's images ``handed`` over; its cloud by its name in ``names``)."""
     result = future.result()
     fused[context.sweep.name] = result.fusion
     end = first_of_sweep + len(context.sweep.frames)
     outcomes[first_of_sweep:end] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:end]]
     pass2[context.sweep.name] = result.summary()
+
+    def rgb_of(frame_id: str) -> np.ndarray | None:
+        frame = handed.get(frame_id)
+        return frame.rgb if frame is not None else None
+
+    streamed.sweep_done(context.sweep, True, rgb_of, (names[context.sweep.name], context.robot))
 
 
 def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:

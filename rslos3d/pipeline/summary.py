@@ -36,6 +36,8 @@ class CollectSummary:
     """``collect --time-offset``: the offset applied (s), how it was found and the sweeps it moved."""
     hand: dict | None = None
     """Per robot (URDF, gripper link): the learned unmodelled hand (views, triangles, reach) or why there is none."""
+    wall_s: dict | None = None
+    """Where the run's wall time went, s (``report.CollectReport.wall_s``), once the run has ended."""
     cameras: dict | None = None
     """Per camera file of the object sweeps: what its arm sweeps measured (``measures.CameraMeasures.to_dict``)."""
 
