@@ -51,13 +51,19 @@ def cloud_names(sweeps: Sequence[Sweep]) -> dict[str, str]:
             for s in sweeps if s.kind == "object"}
 
 
+HeldImages = Callable[[str], tuple[np.ndarray | None, np.ndarray | None]]
+"""frame id -> (its label image, its depth (H, W) m) where the caller holds them (either None: read from the files)."""
+
+
 def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "labels",
-                render_robot_model: bool = False, with_rgb: bool = True) -> Iterator[View | tuple[str, str]]:
+                render_robot_model: bool = False, with_rgb: bool = True,
+                held: HeldImages | None = None) -> Iterator[View | tuple[str, str]]:
     """The sweep's frames as ``View``s (object mask from ``out/labels`` or ``gt/``), or (key, reason) when unusable.
 
     ``render_robot_model``: each view also carries the robot's visual meshes rendered at its FK
     (``View.robot_depth_m``), when the URDF has any; ``with_rgb`` False: the rgb is not read (a black image stands
-    in, for uses that look at masks and depth only).
+    in, for uses that look at masks and depth only); ``held``: frame id -> (its label image, its depth) where the
+    caller holds them (either None: read), the same arrays reading would give.
     """
     if source not in MASK_SOURCES:
         raise ValueError(f"source: expected one of {MASK_SOURCES}, got {source!r}")
@@ -72,9 +78,10 @@ def sweep_views(sweep: Sweep, robot: RobotModel, out: Path, source: str = "label
         if not finite_joints(frame):
             yield key, "joint readings not finite"
             continue
+        labels, depth_m = held(frame.id) if held is not None else (None, None)
         try:
-            labels = read_label(path)
-            depth_m = sweep.load_depth_m(frame)
+            labels = read_label(path) if labels is None else labels
+            depth_m = sweep.load_depth_m(frame) if depth_m is None else depth_m
             rgb = sweep.load_rgb(frame) if with_rgb else np.zeros((*depth_m.shape, 3), np.uint8)
             if labels.shape != depth_m.shape:
                 raise InputError(path, "size", f"{depth_m.shape[1]}x{depth_m.shape[0]} like the depth image",
@@ -208,8 +215,9 @@ class SurfaceTruth:
         return float(self.observed.mean())
 
 
-def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
-    """The sweep's ``SurfaceTruth``, or None when it names no true mesh (recorded data)."""
+def surface_truth(sweep: Sweep, robot: RobotModel, held: HeldImages | None = None) -> SurfaceTruth | None:
+    """The sweep's ``SurfaceTruth``, or None when it names no true mesh (recorded data); ``held``: frame id -> (its gt
+    label image, its depth) where the caller holds them (``sweep_views``)."""
     import trimesh
 
     truth = true_surface(sweep)
@@ -217,7 +225,7 @@ def surface_truth(sweep: Sweep, robot: RobotModel) -> SurfaceTruth | None:
         return None
     samples = np.asarray(trimesh.Trimesh(*truth, process=False).sample(SURFACE_SAMPLES, seed=0))
     # streamed: one view at a time, without its colour (only the object's gt mask and the depth are looked at)
-    gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt", with_rgb=False) if isinstance(v, View))
+    gt_views = (v for v in sweep_views(sweep, robot, Path(), "gt", with_rgb=False, held=held) if isinstance(v, View))
     return SurfaceTruth(*truth, samples, observed_surface(samples, gt_views))
 
 
@@ -259,12 +267,12 @@ def score_clouds(out: str | Path, sweeps: Sequence[Sweep], folder: str = "clouds
     return results
 
 
-def score_cloud(path: Path, sweep: Sweep, robot: RobotModel) -> dict | None:
+def score_cloud(path: Path, sweep: Sweep, robot: RobotModel, held: HeldImages | None = None) -> dict | None:
     """The cloud at ``path`` (a PLY, gripper frame) of ``sweep`` against its true surface (``cloud_scores``), or None
-    when the sweep names no true mesh."""
+    when the sweep names no true mesh; ``held``: as ``surface_truth``'s."""
     import open3d as o3d
 
-    truth = surface_truth(sweep, robot)
+    truth = surface_truth(sweep, robot, held)
     if truth is None:
         return None
     return cloud_scores(np.asarray(o3d.io.read_point_cloud(str(path)).points), truth)

@@ -18,7 +18,7 @@ from .contract import LABEL_IGNORE, LABEL_OBJECT
 from .errors import InputError
 from .imageio import read_label, write_figure
 from .metrics import BOUNDARY_DILATION_RATIO, BOUNDARY_F_TOLERANCE_RATIO, image_scores, mean_scores
-from .sweep import Sweep, find_sweeps
+from .sweep import FrameRecord, Sweep, find_sweeps
 
 EVALUATION_FORMAT = "rslos3d.evaluation/1"
 MIN_OBJECT_PX = 100
@@ -97,17 +97,19 @@ def evaluate(out: Path, gt_inputs: Sequence[Path | Sweep], labels_folder: str = 
 
 
 def score_sweep(out: Path, sweep: Sweep, labels_folder: str = "labels",
-                rgb_of: Callable[[str], np.ndarray | None] | None = None) -> dict | None:
+                rgb_of: Callable[[str], np.ndarray | None] | None = None,
+                gt_of: Callable[[FrameRecord], np.ndarray | None] | None = None) -> dict | None:
     """One sweep's entry of ``evaluate``'s ``sweeps``: every frame with gt scored (``image_scores``: DESIGN.md's rule
     as ``contract``, and with tiny objects ignored as ``scores``), or None when the sweep has no gt.
 
-    ``rgb_of``: frame id -> its RGB image where the caller holds it (for the object's saturation; None: read)."""
+    ``rgb_of``: frame id -> its RGB image where the caller holds it (for the object's saturation; None: read);
+    ``gt_of``: a frame's gt labels as ``Sweep.load_gt`` gives them (None: read them)."""
     out = Path(out)
     images, labelled, with_gt, tiny, visible, visible_labelled = [], 0, 0, 0, 0, 0
     min_object_px = MIN_OBJECT_PX * sweep.camera.area_scale
     folder = labels_folder if (out / labels_folder / sweep.name).is_dir() else "labels"
     for frame in sweep.frames:
-        gt = sweep.load_gt(frame)
+        gt = sweep.load_gt(frame) if gt_of is None else gt_of(frame)
         if gt is None:
             continue
         with_gt += 1

@@ -251,10 +251,20 @@ class FreeSpace:
         chosen = [view for i, view in enumerate(views) if i in wanted]
         if len(chosen) < 2:
             return None
-        depth = np.stack([v.depth_m for v in chosen])
-        behind = np.stack([cv2.erode(np.nan_to_num(d, nan=0.0), np.ones((3, 3), np.uint8)) for d in depth])
-        return cls(depth, behind, np.stack([inv_T(v.T_gripper_camera) for v in chosen]),
-                   tuple(v.key for v in chosen), chosen[0].camera)
+        return cls.of_depths(np.stack([v.depth_m for v in chosen]),
+                             np.stack([inv_T(v.T_gripper_camera) for v in chosen]), tuple(v.key for v in chosen),
+                             chosen[0].camera)
+
+    @classmethod
+    def of_depths(cls, depth_m: np.ndarray, T_camera_gripper: np.ndarray, keys: tuple[str, ...],
+                  camera: Camera) -> FreeSpace:
+        """From the views' depths (V, H, W) and poses (V, 4, 4) (``behind_m`` made from the depths)."""
+        behind = np.stack([cv2.erode(np.nan_to_num(d, nan=0.0), np.ones((3, 3), np.uint8)) for d in depth_m])
+        return cls(depth_m, behind, T_camera_gripper, keys, camera)
+
+    def __reduce__(self) -> tuple:
+        """Pickled without ``behind_m`` (sent to pass 2's workers: half the bytes), made again where it lands."""
+        return FreeSpace.of_depths, (self.depth_m, self.T_camera_gripper, self.keys, self.camera)
 
     def votes(self, points_gripper: np.ndarray, config: RelabelConfig, skip: str = "") -> tuple[np.ndarray, np.ndarray]:
         """(free, occupied) (N,) int: per point (N, 3) in the gripper frame, the views (not ``skip``) whose readings

@@ -45,7 +45,7 @@ from .relabel import relabel_frame
 from .relabel_config import PassView, RelabelConfig
 from .robot import RobotModel
 from .robot_render import RobotMesh, render_robot
-from .static_scene import SceneColour, StaticSceneConfig, scene_change
+from .static_scene import SceneChange, SceneColour, StaticSceneConfig, scene_change
 from .sweep import FrameRecord, Sweep
 from .timing import StageTimer
 from .transforms import apply_T, inv_T
@@ -72,7 +72,10 @@ class Pass1Frame:
 
     rgb: (H, W, 3) uint8; depth_m: (H, W) float32 z-depth m (NaN = no reading); labels: (H, W) uint8 pass 1's
     labels or None; robot_box: the image box (v0, v1, u0, u1) pass 1 rendered the robot's meshes in (None: not
-    rendered), robot_depth_box_m: that render's z-depth (m, camera frame, NaN = no robot) inside the box.
+    rendered), robot_depth_box_m: that render's z-depth (m, camera frame, NaN = no robot) inside the box; reach:
+    (H, W) bool where a held object can be (pass 1's ``Foreground.held_region``, pass 2's ``PassView.reach``) or
+    None (made again); change: the frame against its fixed camera's static scene in that region, or None (none, or
+    made again).
     """
 
     rgb: np.ndarray
@@ -80,6 +83,8 @@ class Pass1Frame:
     labels: np.ndarray | None
     robot_box: Box | None = None
     robot_depth_box_m: np.ndarray | None = None
+    reach: np.ndarray | None = None
+    change: SceneChange | None = None
 
     def robot_depth_within(self, within: Box | None) -> np.ndarray | None:
         """(H, W) float32: the robot's render inside ``within`` (NaN outside it), as rendering there would give;
@@ -223,8 +228,10 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         for frame in sweep.frames:
             view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable, handed.get(frame.id))
             if view is not None:
-                change = scene_change(view.rgb, scene, scene_config, view.reach) if scene is not None else None
-                yield replace(view, halo_px=halo_px, change=change)
+                change = view.change  # pass 1's, where it handed the frame over
+                if scene is not None and change is None:
+                    change = scene_change(view.rgb, scene, scene_config, view.reach)
+                yield replace(view, halo_px=halo_px, change=change if scene is not None else None)
 
     views: Callable[[], Iterable[PassView]] = read
     if fits_in_memory(sweep, mesh is not None):
@@ -337,7 +344,8 @@ def _read_view(sweep: Sweep, frame: FrameRecord, robot: RobotModel, mesh: RobotM
     held, within, reach = None, None, None
     if labels is not None:  # where a held object can be, among pass 1's foreground (the model's source)
         center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, foreground.grasp_offset_m]))
-        reach = held_object_region(depth_m, sweep.camera, center, foreground.held_object_radius_m)
+        reach = handed.reach if handed is not None and handed.reach is not None else \
+            held_object_region(depth_m, sweep.camera, center, foreground.held_object_radius_m)
         held = labels != LABEL_BACKGROUND
         points = pixel_rays(sweep.camera)[held] * depth_m[held][:, None]
         held[held] = np.sum((points - center) ** 2, axis=1) < foreground.held_object_radius_m ** 2
@@ -350,7 +358,7 @@ def _read_view(sweep: Sweep, frame: FrameRecord, robot: RobotModel, mesh: RobotM
         if robot_depth is None:
             robot_depth = render_robot(mesh, T_base_link, T_base_camera, sweep.camera, within=within).depth_m
     return PassView(depth_m, rgb, labels, T_gripper_camera, sweep.camera, robot_depth, f"{sweep.name}/{frame.id}", held,
-                    reach=reach)
+                    reach=reach, change=handed.change if handed is not None else None)
 
 
 def _pass1_labels(path: Path, shape: tuple[int, int]) -> np.ndarray | None:

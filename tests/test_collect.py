@@ -273,7 +273,8 @@ def test_one_robot_render_serves_the_model_check_the_arm_mask_and_pass_2(dataset
                            mesh)
     timer = StageTimer()
     frame = sweep.frames[0]
-    outcome, labels, data, robot_render = label_frame(context, frame, config, timer)
+    result = label_frame(context, frame, config, timer)
+    outcome, labels, data, robot_render = result.outcome, result.labels, result.data, result.robot_render
     assert outcome.status == "labelled" and robot_render is not None
     box, depth_box = robot_render
     T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))
@@ -291,6 +292,15 @@ def test_one_robot_render_serves_the_model_check_the_arm_mask_and_pass_2(dataset
     assert box != whole_image and handed.robot_depth_within(whole_image) is None
     assert Pass1Frame(data.rgb, data.depth_m, labels).robot_depth_within(inner) is None
     assert not (foreground & whole_arm & (labels == LABEL_OBJECT)).any()  # object pixels are off the visible arm
+    # Where a held object can be, handed over too: the region pass 2 would find from the gripper's pose.
+    from rslos3d.foreground import held_object_region
+    from rslos3d.transforms import apply_T, inv_T
+
+    T_gripper_camera = inv_T(T_base_link[sweep.robot.gripper_link]) @ T_base_camera  # as pass 2 finds it
+    center = apply_T(inv_T(T_gripper_camera), np.array([0.0, 0.0, config.foreground.grasp_offset_m]))
+    reach = held_object_region(data.depth_m, sweep.camera, center, config.foreground.held_object_radius_m)
+    assert result.held_region is not None and result.held_region.sum() > 1000
+    np.testing.assert_array_equal(result.held_region, reach)
 
 
 def test_train_srn_needs_arm_sweeps(dataset, tmp_path, capsys):

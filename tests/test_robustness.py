@@ -25,7 +25,7 @@ FAULTY = "000001"
 """The frame each fault case breaks; frames 000000, 000002 and 000003 must come out as in the clean run."""
 
 #: Report fields that time the run (they differ between any two runs) and how many frames a run took over.
-RUN_DEPENDENT_KEYS = ("timings_ms", "stage_ms_per_frame", "stage_ms_per_view", "resumed_frames")
+RUN_DEPENDENT_KEYS = ("timings_ms", "stage_ms_per_frame", "stage_ms_per_view", "resumed_frames", "wall_s")
 
 
 # ----------------------------------------------------------------------------------------------- helpers

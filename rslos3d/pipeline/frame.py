@@ -32,7 +32,7 @@ from ..robot import RobotModel
 from ..robot_check import ModelResiduals, check_robot_mask, halo_width_px, model_residuals, nearer_quantile_m
 from ..robot_render import RobotMesh, render_robot, robot_mesh, visible_robot_mask
 from ..srn.model import ArmSegmenter
-from ..static_scene import extend_through_change, scene_change
+from ..static_scene import SceneChange, extend_through_change, scene_change
 from ..sweep import FrameData, FrameRecord, Sweep
 from ..timing import StageTimer
 from ..transforms import apply_T, inv_T
@@ -42,13 +42,16 @@ from .measures import CameraMeasures
 
 class FrameLabels(NamedTuple):
     """``label_frame``'s result: the outcome, the label image (H, W) uint8 or None, the frame's images (overlays,
-    pass 2) or None, and the robot's render pass 1 made of it (the model check's: the image box (v0, v1, u0, u1)
-    and the z-depth (m) inside it), or None where it made none."""
+    pass 2) or None, the robot's render pass 1 made of it (the model check's: the image box (v0, v1, u0, u1)
+    and the z-depth (m) inside it) or None where it made none, and for pass 2 (object sweeps) where a held object
+    can be (``Foreground.held_region``) and the frame against its fixed camera's static scene, or None."""
 
     outcome: FrameOutcome
     labels: np.ndarray | None
     data: FrameData | None
     robot_render: tuple[Box, np.ndarray] | None = None
+    held_region: np.ndarray | None = None
+    change: SceneChange | None = None
 
 
 #: Marm for one frame: (frame data, T_base_link, T_base_camera) -> (H, W) bool.
@@ -203,10 +206,10 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         return FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", f"all-robot foreground: {config.arm_mask} "
                                         f"arm mask leaves {object_px} object px of {pixels}", foreground.seeded_links,
                                         pixels, object_px, model=residuals), compose_labels(mask, obj), data,
-                           robot_render)
+                           robot_render, foreground.held_region, change)
     outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px,
                            model=residuals)
-    return FrameLabels(outcome, compose_labels(mask, obj), data, robot_render)
+    return FrameLabels(outcome, compose_labels(mask, obj), data, robot_render, foreground.held_region, change)
 
 
 def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: ModelResiduals,

@@ -8,9 +8,10 @@ afterwards."""
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from ..clouds import score_cloud
 from ..errors import InputError
 from ..evaluation import PASS1_FOLDER, score_sweep
 from ..robot import RobotModel
-from ..sweep import Sweep
+from ..sweep import FrameRecord, Sweep
 
 
 class StreamedScores:
@@ -30,38 +31,32 @@ class StreamedScores:
     def __init__(self, out: Path) -> None:
         self._out = out
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="scores")
-        self._labels: dict[str, Future] = {}
-        self._pass1: dict[str, Future] = {}
-        self._clouds: dict[str, Future] = {}
+        self._sweeps: dict[str, Future] = {}
+        self._cloud_names: dict[str, str] = {}
 
-    def sweep_done(self, sweep: Sweep, relabelled: bool, rgb_of: Callable[[str], np.ndarray | None] | None = None,
+    def sweep_done(self, sweep: Sweep, relabelled: bool, held: Mapping[str, Held] | None = None,
                    cloud: tuple[str, RobotModel] | None = None) -> None:
         """Scores ``sweep``, whose files are final: its labels, pass 1's where pass 2 ``relabelled`` it (else they are
-        its labels), and (``cloud``: its cloud's name and the sweep's robot) its cloud where it was fused;
-        ``rgb_of``: frame id -> its RGB where the caller still holds it."""
+        its labels), and (``cloud``: its cloud's name and the sweep's robot) its cloud where it was fused. ``held``:
+        frame id -> its images the caller still holds (not read again); each gt file is read once."""
         if not any(sweep.gt_path(frame.id).exists() for frame in sweep.frames[:1]):
             return  # no gt: nothing to score (collect's own test for the sweeps it evaluates)
-        labels = self._pool.submit(score_sweep, self._out, sweep, "labels", rgb_of)
-        self._labels[sweep.name] = labels
-        self._pass1[sweep.name] = (self._pool.submit(score_sweep, self._out, sweep, PASS1_FOLDER, rgb_of)
-                                   if relabelled else labels)
+        self._sweeps[sweep.name] = self._pool.submit(_score, self._out, sweep, relabelled, dict(held or {}), cloud)
         if cloud is not None:
-            name, robot = cloud
-            path = self._out / "clouds" / f"{name}.ply"
-            if path.exists():
-                self._clouds[name] = self._pool.submit(score_cloud, path, sweep, robot)
+            self._cloud_names[sweep.name] = cloud[0]
 
     def labels(self) -> dict[str, dict | None]:
         """Sweep name -> its final labels' entry (``evaluate``'s ``scored``), the failed ones left out."""
-        return _results(self._labels)
+        return {name: scores[0] for name, scores in _results(self._sweeps).items()}
 
     def pass1(self) -> dict[str, dict | None]:
         """Sweep name -> pass 1's labels' entry (``evaluate(..., "pass1", scored=...)``)."""
-        return _results(self._pass1)
+        return {name: scores[1] for name, scores in _results(self._sweeps).items()}
 
     def clouds(self) -> dict[str, dict]:
         """Cloud name -> its scores against the true mesh (``score_clouds``' ``scored``)."""
-        return {name: scores for name, scores in _results(self._clouds).items() if scores is not None}
+        return {self._cloud_names[name]: scores[2] for name, scores in _results(self._sweeps).items()
+                if scores[2] is not None}
 
     def close(self, abort: bool = False) -> None:
         """Waits for the scores (``abort``: only for the one being made; the rest are dropped)."""
@@ -72,6 +67,51 @@ class StreamedScores:
 
     def __exit__(self, exc_type: object, *exc: object) -> None:
         self.close(abort=exc_type is not None)
+
+
+class Held(NamedTuple):
+    """A frame's images the run still holds when its sweep is scored: RGB (H, W, 3) uint8 and depth (H, W) float32 m,
+    NaN = no reading (as ``Sweep.load_rgb`` / ``load_depth_m`` give them)."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+
+
+def _score(out: Path, sweep: Sweep, relabelled: bool, held: Mapping[str, Held],
+           cloud: tuple[str, RobotModel] | None) -> tuple[dict | None, dict | None, dict | None]:
+    """(the final labels' entry, pass 1's, the cloud's scores or None) of one sweep, each gt file read once (kept
+    while the sweep is scored, where it fits in ``GT_CACHE_BYTES``)."""
+    camera = sweep.camera
+    keep = len(sweep.frames) * camera.width * camera.height <= GT_CACHE_BYTES
+    gts: dict[str, np.ndarray | None] = {}
+
+    def gt_of(frame: FrameRecord) -> np.ndarray | None:
+        if frame.id in gts:
+            return gts[frame.id]
+        gt = sweep.load_gt(frame)
+        if keep:
+            gts[frame.id] = gt
+        return gt
+
+    def rgb_of(frame_id: str) -> np.ndarray | None:
+        return held[frame_id].rgb if frame_id in held else None
+
+    labels = score_sweep(out, sweep, "labels", rgb_of, gt_of)
+    pass1 = score_sweep(out, sweep, PASS1_FOLDER, rgb_of, gt_of) if relabelled else labels
+    cloud_scores = None
+    if cloud is not None and (out / "clouds" / f"{cloud[0]}.ply").exists():
+        frames = {frame.id: frame for frame in sweep.frames}
+
+        def gt_and_depth(frame_id: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+            return gt_of(frames[frame_id]), held[frame_id].depth_m if frame_id in held else None
+
+        cloud_scores = score_cloud(out / "clouds" / f"{cloud[0]}.ply", sweep, cloud[1], gt_and_depth)
+    return labels, pass1, cloud_scores
+
+
+GT_CACHE_BYTES = 256 << 20
+"""A sweep's gt images are kept while it is scored (its labels, pass 1's, its cloud's observed surface) when they fit
+in this; a longer sweep's are read again for each."""
 
 
 def _results(futures: Mapping[str, Future]) -> dict:

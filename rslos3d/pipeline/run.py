@@ -36,7 +36,7 @@ from .frame import SweepContext, check_sweep
 from .hands import hand_key, hand_report, learn_hands
 from .journal import Journal
 from .measures import CameraMeasures, camera_measures, camera_scene, keeps_pose
-from .outputs import StreamedScores
+from .outputs import Held, StreamedScores
 from .prepare import apply_time_offset, calibrate_cameras
 from .report_markdown import write_reports
 from .summary import CollectSummary
@@ -314,11 +314,8 @@ def _fold_pass2(future: Future, context: SweepContext, first_of_sweep: int, hand
     outcomes[first_of_sweep:end] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:end]]
     pass2[context.sweep.name] = result.summary()
 
-    def rgb_of(frame_id: str) -> np.ndarray | None:
-        frame = handed.get(frame_id)
-        return frame.rgb if frame is not None else None
-
-    streamed.sweep_done(context.sweep, True, rgb_of, (names[context.sweep.name], context.robot))
+    held = {frame_id: Held(frame.rgb, frame.depth_m) for frame_id, frame in handed.items()}
+    streamed.sweep_done(context.sweep, True, held, (names[context.sweep.name], context.robot))
 
 
 def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:

@@ -27,7 +27,7 @@ from ..sweep import FrameRecord, Sweep
 from ..timing import StageTimer
 from ..visualize import overlay_labels
 from .config import CollectConfig
-from .frame import SweepContext, label_frame, model_arm_mask, srn_arm_mask
+from .frame import FrameLabels, SweepContext, label_frame, model_arm_mask, srn_arm_mask
 from .journal import Journal, is_finished
 from .measures import CameraMeasures
 
@@ -134,11 +134,11 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     start = time.perf_counter()
     sweep = job.sweep
     try:
-        outcome, labels, data, robot_render = label_frame(_worker_context(job), frame, job.config, timer,
-                                                          job.measures)
+        result = label_frame(_worker_context(job), frame, job.config, timer, job.measures)
     except Exception as error:  # one bad frame never stops a sweep: it is reported instead
-        outcome, labels, data, robot_render = FrameOutcome(sweep.name, frame.id, "skipped",
-                                                           f"failed: {type(error).__name__}: {error}"), None, None, None
+        result = FrameLabels(FrameOutcome(sweep.name, frame.id, "skipped", f"failed: {type(error).__name__}: {error}"),
+                             None, None)
+    outcome, labels, data = result.outcome, result.labels, result.data
     if labels is not None and (outcome.status == "labelled" or job.labels_folder == PASS1_FOLDER):
         with timer("write"):
             write_png(job.label_path(frame.id), labels, PNG_STRATEGY_LABELS)
@@ -148,7 +148,8 @@ def label_and_write(job: SweepJob, frame: FrameRecord) -> tuple[FrameOutcome, di
     outcome = replace(outcome, timings_ms={"total": 1000 * (time.perf_counter() - start)})
     handed = None
     if job.hand_over and data is not None:
-        handed = Pass1Frame(data.rgb, data.depth_m, labels, *(robot_render or (None, None)))
+        box, robot_depth = result.robot_render if result.robot_render is not None else (None, None)
+        handed = Pass1Frame(data.rgb, data.depth_m, labels, box, robot_depth, result.held_region, result.change)
     return outcome, dict(timer.seconds), handed
 
 
