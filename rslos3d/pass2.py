@@ -42,7 +42,7 @@ from .object_model import (
 )
 from .raycast import Box, grow_box, intersect_boxes, mask_box
 from .relabel import relabel_frame
-from .relabel_config import PassView, RelabelConfig
+from .relabel_config import Boxed, PassView, RelabelConfig, boxed, boxed_change, unboxed, unboxed_change
 from .robot import RobotModel
 from .robot_render import RobotMesh, render_robot
 from .static_scene import SceneChange, SceneColour, StaticSceneConfig, scene_change
@@ -86,6 +86,11 @@ class Pass1Frame:
     reach: np.ndarray | None = None
     change: SceneChange | None = None
 
+    def __reduce__(self) -> tuple:
+        """Pickled (handed from a pass-1 worker to pass 2) with its held region and scene change as their boxes."""
+        return _unpickled_pass1_frame, (self.rgb, self.depth_m, self.labels, self.robot_box, self.robot_depth_box_m,
+                                        boxed(self.reach, False), boxed_change(self.change))
+
     def robot_depth_within(self, within: Box | None) -> np.ndarray | None:
         """(H, W) float32: the robot's render inside ``within`` (NaN outside it), as rendering there would give;
         None where pass 1's box does not hold ``within`` (rays cast per pixel: the same pixel, the same hit)."""
@@ -97,6 +102,13 @@ class Pass1Frame:
         assert self.robot_depth_box_m is not None  # given with its box
         depth[v0:v1, u0:u1] = self.robot_depth_box_m[v0 - b0:v1 - b0, u0 - c0:u1 - c0]
         return depth
+
+
+def _unpickled_pass1_frame(rgb: np.ndarray, depth_m: np.ndarray, labels: np.ndarray | None, robot_box: Box | None,
+                           robot_depth_box_m: np.ndarray | None, reach: Boxed | np.ndarray | None,
+                           change: tuple | None) -> Pass1Frame:
+    """A ``Pass1Frame`` from what its ``__reduce__`` gave."""
+    return Pass1Frame(rgb, depth_m, labels, robot_box, robot_depth_box_m, unboxed(reach), unboxed_change(change))
 
 
 @dataclass(frozen=True)

@@ -230,6 +230,15 @@ class PassView:
     change: SceneChange | None = None
     reach: np.ndarray | None = None
 
+    def __reduce__(self) -> tuple:
+        """Pickled (sent to pass 2's workers) with its mostly empty full-frame arrays (the robot's render, the held
+        regions, the scene change) as the box of their content: the same arrays where it lands, a fraction of the
+        bytes at 1280x720."""
+        fields = (self.depth_m, self.rgb, self.labels, self.T_gripper_camera, self.camera,
+                  boxed(self.robot_depth_m, np.nan), self.key, boxed(self.held_region, False), self.halo_px,
+                  boxed_change(self.change), boxed(self.reach, False))
+        return _unpickled_view, fields
+
     def fusion_view(self, source: str = "object") -> View:
         """The view as fusion takes it: the pass-1 object pixels, or (``source='foreground'``) the whole pass-1
         foreground inside the held region (none where pass 1 skipped the frame)."""
@@ -240,3 +249,54 @@ class PassView:
         else:
             mask = self.labels == LABEL_OBJECT
         return View(self.depth_m, self.rgb, mask, self.T_gripper_camera, self.camera, self.key, self.robot_depth_m)
+
+
+Boxed = tuple[tuple[int, ...], tuple[int, int, int, int], np.ndarray, object]
+"""A full-frame array as (its shape, the box (v0, v1, u0, u1) of what is not ``fill``, that box's values, fill)."""
+
+
+def boxed(array: np.ndarray | None, fill: object) -> Boxed | np.ndarray | None:
+    """``array`` (H, W) as ``Boxed`` when most of it is ``fill`` (NaN or False), else as it is."""
+    if array is None:
+        return None
+    content = np.isfinite(array) if isinstance(fill, float) and np.isnan(fill) else array != fill
+    rows, cols = np.flatnonzero(content.any(axis=1)), np.flatnonzero(content.any(axis=0))
+    box = (int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1) if len(rows) else (0, 0, 0, 0)
+    if (box[1] - box[0]) * (box[3] - box[2]) > array.shape[0] * array.shape[1] // 2:
+        return array
+    return array.shape, box, array[box[0]:box[1], box[2]:box[3]].copy(), fill
+
+
+def unboxed(value: Boxed | np.ndarray | None) -> np.ndarray | None:
+    """The full-frame array ``boxed`` packed."""
+    if value is None or isinstance(value, np.ndarray):
+        return value
+    shape, (v0, v1, u0, u1), inside, fill = value
+    array = np.full(shape, fill, inside.dtype)
+    array[v0:v1, u0:u1] = inside
+    return array
+
+
+def _unpickled_view(depth_m: np.ndarray, rgb: np.ndarray, labels: np.ndarray | None, T_gripper_camera: np.ndarray,
+                    camera: Camera, robot_depth_m: Boxed | np.ndarray | None, key: str,
+                    held_region: Boxed | np.ndarray | None, halo_px: float, change: tuple | None,
+                    reach: Boxed | np.ndarray | None) -> PassView:
+    """A ``PassView`` from what its ``__reduce__`` gave."""
+    return PassView(depth_m, rgb, labels, T_gripper_camera, camera, unboxed(robot_depth_m), key,
+                    unboxed(held_region), halo_px, unboxed_change(change), unboxed(reach))
+
+
+def boxed_change(change: SceneChange | None) -> tuple | None:
+    """A ``SceneChange`` packed as ``boxed`` packs its arrays (``unboxed_change`` unpacks it)."""
+    if change is None:
+        return None
+    return boxed(change.changed, False), boxed(change.known, False), change.robot_margin_px
+
+
+def unboxed_change(packed: tuple | None) -> SceneChange | None:
+    """The ``SceneChange`` ``boxed_change`` packed."""
+    if packed is None:
+        return None
+    changed, known = unboxed(packed[0]), unboxed(packed[1])
+    assert changed is not None and known is not None  # boxed_change packs two arrays
+    return SceneChange(changed, known, packed[2])

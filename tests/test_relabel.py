@@ -368,3 +368,36 @@ def test_a_frame_where_the_model_is_out_of_view_is_labelled_without_an_object():
                       CAMERA, view.robot_depth_m, view.key)  # the gripper (and the model) behind the camera
     result = relabel_frame(model, behind, RelabelConfig(zorder_sigmas=2.5))
     assert result.object_px == 0 and not (result.labels == LABEL_OBJECT).any()
+
+
+def test_views_travel_to_workers_whole_and_smaller():
+    """A view pickled for pass 2's workers (and pass 1's frame handed back) comes back equal, its mostly empty
+    full-frame arrays (robot render, held regions, scene change) sent as their boxes."""
+    import pickle
+
+    from rslos3d.pass2 import Pass1Frame
+    from rslos3d.static_scene import SceneChange
+
+    H, W = CAMERA.height, CAMERA.width
+    rng = np.random.default_rng(0)
+    robot = np.full((H, W), np.nan, np.float32)
+    robot[40:120, 60:160] = rng.random((80, 100))
+    held = np.zeros((H, W), bool)
+    held[60:140, 100:180] = rng.random((80, 80)) > 0.3
+    change = SceneChange(held & (rng.random((H, W)) > 0.5), held.copy(), 3)
+    view = PassView(rng.random((H, W)).astype(np.float32), rng.integers(0, 255, (H, W, 3), np.uint8),
+                    rng.integers(0, 3, (H, W)).astype(np.uint8), np.eye(4), CAMERA, robot, "sweep/000", held, 1.5,
+                    change, np.zeros((H, W), bool))
+    data = pickle.dumps(view, protocol=pickle.HIGHEST_PROTOCOL)
+    back = pickle.loads(data)
+    for name in ("depth_m", "rgb", "labels", "robot_depth_m", "held_region", "reach"):
+        a, b = getattr(view, name), getattr(back, name)
+        assert a.dtype == b.dtype and np.array_equal(a, b, equal_nan=True), name
+    assert np.array_equal(back.change.changed, change.changed) and np.array_equal(back.change.known, change.known)
+    assert (back.key, back.halo_px, back.change.robot_margin_px) == ("sweep/000", 1.5, 3)
+    whole = H * W * (4 + 3 + 1 + 4 + 1 + 1 + 2)  # every array at full size
+    assert len(data) < 0.7 * whole
+    frame = Pass1Frame(view.rgb, view.depth_m, view.labels, (40, 120, 60, 160), robot[40:120, 60:160], held, change)
+    again = pickle.loads(pickle.dumps(frame, protocol=pickle.HIGHEST_PROTOCOL))
+    assert np.array_equal(again.reach, held) and np.array_equal(again.change.changed, change.changed)
+    assert again.robot_box == frame.robot_box and np.array_equal(again.robot_depth_box_m, frame.robot_depth_box_m)
