@@ -67,6 +67,13 @@ class ForegroundConfig:
     handle without readings inside the fingers, fingertips hiding the contact, an object held a few cm clear).
     0 = link seeds only (the paper's); collect's pass 1 sets ``RelabelConfig.grasp_seed_radius_m`` when pass 2
     follows."""
+    mesh_seed_margin_m: float = 0.02
+    """Where no link origin or axis point seeds (all out of the image, or without readings) but the robot's link
+    volumes project into the image, readings within this of its rendered meshes seed instead, m (the model check's
+    ``agree_margin_m``: a reading that close lies on the robot); with no reading on them at all, an arm or background
+    frame's robot is its rendered meshes where no reading lies farther off them than this (the demo's background
+    frame 000019: 806 px of the robot 6 cm before the lens, nearer than the sensor reads, were all background).
+    0: neither."""
     grasp_seed_reach_m: float = 0.25
     """How far beyond the grasp point along the approach axis readings may seed the held object, m: most of the
     held-object sphere (a spoon held 3 cm clear of the fingers has readings only on its bowl, 20 cm out; 0.10 m
@@ -91,7 +98,8 @@ class ForegroundConfig:
         check_choice(self, "segmenter", self.segmenter, SEGMENTERS)
         for name in ("lambda_m", "link_radius_default_m", "held_object_radius_m", "felzenszwalb_k"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
-        for name in ("link_radius_margin_m", "grasp_seed_radius_m", "grasp_seed_reach_m", "grow_step_base_m",
+        for name in ("link_radius_margin_m", "grasp_seed_radius_m", "grasp_seed_reach_m", "mesh_seed_margin_m",
+                     "grow_step_base_m",
                      "grow_step_footprints", "felzenszwalb_sigma"):
             check_number(self, name, getattr(self, name), 0)
         for name in ("grasp_offset_m", "base_plane_margin_m"):  # signed: along the gripper's z, above the base plane
@@ -339,7 +347,8 @@ def felzenszwalb_foreground(depth_m: np.ndarray, seeds: np.ndarray,
 
 def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray,
                        robot: RobotModel, volumes: LinkVolumes, camera: Camera, gripper_link: str, holding: bool,
-                       config: ForegroundConfig = ForegroundConfig()) -> Foreground:
+                       config: ForegroundConfig = ForegroundConfig(),
+                       extra_seeds: np.ndarray | None = None) -> Foreground:
     """M0 for one frame.
 
     Args:
@@ -347,6 +356,7 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
         T_base_link: FK of every link, (4, 4) each; T_base_camera: (4, 4) the camera pose.
         volumes: from ``link_volumes``; gripper_link: the link that holds objects.
         holding: add the held-object sphere at the gripper (object sweeps).
+        extra_seeds: (K, 2) (v, u) pixels that seed too (``mesh_seeds``: where no link origin or axis point does).
     """
     T_camera_base = inv_T(T_base_camera)
     links = robot.link_names
@@ -362,6 +372,8 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
     _, _, axis_windows = seed_links(depth_m, axis_camera.reshape(-1, 3), camera, config)
     windows = windows + axis_windows
     seed_pixels = np.concatenate(windows) if any(len(w) for w in windows) else np.zeros((0, 2), int)
+    if extra_seeds is not None and len(extra_seeds):
+        seed_pixels = np.concatenate([seed_pixels, np.asarray(extra_seeds, int).reshape(-1, 2)])
     held_region = None
     if holding:
         T_camera_gripper = T_camera_base @ T_base_link[gripper_link]
@@ -388,6 +400,37 @@ def segment_foreground(depth_m: np.ndarray, T_base_link: dict[str, np.ndarray], 
     seeded_links = tuple(link for link, s in zip(links, seeded) if s)
     tested_links = tuple(link for link, t in zip(links, tested) if t)
     return Foreground(mask, seeded_links, tested_links, seed_pixels, held_region)
+
+
+def volumes_box(T_base_link: dict[str, np.ndarray], T_base_camera: np.ndarray, volumes: LinkVolumes,
+                camera: Camera, z_floor_m: float = 0.0) -> tuple[int, int, int, int] | None:
+    """(v0, v1, u0, u1): the image box the robot's link volumes (which bound its meshes) project to, clipped to the
+    image, or None when none does (the robot is out of view). Links whose origins all lie outside the image can
+    still enter it (an arm reaching in from the edge); this tells where, from the meshes' extent, not the origins.
+    ``z_floor_m``: only what lies at least this far matters (``_cylinder_roi``)."""
+    T_camera_base = inv_T(T_base_camera)
+    boxes = []
+    for link, a_link, b_link, r in zip(volumes.links, volumes.starts_link, volumes.ends_link, volumes.radii_m):
+        T_camera_link = T_camera_base @ T_base_link[link]
+        a, b = apply_T(T_camera_link, a_link), apply_T(T_camera_link, b_link)
+        if max(a[2], b[2]) + r <= 0:
+            continue  # wholly behind the camera
+        v0, v1, u0, u1 = _cylinder_roi(a, b, float(r), camera, z_floor_m=z_floor_m)
+        if v1 > v0 and u1 > u0:
+            boxes.append((v0, v1, u0, u1))
+    if not boxes:
+        return None
+    box = np.array(boxes)
+    return int(box[:, 0].min()), int(box[:, 1].max()), int(box[:, 2].min()), int(box[:, 3].max())
+
+
+def mesh_seeds(depth_m: np.ndarray, robot_depth_m: np.ndarray, margin_m: float) -> np.ndarray:
+    """(K, 2) (v, u) pixels whose reading lies within ``margin_m`` of the robot's rendered meshes (``robot_depth_m``
+    (H, W) z-depth, NaN where no mesh): seeds for a frame where no link origin or axis point seeds (the arm enters the
+    image from its edge)."""
+    on_mesh = np.abs(depth_m - robot_depth_m) <= margin_m  # NaN (no reading or no mesh) compares False
+    vv, uu = np.nonzero(on_mesh)
+    return np.stack([vv, uu], axis=1)
 
 
 def grasp_seeds(depth_m: np.ndarray, camera: Camera, start_camera: np.ndarray, end_camera: np.ndarray,

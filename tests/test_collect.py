@@ -416,3 +416,39 @@ def test_an_object_held_clear_of_the_fingers_is_labelled(tmp_path):
         assert collect_main([str(data), "--out", str(out), "--arm-mask", "model", "--passes", passes]) == 0
         scores[passes] = json.loads((out / "report.json").read_text())["metrics"]["contract"]["object_miou"]
     assert scores["2"] > 0.7 and scores["2"] > scores["1"] + 0.1, scores
+
+
+def test_a_robot_without_readings_is_labelled_from_its_meshes(dataset):
+    """Where no link origin or axis point seeds (the demo's background frame 000019: the robot's body 6 cm before the
+    lens, nearer than the sensor reads), the robot's meshes projected at FK label it: an arm frame with every reading
+    on the robot removed is labelled robot where gt says so, not skipped as nothing seeded."""
+    import dataclasses
+
+    from rslos3d.foreground import link_volumes
+    from rslos3d.pipeline.frame import SweepContext, label_frame
+    from rslos3d.robot import RobotModel
+    from rslos3d.robot_render import robot_mesh
+    from rslos3d.timing import StageTimer
+
+    sweep = next(s for s in read_dataset(dataset).sweeps if s.kind == "arm")
+    frame = sweep.frames[1]
+    gt = sweep.load_gt(frame)
+    depth = np.where(gt == LABEL_ROBOT, np.nan, sweep.load_depth_m(frame)).astype(np.float32)
+
+    class NoRobotReadings(type(sweep)):  # the sweep as recorded, but its depth has no reading on the robot
+        def load_depth_m(self, record):
+            return depth.copy()
+
+    holed = NoRobotReadings(**{f.name: getattr(sweep, f.name) for f in dataclasses.fields(sweep)})
+    robot = RobotModel(sweep.robot.urdf)
+    config = CollectConfig()
+    labelled = label_frame(SweepContext(holed, robot, link_volumes(robot), None, robot_mesh(robot)), frame, config,
+                           StageTimer())
+    assert labelled.outcome.status == "labelled", labelled.outcome.reason
+    robot_px = labelled.labels == LABEL_ROBOT
+    truth = gt == LABEL_ROBOT
+    assert (robot_px & truth).sum() / (robot_px | truth).sum() > 0.9
+    without = dataclasses.replace(config, foreground=dataclasses.replace(config.foreground, mesh_seed_margin_m=0.0))
+    skipped = label_frame(SweepContext(holed, robot, link_volumes(robot), None, robot_mesh(robot)), frame, without,
+                          StageTimer())
+    assert skipped.outcome.status == "skipped" and skipped.outcome.reason.startswith("nothing seeded")

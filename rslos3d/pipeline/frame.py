@@ -20,7 +20,7 @@ from ..browatzki import browatzki_mask
 from ..camera import Camera
 from ..contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from ..errors import InputError
-from ..foreground import LinkVolumes, grasp_pixel, held_object_region, segment_foreground
+from ..foreground import LinkVolumes, grasp_pixel, held_object_region, mesh_seeds, segment_foreground, volumes_box
 from ..hand_model import in_tool_cylinder
 from ..imageio import read_rgb
 from ..no_reading import supported_without_reading
@@ -123,18 +123,40 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         T_base_camera = robot.camera_pose(T_base_link, sweep.camera)
     if sweep.kind == "object" and config.method == "browatzki":
         return _label_browatzki(context, frame, data, T_base_link, T_base_camera, config, timer)
+    foreground_config = config.pass1_foreground(sweep)
     with timer("foreground"):
         foreground = segment_foreground(data.depth_m, T_base_link, T_base_camera, robot, context.volumes, sweep.camera,
-                                        sweep.robot.gripper_link, sweep.kind == "object",
-                                        config.pass1_foreground(sweep))
-    if sweep.kind == "background" and (not foreground.tested_links or len(foreground.seed_pixels) == 0):
+                                        sweep.robot.gripper_link, sweep.kind == "object", foreground_config)
+        in_view, on_meshes = bool(foreground.tested_links), None
+        if len(foreground.seed_pixels) == 0:
+            # No link origin or axis point seeds: where the robot's link volumes project (an arm entering from the
+            # image's edge, the robot's own body before the lens), its meshes tell what is robot instead.
+            box = volumes_box(T_base_link, T_base_camera, context.volumes, sweep.camera)
+            in_view |= box is not None
+            if box is not None and context.mesh is not None and foreground_config.mesh_seed_margin_m > 0:
+                render = render_robot(context.mesh, T_base_link, T_base_camera, sweep.camera, threads=1, within=box)
+                seeds = mesh_seeds(data.depth_m, render.depth_m, foreground_config.mesh_seed_margin_m)
+                if len(seeds):
+                    foreground = segment_foreground(data.depth_m, T_base_link, T_base_camera, robot, context.volumes,
+                                                    sweep.camera, sweep.robot.gripper_link, sweep.kind == "object",
+                                                    foreground_config, seeds)
+                else:  # no reading on the meshes either: the rendered meshes where no reading contradicts them
+                    on_meshes = np.isfinite(render.depth_m) & ~(np.abs(data.depth_m - render.depth_m)
+                                                                > foreground_config.mesh_seed_margin_m)
+    if (sweep.kind != "object" and len(foreground.seed_pixels) == 0 and on_meshes is not None
+            and on_meshes.sum() >= config.min_foreground_px * sweep.camera.area_scale):
+        # The robot without a reading (nearer than the sensor's range): its rendered meshes are its label.
+        labels = np.where(on_meshes, LABEL_ROBOT, LABEL_BACKGROUND).astype(np.uint8)
+        return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, (), int(on_meshes.sum())), labels,
+                           data)
+    if sweep.kind == "background" and (not in_view or len(foreground.seed_pixels) == 0):
         # The robot's view with the arm out of sight: all background, as it should be.
         empty = np.zeros(data.depth_m.shape, np.uint8)
         return FrameLabels(FrameOutcome(sweep.name, frame.id, "labelled", None, (), 0), empty, data)
-    if not foreground.tested_links:
-        return skip("robot out of view: no link origin projects into the image")
+    if not in_view:
+        return skip("robot out of view: none of its links' volumes projects into the image")
     if len(foreground.seed_pixels) == 0:
-        return skip("nothing seeded: no link passed the depth test D <= z + lambda")
+        return skip("nothing seeded: no link passed the depth test D <= z + lambda, no reading on its meshes")
     with timer("refine"):
         mask = refine(foreground.mask, data.rgb, data.depth_m, config.refine, foreground.held_region)
     residuals, on_model, in_front, robot_render = None, None, None, None
