@@ -15,9 +15,18 @@ whole arm 1.9 m away, 10 objects x 10 frames). Per set, each in a fresh process:
   same frames in one process (``scripts/bench_foreground.py``'s ``measure``; ``--paper-frames`` per sweep).
 
     .venv/bin/python scripts/bench_speed_real.py --work WORK [--workers 2] [--baseline CHECKOUT] [--sets ...]
+        [--sizes 960x540 1920x1080] [--worker-counts 1 2]
 
-Printed and written to ``WORK/bench_speed_real.md`` / ``.json``. Targets (issue 25): >= 4 frames/s at 1280x720 and
->= 8 at 960x540 with 2 workers, whole collect; >= 20x the paper's pipeline; labels within 0.005 IoU.
+``--sizes`` and ``--worker-counts`` add the cost model (issue 34): the same scenes resampled to each size
+(``rescaled``: the robot's and the object's pixels grow with the frame), each run at each worker count, with ms per
+frame (labelling wall, whole-run CPU of every process), the robot's and object's pixels, peak memory of the main
+process and of the largest worker, frames/s, and each size's ratio to 1280x720: a stage that still scales with the
+frame, not with the hand's pixels, shows there.
+
+Printed and written to ``WORK/bench_speed_real.md`` / ``.json``. Targets (issue 34): labelling >= 4 frames/s at
+1280x720 with 2 workers and whole collect >= 2.5 (outputs after the last label <= 0.05 s a frame); 960x540 (Med7)
+labelling >= 6, whole >= 3; 1920x1080 <= 1.5x the ms per frame of 1280x720; >= 30x the paper's foreground +
+refinement; labels within 0.005 IoU of the baseline or better.
 """
 
 from __future__ import annotations
@@ -56,6 +65,60 @@ def dataset(work: Path, name: str) -> Path:
     return root
 
 
+def rescaled(source: Path, target: Path, width: int, height: int) -> Path:
+    """The composite set ``source`` at ``width`` x ``height``: the same scenes, every image resampled (RGB by area or
+    linear interpolation, depth and gt by nearest neighbour) and the camera's intrinsics scaled with them; the robots
+    and objects linked, not copied. Made once."""
+    import cv2
+
+    if (target / "composite.json").exists():
+        return target
+    partial = target.with_name(target.name + ".partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    for entry in source.iterdir():
+        if entry.name in ("sweeps", "calib"):
+            continue
+        (partial / entry.name).symlink_to(entry.resolve())
+    for path in sorted((source / "calib").glob("*.json")):
+        camera = json.loads(path.read_text())
+        sx, sy = width / camera["width"], height / camera["height"]
+        K = np.array(camera["K"], float)
+        K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * sx, K[0, 1] * sx, K[1, 1] * sy
+        K[0, 2], K[1, 2] = (K[0, 2] + 0.5) * sx - 0.5, (K[1, 2] + 0.5) * sy - 0.5  # pixel centres stay centres
+        camera.update(width=width, height=height, K=K.tolist())
+        (partial / "calib").mkdir(exist_ok=True)
+        (partial / "calib" / path.name).write_text(json.dumps(camera, indent=2))
+    for sweep in sorted((source / "sweeps").iterdir()):
+        (partial / "sweeps" / sweep.name).mkdir(parents=True)
+        shutil.copyfile(sweep / "sweep.json", partial / "sweeps" / sweep.name / "sweep.json")
+        for folder in ("rgb", "depth", "gt"):
+            if not (sweep / folder).is_dir():
+                continue
+            (partial / "sweeps" / sweep.name / folder).mkdir()
+            for image_path in sorted((sweep / folder).glob("*.png")):
+                image = cv2.imread(str(image_path), cv2.IMREAD_UNCHANGED)
+                smaller = width * height < image.shape[0] * image.shape[1]
+                method = (cv2.INTER_AREA if smaller else cv2.INTER_LINEAR) if folder == "rgb" else cv2.INTER_NEAREST
+                cv2.imwrite(str(partial / "sweeps" / sweep.name / folder / image_path.name),
+                            cv2.resize(image, (width, height), interpolation=method))
+    (partial / "composite.json").unlink()  # the link: the rescaled set's own copy marks it whole
+    shutil.copyfile(source / "composite.json", partial / "composite.json")
+    partial.rename(target)
+    return target
+
+
+def pixels_per_frame(data: Path) -> dict[str, float]:
+    """Mean gt pixels of the robot and of the object per object frame of the set (what the cost should follow)."""
+    import cv2
+
+    robot, obj, frames = 0, 0, 0
+    for path in sorted(data.glob("sweeps/object_*/gt/*.png")):
+        gt = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        robot, obj, frames = robot + int((gt == 1).sum()), obj + int((gt == 2).sum()), frames + 1
+    return {"robot_px": robot / max(frames, 1), "object_px": obj / max(frames, 1)}
+
+
 PHASES = "phases.json"
 """Written beside the run's output by ``--run-collect``: seconds from the process's start to the start and end of
 the labelling (``_label_all``: arm sweeps, the hand, the SRN, pass 1 and 2 of every object sweep) and to the end."""
@@ -84,6 +147,9 @@ def run_collect_timed(phases_path: Path, argv: list[str]) -> int:
     pipeline_run._label_all = timed
     code = collect_main(argv)
     marks["end_s"] = time.perf_counter() - start
+    me, workers = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    marks.update(cpu_main_s=me.ru_utime + me.ru_stime, cpu_workers_s=workers.ru_utime + workers.ru_stime,
+                 peak_main_mb=me.ru_maxrss / 1024, peak_worker_mb=workers.ru_maxrss / 1024)
     phases_path.write_text(json.dumps(marks))
     return code
 
@@ -112,7 +178,10 @@ def run_collect(data: Path, out: Path, workers: int, pythonpath: Path) -> dict:
               "outputs (fusion, scores, COCO, view page)": marks["end_s"] - marks["labelling_end_s"]}
     return {"wall_s": wall_s, "frames": frames, "fps": frames / wall_s, "phases_s": phases,
             "peak_mb": peak_kb / 1024 if peak_kb > before else None, "stage_ms": report["stage_ms_per_frame"],
-            "object_miou": report["metrics"].get("object_miou")}
+            "object_miou": report["metrics"].get("object_miou"), "workers": workers,
+            "cpu_s": marks.get("cpu_main_s", 0.0) + marks.get("cpu_workers_s", 0.0),
+            "cpu_main_s": marks.get("cpu_main_s"), "peak_main_mb": marks.get("peak_main_mb"),
+            "peak_worker_mb": marks.get("peak_worker_mb") if workers > 1 else None}
 
 
 def label_agreement(a: Path, b: Path) -> float | None:
@@ -167,6 +236,39 @@ def markdown(rows: list[dict], workers: int, baseline: str | None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def cost_markdown(cost: list[dict]) -> str:
+    """The cost model: ms per frame (wall over the labelling, CPU over the whole run) against frame size and the
+    robot's and object's pixels, at each worker count, and each size's ratio to 1280x720 at the same count."""
+    lines = ["", "## Cost model", "",
+             "Per frame: labelling wall ms (first frame's work to the last final label, over every frame) and CPU ms "
+             "(the whole run, all processes); pixels are gt's mean per object frame. Ratio: ms against the same "
+             "scenes at 1280x720 with the same workers.", "",
+             "| set | size | workers | robot px | object px | labelling ms | CPU ms | ratio (wall) | ratio (CPU) | "
+             "labelling frames/s | whole frames/s | outputs s/frame | peak MB main / worker | object mIoU |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    reference = {(c["set"], c["workers"]): c for c in cost if c["size"] == "1280x720"}
+    for c in cost:
+        ref = reference.get((c["set"], c["workers"]))
+        ratio = (f"{c['labelling_ms'] / ref['labelling_ms']:.2f}", f"{c['cpu_ms'] / ref['cpu_ms']:.2f}") if ref \
+            else ("-", "-")
+        worker_mb = f"{c['peak_worker_mb']:.0f}" if c["peak_worker_mb"] else "-"
+        lines.append(f"| {c['set']} | {c['size']} | {c['workers']} | {c['robot_px']:.0f} | {c['object_px']:.0f} | "
+                     f"{c['labelling_ms']:.0f} | {c['cpu_ms']:.0f} | {ratio[0]} | {ratio[1]} | "
+                     f"**{c['labelling_fps']:.2f}** | {c['whole_fps']:.2f} | {c['outputs_s_per_frame']:.3f} | "
+                     f"{c['peak_main_mb']:.0f} / {worker_mb} | {c['object_miou']:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def cost_entry(name: str, size: str, run: dict, pixels: dict[str, float]) -> dict:
+    """One run's row of the cost model."""
+    phases = list(run["phases_s"].values())  # start-up, labelling, outputs
+    return {"set": name, "size": size, "workers": run["workers"], **pixels,
+            "labelling_ms": 1000 * phases[1] / run["frames"], "cpu_ms": 1000 * run["cpu_s"] / run["frames"],
+            "labelling_fps": run["frames"] / phases[1], "whole_fps": run["fps"],
+            "outputs_s_per_frame": phases[2] / run["frames"], "peak_main_mb": run["peak_main_mb"] or 0.0,
+            "peak_worker_mb": run["peak_worker_mb"], "object_miou": run["object_miou"]}
+
+
 def main() -> int:
     if len(sys.argv) > 2 and sys.argv[1] == "--run-collect":  # the timed collect of one run, in its own process
         return run_collect_timed(Path(sys.argv[2]), sys.argv[3:])
@@ -176,12 +278,17 @@ def main() -> int:
     parser.add_argument("--baseline", type=Path, help="another checkout to run side by side (PYTHONPATH)")
     parser.add_argument("--sets", nargs="+", choices=list(SETS), default=list(SETS))
     parser.add_argument("--paper-frames", type=int, default=3, help="frames per sweep for the paper's comparison")
+    parser.add_argument("--sizes", nargs="*", default=[], metavar="WxH",
+                        help="also run each set's scenes resampled to these sizes (the cost model), e.g. 1920x1080")
+    parser.add_argument("--worker-counts", nargs="+", type=int, metavar="N",
+                        help="worker counts of the cost model (default: --workers)")
     args = parser.parse_args()
     from bench_foreground import measure
 
     from rslos3d.imageio import write_json_atomic, write_text_atomic
 
-    rows = []
+    rows, cost = [], []
+    counts = args.worker_counts or [args.workers]
     for name in args.sets:
         data = dataset(args.work, name)
         runs = {"this": run_collect(data, args.work / "speed" / name / "this", args.workers, REPO)}
@@ -196,10 +303,21 @@ def main() -> int:
         row["paper"] = {k: paper[k] for k in ("ours_ms", "paper_ms", "ratio", "iou_ours", "iou_paper")}
         rows.append(row)
         print(f"{name}: " + ", ".join(f"{k} {r['fps']:.2f} frames/s ({r['wall_s']:.1f} s)" for k, r in runs.items()))
-    text = markdown(rows, args.workers, str(args.baseline) if args.baseline else None)
+        variants = [(paper["size"], data)] + [
+            (size, rescaled(data, args.work / "sets" / f"{name}@{size}", *map(int, size.split("x"))))
+            for size in args.sizes if size != paper["size"]]
+        for size, variant in variants:
+            pixels = pixels_per_frame(variant)
+            for workers in counts:
+                run = runs["this"] if (size, workers) == (paper["size"], args.workers) else run_collect(
+                    variant, args.work / "speed" / name / f"this@{size}x{workers}", workers, REPO)
+                cost.append(cost_entry(name, size, run, pixels))
+                print(f"  {size}, {workers} workers: labelling {cost[-1]['labelling_fps']:.2f} frames/s, "
+                      f"whole {run['fps']:.2f}")
+    text = markdown(rows, args.workers, str(args.baseline) if args.baseline else None) + cost_markdown(cost)
     print("\n" + text)
     write_text_atomic(args.work / "bench_speed_real.md", text)
-    write_json_atomic(args.work / "bench_speed_real.json", rows)
+    write_json_atomic(args.work / "bench_speed_real.json", {"sets": rows, "cost": cost})
     return 0
 
 
