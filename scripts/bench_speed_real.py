@@ -38,6 +38,7 @@ import resource
 import shutil
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -145,13 +146,34 @@ def run_collect_timed(phases_path: Path, argv: list[str]) -> int:
             marks["labelling_end_s"] = time.perf_counter() - start
 
     pipeline_run._label_all = timed
+    peaks: dict[int, int] = {}
+    done = threading.Event()
+    watcher = threading.Thread(target=_watch_children, args=(peaks, done), daemon=True)
+    watcher.start()
     code = collect_main(argv)
+    done.set()
+    watcher.join()
     marks["end_s"] = time.perf_counter() - start
     me, workers = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     marks.update(cpu_main_s=me.ru_utime + me.ru_stime, cpu_workers_s=workers.ru_utime + workers.ru_stime,
-                 peak_main_mb=me.ru_maxrss / 1024, peak_worker_mb=workers.ru_maxrss / 1024)
+                 peak_main_mb=me.ru_maxrss / 1024, peak_worker_mb=max(peaks.values(), default=0) / 1024)
     phases_path.write_text(json.dumps(marks))
     return code
+
+
+def _watch_children(peaks: dict[int, int], done: threading.Event) -> None:
+    """Until ``done``: each child process's peak resident memory (kB, ``VmHWM`` of /proc), by pid, read every 0.2 s
+    (a spawned worker's own peak: ``RUSAGE_CHILDREN`` would count the parent's memory at the fork too)."""
+    me = os.getpid()
+    while not done.wait(0.2):
+        for status in Path("/proc").glob("[0-9]*/status"):
+            try:
+                fields = dict(line.split(":", 1) for line in status.read_text().splitlines() if ":" in line)
+            except OSError:  # the process ended meanwhile
+                continue
+            if int(fields.get("PPid", "0").strip() or 0) == me and "VmHWM" in fields:
+                pid = int(status.parent.name)
+                peaks[pid] = max(peaks.get(pid, 0), int(fields["VmHWM"].split()[0]))
 
 
 def run_collect(data: Path, out: Path, workers: int, pythonpath: Path) -> dict:

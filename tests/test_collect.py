@@ -93,6 +93,10 @@ def test_collect_writes_the_contract_layout_and_evaluate_scores_it(dataset, tmp_
     assert {p: p.read_bytes() for p in (out / "labels").rglob("*.png")} == labels_before
     assert evaluate_main([str(out), "--gt", str(dataset)]) == 0
     evaluation = json.loads((out / "evaluation.json").read_text())
+    # collect scored each sweep as it finished (from the images it held, each gt read once): the same figures as
+    # evaluate makes from the folder afterwards, clouds included.
+    assert report["metrics"] == {**evaluation["overall"], "pass1": report["metrics"]["pass1"]}
+    assert report["cloud_scores"] == evaluation["clouds"]
     assert evaluation["overall"]["robot_miou_arm_sweeps"] > 0.9
     # Object frames the test-sized SRN left without an object are skipped and score 0 here (DESIGN.md's rule), the
     # labelled ones their foreground's IoU; the 3D foreground itself is held to 0.9 in test_foreground and

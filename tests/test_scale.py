@@ -37,7 +37,7 @@ def _statuses(out: Path) -> list:
             for name, sweep in sorted(report["sweeps"].items()) for f in sweep["outcomes"]]
 
 
-def test_one_worker_two_workers_and_ray_write_identicalcomparable_outputs(dataset, srn, tmp_path):
+def test_one_worker_two_workers_and_ray_write_identical_outputs(dataset, srn, tmp_path):
     runs = {"1": ["--workers", "1"], "2": ["--workers", "2"], "ray": ["--workers", "2", "--engine", "ray"]}
     for name, flags in runs.items():  # the arm subtracted by the model: every object frame labelled, clouds fused
         assert collect_main([str(dataset), "--out", str(tmp_path / name), "--arm-mask", "model", *flags]) == 0
@@ -96,3 +96,34 @@ def test_bad_engine_settings_are_refused(dataset, tmp_path, capsys):
     assert "EngineConfig: field 'workers': expected an integer >= 1, got 0" in capsys.readouterr().err
     with pytest.raises(ValueError, match="field 'engine': expected one of"):
         EngineConfig(engine="dask")
+
+
+def _job_size(job, item):
+    """A unit of work for the test below: what the worker got, and whether it unpickled the job before."""
+    import os
+
+    from rslos3d import engines
+
+    return len(job), item, os.getpid(), len(engines._SHIPPED)
+
+
+def test_a_large_job_is_shipped_once_as_a_file_and_removed():
+    """A job over ``SHIP_INLINE_BYTES`` (pass 2's model and free space) goes to local workers as one temporary file,
+    not with every item; the results come in order and the file is gone once the map ends."""
+    from rslos3d import engines
+
+    big = b"x" * (engines.SHIP_INLINE_BYTES + 1)
+    shipped = engines.ShippedJob.of(big)
+    assert shipped.data is None and shipped.path is not None and Path(shipped.path).exists()
+    assert engines._shipped_job(shipped) == big and engines._shipped_job(shipped) is engines._shipped_job(shipped)
+    shipped.remove()
+    assert not Path(shipped.path).exists()
+    assert engines.ShippedJob.of(b"small").path is None
+    folder = Path("/dev/shm") if Path("/dev/shm").is_dir() else None
+    before = set(folder.glob("rslos3d-job-*")) if folder else set()
+    with engines.LocalProcesses(2, 1) as engine:
+        results = list(engine.map(_job_size, big, range(6)))
+    assert [r[1] for r in results] == list(range(6)) and all(r[0] == len(big) for r in results)
+    assert all(r[3] >= 1 for r in results)  # each worker kept the job it unpickled
+    if folder:
+        assert set(folder.glob("rslos3d-job-*")) == before
