@@ -203,31 +203,17 @@ class TsdfFusion:
             block_resolution=config.block_resolution, block_count=config.block_count, device=self.device)
 
     def integrate(self, view: View, mask: np.ndarray) -> None:
-        """Adds the ``mask`` pixels of ``view`` (the rest of its depth is zeroed: only the object is carved).
-
-        The blocks it touches are found from the whole frame (Open3D sizes its search by the first image it is given
-        and samples every 4th pixel from the corner); the voxels are then integrated from the box of the depth that
-        is left, its images cropped and the principal point shifted with them: a voxel projecting outside the box
-        would meet a zeroed pixel, which adds nothing, so the volume is the whole frame's, at the cost of the
-        object's pixels (the colour image is converted there only)."""
+        """Adds the ``mask`` pixels of ``view`` (the rest of its depth is zeroed: only the object is carved)."""
         o3d, o3c = self._o3d, self._o3c
         depth = np.where(mask, np.nan_to_num(view.depth_m, nan=0.0), 0).astype(np.float32)
         depth, K = pinhole_depth(depth, view.camera)
-        rows, cols = np.flatnonzero((depth > 0).any(axis=1)), np.flatnonzero((depth > 0).any(axis=0))
-        if len(rows) == 0:
-            raise RuntimeError("no depth left to integrate")  # as Open3D says of a view that touches no block
-        v0, v1, u0, u1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+        depth_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth)))
+        color_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(view.rgb.astype(np.float32) / 255.0)))
+        intrinsic = o3c.Tensor(np.asarray(K, dtype=np.float64))
         T_camera_gripper = o3c.Tensor(inv_T(view.T_gripper_camera))
-        blocks = self.grid.compute_unique_block_coordinates(
-            o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth))), o3c.Tensor(np.asarray(K, np.float64)),
-            T_camera_gripper, 1.0, self.config.depth_max_m, float(self.config.trunc_voxels))
-        K_box = np.array(K, dtype=np.float64)
-        K_box[0, 2] -= u0
-        K_box[1, 2] -= v0
-        depth_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(depth[v0:v1, u0:u1])))
-        color_image = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(view.rgb[v0:v1, u0:u1].astype(np.float32)
-                                                                           / 255.0)))
-        self.grid.integrate(blocks, depth_image, color_image, o3c.Tensor(K_box), T_camera_gripper, 1.0,
+        blocks = self.grid.compute_unique_block_coordinates(depth_image, intrinsic, T_camera_gripper, 1.0,
+                                                            self.config.depth_max_m, float(self.config.trunc_voxels))
+        self.grid.integrate(blocks, depth_image, color_image, intrinsic, T_camera_gripper, 1.0,
                             self.config.depth_max_m, float(self.config.trunc_voxels))
 
     def extract(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
