@@ -139,11 +139,13 @@ class RelabelConfig:
     """GrabCut iterations on the band (its colour models start from the rendered interior and exterior)."""
     crop_margin_px: int = 12
     """Definite background kept around the band's box for GrabCut's background model, px at 640 wide."""
-    grabcut_working_width_px: int = 640
-    """The band's GrabCut fits its colour models at this working resolution (the frame's width scaled to it, never
-    up; 0: the frame's own) and then cuts once at full resolution with them (``refine.grabcut_resampled``): the
-    fitting's cost follows the working pixels, so a 1280x720 or 1920x1080 frame's band costs little more than 640
-    wide does (issue 34). At 640 wide (the pixel sizes' reference) it changes nothing."""
+    grabcut_working_width_px: int = 0
+    """The band's GrabCut may fit its colour models at this working resolution (the frame's width scaled to it, never
+    up) and then cut once at full resolution with them (``refine.grabcut_resampled``): the fitting's cost follows the
+    working pixels (issue 34). 0 (the default): the frame's own resolution. Measured at 640: 60 ms less a 1280x720
+    frame, the dev sets within 0.005 (panda_far seed 0 0.7314 -> 0.733, Med7 seed 0 0.8578 -> 0.8562, far D435 clear
+    / small / dark +0.003 / 0.000 / +0.007), but the panda_far check set (seed 10) 0.8116 -> 0.8023 (0.8115 at full
+    resolution): the default keeps the labels."""
     grabcut_full_resolution_below_px: int = 48
     """... unless the band's crop would be narrower than this (px) at the working resolution: a small object's crop
     is cheap at full resolution (refine's ``grabcut_min_width_px``)."""
