@@ -39,6 +39,10 @@ from ..transforms import apply_T, inv_T
 from .config import CollectConfig
 from .measures import CameraMeasures
 
+MESH_SEED_NEAREST_M = 0.05
+"""Where the robot's meshes stand in for its seeds, only what lies at least this far before the lens is looked at (no
+camera images nearer; the links around the camera's mount would otherwise make the whole image the robot's box)."""
+
 
 class FrameLabels(NamedTuple):
     """``label_frame``'s result: the outcome, the label image (H, W) uint8 or None, the frame's images (overlays,
@@ -131,8 +135,10 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
         if len(foreground.seed_pixels) == 0:
             # No link origin or axis point seeds: where the robot's link volumes project (an arm entering from the
             # image's edge, the robot's own body before the lens), its meshes tell what is robot instead.
-            box = volumes_box(T_base_link, T_base_camera, context.volumes, sweep.camera)
+            box = volumes_box(T_base_link, T_base_camera, context.volumes, sweep.camera, MESH_SEED_NEAREST_M)
             in_view |= box is not None
+            if box is not None and context.mesh is not None and foreground_config.mesh_seed_margin_m > 0:
+                box = _rendered_box(context.mesh, T_base_link, T_base_camera, sweep.camera, box)
             if box is not None and context.mesh is not None and foreground_config.mesh_seed_margin_m > 0:
                 render = render_robot(context.mesh, T_base_link, T_base_camera, sweep.camera, threads=1, within=box)
                 seeds = mesh_seeds(data.depth_m, render.depth_m, foreground_config.mesh_seed_margin_m)
@@ -232,6 +238,28 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px,
                            model=residuals)
     return FrameLabels(outcome, compose_labels(mask, obj), data, robot_render, foreground.held_region, change)
+
+
+MESH_SEED_PREVIEW_SCALE = 4
+"""Where the meshes stand in for the seeds, they are first ray cast at 1/this of the resolution to find where they
+are at all (the links around the camera's mount cover the whole image's box, and a frame with the arm out of view
+would cost a full-resolution cast of each)."""
+
+
+def _rendered_box(mesh: RobotMesh, T_base_link: dict, T_base_camera: np.ndarray, camera: Camera,
+                  box: Box) -> Box | None:
+    """The box (v0, v1, u0, u1) inside ``box`` where the robot's meshes are hit, from a cast at 1 /
+    ``MESH_SEED_PREVIEW_SCALE`` of the resolution grown by one preview pixel; None where none is."""
+    scale = MESH_SEED_PREVIEW_SCALE
+    preview = camera.resized(max(1, camera.width // scale), max(1, camera.height // scale))
+    sx, sy = preview.width / camera.width, preview.height / camera.height
+    within = (int(box[0] * sy), int(np.ceil(box[1] * sy)), int(box[2] * sx), int(np.ceil(box[3] * sx)))
+    hit = np.isfinite(render_robot(mesh, T_base_link, T_base_camera, preview, threads=1, within=within).depth_m)
+    if not hit.any():
+        return None
+    v0, v1, u0, u1 = mask_box(hit)
+    return (max(int((v0 - 1) / sy), 0), min(int(np.ceil((v1 + 1) / sy)), camera.height),
+            max(int((u0 - 1) / sx), 0), min(int(np.ceil((u1 + 1) / sx)), camera.width))
 
 
 def frame_halo_px(depth_m: np.ndarray, robot_depth_m: np.ndarray, residuals: ModelResiduals,
