@@ -54,11 +54,13 @@ class RefineConfig:
     """Resample the crop by this factor for GrabCut (1 = full resolution); the mask is upsampled back."""
     grabcut_min_width_px: int = 48
     """Crops that would be narrower than this after resampling run at full resolution (they are cheap)."""
-    grabcut_fit_width_px: int = 640
-    """GrabCut's colour models are fitted on the crop resampled (beyond ``grabcut_scale``) as if the frame were this
-    wide, and the cut is then made once at ``grabcut_scale`` with them (``grabcut_resampled``; 0: fit at
-    ``grabcut_scale`` too): the iterations' cost stops growing with the frame (issue 34). At 640 wide, the pixel
-    sizes' reference, it changes nothing."""
+    grabcut_fit_width_px: int = 0
+    """GrabCut's colour models may be fitted on the crop resampled (beyond ``grabcut_scale``) as if the frame were this
+    wide, the cut then made once at ``grabcut_scale`` with them (``grabcut_resampled``): the iterations' cost stops
+    growing with the frame (issue 34). 0 (the default): fitted at ``grabcut_scale``, as the paper's. Measured at 640:
+    refine 92 -> 52 ms a 1280x720 frame and final labels within 0.005 on every set but the far D435 holdout's dark one
+    (thin dark objects: pass 1 0.308 -> 0.296, final 0.6082 -> 0.5963; the dev dark set's pass 1 0.486 -> 0.450 showed
+    it first): the default keeps the labels."""
     depth_background_margin_m: float = 0.05
     """``grabcut_depth``: a pixel whose depth differs from every M0 pixel's around it by more than this is background,
     m."""
