@@ -99,8 +99,7 @@ class ForegroundConfig:
         for name in ("lambda_m", "link_radius_default_m", "held_object_radius_m", "felzenszwalb_k"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
         for name in ("link_radius_margin_m", "grasp_seed_radius_m", "grasp_seed_reach_m", "mesh_seed_margin_m",
-                     "grow_step_base_m",
-                     "grow_step_footprints", "felzenszwalb_sigma"):
+                     "grow_step_base_m", "grow_step_footprints", "felzenszwalb_sigma"):
             check_number(self, name, getattr(self, name), 0)
         for name in ("grasp_offset_m", "base_plane_margin_m"):  # signed: along the gripper's z, above the base plane
             check_number(self, name, getattr(self, name))

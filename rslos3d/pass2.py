@@ -240,10 +240,11 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         for frame in sweep.frames:
             view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable, handed.get(frame.id))
             if view is not None:
-                change = view.change  # pass 1's, where it handed the frame over
-                if scene is not None and change is None:
-                    change = scene_change(view.rgb, scene, scene_config, view.reach)
-                yield replace(view, halo_px=halo_px, change=change if scene is not None else None)
+                change = None
+                if scene is not None:  # pass 1's, where it handed the frame over
+                    change = view.change if view.change is not None else \
+                        scene_change(view.rgb, scene, scene_config, view.reach)
+                yield replace(view, halo_px=halo_px, change=change)
 
     views: Callable[[], Iterable[PassView]] = read
     if fits_in_memory(sweep, mesh is not None):

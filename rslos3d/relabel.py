@@ -274,6 +274,8 @@ def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, f
     alive = np.arange(len(vv))
     per_chunk = max(1, FREE_SPACE_CHUNK_POINTS // SEEN_THROUGH_DEPTHS_AT_ONCE)
     for start in range(0, len(order), SEEN_THROUGH_DEPTHS_AT_ONCE):
+        if len(alive) == 0:
+            break
         tried = order[start:start + SEEN_THROUGH_DEPTHS_AT_ONCE]
         still = []
         for first in range(0, len(alive), per_chunk):
@@ -283,8 +285,6 @@ def _seen_through(pixels: np.ndarray, origin: tuple[int, int], view: PassView, f
             empty = (free >= config.carve_min_views) & (occupied < config.carve_min_agreement * (free + occupied))
             still.append(rays_here[empty.reshape(len(rays_here), len(tried)).all(1)])
         alive = np.concatenate(still)
-        if len(alive) == 0:
-            break
     out[vv[alive], uu[alive]] = True
     return out
 

@@ -72,6 +72,8 @@ def rescaled(source: Path, target: Path, width: int, height: int) -> Path:
     and objects linked, not copied. Made once."""
     import cv2
 
+    from rslos3d.camera import read_camera, write_camera
+
     if (target / "composite.json").exists():
         return target
     partial = target.with_name(target.name + ".partial")
@@ -82,14 +84,7 @@ def rescaled(source: Path, target: Path, width: int, height: int) -> Path:
             continue
         (partial / entry.name).symlink_to(entry.resolve())
     for path in sorted((source / "calib").glob("*.json")):
-        camera = json.loads(path.read_text())
-        sx, sy = width / camera["width"], height / camera["height"]
-        K = np.array(camera["K"], float)
-        K[0, 0], K[0, 1], K[1, 1] = K[0, 0] * sx, K[0, 1] * sx, K[1, 1] * sy
-        K[0, 2], K[1, 2] = (K[0, 2] + 0.5) * sx - 0.5, (K[1, 2] + 0.5) * sy - 0.5  # pixel centres stay centres
-        camera.update(width=width, height=height, K=K.tolist())
-        (partial / "calib").mkdir(exist_ok=True)
-        (partial / "calib" / path.name).write_text(json.dumps(camera, indent=2))
+        write_camera(partial / "calib" / path.name, read_camera(path).resized(width, height))
     for sweep in sorted((source / "sweeps").iterdir()):
         (partial / "sweeps" / sweep.name).mkdir(parents=True)
         shutil.copyfile(sweep / "sweep.json", partial / "sweeps" / sweep.name / "sweep.json")

@@ -20,7 +20,16 @@ from ..browatzki import browatzki_mask
 from ..camera import Camera
 from ..contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT, REFERENCE_WIDTH_PX
 from ..errors import InputError
-from ..foreground import LinkVolumes, grasp_pixel, held_object_region, mesh_seeds, segment_foreground, volumes_box
+from ..foreground import (
+    Foreground,
+    ForegroundConfig,
+    LinkVolumes,
+    grasp_pixel,
+    held_object_region,
+    mesh_seeds,
+    segment_foreground,
+    volumes_box,
+)
 from ..hand_model import in_tool_cylinder
 from ..imageio import read_rgb
 from ..no_reading import supported_without_reading
@@ -138,17 +147,8 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
             box = volumes_box(T_base_link, T_base_camera, context.volumes, sweep.camera, MESH_SEED_NEAREST_M)
             in_view |= box is not None
             if box is not None and context.mesh is not None and foreground_config.mesh_seed_margin_m > 0:
-                box = _rendered_box(context.mesh, T_base_link, T_base_camera, sweep.camera, box)
-            if box is not None and context.mesh is not None and foreground_config.mesh_seed_margin_m > 0:
-                render = render_robot(context.mesh, T_base_link, T_base_camera, sweep.camera, threads=1, within=box)
-                seeds = mesh_seeds(data.depth_m, render.depth_m, foreground_config.mesh_seed_margin_m)
-                if len(seeds):
-                    foreground = segment_foreground(data.depth_m, T_base_link, T_base_camera, robot, context.volumes,
-                                                    sweep.camera, sweep.robot.gripper_link, sweep.kind == "object",
-                                                    foreground_config, seeds)
-                else:  # no reading on the meshes either: the rendered meshes where no reading contradicts them
-                    on_meshes = np.isfinite(render.depth_m) & ~(np.abs(data.depth_m - render.depth_m)
-                                                                > foreground_config.mesh_seed_margin_m)
+                foreground, on_meshes = _seeded_from_meshes(context, data, T_base_link, T_base_camera, box,
+                                                            foreground, foreground_config)
     if (sweep.kind != "object" and len(foreground.seed_pixels) == 0 and on_meshes is not None
             and on_meshes.sum() >= config.min_foreground_px * sweep.camera.area_scale):
         # The robot without a reading (nearer than the sensor's range): its rendered meshes are its label.
@@ -238,6 +238,27 @@ def label_frame(context: SweepContext, frame: FrameRecord, config: CollectConfig
     outcome = FrameOutcome(sweep.name, frame.id, "labelled", None, foreground.seeded_links, pixels, object_px,
                            model=residuals)
     return FrameLabels(outcome, compose_labels(mask, obj), data, robot_render, foreground.held_region, change)
+
+
+def _seeded_from_meshes(context: SweepContext, data: FrameData, T_base_link: dict, T_base_camera: np.ndarray,
+                        box: Box, foreground: Foreground,
+                        config: ForegroundConfig) -> tuple[Foreground, np.ndarray | None]:
+    """A frame no link origin or axis point seeded, seeded from the robot's meshes inside ``box`` (its link volumes'
+    image box): (the foreground grown from the readings on the meshes (``mesh_seeds``) or ``foreground`` as it was,
+    and where there is no such reading, the rendered meshes that no reading contradicts (H, W) bool, else None)."""
+    assert context.mesh is not None  # the caller seeds from meshes only where it has them
+    sweep = context.sweep
+    hit_box = _rendered_box(context.mesh, T_base_link, T_base_camera, sweep.camera, box)
+    if hit_box is None:
+        return foreground, None
+    render = render_robot(context.mesh, T_base_link, T_base_camera, sweep.camera, threads=1, within=hit_box)
+    seeds = mesh_seeds(data.depth_m, render.depth_m, config.mesh_seed_margin_m)
+    if len(seeds):
+        return segment_foreground(data.depth_m, T_base_link, T_base_camera, context.robot, context.volumes,
+                                  sweep.camera, sweep.robot.gripper_link, sweep.kind == "object", config,
+                                  seeds), None
+    off_meshes = np.abs(data.depth_m - render.depth_m) > config.mesh_seed_margin_m  # NaN (no reading) is not off
+    return foreground, np.isfinite(render.depth_m) & ~off_meshes
 
 
 MESH_SEED_PREVIEW_SCALE = 4

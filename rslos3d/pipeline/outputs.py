@@ -11,13 +11,13 @@ from __future__ import annotations
 from collections.abc import Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
-from typing import NamedTuple
 
 import numpy as np
 
 from ..clouds import score_cloud
 from ..errors import InputError
 from ..evaluation import PASS1_FOLDER, score_sweep
+from ..pass2 import Pass1Frame
 from ..robot import RobotModel
 from ..sweep import FrameRecord, Sweep
 
@@ -34,13 +34,13 @@ class StreamedScores:
         self._sweeps: dict[str, Future] = {}
         self._cloud_names: dict[str, str] = {}
 
-    def sweep_done(self, sweep: Sweep, relabelled: bool, held: Mapping[str, Held] | None = None,
+    def sweep_done(self, sweep: Sweep, relabelled: bool, held: Mapping[str, Pass1Frame] | None = None,
                    cloud: tuple[str, RobotModel] | None = None) -> None:
         """Scores ``sweep``, whose files are final: its labels, pass 1's where pass 2 ``relabelled`` it (else they are
         its labels), and (``cloud``: its cloud's name and the sweep's robot) its cloud where it was fused. ``held``:
-        frame id -> its images the caller still holds (not read again); each gt file is read once."""
-        if not any(sweep.gt_path(frame.id).exists() for frame in sweep.frames[:1]):
-            return  # no gt: nothing to score (collect's own test for the sweeps it evaluates)
+        frame id -> what pass 1 handed over (its RGB and depth are not read again); each gt file is read once."""
+        if not has_gt(sweep):
+            return
         self._sweeps[sweep.name] = self._pool.submit(_score, self._out, sweep, relabelled, dict(held or {}), cloud)
         if cloud is not None:
             self._cloud_names[sweep.name] = cloud[0]
@@ -69,15 +69,7 @@ class StreamedScores:
         self.close(abort=exc_type is not None)
 
 
-class Held(NamedTuple):
-    """A frame's images the run still holds when its sweep is scored: RGB (H, W, 3) uint8 and depth (H, W) float32 m,
-    NaN = no reading (as ``Sweep.load_rgb`` / ``load_depth_m`` give them)."""
-
-    rgb: np.ndarray
-    depth_m: np.ndarray
-
-
-def _score(out: Path, sweep: Sweep, relabelled: bool, held: Mapping[str, Held],
+def _score(out: Path, sweep: Sweep, relabelled: bool, held: Mapping[str, Pass1Frame],
            cloud: tuple[str, RobotModel] | None) -> tuple[dict | None, dict | None, dict | None]:
     """(the final labels' entry, pass 1's, the cloud's scores or None) of one sweep, each gt file read once (kept
     while the sweep is scored, where it fits in ``GT_CACHE_BYTES``)."""
@@ -123,3 +115,8 @@ def _results(futures: Mapping[str, Future]) -> dict:
         except (InputError, ValueError, OSError):
             continue
     return results
+
+
+def has_gt(sweep: Sweep) -> bool:
+    """Whether ``sweep`` has ground truth to score against (its first frame's gt/ file: collect's test)."""
+    return any(sweep.gt_path(frame.id).exists() for frame in sweep.frames[:1])

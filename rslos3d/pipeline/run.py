@@ -36,7 +36,7 @@ from .frame import SweepContext, check_sweep
 from .hands import hand_key, hand_report, learn_hands
 from .journal import Journal
 from .measures import CameraMeasures, camera_measures, camera_scene, keeps_pose
-from .outputs import Held, StreamedScores
+from .outputs import StreamedScores, has_gt
 from .prepare import apply_time_offset, calibrate_cameras
 from .report_markdown import write_reports
 from .summary import CollectSummary
@@ -127,7 +127,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         if later:  # recomputed from the label files on every run: a resumed run fuses what is there now
             with timer("fusion"):
                 clouds = fuse_outputs(out, [c.sweep for c in later], config.fusion, fused=fused)
-        with_gt = [s for s in sweeps if any(s.gt_path(f.id).exists() for f in s.frames[:1])]
+        with_gt = [s for s in sweeps if has_gt(s)]
         summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
                                  clouds, None, pass2=pass2 or None, calibration=calibration,
                                  time_offset=time_offset, hand=hand_report(hands, out), cameras=cameras or None)
@@ -314,8 +314,7 @@ def _fold_pass2(future: Future, context: SweepContext, first_of_sweep: int, hand
     outcomes[first_of_sweep:end] = [_with_pass2(o, result.frames[o.id]) for o in outcomes[first_of_sweep:end]]
     pass2[context.sweep.name] = result.summary()
 
-    held = {frame_id: Held(frame.rgb, frame.depth_m) for frame_id, frame in handed.items()}
-    streamed.sweep_done(context.sweep, True, held, (names[context.sweep.name], context.robot))
+    streamed.sweep_done(context.sweep, True, handed, (names[context.sweep.name], context.robot))
 
 
 def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:
