@@ -17,14 +17,14 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Generic, TypeVar
 
 import numpy as np
 
-from .contract import LABEL_BACKGROUND, LABEL_OBJECT, REFERENCE_WIDTH_PX
+from .contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, REFERENCE_WIDTH_PX
 from .errors import InputError
 from .foreground import ForegroundConfig, held_object_region
 from .fusion import View
@@ -55,6 +55,10 @@ PASS1_FOLDER = "pass1"
 """Where pass 1's labels of object sweeps go when pass 2 follows (``OUT/pass1/<sweep>/<id>.png``)."""
 AMODAL_FOLDER = "amodal"
 """Pass 2's amodal masks: ``OUT/amodal/<sweep>/<id>.png`` (2 on the whole model silhouette, 0 elsewhere)."""
+UNCERTAIN_FOLDER = "uncertain"
+"""Pass 2's labels with the pixels colour decided (the outline band's GrabCut verdicts, parts added without a reading)
+set to 255 (ignore): ``OUT/uncertain/<sweep>/<id>.png``, for trainers that can ignore pixels. ``labels/`` keeps every
+pixel decided (DESIGN.md scores a 255 there as a miss)."""
 WRITES_IN_FLIGHT = 4
 """Frames whose label, amodal and overlay files may wait for pass 2's writer thread (each holds its images)."""
 RENDER_MARGIN_PX = 32
@@ -123,6 +127,11 @@ class FramePass2:
     depth_agreement: float | None = None
     pass1_iou: float | None = None
     unexplained_px: int = 0
+    uncertain_px: int = 0
+    no_depth_px: int = 0
+    in_front_px: int = 0
+    object_depth_m: float | None = None
+    """The figures of ``relabel.Relabelled`` of the same names (``uncertain_px``: its ``uncertain`` pixels)."""
 
 
 @dataclass(frozen=True)
@@ -138,12 +147,16 @@ class SweepPass2:
     """Why the sweep kept its pass-1 labels (no model), else None."""
     fusion: dict | None = None
     """The sweep's ``clouds/fusion.json`` entry, where ``relabel_sweep`` was given ``fuse``."""
+    view_spread: float | None = None
+    """How widely the views with an object label look at it (``view_spread``), None without any."""
 
     def summary(self) -> dict:
-        """The report's entry: the model's figures and how many frames pass 2 labelled, newly or not at all."""
+        """The report's entry: the model's figures, how many frames pass 2 labelled, newly or not at all, and how
+        widely its views are spread."""
         return {"model_views": self.model_views, "model_triangles": self.model_triangles,
                 "carved_triangles": self.carved_triangles, "reason": self.reason,
-                "labelled": sum(f.status == "labelled" for f in self.frames.values()), "frames": len(self.frames)}
+                "labelled": sum(f.status == "labelled" for f in self.frames.values()), "frames": len(self.frames),
+                "view_spread": None if self.view_spread is None else round(self.view_spread, 4)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,10 +196,14 @@ def relabel_and_encode(job: RelabelJob, view: PassView) -> RelabelledFrame:
                  f"{AMODAL_FOLDER}/{job.sweep}/{frame_id}.png":
                      encode_png(np.where(result.amodal, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8),
                                 PNG_STRATEGY_LABELS)}
+        uncertain = result.uncertain if result.uncertain is not None else np.zeros(result.labels.shape, bool)
+        files[f"{UNCERTAIN_FOLDER}/{job.sweep}/{frame_id}.png"] = encode_png(
+            np.where(uncertain, LABEL_IGNORE, result.labels).astype(np.uint8), PNG_STRATEGY_LABELS)
         if frame_id in job.overlay_ids:
             files[f"overlays/{job.sweep}/{frame_id}.png"] = encode_png(overlay_labels(view.rgb, result.labels))
     outcome = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()), result.depth_agreement,
-                         result.pass1_iou, result.unexplained_px)
+                         result.pass1_iou, result.unexplained_px, int(uncertain.sum()), result.no_depth_px,
+                         result.in_front_px, result.object_depth_m)
     return RelabelledFrame(outcome, result.labels, files, dict(timer.seconds))
 
 
@@ -280,6 +297,9 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         for frame in relabel_map(job, submitted):
             yield next(pending), frame
 
+    centre_m = model.vertices_m.mean(0) if model is not None and len(model.vertices_m) else np.zeros(3)
+    directions: list[np.ndarray] = []  # gripper frame, from the object to each camera that saw it
+
     def final_views() -> Iterator[View | tuple[str, str]]:
         """Every frame relabelled (or its pass-1 verdict kept), its files handed to the writer, as fusion takes it."""
         for view, relabelled_frame in relabelled():
@@ -300,12 +320,14 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
             if labels is None:
                 yield view.key, "no label"
             else:
+                if (labels == LABEL_OBJECT).any():
+                    directions.append(view.T_gripper_camera[:3, 3] - centre_m)
                 yield View(view.depth_m, view.rgb, labels == LABEL_OBJECT, view.T_gripper_camera, view.camera,
                            view.key, view.robot_depth_m)
         for frame in sweep.frames:
             if frame.id not in frames:
                 frames[frame.id] = FramePass2("skipped", unreadable.get(frame.id, "not read"))
-                for folder in ("labels", AMODAL_FOLDER):  # a file of an earlier run must not outlive the frame
+                for folder in ("labels", AMODAL_FOLDER, UNCERTAIN_FOLDER):  # a file of an earlier run must not outlive the frame
                     (out / folder / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)
                 if progress:
                     progress(1)
@@ -325,7 +347,17 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
     timer.seconds["pass2_write"] += writer.seconds  # the writer thread's time: off this thread's path
     ordered = {frame.id: frames[frame.id] for frame in sweep.frames}
     return SweepPass2(sweep.name, len(model.views) if model else 0, len(model.triangles) if model else 0, carved,
-                      ordered, reason if model is None else None, fusion)
+                      ordered, reason if model is None else None, fusion, view_spread(directions))
+
+
+def view_spread(directions: Sequence[np.ndarray]) -> float | None:
+    """How widely views look at an object: 1 minus the length of the mean of their unit viewing directions (each
+    (3,), from the object to the camera, any frame fixed to the object): 0 for views from one direction, 1 for
+    directions spread evenly around it; None without any."""
+    units = [d / np.linalg.norm(d) for d in directions if np.linalg.norm(d) > 0]
+    if not units:
+        return None
+    return float(1.0 - np.linalg.norm(np.mean(units, axis=0)))
 
 
 def _read_view(sweep: Sweep, frame: FrameRecord, robot: RobotModel, mesh: RobotMesh | None, out: Path,
@@ -389,7 +421,8 @@ def _keep_pass1(sweep: Sweep, frame_id: str, out: Path, overlay_ids: frozenset[s
                 view: PassView) -> FramePass2:
     """Pass 1's verdict on the frame stands (no model for the sweep): its label copied into labels/ if it had one."""
     target = out / "labels" / sweep.name / f"{frame_id}.png"
-    (out / AMODAL_FOLDER / sweep.name / f"{frame_id}.png").unlink(missing_ok=True)
+    for folder in (AMODAL_FOLDER, UNCERTAIN_FOLDER):
+        (out / folder / sweep.name / f"{frame_id}.png").unlink(missing_ok=True)
     if not labelled or view.labels is None:
         target.unlink(missing_ok=True)
         return FramePass2(None, reason)

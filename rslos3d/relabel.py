@@ -54,6 +54,12 @@ class Relabelled:
         unexplained_px: pass-1 foreground pixels where a held object can be (``PassView.held_region``) that neither
             the object model nor the robot's rendered meshes explain (an unmodelled tool or cable, the SRN's own
             mistakes); counted, labelled robot.
+        uncertain: (H, W) bool, the pixels colour decided, not depth or the model (the outline band's GrabCut
+            verdicts, the parts added without a reading): where a trainer may ignore the label.
+        no_depth_px: object pixels in ``labels`` without a reading.
+        in_front_px: object pixels in ``labels`` where the model lies in front of the robot's meshes (an object
+            held between the hand and the camera).
+        object_depth_m: median z-depth (m) of the model over its object pixels, None without any.
     """
 
     labels: np.ndarray
@@ -62,6 +68,10 @@ class Relabelled:
     depth_agreement: float | None
     pass1_iou: float | None
     unexplained_px: int
+    uncertain: np.ndarray | None = None
+    no_depth_px: int = 0
+    in_front_px: int = 0
+    object_depth_m: float | None = None
 
 
 FREE_SPACE_CHUNK_POINTS = 500_000
@@ -135,14 +145,18 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     ambiguous = labels1 == LABEL_ROBOT if view.robot_depth_m is None and labels1 is not None else None
     obj = np.zeros((H, W), bool)
     halo_px = view.halo_px
-    obj[c], colours = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous, kept | before_robot,
-                                   config, camera, halo_px)
+    obj[c], colours, undecided = _refine_band(visible, t, view.rgb[c], depth, robot_here[c], ambiguous,
+                                              kept | before_robot, config, camera, halo_px)
+    uncertain = np.zeros((H, W), bool)
+    uncertain[c] = undecided
     if halo_px >= 1:
         obj[c] = trim_halo(obj[c], view.rgb[c], halo_px, robot_here[c])
     if config.no_depth_reach_px > 0 and colours is not None:
         visible_depths = t[obj[c] & np.isfinite(t)]
         span_m = (float(visible_depths.min()), float(visible_depths.max())) if visible_depths.size else None
-        obj = _extend_without_depth(obj, view, robot_here, colours, config, free_space, span_m)
+        grown = _extend_without_depth(obj, view, robot_here, colours, config, free_space, span_m)
+        uncertain |= grown & ~obj
+        obj = grown
     if view.change is not None and view.reach is not None and view.labels is not None:
         # Behind a fixed camera, pass 1's object pixels whose colour is not the scene's are no patch of the scene the
         # model should carve: they stay (off the robot), and the object grows from them through the scene changes.
@@ -164,7 +178,11 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
         before = view.labels == LABEL_OBJECT
         union = int((before | obj).sum())
         pass1_iou = float((before & obj).sum() / union) if union else None
-    return Relabelled(labels, full_amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()))
+    on_model = obj[c] & np.isfinite(t)
+    object_depth_m = float(np.median(t[on_model])) if on_model.any() else None
+    return Relabelled(labels, full_amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()),
+                      uncertain & (obj | (labels != LABEL_ROBOT)), int((obj & ~np.isfinite(view.depth_m)).sum()),
+                      int((obj[c] & before_robot).sum()), object_depth_m)
 
 
 def sensor_sigma_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, config: RelabelConfig) -> tuple[float, float] | None:
@@ -336,9 +354,11 @@ NO_MODEL_M = 1e6
 
 def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray, depth_m: np.ndarray,
                  robot_here: np.ndarray, ambiguous: np.ndarray | None, decided: np.ndarray, config: RelabelConfig,
-                 camera: Camera, halo_px: float = 0.0) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None]:
-    """The rendered object ``visible`` (h, w) bool with the band around its outline decided by GrabCut, and GrabCut's
-    fitted colour models (object, background: OpenCV's 5-component GMMs, BGR) or None where it did not run. Band pixels
+                 camera: Camera, halo_px: float = 0.0
+                 ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray] | None, np.ndarray]:
+    """The rendered object ``visible`` (h, w) bool with the band around its outline decided by GrabCut, GrabCut's
+    fitted colour models (object, background: OpenCV's 5-component GMMs, BGR) or None where it did not run, and the
+    band pixels colour decided ((h, w) bool: neither settled by depth nor outside the band). Band pixels
     whose reading lies on the model stay object, those whose reading is off it (or on the robot) background, and
     colour decides the rest (no reading, or a reading on the object's depth just outside the rendered outline).
 
@@ -349,8 +369,9 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     is at least that wide, and a reading on the model within it of the outline settles nothing (the halo carries the
     object's depth onto the background), so colour decides there too.
     """
+    nothing_undecided = np.zeros(visible.shape, bool)
     if config.band_px == 0 or visible.sum() < config.min_object_px * camera.area_scale:
-        return visible, None
+        return visible, None, nothing_undecided
     width = camera.width
     kernel = scaled_kernel(2 * config.band_px + 1, width)
     if 2 * np.ceil(halo_px) + 1 > kernel.shape[0]:
@@ -389,8 +410,9 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     settled |= decided[crop]
     codes[band & settled] = cv2.GC_FGD
     codes[inner[crop]] = cv2.GC_FGD
-    if not (codes == cv2.GC_FGD).any() or not ((codes == cv2.GC_PR_FGD) | (codes == cv2.GC_PR_BGD)).any():
-        return visible, None
+    probable = (codes == cv2.GC_PR_FGD) | (codes == cv2.GC_PR_BGD)
+    if not (codes == cv2.GC_FGD).any() or not probable.any():
+        return visible, None, nothing_undecided
     image = np.ascontiguousarray(rgb[crop][..., ::-1])  # OpenCV wants BGR
     scale = min(1.0, config.grabcut_working_width_px / width) if config.grabcut_working_width_px else 1.0
     if min(codes.shape) * scale < config.grabcut_full_resolution_below_px:
@@ -398,4 +420,6 @@ def _refine_band(visible: np.ndarray, model_depth_m: np.ndarray, rgb: np.ndarray
     foreground, fgd, bgd = grabcut_resampled(image, codes, config.grabcut_iterations, scale)
     out = np.zeros(visible.shape, bool)
     out[crop] = foreground
-    return out, (fgd, bgd)
+    undecided = nothing_undecided.copy()
+    undecided[crop] = probable
+    return out, (fgd, bgd), undecided

@@ -324,7 +324,9 @@ def _with_pass2(outcome: FrameOutcome, frame: FramePass2) -> FrameOutcome:
     return replace(outcome, status=frame.status, reason=frame.reason, object_px=frame.object_px,
                    pass1={"status": outcome.status, "reason": outcome.reason, "object_px": outcome.object_px},
                    pass2={"depth_agreement": frame.depth_agreement, "pass1_iou": frame.pass1_iou,
-                          "amodal_px": frame.amodal_px, "unexplained_px": frame.unexplained_px})
+                          "amodal_px": frame.amodal_px, "unexplained_px": frame.unexplained_px,
+                          "uncertain_px": frame.uncertain_px, "no_depth_px": frame.no_depth_px,
+                          "in_front_px": frame.in_front_px, "object_depth_m": frame.object_depth_m})
 
 
 def _trained_report(out: Path, checkpoint: Checkpoint) -> SrnRecord:
