@@ -86,6 +86,9 @@ class BopConfig:
     of the median residual."""
     sheet_frames: int = 16
     """Frames drawn in ``poses.png``."""
+    min_predicted_iou: float = 0.0
+    """Frames whose predicted IoU (report.json's ``predicted_iou``, ``rslos3d.quality``) is below this are left out
+    (counted per sweep in export.json's ``below_min_predicted_iou``); 0 keeps every labelled frame."""
     close_px: int = 5
     """Gaps of the rendered model up to this wide (px at 640 wide) are closed for ``mask/`` and the pose check: a
     TSDF mesh fused from partial views lets rays through between its pieces (pass 2's ``RelabelConfig.close_px``)."""
@@ -93,6 +96,7 @@ class BopConfig:
     def __post_init__(self) -> None:
         check_choice(self, "split", self.split, SPLITS)
         check_number(self, "min_pose_iou", self.min_pose_iou, 0, 1)
+        check_number(self, "min_predicted_iou", self.min_predicted_iou, 0, 1)
         for name in ("occluder_margin_m", "residual_band_m"):
             check_number(self, name, getattr(self, name), 0, low_open=True)
         check_number(self, "sheet_frames", self.sheet_frames, 1, integer=True)
@@ -260,7 +264,11 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
     by_sweep = {record.get("sweep"): (key, record) for key, record in (fusion.get("objects") or {}).items()}
     not_exported: dict[str, str] = {}
     models: dict[str, tuple[str, BopModel, Sweep]] = {}  # sweep -> (model name, model, sweep)
+    left_out: dict[str, set[str]] = {}  # sweep -> frames below min_predicted_iou (or without a prediction)
     for entry in entries:
+        if config.min_predicted_iou > 0:
+            left_out[entry.name] = {frame_id for frame_id, o in entry.outcomes.items()
+                                    if o.predicted_iou is None or o.predicted_iou < config.min_predicted_iou}
         name = entry.object or entry.name
         if config.objects is not None and name not in config.objects:
             continue
@@ -295,7 +303,8 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
         scene_dir = (folder / "onboarding_dynamic" / f"obj_{obj_id:06d}" if config.split == "onboarding_dynamic"
                      else folder / config.split / f"{scene_ids[name]:06d}")
         scenes[name] = str(scene_dir.relative_to(folder))
-        quality[name] = _write_scene(out, scene_dir, sweep, model, obj_id, config, progress, sheet)
+        quality[name] = _write_scene(out, scene_dir, sweep, model, obj_id, config, progress, sheet,
+                                     frozenset(left_out.get(name, ())))
         frames_total += len(quality[name])
     progress.close()
     ious = [f["pose"]["iou"] for q in quality.values() for f in q.values() if f["pose"]["iou"] is not None]
@@ -308,7 +317,11 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
         "format": EXPORT_FORMAT, "out": str(out), "split": config.split, "objects": ids, "scenes": scenes,
         "frames": frames_total, "flagged_frames": flagged, "min_pose_iou": config.min_pose_iou,
         "mean_pose_iou": summary.mean_pose_iou, "median_depth_residual_mm": summary.median_residual_mm,
-        "not_exported": not_exported, "distortion_ignored": bool(np.any(first.distortion != 0)),
+        "not_exported": not_exported, "min_predicted_iou": config.min_predicted_iou,
+        "below_min_predicted_iou": {name: len(left_out[name] & {f.id for f in sweep.frames
+                                                                if (out / "labels" / name / f"{f.id}.png").is_file()})
+                                    for name, (_, _, sweep) in models.items() if name in left_out},
+        "distortion_ignored": bool(np.any(first.distortion != 0)),
         "per_frame": quality})
     if sheet:
         write_png(folder / "poses.png", _contact_sheet(sheet))
@@ -331,13 +344,13 @@ def _write_models(folder: Path, models: dict[int, BopModel]) -> None:
 
 
 def _write_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_id: int, config: BopConfig,
-                 progress: tqdm, sheet: list[np.ndarray]) -> dict[str, dict]:
+                 progress: tqdm, sheet: list[np.ndarray], left_out: frozenset[str] = frozenset()) -> dict[str, dict]:
     """One sweep as a BOP scene folder, built beside it and swapped in whole (a rerun leaves no file of an earlier
     export; an interrupted one leaves the earlier folder); returns frame id -> {image id, pose quality}. Frames
-    without a label file (collect skipped them) are not written."""
+    without a label file (collect skipped them) and those in ``left_out`` are not written."""
     building = scene_dir.with_name(scene_dir.name + ".building")
     shutil.rmtree(building, ignore_errors=True)
-    quality = _fill_scene(out, building, sweep, model, obj_id, config, progress, sheet)
+    quality = _fill_scene(out, building, sweep, model, obj_id, config, progress, sheet, left_out)
     old = scene_dir.with_name(scene_dir.name + ".old")
     shutil.rmtree(old, ignore_errors=True)
     if scene_dir.exists():
@@ -348,7 +361,7 @@ def _write_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_
 
 
 def _fill_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_id: int, config: BopConfig,
-                progress: tqdm, sheet: list[np.ndarray]) -> dict[str, dict]:
+                progress: tqdm, sheet: list[np.ndarray], left_out: frozenset[str] = frozenset()) -> dict[str, dict]:
     """``_write_scene``'s files, into ``scene_dir``."""
     robot = RobotModel(sweep.robot.urdf)
     meshes = robot_mesh(robot)
@@ -363,7 +376,7 @@ def _fill_scene(out: Path, scene_dir: Path, sweep: Sweep, model: BopModel, obj_i
     for index, frame in enumerate(sweep.frames):
         progress.update(1)
         label_path = out / "labels" / sweep.name / f"{frame.id}.png"
-        if not label_path.is_file():
+        if not label_path.is_file() or frame.id in left_out:
             continue
         image_id = numeric[index]
         T_base_link = robot.forward_kinematics(robot.joint_vector(frame.joints))

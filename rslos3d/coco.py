@@ -83,6 +83,9 @@ class CocoConfig:
     ``evaluate`` ignores a ground-truth object as all but hidden behind the arm (100 px)."""
     folder: str | None = None
     """Folder under OUT written to; default ``coco`` (labels), ``coco_pass1`` or ``coco_gt``."""
+    min_predicted_iou: float = 0.0
+    """Object frames whose predicted IoU (report.json's ``predicted_iou``, ``rslos3d.quality``) is below this are left
+    out (counted in export.json's ``not_exported``); 0 keeps every frame. Labels only (gt needs no prediction)."""
 
     def __post_init__(self) -> None:
         for name, allowed in (("mask_format", MASK_FORMATS), ("holes", HOLE_MODES), ("split_by", SPLITS),
@@ -95,6 +98,7 @@ class CocoConfig:
             raise ConfigError(self, "val_fraction", "a finite number in [0, 1)", self.val_fraction)
         for name in ("fill_holes_below_px", "min_area_px"):  # areas scaled with the image: not whole pixels
             check_number(self, name, getattr(self, name), 0)
+        check_number(self, "min_predicted_iou", self.min_predicted_iou, 0, 1)
 
     @property
     def folder_name(self) -> str:
@@ -183,11 +187,14 @@ def coco_document(images: Sequence[dict], annotations: Sequence[dict], categorie
 
 
 def annotation_entry(instance: Instance, annotation_id: int, image_id: int, category_id: int,
-                     iscrowd: int = 0) -> dict:
-    """The COCO annotation of a kept ``instance``."""
-    return {"id": annotation_id, "image_id": image_id, "category_id": category_id,
-            "segmentation": instance.segmentation, "area": instance.area_px, "bbox": list(instance.bbox),
-            "iscrowd": iscrowd}
+                     iscrowd: int = 0, score: float | None = None) -> dict:
+    """The COCO annotation of a kept ``instance``; ``score``: the label's predicted IoU, where there is one."""
+    entry = {"id": annotation_id, "image_id": image_id, "category_id": category_id,
+             "segmentation": instance.segmentation, "area": instance.area_px, "bbox": list(instance.bbox),
+             "iscrowd": iscrowd}
+    if score is not None:
+        entry["score"] = score
+    return entry
 
 
 def split_val(keys: Sequence[tuple[str, str]], config: CocoConfig) -> set[tuple[str, str]]:
@@ -295,6 +302,12 @@ def export_coco(out: str | Path, config: CocoConfig = CocoConfig(),
             rgb_path = entry.sweep.rgb_path(frame_id) if entry.sweep is not None else None
             if labels is not None:
                 reason, detail = _check_rgb(rgb_path, labels.shape)
+            predicted = _predicted_iou(entry, frame_id, config)
+            if reason is None and entry.kind == "object" and config.min_predicted_iou > 0:
+                if predicted is None:
+                    reason, detail = "no predicted IoU", "report.json has no predicted_iou for it (an older collect)"
+                elif predicted < config.min_predicted_iou:
+                    reason, detail = "below min_predicted_iou", f"predicted IoU {predicted:.3f}"
             if reason is not None:
                 not_exported.append({**where, "reason": reason, "detail": detail})
                 continue
@@ -314,7 +327,9 @@ def export_coco(out: str | Path, config: CocoConfig = CocoConfig(),
                     rle_holes.append({**where, "category": name})
                 if instance.filled_hole_px:
                     filled_holes.append({**where, "category": name, "px": instance.filled_hole_px})
-                annotations.append(annotation_entry(instance, next_annotation, image_id[key], category_id[name]))
+                score = predicted if name != ROBOT_CATEGORY else None
+                annotations.append(annotation_entry(instance, next_annotation, image_id[key], category_id[name],
+                                                    score=score))
                 next_annotation += 1
             if not annotations:
                 not_exported.append({**where, "reason": "no instance kept",
@@ -445,6 +460,14 @@ def _frame_labels(out: Path, entry: SweepEntry, frame_id: str,
         return None, "wrong-size label", (f"{path}: {labels.shape[1]}x{labels.shape[0]}, the sweep's camera is "
                                           f"{sweep.camera.width}x{sweep.camera.height}")
     return labels, None, None
+
+
+def _predicted_iou(entry: SweepEntry, frame_id: str, config: CocoConfig) -> float | None:
+    """The frame's predicted object IoU from report.json (collect's labels only), None where there is none."""
+    if config.source != "labels":
+        return None
+    outcome = entry.outcomes.get(frame_id)
+    return None if outcome is None else outcome.predicted_iou
 
 
 def _check_rgb(path: Path | None, shape: tuple[int, int]) -> tuple[str | None, str | None]:

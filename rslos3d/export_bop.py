@@ -31,6 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--min-pose-iou", type=float, default=defaults.min_pose_iou,
                         help="flag frames whose model at the exported pose overlaps the label less "
                              "(default: %(default)s)")
+    parser.add_argument("--min-predicted-iou", type=float, default=defaults.min_predicted_iou, metavar="X",
+                        help="leave out frames whose predicted IoU (report.json, no gt needed) is below X; counted "
+                             "in export.json (default: %(default)s, every labelled frame)")
     add_sweeps_argument(parser)
     return parser
 
@@ -42,13 +45,15 @@ def main(argv: list[str] | None = None) -> int:
 
 def _export(args: argparse.Namespace) -> int:
     config = BopConfig(split=args.split, objects=tuple(args.objects) if args.objects else None,
-                       min_pose_iou=args.min_pose_iou)
+                       min_pose_iou=args.min_pose_iou, min_predicted_iou=args.min_predicted_iou)
     summary = export_bop(args.out, args.folder, config, args.sweeps)
     fmt = lambda v, p=3: "-" if v is None else f"{v:.{p}f}"  # noqa: E731
     print(f"{len(summary.objects)} objects, {len(summary.scenes)} scenes, {summary.frames} frames -> {summary.folder}")
     print(f"poses: model at the exported pose vs mask_visib mean IoU {fmt(summary.mean_pose_iou)}, median depth "
           f"residual {fmt(summary.median_residual_mm, 2)} mm; {summary.flagged} frames flagged "
           f"(IoU < {config.min_pose_iou:g}); outlines: {summary.folder / 'poses.png'}")
+    if config.min_predicted_iou > 0:
+        print(f"frames below predicted IoU {config.min_predicted_iou:g} left out: see {summary.folder / 'export.json'}")
     for name, reason in summary.not_exported.items():
         print(f"not exported: {name}: {reason}")
     return EXIT_OK

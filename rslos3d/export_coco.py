@@ -45,6 +45,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--min-area", type=float, default=defaults.min_area_px,
                         help="drop instances smaller than this, px at 640x480 scaled by area (default: %(default)s)")
     parser.add_argument("--folder", help="folder under OUT to write (default: coco, or coco_gt with --source gt)")
+    parser.add_argument("--min-predicted-iou", type=float, default=defaults.min_predicted_iou, metavar="X",
+                        help="leave out object frames whose predicted IoU (report.json, no gt needed) is below X; "
+                             "counted in export.json (default: %(default)s, every frame; OUT/retention.png shows what "
+                             "each X keeps)")
     parser.add_argument("--score-gt", action="store_true",
                         help="also export the sweeps' gt/ (OUT/coco_gt, RLE) and print the COCO AP of the labels "
                              "against it (frames collect labelled; recorded in export.json as 'against_gt')")
@@ -65,7 +69,7 @@ def _export(args: argparse.Namespace) -> int:
                         fill_holes_below_px=args.fill_holes_below, split_by=args.split_by,
                         val_fraction=args.val_fraction, seed=args.seed, images=args.images,
                         include_robot=args.include_robot, source=args.source, min_area_px=args.min_area,
-                        folder=args.folder)
+                        folder=args.folder, min_predicted_iou=args.min_predicted_iou)
     summary = export_coco(args.out, config, args.sweeps)
     scores = score_against_gt(summary, args.out, config, args.sweeps) if args.score_gt else None
     print(f"{summary.train_images} train + {summary.val_images} val images, {summary.annotations} instances of "

@@ -327,7 +327,8 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         for frame in sweep.frames:
             if frame.id not in frames:
                 frames[frame.id] = FramePass2("skipped", unreadable.get(frame.id, "not read"))
-                for folder in ("labels", AMODAL_FOLDER, UNCERTAIN_FOLDER):  # a file of an earlier run must not outlive the frame
+                # a file of an earlier run must not outlive the frame
+                for folder in ("labels", AMODAL_FOLDER, UNCERTAIN_FOLDER):
                     (out / folder / sweep.name / f"{frame.id}.png").unlink(missing_ok=True)
                 if progress:
                     progress(1)

@@ -57,8 +57,8 @@ class Relabelled:
         uncertain: (H, W) bool, the pixels colour decided, not depth or the model (the outline band's GrabCut
             verdicts, the parts added without a reading): where a trainer may ignore the label.
         no_depth_px: object pixels in ``labels`` without a reading.
-        in_front_px: object pixels in ``labels`` where the model lies in front of the robot's meshes (an object
-            held between the hand and the camera).
+        in_front_px: object pixels in ``labels`` where the model lies in front of the robot's rendered meshes (an
+            object held between the hand and the camera).
         object_depth_m: median z-depth (m) of the model over its object pixels, None without any.
     """
 
@@ -182,7 +182,18 @@ def relabel_frame(model: ObjectModel, view: PassView, config: RelabelConfig = Re
     object_depth_m = float(np.median(t[on_model])) if on_model.any() else None
     return Relabelled(labels, full_amodal, int(obj.sum()), depth_agreement, pass1_iou, int(unexplained.sum()),
                       uncertain & (obj | (labels != LABEL_ROBOT)), int((obj & ~np.isfinite(view.depth_m)).sum()),
-                      int((obj[c] & before_robot).sum()), object_depth_m)
+                      _in_front_of_robot(obj[c], t, view, c, config), object_depth_m)
+
+
+def _in_front_of_robot(obj: np.ndarray, model_depth_m: np.ndarray, view: PassView, crop: tuple[slice, slice],
+                       config: RelabelConfig) -> int:
+    """Object pixels of ``obj`` (h, w) bool (the crop ``crop`` of ``view``) where the model (``model_depth_m``, the
+    crop's) lies nearer than the robot's rendered meshes by more than ``surface_margin_m``: an object held between
+    the hand and the camera."""
+    if view.robot_depth_m is None:
+        return 0
+    with np.errstate(invalid="ignore"):
+        return int((obj & (model_depth_m < view.robot_depth_m[crop] - config.surface_margin_m)).sum())
 
 
 def sensor_sigma_m(depth_m: np.ndarray, robot_depth_m: np.ndarray, config: RelabelConfig) -> tuple[float, float] | None:

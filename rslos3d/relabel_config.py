@@ -154,12 +154,6 @@ class RelabelConfig:
     flagged in report.md (a wrong joint reading or a bumped camera puts the model off one frame's readings). Relative:
     a real stereo camera's sweeps agree with 0.6-0.96 of their readings where their labels score 0.9 and more (the
     real-frame development sets), so an absolute 0.7 flagged most frames of a good sweep."""
-    expect_good_pass_agreement: float = 0.8
-    """report.md expects a sweep's labels to be good where pass 1 and pass 2 agree on its object this well (median
-    object IoU between the passes over its frames); on the real-frame development sets (``scripts/bench_real.py
-    --sets dev``, its "what the signals predict" table) such sweeps scored object IoU 0.92 on average."""
-    expect_poor_pass_agreement: float = 0.5
-    """... and poor (to be checked by eye first) below this: such sweeps scored 0.56 there, none 0.8 or more."""
     min_object_px: int = 20
     """A rendered object smaller than this (px at 640x480, scaled by area) is too small to refine: kept as rendered."""
     zorder_sigmas: float = 0.0

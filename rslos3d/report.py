@@ -46,6 +46,10 @@ class FrameOutcome:
     ``pass1_iou`` (object IoU with pass 1), ``amodal_px``, ``unexplained_px`` (foreground neither model explains)."""
     model: dict | None = None
     """Where the robot's meshes checked the frame: ``ModelResiduals`` (silhouette IoU, median depth residual, m)."""
+    predicted_iou: float | None = None
+    """The object IoU predicted without gt (``quality``; object sweeps), 0 for a skipped frame."""
+    predicted_iou_interval: tuple[float, float] | None = None
+    """[low, high] around ``predicted_iou`` at the quality model's stated coverage."""
 
     @classmethod
     def from_dict(cls, data: object, source: str | Path | None = None, where: str = "outcome") -> FrameOutcome:
@@ -61,6 +65,9 @@ class FrameOutcome:
         values = {k: v for k, v in data.items() if k in known}
         values["seeded_links"] = tuple(values.get("seeded_links") or ())
         values["timings_ms"] = dict(values.get("timings_ms") or {})
+        interval = values.get("predicted_iou_interval")
+        values["predicted_iou_interval"] = tuple(interval) if isinstance(interval, list) and len(interval) == 2 \
+            else None
         return cls(**values)
 
 
@@ -118,6 +125,9 @@ class SweepReport:
     object: str | None
     frames: int
     outcomes: tuple[FrameOutcome, ...]
+    quality: dict | None = None
+    """An object sweep's predicted IoU (``quality.SweepQuality.to_dict``: ``predicted_iou``,
+    ``predicted_iou_interval``, ``re_record``), None where none was predicted."""
 
     @property
     def labelled(self) -> int:
@@ -133,7 +143,8 @@ class SweepReport:
 
     def to_dict(self) -> dict:
         return {"root": self.root, "kind": self.kind, "object": self.object, "frames": self.frames,
-                "labelled": self.labelled, "skipped": self.skipped, "outcomes": [asdict(o) for o in self.outcomes]}
+                "labelled": self.labelled, "skipped": self.skipped, **(self.quality or {}),
+                "outcomes": [asdict(o) for o in self.outcomes]}
 
 
 @dataclass(frozen=True)
@@ -264,4 +275,6 @@ def _read_sweep_entry(path: Path, name: str, entry: object) -> SweepReport:
         if value is not None and not isinstance(value, str):
             raise InputError(path, f"{where}.{key}", "a string or null", value)
     frames = entry.get("frames")
-    return SweepReport(name, root, kind, object_name, frames if isinstance(frames, int) else len(read), read)
+    quality = {key: entry[key] for key in ("predicted_iou", "predicted_iou_interval", "re_record") if key in entry}
+    return SweepReport(name, root, kind, object_name, frames if isinstance(frames, int) else len(read), read,
+                       quality or None)

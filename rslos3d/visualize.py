@@ -91,11 +91,17 @@ def calibration_overlay(rgb: np.ndarray, camera, panels: list[tuple[str, np.ndar
             draw_outline(image, measured, MEASURED_COLOR, thickness)
         draw_outline(image, model, MODEL_COLOR, thickness)
         draw_link_frames(image, T_camera_link, camera, axis_m, thickness + 1)
-        scale, weight = rgb.shape[1] / 640, max(1, int(rgb.shape[1] / 320))
-        (w, h), base = cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, weight)
-        pad = int(6 * scale)
-        cv2.rectangle(image, (0, 0), (w + 2 * pad, h + base + 2 * pad), (0, 0, 0), cv2.FILLED)
-        cv2.putText(image, title, (pad, pad + h), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, (255, 255, 255), weight,
-                    cv2.LINE_AA)
-        out.append(image)
+        out.append(corner_text(image, title))
     return np.hstack(out)
+
+
+def corner_text(image: np.ndarray, text: str) -> np.ndarray:
+    """``image`` (H, W, 3) uint8 RGB with ``text`` in white on black in its top-left corner (sized to the width)."""
+    image = np.ascontiguousarray(image.copy())
+    scale, weight = image.shape[1] / 640, max(1, int(image.shape[1] / 320))
+    (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, weight)
+    pad = int(6 * scale)
+    cv2.rectangle(image, (0, 0), (w + 2 * pad, h + base + 2 * pad), (0, 0, 0), cv2.FILLED)
+    cv2.putText(image, text, (pad, pad + h), cv2.FONT_HERSHEY_SIMPLEX, 0.7 * scale, (255, 255, 255), weight,
+                cv2.LINE_AA)
+    return image

@@ -55,8 +55,6 @@ from rslos3d.camera import read_camera, write_camera
 from rslos3d.evaluation import evaluate
 from rslos3d.imageio import write_json_atomic, write_text_atomic
 from rslos3d.pipeline import ARM_MASKS, CollectConfig, collect
-from rslos3d.pipeline.report_markdown import expected_quality
-from rslos3d.relabel import RelabelConfig
 from rslos3d.sweep import find_sweeps
 from rslos3d.synth.composite import CompositeConfig
 from rslos3d.synth.composite_dataset import make_composite
@@ -306,19 +304,6 @@ def markdown(results: list[dict], sets: str, arm_mask: str) -> str:
         mean = lambda key: float(np.mean([r[key] for r in results]))  # noqa: E731
         lines.append(f"| mean of {len(results)} | | **{mean('object_miou'):.4f}** | {mean('pass1_miou'):.3f} | "
                      f"{mean('precision'):.3f} | {mean('recall'):.3f} | | | | | |")
-    lines += ["", "What the signals predict: sweeps grouped as report.md's 'expected' column groups them (the median "
-              "object IoU between pass 1 and pass 2 over the sweep's frames with an object in gt), against their "
-              "object IoU:", "", "| expected | sweeps | mean object IoU | worst | share >= 0.8 |",
-              "|---|---|---|---|---|"]
-    groups: dict[str, list[float]] = {}
-    for r in results:
-        for agreement, iou in sweep_signals(r["frames"]).values():
-            groups.setdefault(expected_quality(agreement, RelabelConfig()), []).append(iou)
-    for name in ("good", "check", "poor"):
-        values = np.array(groups.get(name, []))
-        if len(values):
-            lines.append(f"| {name} | {len(values)} | {values.mean():.3f} | {values.min():.2f} | "
-                         f"{np.mean(values >= 0.8):.2f} |")
     lines += ["", "Per object, pass 1 -> pass 2:", ""]
     for r in results:
         lines.append(f"- {r['set']}: " + ", ".join(f"{k} {v['pass1']:.2f} -> {v['pass2']:.2f}"

@@ -396,18 +396,14 @@ def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass
             assert (two / "labels" / arm / path.name).read_bytes() == path.read_bytes()
     report_md = (two / "report.md").read_text()
     assert "## Pass 1 and pass 2" in report_md
-    # What the sweep's own signals predict, without gt: the expected-quality column and its legend.
-    assert "| expected |" in report_md and "Expected: what the sweep's own signals say" in report_md
-
-
-def test_expected_quality_follows_the_agreement_of_the_two_passes():
-    from rslos3d.pipeline.report_markdown import expected_quality
-    from rslos3d.relabel import RelabelConfig
-
-    config = RelabelConfig()
-    assert expected_quality(0.9, config) == "good" and expected_quality(0.8, config) == "good"
-    assert expected_quality(0.6, config) == "check"
-    assert expected_quality(0.3, config) == "poor" and expected_quality(None, config) == "poor"
+    # What the sweep's own signals predict, without gt: the predicted IoU of the sweep and of every frame.
+    assert "## Predicted label quality (no ground truth needed)" in report_md and "| view spread |" in report_md
+    entry = report["sweeps"]["object_mug"]
+    assert 0.0 <= entry["predicted_iou"] <= 1.0 and len(entry["predicted_iou_interval"]) == 2
+    low, high = entry["predicted_iou_interval"]
+    assert low <= entry["predicted_iou"] <= high
+    assert all(0.0 <= o["predicted_iou"] <= 1.0 for o in outcomes)
+    assert (two / "uncertain" / "object_mug").is_dir()
 
 
 def test_an_object_held_clear_of_the_fingers_is_labelled(tmp_path):

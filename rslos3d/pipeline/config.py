@@ -18,6 +18,7 @@ from ..foreground import ForegroundConfig
 from ..fusion import FusionConfig
 from ..hand_model import HandModelConfig
 from ..objectmask import ObjectConfig
+from ..quality import QualityConfig
 from ..refine import RefineConfig
 from ..relabel_config import RelabelConfig
 from ..robot_check import ModelCheckConfig
@@ -36,7 +37,7 @@ SRN_FILE = Path("srn") / "srn.pt"
 """``OUT/srn/srn.pt``: the SRN trained on the arm sweeps (and ``srn.pt.resume``, its training state)."""
 HAND_FOLDER = "hand"
 """``OUT/hand/``: each robot's learned unmodelled hand (``<urdf>__<gripper>.ply``, gripper frame, m)."""
-OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine")
+OUTPUT_ONLY_FIELDS = ("fusion", "coco", "view_page", "engine", "quality")
 """CollectConfig fields that shape what is made from the labels (or where the work runs), not the labels: a
 resumed run may change them."""
 
@@ -84,6 +85,8 @@ class CollectConfig:
     """How each object sweep's labelled frames are fused into ``clouds/``."""
     coco: CocoConfig | None = field(default_factory=CocoConfig)
     """COCO export of the labels into ``OUT/coco`` (``rslos3d.coco``); None: no export."""
+    quality: QualityConfig = field(default_factory=QualityConfig)
+    """What report.md asks of the predicted IoU (``quality``): the sweeps to record again."""
     view_page: bool = True
     """Write ``view.html``: the Meshcat scene of the clouds and one frame, a self-contained page."""
     engine: EngineConfig = field(default_factory=EngineConfig)

@@ -11,6 +11,7 @@ import numpy as np
 from ..evaluation import clouds_markdown, figure, passes_markdown
 from ..imageio import write_text_atomic
 from ..metrics import BOUNDARY_F_TOLERANCE_RATIO
+from ..quality import QualityConfig
 from ..relabel_config import RelabelConfig
 from ..report import VIEW_PAGE, CollectReport, FrameOutcome, SweepReport, write_report
 from ..robot_check import ModelCheckConfig, ModelResiduals, drift_flags
@@ -52,7 +53,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         notes.append(f"SRN training stopped at its time limit ({config.srn.max_minutes} min) after "
                      f"{summary.srn.epochs_run} of {config.srn.epochs} epochs.")
     report = CollectReport(
-        {s.name: SweepReport(s.name, str(s.root), s.kind, s.object, len(s.frames), tuple(by_sweep.get(s.name, ())))
+        {s.name: SweepReport(s.name, str(s.root), s.kind, s.object, len(s.frames), tuple(by_sweep.get(s.name, ())),
+                             (summary.quality or {}).get(s.name))
          for s in sweeps},
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
@@ -66,6 +68,8 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
     for name, entry in report.sweeps.items():
         lines.append(f"| {name} | {entry.kind} | {entry.object or ''} | {entry.frames} | {entry.labelled} | "
                      f"{entry.skipped} |")
+    if summary.quality:
+        lines += quality_markdown(summary, config.quality)
     if summary.metrics and "error" in summary.metrics:
         lines += ["", "## Against ground truth (gt/)", "", f"Not scored: {summary.metrics['error']}"]
     elif summary.metrics:
@@ -220,12 +224,38 @@ def model_check_markdown(model_check: dict, config: ModelCheckConfig) -> list[st
     return lines
 
 
-def expected_quality(pass_agreement: float | None, config: RelabelConfig) -> str:
-    """What a sweep's own signal says of its labels, without gt: ``good``, ``check`` or ``poor`` from the median
-    object IoU between pass 1 and pass 2 over its frames (``RelabelConfig.expect_*_pass_agreement``)."""
-    if pass_agreement is None or pass_agreement < config.expect_poor_pass_agreement:
-        return "poor"
-    return "good" if pass_agreement >= config.expect_good_pass_agreement else "check"
+def quality_markdown(summary: CollectSummary, config: QualityConfig) -> list[str]:
+    """report.md's section on the predicted IoU: per object sweep its figure and interval, the frames it trusts
+    least, and the sweeps to record again with why."""
+    assert summary.quality is not None  # asked for only where predictions were made
+    lines = ["", "## Predicted label quality (no ground truth needed)", ""]
+    if "error" in summary.quality:
+        return lines + [f"Not predicted: {summary.quality['error']}"]
+    model_note = "the quality model shipped in the package (rslos3d/data/quality_model.json)"
+    lines += [f"Each object sweep's object IoU as DESIGN.md would score it, predicted from its own signals by "
+              f"{model_note}: pass 1 / pass 2 agreement, depth on the model, pixels without depth or decided by "
+              "colour alone, the object before the hand, its size, the views' spread (docs/quality.md says how it "
+              "was fitted and how well it predicts on sets it was not fitted on).", "",
+              "| sweep | predicted IoU | interval | frames predicted below 0.5 | lowest frames |",
+              "|---|---|---|---|---|"]
+    by_sweep: dict[str, list[FrameOutcome]] = {}
+    for outcome in summary.outcomes:
+        by_sweep.setdefault(outcome.sweep, []).append(outcome)
+    again = []
+    for name, entry in summary.quality.items():
+        outcomes = [o for o in by_sweep.get(name, []) if o.predicted_iou is not None]
+        low = sorted(outcomes, key=lambda o: o.predicted_iou or 0.0)[:3]
+        interval = entry["predicted_iou_interval"]
+        lines.append(f"| {name} | {figure(entry['predicted_iou'], 2)} | "
+                     f"{'–' if interval is None else f'{interval[0]:.2f}-{interval[1]:.2f}'} | "
+                     f"{sum((o.predicted_iou or 0) < 0.5 for o in outcomes)} of {len(outcomes)} | "
+                     + ", ".join(f"{o.id} ({o.predicted_iou:.2f})" for o in low) + " |")
+        if entry["re_record"]:
+            again.append((name, entry))
+    lines += ["", f"### To record again (predicted below {config.re_record_below:.2f})", ""]
+    lines += [f"- {name} ({entry['predicted_iou']:.2f}): " + "; ".join(entry["re_record"]) for name, entry in again] \
+        or ["- none"]
+    return lines
 
 
 def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
@@ -233,7 +263,7 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
     frames flagged."""
     lines = ["", "## Pass 2 (every object frame relabelled from the sweep's object model)", "",
              "| sweep | model views | triangles | carved | labelled pass 1 -> 2 | median object IoU with pass 1 | "
-             "expected | median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|---|"]
+             "view spread | median depth agreement | median unexplained px |", "|---|---|---|---|---|---|---|---|---|"]
     assert summary.pass2 is not None  # write_reports asks for this section only where pass 2 ran
     flagged = []  # (outcome, its depth agreement)
     for name, entry in summary.pass2.items():
@@ -254,14 +284,10 @@ def pass2_markdown(summary: CollectSummary, config: RelabelConfig) -> list[str]:
         pass_agreement = float(np.median(ious)) if ious else None
         lines.append(f"| {name} | {entry['model_views']} | {entry['model_triangles']} | {entry['carved_triangles']} | "
                      f"{before} -> {entry['labelled']} of {entry['frames']} | {figure(pass_agreement, 2)} | "
-                     f"{expected_quality(pass_agreement, config)} | {figure(median_agreement, 2)} | "
+                     f"{figure(entry.get('view_spread'), 2)} | {figure(median_agreement, 2)} | "
                      f"{int(np.median(unexplained)) if unexplained else '–'} |")
-    lines += ["", f"Expected: what the sweep's own signals say without ground truth. Where pass 1 (each frame on its "
-              f"own) and pass 2 (the sweep's model) agree on the object (median IoU >= "
-              f"{config.expect_good_pass_agreement:.2f}) the labels are likely good; below "
-              f"{config.expect_poor_pass_agreement:.2f} look at the overlays first. On the real-frame development sets "
-              "(`scripts/bench_real.py --sets dev`, objects composited into recorded arm sweeps) sweeps expected good "
-              "scored object IoU 0.92 on average, 'check' 0.86, 'poor' 0.56. Depth agreement: the share of a "
+    lines += ["", "View spread: how widely the views that labelled the object look at it (0 all from one direction, 1 "
+              "evenly around it). Depth agreement: the share of a "
               f"frame's visible model pixels whose reading lies on the model (within "
               f"{config.surface_margin_m * 1000:.0f} mm); a real stereo camera's good sweeps show 0.6-0.96, so it says "
               "little on its own. Unexplained: pass 1's foreground where a held object can be that neither the object "

@@ -37,6 +37,7 @@ from .hands import hand_key, hand_report, learn_hands
 from .journal import Journal
 from .measures import CameraMeasures, camera_measures, camera_scene, keeps_pose
 from .outputs import StreamedScores, has_gt
+from .predicted import stamp_overlays, truth_of, with_predictions, write_retention
 from .prepare import apply_time_offset, calibrate_cameras
 from .report_markdown import write_reports
 from .summary import CollectSummary
@@ -131,6 +132,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
                                  clouds, None, pass2=pass2 or None, calibration=calibration,
                                  time_offset=time_offset, hand=hand_report(hands, out), cameras=cameras or None)
+        summary = with_predictions(summary, sweeps, config.quality)  # before the COCO export, which scores by them
+        stamp_overlays(out, summary)
         write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json's sweeps
         # The scores against gt (where there is any; most made already, sweep by sweep, beside the labelling), the COCO
         # export and the view page only read the outputs: they run side by side, the scores in threads of their own, and
@@ -141,7 +144,8 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                 summary = replace(summary, coco=_coco_entry(out, config, sweeps))
             if config.view_page:
                 summary = replace(summary, view_page=_view_page(out))
-            metrics, cloud_scores = _scores_result(scores)
+            metrics, cloud_scores, truth = _scores_result(scores)
+        write_retention(out, summary, truth)
         end = time.perf_counter()
         wall = {"start_up": labelling_start - IMPORTED_AT, "labelling": labelling_end - labelling_start,
                 "outputs": end - labelling_end, "total": end - IMPORTED_AT}
@@ -162,10 +166,11 @@ def _submit_scores(pool: ThreadPoolExecutor, out: Path, with_gt: list[Sweep], pa
             pool.submit(lambda: evaluate(out, with_gt, PASS1_FOLDER, streamed.pass1())) if pass1_too else None)
 
 
-def _scores_result(scores: tuple | None) -> tuple[dict | None, dict | None]:
-    """(metrics, cloud scores) of ``_submit_scores``; a broken gt/ file costs the metrics, never the labels."""
+def _scores_result(scores: tuple | None) -> tuple[dict | None, dict | None, dict | None]:
+    """(metrics, cloud scores, each object frame's IoU by (sweep, id)) of ``_submit_scores``; a broken gt/ file costs
+    the metrics, never the labels."""
     if scores is None:
-        return None, None
+        return None, None, None
     labels, pass1 = scores
     try:
         evaluation = labels.result()
@@ -173,8 +178,8 @@ def _scores_result(scores: tuple | None) -> tuple[dict | None, dict | None]:
         if pass1 is not None:
             metrics["pass1"] = dict(pass1.result()["overall"])
     except (InputError, ValueError) as error:
-        return {"error": str(error)}, None
-    return metrics, cloud_scores
+        return {"error": str(error)}, None, None
+    return metrics, cloud_scores, truth_of(evaluation.get("sweeps"))
 
 
 def _coco_entry(out: Path, config: CollectConfig, sweeps: Sequence[Sweep]) -> dict:

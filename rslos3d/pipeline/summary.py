@@ -40,6 +40,9 @@ class CollectSummary:
     """Where the run's wall time went, s (``report.CollectReport.wall_s``), once the run has ended."""
     cameras: dict | None = None
     """Per camera file of the object sweeps: what its arm sweeps measured (``measures.CameraMeasures.to_dict``)."""
+    quality: dict | None = None
+    """Per object sweep its predicted IoU (``quality.SweepQuality.to_dict``); ``{"error": why}`` where the quality
+    model could not be read."""
 
     @property
     def labelled(self) -> int:

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import atexit
 import functools
+import html
 import math
+import os
 import subprocess
 import sys
 import tempfile
@@ -24,6 +26,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..imageio import write_text_atomic
+from ..report import read_report
 from ..transforms import apply_T, make_T
 from .scene import Cloud, Scene, ViewConfig, _bounds, build_scene, floor_grid_lines
 
@@ -239,5 +242,46 @@ def write_static_html(out: str | Path, html_path: str | Path, frame: str | None 
     (atomically). Returns ``html_path``. Raises ``InputError`` as ``build_scene`` does.
     """
     html_path = Path(html_path)
-    write_text_atomic(html_path, static_html(build_scene(out, frame)))
+    page = static_html(build_scene(out, frame))
+    panel = quality_panel(Path(out), html_path.parent)
+    page = page.replace("</body>", panel + "</body>", 1) if "</body>" in page else page + panel
+    write_text_atomic(html_path, page)
     return html_path
+
+
+def quality_panel(out: Path, page_folder: Path) -> str:
+    """A panel for the page (HTML, fixed at its top right, folded): per object sweep of ``out``'s report.json its
+    predicted IoU and every frame's (with its interval), each frame linked to its overlay where it has one (links
+    relative to ``page_folder``); empty where the report has no predictions."""
+    try:
+        report = read_report(out)
+    except InputError:
+        return ""
+    rows = []
+    for name, entry in report.sweeps.items():
+        if not entry.quality or entry.quality.get("predicted_iou") is None:
+            continue
+        frames = []
+        for o in entry.outcomes:
+            if o.predicted_iou is None:
+                continue
+            text = f"{html.escape(o.id)} {o.predicted_iou:.2f}"
+            if o.predicted_iou_interval:
+                text += f" [{o.predicted_iou_interval[0]:.2f}, {o.predicted_iou_interval[1]:.2f}]"
+            overlay = out / "overlays" / name / f"{o.id}.png"
+            if overlay.exists():
+                link = html.escape(os.path.relpath(overlay, page_folder))
+                text = f'<a href="{link}" style="color:#9cf">{text}</a>'
+            if o.status != "labelled":
+                text += " (skipped)"
+            frames.append(f"<li>{text}</li>")
+        reasons = "".join(f"<div style='color:#fc9'>record again: {html.escape(r)}</div>"
+                          for r in entry.quality.get("re_record") or ())
+        rows.append(f"<details><summary>{html.escape(name)}: predicted IoU {entry.quality['predicted_iou']:.2f}"
+                    f"</summary>{reasons}<ul style='margin:0;padding-left:1.2em'>{''.join(frames)}</ul></details>")
+    if not rows:
+        return ""
+    return ("<div id='rslos3d-quality' style='position:fixed;top:8px;right:8px;max-height:80vh;overflow:auto;"
+            "background:rgba(0,0,0,0.75);color:#eee;font:12px sans-serif;padding:6px 10px;border-radius:4px'>"
+            "<details><summary><b>Predicted label quality</b> (no gt needed)</summary>" + "".join(rows) +
+            "</details></div>")
