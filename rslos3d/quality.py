@@ -82,8 +82,21 @@ class QualityConfig:
     reason_min_logit: float = 0.25
     """A signal is named as a reason when it pulls the sweep's figure down by at least this much, in logits (about
     0.06 IoU near 0.7)."""
-    max_reasons: int = 3
-    """At most this many reasons per sweep, the strongest first."""
+    max_reasons: int = 4
+    """At most this many reasons per sweep."""
+    mostly_no_depth_share: float = 0.5
+    """A sweep whose median object frame has more than this share of its object pixels without a reading is "mostly
+    without depth" (half: what "mostly" says), whatever the fit learned of it (pass 2 recovers much of such objects
+    on the fit sets, so the predictor may not weigh it)."""
+    in_front_share: float = 1 / 3
+    """... more than this share (a third) where the model lies in front of the robot's meshes: "in front of the
+    hand"."""
+    min_view_spread: float = 0.1
+    """... views spread less than this (``pass2.view_spread``: about what views within +-45 deg of one direction give,
+    1 - sin(45 deg) / (pi / 4)): "too few views of one side"."""
+    small_object_px: float = 100.0
+    """... a median object smaller than this (px at 640 wide): "too small at that distance" (``evaluate``'s floor for
+    an object all but hidden, ``metrics.MIN_OBJECT_PX``)."""
 
 
 @dataclass(frozen=True)
@@ -262,9 +275,10 @@ def predict_sweep(outcomes: Sequence[FrameOutcome], pass2: Mapping | None, width
 
 def re_record_reasons(outcomes: Sequence[FrameOutcome], X: np.ndarray | None, model: QualityModel,
                       config: QualityConfig = QualityConfig()) -> tuple[str, ...]:
-    """Why a sweep's figure is low, in words a person records by: the signals pulling its median frame furthest below
-    the development sets' good sweeps (``QualityModel.good_reference``), by at least ``reason_min_logit``; skipped
-    frames first."""
+    """Why a sweep's figure is low, in words a person records by: frames without an object label first; then what
+    the recording did (``QualityConfig``'s limits on the median frame: mostly without depth, in front of the hand,
+    too few directions, too small); then the other signals pulling the median frame furthest below the development
+    sets' good sweeps (``QualityModel.good_reference``, by at least ``reason_min_logit``)."""
     reasons = []
     skipped = sum(o.status != "labelled" for o in outcomes)
     empty = sum(o.status == "labelled" and o.object_px == 0 and expected_scored(o) for o in outcomes)
@@ -273,15 +287,27 @@ def re_record_reasons(outcomes: Sequence[FrameOutcome], X: np.ndarray | None, mo
                        "(skipped, or the model's object not found)")
     if X is None:
         return tuple(reasons)
-    median = np.nanmedian(np.where(np.isfinite(X), X, np.nan), axis=0)
+    with np.errstate(all="ignore"):
+        median = np.nanmedian(np.where(np.isfinite(X), X, np.nan), axis=0)
+    value = dict(zip((f.name for f in FEATURES), median))
+    named = set()
+    for name, broken in (("no_depth_share", value["no_depth_share"] > config.mostly_no_depth_share),
+                         ("in_front_share", value["in_front_share"] > config.in_front_share),
+                         ("view_spread", value["view_spread"] < config.min_view_spread),
+                         ("log_object_px", np.expm1(value["log_object_px"]) < config.small_object_px)):
+        if broken:
+            reasons.append(_reason(name, float(value[name])))
+            named.add(name)
     coefficients, scale = np.asarray(model.coefficients), np.asarray(model.scale)
     pull = coefficients * (median - np.asarray(model.good_reference)) / scale
-    order = np.argsort(pull)
-    for index in order:
+    for index in np.argsort(pull):
+        name = FEATURES[index].name
         if len(reasons) >= config.max_reasons or not np.isfinite(pull[index]) or pull[index] > -config.reason_min_logit:
             break
-        reasons.append(_reason(FEATURES[index].name, float(median[index])))
-    return tuple(reasons)
+        if name not in named and not (name == "agreement" and "sweep_agreement" in named):
+            reasons.append(_reason(name, float(median[index])))
+            named.add(name)
+    return tuple(reasons[:config.max_reasons])
 
 
 def _reason(name: str, value: float) -> str:

@@ -115,6 +115,26 @@ def test_the_export_reads_back_with_the_bop_toolkit(collected, bop_toolkit, tmp_
     assert (folder / "poses.png").stat().st_size > 10_000 and (folder / "camera.json").is_file()
 
 
+def test_a_filtered_export_leaves_out_the_frames_predicted_low_and_reads_back(collected, bop_toolkit, tmp_path):
+    """``--min-predicted-iou X``: frames whose predicted IoU (report.json) is below X are not written, counted per
+    sweep in export.json; what is written still reads with the BOP toolkit."""
+    _, bop_scenewise = bop_toolkit
+    _, out = collected
+    report = json.loads((out / "report.json").read_text())
+    predicted = {(name, o["id"]): o["predicted_iou"] for name, s in report["sweeps"].items() if s["kind"] == "object"
+                 for o in s["outcomes"] if o["status"] == "labelled"}
+    threshold = float(np.median(list(predicted.values())))
+    summary = export_bop(out, tmp_path / "bop", BopConfig(min_predicted_iou=threshold))
+    kept = {key for key, p in predicted.items() if p >= threshold}
+    assert 0 < summary.frames == len(kept) < len(predicted)
+    export = json.loads((tmp_path / "bop" / "export.json").read_text())
+    assert sum(export["below_min_predicted_iou"].values()) == len(predicted) - len(kept)
+    assert export["min_predicted_iou"] == threshold
+    for sweep_name, scene in summary.scenes.items():
+        infos = bop_scenewise.read_scene_infos(tmp_path / "bop" / scene, read_image_ids=True)
+        assert sorted(infos["image_ids"]) == sorted(int(i) for s, i in kept if s == sweep_name)
+
+
 def test_a_frame_without_the_object_is_kept_with_boxes_of_minus_one_and_ids_stay(collected, bop_toolkit, tmp_path):
     inout, _ = bop_toolkit
     dataset, out = collected

@@ -229,6 +229,46 @@ def test_export_loads_in_pycocotools_and_the_gt_scores_ap_1_against_itself(tmp_p
     assert with_robot.categories == ("box", "cup", "robot") and with_robot.annotations == 7 + 7 + 2
 
 
+def test_annotations_score_their_predicted_iou_and_the_filter_counts_what_it_leaves_out(tmp_path, capsys):
+    """COCO's ``score`` is the predicted IoU of that frame's object (report.json); ``--min-predicted-iou X`` leaves
+    out the object frames below X (and frames without a prediction), counted in export.json; the robot's instances
+    carry no score and are never filtered."""
+    dataset, out = _handmade(tmp_path)
+    report = json.loads((out / "report.json").read_text())
+    predicted = {}
+    for name, sweep in report["sweeps"].items():
+        for i, outcome in enumerate(sweep["outcomes"]):
+            if sweep["kind"] == "object" and outcome["status"] == "labelled":
+                outcome["predicted_iou"] = predicted[(name, outcome["id"])] = round(0.3 + 0.2 * i, 2)
+    del report["sweeps"]["object_box"]["outcomes"][1]["predicted_iou"]  # an older collect's frame
+    del predicted[("object_box", "000001")]
+    (out / "report.json").write_text(json.dumps(report))
+    summary = export_coco(out, CocoConfig(val_fraction=0.0, include_robot=True))
+    train = json.loads(summary.train_json.read_text())
+    image_of = {i["id"]: (i["sweep"], i["frame_id"]) for i in train["images"]}
+    category = {c["id"]: c["name"] for c in train["categories"]}
+    for annotation in train["annotations"]:
+        key = image_of[annotation["image_id"]]
+        if category[annotation["category_id"]] == "robot" or key == ("object_box", "000001"):
+            assert "score" not in annotation
+        else:
+            assert annotation["score"] == predicted[key]
+    assert load_coco(summary.train_json)  # pycocotools reads it with the extra field
+    assert export_main([str(out), "--min-predicted-iou", "0.6", "--folder", "coco_06",
+                             "--include-robot"]) == 0
+    export = json.loads((out / "coco_06" / "export.json").read_text())
+    below = [d for d in export["not_exported"] if d["reason"] == "below min_predicted_iou"]
+    assert {(d["sweep"], d["id"]) for d in below} == {k for k, p in predicted.items() if p < 0.6}
+    assert [(d["sweep"], d["id"]) for d in export["not_exported"] if d["reason"] == "no predicted IoU"] == \
+        [("object_box", "000001")]
+    kept = [image for split in ("train", "val")
+            for image in json.loads((out / "coco_06" / f"{split}.json").read_text())["images"]]
+    kept_objects = {(i["sweep"], i["frame_id"]) for i in kept if i["sweep"].startswith("object")}
+    assert kept_objects == {k for k, p in predicted.items() if p >= 0.6}
+    assert {i["sweep"] for i in kept} >= {"arm_00"}  # the robot's frames are not filtered
+    assert "below min_predicted_iou" in capsys.readouterr().out
+
+
 def test_partial_output_exports_the_rest_and_lists_it(tmp_path, capsys):
     dataset, out = _handmade(tmp_path)
     (out / "labels" / "object_box" / "000000.png").unlink()

@@ -24,8 +24,9 @@ def _frame(i: int, object_px: int = 4000, agreement: float = 0.9, no_depth: floa
     pass2 = {"pass1_iou": agreement, "depth_agreement": depth_agreement, "amodal_px": amodal_px or object_px,
              "unexplained_px": 0, "uncertain_px": int(uncertain * object_px), "no_depth_px": int(no_depth * object_px),
              "in_front_px": int(in_front * object_px), "object_depth_m": 1.0}
-    return FrameOutcome("object_x", f"{i:06d}", status, None if status == "labelled" else "why",
-                        object_px=object_px if status == "labelled" else 0, pass2=pass2 if status == "labelled" else None,
+    labelled = status == "labelled"
+    return FrameOutcome("object_x", f"{i:06d}", status, None if labelled else "why",
+                        object_px=object_px if labelled else 0, pass2=pass2 if labelled else None,
                         model={"silhouette_iou": 0.9})
 
 
@@ -56,7 +57,7 @@ def test_the_prediction_is_monotone_where_it_must_be(model, name, values, sign):
     """More agreement, depth on the model or pixels never lowers a sweep's figure; more of it without depth, decided
     by colour or in front of the hand never raises it."""
     predicted = [predict_sweep(_sweep(**{name: v}), PASS2, 640, model).predicted_iou for v in values]
-    assert np.all(sign * np.diff(predicted) >= -1e-12), (name, predicted)
+    assert np.all(sign * np.diff(predicted) >= -1e-6), (name, predicted)  # the shares are of whole pixels
 
 
 def test_the_fit_holds_every_coefficient_to_its_sign():
@@ -125,8 +126,8 @@ def test_a_sweep_seen_from_one_direction_is_told_to_turn_the_wrist(model):
     narrow = predict_sweep(_sweep(), {**PASS2, "view_spread": 0.0}, 640, model, config)
     wide = predict_sweep(_sweep(), PASS2, 640, model, config)
     assert narrow.predicted_iou <= wide.predicted_iou
-    if model.coefficients[NAMES.index("view_spread")] > 0:
-        assert any("too few views" in r for r in narrow.reasons), narrow.reasons
+    assert any("too few views" in r for r in narrow.reasons), narrow.reasons
+    assert not any("too few views" in r for r in wide.reasons), wide.reasons
 
 
 def test_a_broken_model_file_is_named(tmp_path):
