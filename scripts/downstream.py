@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from dataclasses import asdict, replace
@@ -60,11 +61,19 @@ from rslos3d.maskrcnn import (
 )
 
 PASS1 = "rslos3d pass 1"
+FILTERED = "rslos3d filtered"
 REFERENCE = "ground truth"
-SOURCES = {"rslos3d": ("labels", "coco_downstream"), PASS1: ("pass1", "coco_downstream_pass1"),
-           REFERENCE: ("gt", "coco_downstream_gt")}
+SOURCES = {"rslos3d": ("labels", "coco_downstream"), FILTERED: ("labels", "coco_downstream_filtered"),
+           PASS1: ("pass1", "coco_downstream_pass1"), REFERENCE: ("gt", "coco_downstream_gt")}
 """Label source -> (export_coco source, folder under OUT). ``PASS1`` (the labels before the consistent-labels stage,
-``OUT/pass1``) only with ``--pass1``; ratios are to ``REFERENCE``."""
+``OUT/pass1``) only with ``--pass1``; ``FILTERED`` (collect's labels less the frames predicted below
+``--min-predicted-iou``, trained for as many steps as the unfiltered labels) only with it; ratios are to
+``REFERENCE`` (left out with ``--no-gt``)."""
+POOR_KINDS = ("holes", "few")
+"""``--make-poor`` degradations of a sweep: ``holes`` (depth readings removed on most of the object: the blobs of
+``HOLE_SHARE`` of its pixels), ``few`` (only ``FEW_VIEWS`` frames kept, spread over the sweep)."""
+HOLE_SHARE = 0.7
+FEW_VIEWS = 4
 RESULT_FORMAT = "rslos3d.downstream/1"
 PICTURE_SCENES = 4
 PICTURE_MIN_SCORE = 0.5
@@ -83,6 +92,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--weights", type=Path, help="state_dict to start from (matching tensors; default random)")
     parser.add_argument("--pass1", action="store_true",
                         help="also train on pass 1's labels (OUT/pass1: the labels before the consistent-labels stage)")
+    parser.add_argument("--min-predicted-iou", type=float, default=None, metavar="X",
+                        help="also train on collect's labels less the frames predicted below X (export_coco "
+                             "--min-predicted-iou), for as many steps as on all of them: the pair compared per seed")
+    parser.add_argument("--no-gt", action="store_true",
+                        help="do not train on the ground truth (one training a seed fewer)")
+    parser.add_argument("--make-poor", nargs="+", metavar="SWEEP=KIND", default=None,
+                        help=f"instead of training: copy DATASET to --work/dataset with these sweeps made poor on "
+                             f"purpose ({', '.join(POOR_KINDS)}), then stop")
     overrides = parser.add_argument_group("overrides of the preset")
     overrides.add_argument("--backbone", choices=BACKBONES)
     overrides.add_argument("--epochs", type=int)
@@ -114,18 +131,67 @@ def config_from(args: argparse.Namespace, seed: int) -> FinetuneConfig:
 
 
 def sources_of(args: argparse.Namespace) -> list[str]:
-    return [name for name in SOURCES if name != PASS1 or args.pass1]
+    return [name for name in SOURCES if (name != PASS1 or args.pass1) and (name != REFERENCE or not args.no_gt)
+            and (name != FILTERED or args.min_predicted_iou is not None)]
 
 
-def export_sources(labels: Path, dataset: Path, names: list[str]) -> dict[str, Path]:
+def export_sources(labels: Path, dataset: Path, names: list[str],
+                   min_predicted_iou: float | None = None) -> dict[str, Path]:
     """COCO train files of the same frames from each label source: source name -> train.json."""
     files = {}
     for name in names:
         source, folder = SOURCES[name]
-        summary = export_coco(labels, CocoConfig(source=source, folder=folder, val_fraction=0.0, images="link"),
-                              [dataset])
+        threshold = min_predicted_iou if name == FILTERED and min_predicted_iou is not None else 0.0
+        summary = export_coco(labels, CocoConfig(source=source, folder=folder, val_fraction=0.0, images="link",
+                                                 min_predicted_iou=threshold), [dataset])
         files[name] = summary.folder / "train.json"
     return files
+
+
+def matched_steps(config: FinetuneConfig, images: int, reference_images: int) -> FinetuneConfig:
+    """``config`` with as many epochs as make a training on ``images`` images take the steps one on
+    ``reference_images`` takes (the filtered labels against all of them: the same number of iterations)."""
+    steps = config.epochs * -(-reference_images // config.batch_size)
+    return replace(config, epochs=max(1, round(steps / -(-images // config.batch_size))))
+
+
+def make_poor(dataset: Path, target: Path, poor: dict[str, str], seed: int = 0) -> None:
+    """A copy of ``dataset`` in ``target`` (files hard-linked where unchanged) whose sweeps in ``poor`` (name -> one
+    of ``POOR_KINDS``) are made poor on purpose: ``holes`` removes the depth readings of ``HOLE_SHARE`` of each
+    frame's object pixels (gt's) in blobs, ``few`` keeps ``FEW_VIEWS`` frames."""
+    import shutil
+
+    from rslos3d.contract import LABEL_OBJECT
+    from rslos3d.imageio import read_depth_raw, read_label, write_json_atomic
+    from rslos3d.sweep import find_sweeps
+
+    if target.exists():
+        shutil.rmtree(target)
+    shutil.copytree(dataset, target, copy_function=os.link)
+    sweeps = {s.name: s for s in find_sweeps([target])}
+    rng = np.random.default_rng(seed)
+    for name, kind in poor.items():
+        if name not in sweeps or kind not in POOR_KINDS:
+            raise InputError(target, f"--make-poor {name}={kind}",
+                             f"a sweep of the dataset ({', '.join(sorted(sweeps))}) = {' or '.join(POOR_KINDS)}",
+                             f"{name}={kind}")
+        sweep = sweeps[name]
+        if kind == "few":
+            document = read_json(sweep.root / "sweep.json")
+            keep = np.linspace(0, len(document["frames"]) - 1, FEW_VIEWS).round().astype(int)
+            document["frames"] = [document["frames"][i] for i in sorted(set(keep))]
+            (sweep.root / "sweep.json").unlink()  # a hard link: the source's file must stay as it is
+            write_json_atomic(sweep.root / "sweep.json", document)
+            continue
+        for frame in sweep.frames:
+            depth = read_depth_raw(sweep.depth_path(frame.id))
+            on_object = read_label(sweep.gt_path(frame.id)) == LABEL_OBJECT
+            noise = cv2.GaussianBlur(rng.random(depth.shape).astype(np.float32), (0, 0), 4.0)
+            blobs = on_object & (noise <= np.quantile(noise[on_object], HOLE_SHARE)) if on_object.any() else on_object
+            depth[blobs] = 0
+            path = sweep.depth_path(frame.id)
+            path.unlink()
+            cv2.imwrite(str(path), depth)
 
 
 def label_quality(labels: Path, dataset: Path, names: list[str]) -> dict[str, dict]:
@@ -266,6 +332,28 @@ def markdown(runs: dict, settings: dict) -> str:
                            f"{max(finite) - min(finite):.3f}")
     if spreads:
         lines += ["", "Mask AP ratio " + "; ".join(spreads) + "."]
+    paired = [(seed, by_source[FILTERED], by_source["rslos3d"]) for seed, by_source in runs.items()
+              if FILTERED in by_source and "rslos3d" in by_source]
+    if paired:
+        lines += ["", f"Filtered (frames predicted below {settings.get('min_predicted_iou')} left out, trained for as "
+                  "many steps) against all of collect's labels, paired by seed (same initial weights and schedule):",
+                  "", "| seed | train images all / filtered | epochs all / filtered | mask AP all | mask AP filtered | "
+                  "difference | box AP difference |", "|---|---|---|---|---|---|---|"]
+        differences = []
+        for seed, filtered, unfiltered in paired:
+            difference = filtered["segm"]["AP"] - unfiltered["segm"]["AP"]
+            differences.append(difference)
+            lines.append(f"| {seed} | {unfiltered['train_images']} / {filtered['train_images']} | "
+                         f"{c['epochs']} / {filtered.get('epochs_run_for', '?')} | {unfiltered['segm']['AP']:.3f} | "
+                         f"{filtered['segm']['AP']:.3f} | {difference:+.3f} | "
+                         f"{filtered['bbox']['AP'] - unfiltered['bbox']['AP']:+.3f} |")
+        mean, spread = float(np.mean(differences)), float(np.max(differences) - np.min(differences))
+        sign = np.sign(differences)
+        verdict = ("a gain beyond the spread" if mean > 0 and np.all(sign > 0) and mean > spread / 2 else
+                   "a loss beyond the spread" if mean < 0 and np.all(sign < 0) and -mean > spread / 2 else
+                   "no difference beyond the seeds' spread")
+        lines += ["", f"Mask AP difference filtered - all: mean {mean:+.3f} over {len(differences)} seeds, spread "
+                  f"(max - min) {spread:.3f}: {verdict}."]
     quality = settings.get("label_quality") or {}
     if quality:
         fmt = lambda v: "–" if v is None else f"{v:.3f}"  # noqa: E731
@@ -297,6 +385,7 @@ def write_results(args: argparse.Namespace, runs: dict, start: float, quality: d
     """``result.md`` / ``result.json`` of the runs so far (``quality``: ``label_quality``'s); returns the markdown."""
     first = next(r for by_source in runs.values() for r in by_source.values())
     settings = {**experiment(args), "test": str(args.dataset / "scenes" / "coco.json"), "label_quality": quality,
+                "min_predicted_iou": args.min_predicted_iou,
                 "test_images": first["test_images"], "preset": args.preset, "seeds": args.seeds,
                 "device": str(resolve_device(args.device)), "minutes": (time.perf_counter() - start) / 60}
     args.work.mkdir(parents=True, exist_ok=True)
@@ -312,11 +401,21 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     test_json = args.dataset / "scenes" / "coco.json"
     start = time.perf_counter()
+    if args.make_poor:
+        poor = dict(item.split("=", 1) if "=" in item else (item, "") for item in args.make_poor)
+        try:
+            make_poor(args.dataset, args.work / "dataset", poor)
+        except InputError as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 2
+        print(f"{args.work / 'dataset'}: {', '.join(f'{k} {v}' for k, v in poor.items())}")
+        return 0
     try:
         if not test_json.is_file():
             raise InputError(test_json, None, "the in-context scenes' COCO file (synth --scenes N)", "no such file")
-        train_files = export_sources(args.labels, args.dataset, sources_of(args))
-        quality = label_quality(args.labels, args.dataset, sources_of(args))
+        train_files = export_sources(args.labels, args.dataset, sources_of(args), args.min_predicted_iou)
+        quality = label_quality(args.labels, args.dataset, [n for n in sources_of(args) if n != FILTERED])
+        images = {name: len(read_json(path)["images"]) for name, path in train_files.items()}
         runs = earlier_runs(args)
         for seed in args.seeds:
             config = config_from(args, seed)
@@ -325,8 +424,10 @@ def main(argv: list[str] | None = None) -> int:
                 if name in runs[seed]:
                     print(f"seed {seed}, trained on {name}: kept from {args.work / 'result.json'}", flush=True)
                     continue
-                model, train, evaluation, record = train_and_score(train_json, test_json, config, args.weights,
+                schedule = matched_steps(config, images[name], images["rslos3d"]) if name == FILTERED else config
+                model, train, evaluation, record = train_and_score(train_json, test_json, schedule, args.weights,
                                                                    f"seed {seed}, {name}")
+                record["epochs_run_for"] = schedule.epochs
                 runs[seed][name] = record
                 print(f"seed {seed}, trained on {name}: mask AP {evaluation.segm['AP']:.3f}, box AP "
                       f"{evaluation.bbox['AP']:.3f} ({record['minutes']:.1f} min)", flush=True)
