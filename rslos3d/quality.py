@@ -11,9 +11,9 @@ DESIGN.md would score: a logistic regression, one documented formula,
 whose coefficients are fitted (``fit_model``: soft-target cross-entropy, each sweep weighted equally, a small ridge,
 the sign of every coefficient held to what its signal must mean, ``FEATURES``) on development sets only and shipped
 in ``rslos3d/data/quality_model.json`` with the sets and the commit it was fitted on (``scripts/bench_quality.py``).
-A skipped frame is predicted 0, as DESIGN.md scores it; a frame whose labels hold no object and whose model shows
-none is not expected to be scored (its gt likely shows no object) and is left out of the sweep's mean, which is the
-sweep's figure (``predict_sweep``). The intervals come from the residuals the fit made on sets it had not seen
+A skipped frame is predicted 0, as DESIGN.md scores it; a labelled frame whose labels hold no object is not expected
+to be scored (its gt likely shows none: the arm hides it) and is left out of the sweep's mean, which is the sweep's
+figure (``predict_sweep``). The intervals come from the residuals the fit made on sets it had not seen
 (leave one set out), scaled by sqrt(p (1 - p)) + ``INTERVAL_FLOOR``: ``coverage`` says how many truths they held.
 
 ``re_record_reasons`` says why a sweep predicted low is: each signal's pull on the sweep's figure (its coefficient
@@ -213,11 +213,12 @@ def frame_features(outcome: FrameOutcome, context: Mapping[str, float], width_px
 
 
 def expected_scored(outcome: FrameOutcome) -> bool:
-    """Whether DESIGN.md is expected to score the frame: skipped (scored 0), or with object pixels in its labels or
-    in its model's silhouette (a frame that shows neither likely shows no object in gt either)."""
+    """Whether DESIGN.md is expected to score the frame: skipped (scored 0, as DESIGN.md counts it), or labelled with
+    object pixels. A labelled frame without any most likely shows no object in gt either (the arm hides it): on the
+    fit sets 24 of 30 such frames were not scored, even where the model's amodal silhouette fell in the image."""
     if outcome.status != "labelled":
         return True
-    return outcome.object_px > 0 or bool((outcome.pass2 or {}).get("amodal_px"))
+    return outcome.object_px > 0
 
 
 @dataclass(frozen=True)
@@ -281,14 +282,11 @@ def re_record_reasons(outcomes: Sequence[FrameOutcome], X: np.ndarray | None, mo
     sets' good sweeps (``QualityModel.good_reference``, by at least ``reason_min_logit``)."""
     reasons = []
     skipped = sum(o.status != "labelled" for o in outcomes)
-    empty = sum(o.status == "labelled" and o.object_px == 0 and expected_scored(o) for o in outcomes)
-    if skipped or empty:
-        reasons.append(f"{skipped + empty} of {len(outcomes)} frames without an object label "
-                       "(skipped, or the model's object not found)")
+    if skipped:
+        reasons.append(f"{skipped} of {len(outcomes)} frames skipped (report.md says why)")
     if X is None:
         return tuple(reasons)
-    with np.errstate(all="ignore"):
-        median = np.nanmedian(np.where(np.isfinite(X), X, np.nan), axis=0)
+    median = _column_medians(X)
     value = dict(zip((f.name for f in FEATURES), median))
     named = set()
     for name, broken in (("no_depth_share", value["no_depth_share"] > config.mostly_no_depth_share),
@@ -377,11 +375,17 @@ def fit_model(X: np.ndarray, y: np.ndarray, sweep_of: Sequence[str], set_of: Seq
     sweep_q = _normalised_quantiles(sweep_true, sweep_pred, tail)
     good = np.array([y[sweeps == s].mean() >= 0.85 for s in names])
     good_rows = np.isin(sweeps, names[good]) if good.any() else np.ones(len(y), bool)
-    reference = np.nanmedian(np.where(np.isfinite(X[good_rows]), X[good_rows], np.nan), axis=0)
+    reference = _column_medians(X[good_rows])
     return QualityModel(tuple(f.name for f in FEATURES), tuple(float(v) for v in mean), tuple(float(v) for v in scale),
                         tuple(float(v) for v in coefficients), float(intercept),
                         tuple(float(v) for v in np.nan_to_num(reference, nan=0.0)), frame_q, sweep_q, coverage,
                         dict(provenance or {}))
+
+
+def _column_medians(X: np.ndarray) -> np.ndarray:
+    """(F,) each column's median over its known (finite) values, NaN for a column with none."""
+    return np.array([np.median(column[np.isfinite(column)]) if np.isfinite(column).any() else np.nan
+                     for column in np.asarray(X, np.float64).T])
 
 
 def _normalised_quantiles(truth: np.ndarray, predicted: np.ndarray, tail: float) -> tuple[float, float]:

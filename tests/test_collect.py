@@ -13,7 +13,7 @@ import pytest
 from rslos3d.collect import main as collect_main
 from rslos3d.contract import LABEL_BACKGROUND, LABEL_OBJECT, LABEL_ROBOT
 from rslos3d.evaluate import main as evaluate_main
-from rslos3d.imageio import read_label, write_png
+from rslos3d.imageio import read_label, read_rgb, write_png
 from rslos3d.no_reading import NoReadingConfig
 from rslos3d.pipeline import CollectConfig, collect
 from rslos3d.sweep import find_sweeps, read_dataset
@@ -404,6 +404,17 @@ def test_one_pass_without_the_model_check_reproduces_the_labels_from_before_pass
     assert low <= entry["predicted_iou"] <= high
     assert all(0.0 <= o["predicted_iou"] <= 1.0 for o in outcomes)
     assert (two / "uncertain" / "object_mug").is_dir()
+    # Where a person looks: the overlays' corner (a black box with the figure), the view page's panel, the retention
+    # curve of the exports' --min-predicted-iou (gt exists here, so with the true IoU beside).
+    overlay = next(p for p in (two / "overlays" / "object_mug").glob("*.png")
+                   if next(o for o in outcomes if o["id"] == p.stem)["status"] == "labelled")
+    assert (read_rgb(overlay)[:3, :3] == 0).all()
+    page = (two / "view.html").read_text()
+    assert "rslos3d-quality" in page and f"object_mug: predicted IoU {entry['predicted_iou']:.2f}" in page
+    retention = json.loads((two / "retention.json").read_text())
+    shares = [row["kept_share"] for row in retention["rows"]]
+    assert shares[0] == 1.0 and all(a >= b for a, b in zip(shares, shares[1:]))
+    assert retention["rows"][0]["mean_true_iou"] is not None and (two / "retention.png").stat().st_size > 5000
 
 
 def test_an_object_held_clear_of_the_fingers_is_labelled(tmp_path):

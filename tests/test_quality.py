@@ -100,7 +100,7 @@ def test_a_sweep_counts_skipped_frames_as_zero_and_leaves_out_frames_that_show_n
     assert result.frames["000013"].predicted_iou == 0.0 and result.frames["000013"].scored
     assert result.predicted_iou == pytest.approx(np.mean([result.frames[o.id].predicted_iou for o in skipped]))
     assert result.predicted_iou < base
-    # A labelled frame with no object pixel and no model silhouette: not expected to be scored, not in the mean.
+    # A labelled frame with no object pixel (the arm hides it): not expected to be scored, not in the mean.
     empty = replace(_frame(99), object_px=0, pass2={**_frame(99).pass2, "amodal_px": 0})
     with_empty = predict_sweep(good + [empty], PASS2, 640, model)
     assert not with_empty.frames[empty.id].scored
