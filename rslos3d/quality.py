@@ -175,11 +175,13 @@ def read_model(path: str | Path = MODEL_FILE) -> QualityModel:
 
 
 def _share(part: float, whole: float) -> float:
+    """``part / whole``, NaN (unknown) where ``whole`` is not positive."""
     return float(part) / float(whole) if whole > 0 else float("nan")
 
 
 def _number(value: object) -> float:
-    return float(value) if isinstance(value, (int, float)) and value is not None else float("nan")
+    """A report field as a float, NaN (unknown) where it is missing or null."""
+    return float(value) if isinstance(value, (int, float)) else float("nan")
 
 
 def sweep_context(outcomes: Sequence[FrameOutcome], pass2: Mapping | None) -> dict[str, float]:
