@@ -11,7 +11,7 @@ import numpy as np
 from ..evaluation import clouds_markdown, figure, passes_markdown
 from ..imageio import write_text_atomic
 from ..metrics import BOUNDARY_F_TOLERANCE_RATIO
-from ..quality import QualityConfig
+from ..quality import QualityConfig, expected_scored
 from ..relabel_config import RelabelConfig
 from ..report import VIEW_PAGE, CollectReport, FrameOutcome, SweepReport, write_report
 from ..robot_check import ModelCheckConfig, ModelResiduals, drift_flags
@@ -236,6 +236,8 @@ def quality_markdown(summary: CollectSummary, config: QualityConfig) -> list[str
               f"{model_note}: pass 1 / pass 2 agreement, depth on the model, pixels without depth or decided by "
               "colour alone, the object before the hand, its size, the views' spread (docs/quality.md says how it "
               "was fitted and how well it predicts on sets it was not fitted on).", "",
+              "Frames whose labels hold no object (the arm hides it) are not counted: DESIGN.md would most likely not "
+              "score them; skipped frames count 0, as it scores them.", "",
               "| sweep | predicted IoU | interval | frames predicted below 0.5 | lowest frames |",
               "|---|---|---|---|---|"]
     by_sweep: dict[str, list[FrameOutcome]] = {}
@@ -243,7 +245,7 @@ def quality_markdown(summary: CollectSummary, config: QualityConfig) -> list[str
         by_sweep.setdefault(outcome.sweep, []).append(outcome)
     again = []
     for name, entry in summary.quality.items():
-        outcomes = [o for o in by_sweep.get(name, []) if o.predicted_iou is not None]
+        outcomes = [o for o in by_sweep.get(name, []) if o.predicted_iou is not None and expected_scored(o)]
         low = sorted(outcomes, key=lambda o: o.predicted_iou or 0.0)[:3]
         interval = entry["predicted_iou_interval"]
         lines.append(f"| {name} | {figure(entry['predicted_iou'], 2)} | "

@@ -274,6 +274,8 @@ def quality_panel(out: Path, page_folder: Path) -> str:
                 text = f'<a href="{link}" style="color:#9cf">{text}</a>'
             if o.status != "labelled":
                 text += " (skipped)"
+            elif o.object_px == 0:
+                text += " (no object label: not counted)"
             frames.append(f"<li>{text}</li>")
         reasons = "".join(f"<div style='color:#fc9'>record again: {html.escape(r)}</div>"
                           for r in entry.quality.get("re_record") or ())
