@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, replace
@@ -59,6 +58,7 @@ from rslos3d.maskrcnn import (
     predict,
     resolve_device,
 )
+from rslos3d.synth.poor import POOR_KINDS, make_poor
 
 PASS1 = "rslos3d pass 1"
 FILTERED = "rslos3d filtered"
@@ -69,11 +69,7 @@ SOURCES = {"rslos3d": ("labels", "coco_downstream"), FILTERED: ("labels", "coco_
 ``OUT/pass1``) only with ``--pass1``; ``FILTERED`` (collect's labels less the frames predicted below
 ``--min-predicted-iou``, trained for as many steps as the unfiltered labels) only with it; ratios are to
 ``REFERENCE`` (left out with ``--no-gt``)."""
-POOR_KINDS = ("holes", "few")
-"""``--make-poor`` degradations of a sweep: ``holes`` (depth readings removed on most of the object: the blobs of
-``HOLE_SHARE`` of its pixels), ``few`` (only ``FEW_VIEWS`` frames kept, spread over the sweep)."""
-HOLE_SHARE = 0.7
-FEW_VIEWS = 4
+
 RESULT_FORMAT = "rslos3d.downstream/1"
 PICTURE_SCENES = 4
 PICTURE_MIN_SCORE = 0.5
@@ -153,45 +149,6 @@ def matched_steps(config: FinetuneConfig, images: int, reference_images: int) ->
     ``reference_images`` takes (the filtered labels against all of them: the same number of iterations)."""
     steps = config.epochs * -(-reference_images // config.batch_size)
     return replace(config, epochs=max(1, round(steps / -(-images // config.batch_size))))
-
-
-def make_poor(dataset: Path, target: Path, poor: dict[str, str], seed: int = 0) -> None:
-    """A copy of ``dataset`` in ``target`` (files hard-linked where unchanged) whose sweeps in ``poor`` (name -> one
-    of ``POOR_KINDS``) are made poor on purpose: ``holes`` removes the depth readings of ``HOLE_SHARE`` of each
-    frame's object pixels (gt's) in blobs, ``few`` keeps ``FEW_VIEWS`` frames."""
-    import shutil
-
-    from rslos3d.contract import LABEL_OBJECT
-    from rslos3d.imageio import read_depth_raw, read_label, write_json_atomic
-    from rslos3d.sweep import find_sweeps
-
-    if target.exists():
-        shutil.rmtree(target)
-    shutil.copytree(dataset, target, copy_function=os.link)
-    sweeps = {s.name: s for s in find_sweeps([target])}
-    rng = np.random.default_rng(seed)
-    for name, kind in poor.items():
-        if name not in sweeps or kind not in POOR_KINDS:
-            raise InputError(target, f"--make-poor {name}={kind}",
-                             f"a sweep of the dataset ({', '.join(sorted(sweeps))}) = {' or '.join(POOR_KINDS)}",
-                             f"{name}={kind}")
-        sweep = sweeps[name]
-        if kind == "few":
-            document = read_json(sweep.root / "sweep.json")
-            keep = np.linspace(0, len(document["frames"]) - 1, FEW_VIEWS).round().astype(int)
-            document["frames"] = [document["frames"][i] for i in sorted(set(keep))]
-            (sweep.root / "sweep.json").unlink()  # a hard link: the source's file must stay as it is
-            write_json_atomic(sweep.root / "sweep.json", document)
-            continue
-        for frame in sweep.frames:
-            depth = read_depth_raw(sweep.depth_path(frame.id))
-            on_object = read_label(sweep.gt_path(frame.id)) == LABEL_OBJECT
-            noise = cv2.GaussianBlur(rng.random(depth.shape).astype(np.float32), (0, 0), 4.0)
-            blobs = on_object & (noise <= np.quantile(noise[on_object], HOLE_SHARE)) if on_object.any() else on_object
-            depth[blobs] = 0
-            path = sweep.depth_path(frame.id)
-            path.unlink()
-            cv2.imwrite(str(path), depth)
 
 
 def label_quality(labels: Path, dataset: Path, names: list[str]) -> dict[str, dict]:

@@ -139,3 +139,29 @@ def test_a_broken_model_file_is_named(tmp_path):
     path.write_text("{")
     with pytest.raises(InputError, match="quality_model.json"):
         read_model(path)
+
+
+def test_a_rendered_sweep_made_poor_on_purpose_is_told_why(tiny_dataset, tmp_path):
+    """A synthetic object sweep whose object lost 70 % of its depth readings (``synth.poor``), labelled by collect:
+    its reasons to record again say so; the same sweep untouched is not told that."""
+    from rslos3d.pipeline import CollectConfig, collect
+    from rslos3d.sweep import find_sweeps
+    from rslos3d.synth.poor import make_poor
+
+    dataset = tiny_dataset(8)
+    poor = tmp_path / "poor"
+    make_poor(dataset, poor, {"object_mug": "holes"})
+    config = CollectConfig(arm_mask="model", coco=None, view_page=False,
+                           quality=QualityConfig(re_record_below=1.0))  # every sweep's reasons listed
+    reasons = {}
+    for name, data in (("clean", dataset), ("poor", poor)):
+        collect(find_sweeps([data]), tmp_path / name, config)
+        reasons[name] = json.loads((tmp_path / name / "report.json").read_text())["sweeps"]["object_mug"]["re_record"]
+    assert any("without depth" in r for r in reasons["poor"]), reasons
+    assert not any("without depth" in r for r in reasons["clean"]), reasons
+    # The source dataset is untouched (the copy's changed files are new files, the rest hard links).
+    from rslos3d.imageio import read_depth_raw
+
+    frame = sorted((dataset / "sweeps" / "object_mug" / "depth").glob("*.png"))[0]
+    source, copy = read_depth_raw(frame), read_depth_raw(poor / "sweeps" / "object_mug" / "depth" / frame.name)
+    assert (copy == 0).sum() > (source == 0).sum()
