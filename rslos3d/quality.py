@@ -38,6 +38,8 @@ from .report import FrameOutcome
 
 MODEL_FILE = Path(__file__).with_name("data") / "quality_model.json"
 """The fitted predictor shipped in the package (``scripts/bench_quality.py fit`` writes it)."""
+FIT_TABLE_FILE = MODEL_FILE.with_name("quality_fit_table.csv")
+"""The rows it was fitted on (set/sweep, frame, the signals, the true IoU), shipped beside it."""
 MODEL_FORMAT = "rslos3d.quality/1"
 
 

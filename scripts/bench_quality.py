@@ -149,9 +149,10 @@ def sweep_records(work: Path, label: str) -> list[SweepRecord]:
                         frames) for name, frames in truth["sweeps"].items() if frames]
 
 
-def frame_table(records: list[SweepRecord]) -> tuple[np.ndarray, np.ndarray, list[str], list[str]]:
-    """(X (N, F), true IoU (N,), sweep and set of each row): the labelled frames with object pixels that gt scores."""
-    rows, y, sweeps, sets = [], [], [], []
+def frame_table(records: list[SweepRecord]) -> tuple[np.ndarray, np.ndarray, list[str], list[str], list[str]]:
+    """(X (N, F), true IoU (N,), sweep, set and frame id of each row): the labelled frames with object pixels that gt
+    scores."""
+    rows, y, sweeps, sets, ids = [], [], [], [], []
     for record in records:
         context = quality.sweep_context(record.outcomes, record.pass2)
         for outcome in record.outcomes:
@@ -160,7 +161,17 @@ def frame_table(records: list[SweepRecord]) -> tuple[np.ndarray, np.ndarray, lis
                 y.append(record.truth[outcome.id])
                 sweeps.append(f"{record.set}/{record.sweep}")
                 sets.append(record.set)
-    return np.stack(rows), np.array(y), sweeps, sets
+                ids.append(outcome.id)
+    return np.stack(rows), np.array(y), sweeps, sets, ids
+
+
+def write_table(path: Path, X: np.ndarray, y: np.ndarray, sweeps: list[str], ids: list[str]) -> None:
+    """The fit's rows as CSV (set/sweep, frame, every feature, true IoU): shipped beside the model, so it can be
+    fitted again or checked without the sets."""
+    lines = [",".join(["sweep", "frame", *(f.name for f in quality.FEATURES), "true_iou"])]
+    lines += [",".join([sweep, frame, *(f"{v:.6g}" for v in row), f"{truth:.6g}"])
+              for sweep, frame, row, truth in zip(sweeps, ids, X, y)]
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def predictions(records: list[SweepRecord], model: quality.QualityModel) -> list[dict]:
@@ -181,7 +192,7 @@ def fit(work: Path) -> quality.QualityModel:
     """Fits the predictor on the fit groups' sets and writes it into the package."""
     labels = [label for group in FIT_GROUPS for label in set_labels(group)]
     records = [r for label in labels for r in sweep_records(work, label)]
-    X, y, sweeps, sets = frame_table(records)
+    X, y, sweeps, sets, ids = frame_table(records)
     checked_true, checked_pred = [], []
     for held in labels:  # each set predicted by a fit that has not seen it, as collect predicts
         keep = np.array([s != held for s in sets])
@@ -192,11 +203,13 @@ def fit(work: Path) -> quality.QualityModel:
     commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
     provenance = {"fitted_on_sets": labels, "groups": list(FIT_GROUPS), "frames": int(len(y)),
                   "sweeps": len(records), "commit": commit, "command": "scripts/bench_quality.py --work WORK fit",
+                  "table": quality.FIT_TABLE_FILE.name,
                   "note": "labels made by collect at that commit (its defaults); checked only on "
                           + ", ".join(CHECK_GROUPS) + " and the demo"}
     model = quality.fit_model(X, y, sweeps, sets, provenance=provenance,
                               sweep_checked=(np.array(checked_true), np.array(checked_pred)))
     write_json_atomic(quality.MODEL_FILE, model.to_dict())
+    write_table(quality.FIT_TABLE_FILE, X, y, sweeps, ids)
     oof = np.abs(np.array(checked_true) - np.array(checked_pred))
     print(f"fitted on {len(records)} sweeps, {len(y)} frames of {len(labels)} sets; leave-one-set-out sweep MAE "
           f"{oof.mean():.3f}, Spearman {spearman(np.array(checked_true), np.array(checked_pred)):.3f}")
@@ -249,8 +262,9 @@ def summary_rows(results: list[dict]) -> dict:
                                     if r["true"] <= 0.50 and r["predicted"] > 0.75]}
 
 
-def check(work: Path, groups: list[str]) -> str:
-    """The shipped predictor's error on ``groups`` (never fitted on): markdown, also written to WORK."""
+def check(work: Path, groups: list[str], name: str = "bench_quality") -> str:
+    """The shipped predictor's error on ``groups`` (the check groups: never fitted on): markdown, also written to
+    ``WORK/<name>.md`` / ``.json``."""
     model = quality.read_model()
     lines = ["# The predicted IoU on sets it was not fitted on", "",
              f"Predictor fitted at {model.provenance.get('commit', '?')[:10]} on "
@@ -283,8 +297,8 @@ def check(work: Path, groups: list[str]) -> str:
         lines.append(f"| {r['set']} | {r['sweep']} | {r['true']:.3f} | {r['predicted']:.3f} | "
                      f"[{r['interval'][0]:.2f}, {r['interval'][1]:.2f}] | {'; '.join(r['reasons'])} |")
     text = "\n".join(lines) + "\n"
-    write_text_atomic(work / "bench_quality.md", text)
-    write_json_atomic(work / "bench_quality.json", {g: {k: v for k, v in s.items() if k != "results"}
+    write_text_atomic(work / f"{name}.md", text)
+    write_json_atomic(work / f"{name}.json", {g: {k: v for k, v in s.items() if k != "results"}
                                                    for g, s in per_group.items()})
     return text
 
@@ -296,6 +310,9 @@ def main() -> int:
     parser.add_argument("--groups", nargs="+", default=None,
                         help="label: only these groups (default: the fit and the check groups)")
     parser.add_argument("--again", action="store_true", help="label: relabel sets already labelled")
+    parser.add_argument("--name", default="bench_quality",
+                        help="check: the result files' name under WORK (default: %(default)s; e.g. bench_quality_fit "
+                             "with --groups dev far_dev synth_dev, the in-sample figures)")
     args = parser.parse_args()
     if args.step == "label":
         label_sets(args.work, args.groups or [*FIT_GROUPS, *CHECK_GROUPS], args.again)
@@ -303,7 +320,7 @@ def main() -> int:
     if args.step == "fit":
         fit(args.work)
         return 0
-    print(check(args.work, args.groups or list(CHECK_GROUPS)))
+    print(check(args.work, args.groups or list(CHECK_GROUPS), args.name))
     return 0
 
 
