@@ -499,6 +499,20 @@ def test_downstream_script_trains_on_both_label_sources_and_reports_the_ratio(co
     assert set(again) == {"rslos3d", "rslos3d pass 1", "ground truth"} and again["rslos3d"] == runs["rslos3d"]
     assert again["rslos3d pass 1"]["train_images"] == runs["rslos3d"]["train_images"]
     assert "| 0 | rslos3d pass 1 |" in (work / "result.md").read_text()
+    # With --min-predicted-iou: the frames predicted below it left out, trained for as many steps, paired by seed.
+    report = json.loads((out / "report.json").read_text())
+    predicted = sorted(o["predicted_iou"] for s in report["sweeps"].values() if s["kind"] == "object"
+                       for o in s["outcomes"] if o["status"] == "labelled" and o["object_px"] > 0)
+    threshold = predicted[len(predicted) // 2]  # about half of them left out
+    assert downstream.main([str(dataset), *quick, "--no-gt", "--min-predicted-iou", str(threshold)]) == 0
+    assert capsys.readouterr().out.count(": kept from") == 1  # collect's labels, trained on above
+    filtered = json.loads((work / "result.json").read_text())["runs"]["0"]["rslos3d filtered"]
+    assert 0 < filtered["train_images"] < runs["rslos3d"]["train_images"]
+    batch = config["batch_size"]
+    steps = lambda images, epochs: epochs * -(-images // batch)  # noqa: E731
+    difference = steps(filtered["train_images"], filtered["epochs_run_for"]) - steps(runs["rslos3d"]["train_images"], 1)
+    assert abs(difference) <= -(-filtered["train_images"] // batch)  # the same steps, within an epoch of the smaller
+    assert "paired by seed" in (work / "result.md").read_text()
     # Another schedule does not reuse them.
     assert downstream.main([str(dataset), *quick[:-2], "--paste", "0", "--device", "cpu"]) == 0
     assert ": kept from" not in capsys.readouterr().out
