@@ -264,11 +264,11 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
     by_sweep = {record.get("sweep"): (key, record) for key, record in (fusion.get("objects") or {}).items()}
     not_exported: dict[str, str] = {}
     models: dict[str, tuple[str, BopModel, Sweep]] = {}  # sweep -> (model name, model, sweep)
-    left_out: dict[str, set[str]] = {}  # sweep -> frames below min_predicted_iou (or without a prediction)
+    left_out: dict[str, set[str]] = {}  # sweep -> labelled frames below min_predicted_iou (or without a prediction)
     for entry in entries:
         if config.min_predicted_iou > 0:
-            left_out[entry.name] = {frame_id for frame_id, o in entry.outcomes.items()
-                                    if o.predicted_iou is None or o.predicted_iou < config.min_predicted_iou}
+            left_out[entry.name] = {frame_id for frame_id, o in entry.outcomes.items() if o.status == "labelled"
+                                    and (o.predicted_iou is None or o.predicted_iou < config.min_predicted_iou)}
         name = entry.object or entry.name
         if config.objects is not None and name not in config.objects:
             continue
@@ -318,9 +318,7 @@ def export_bop(out: str | Path, folder: str | Path | None = None, config: BopCon
         "frames": frames_total, "flagged_frames": flagged, "min_pose_iou": config.min_pose_iou,
         "mean_pose_iou": summary.mean_pose_iou, "median_depth_residual_mm": summary.median_residual_mm,
         "not_exported": not_exported, "min_predicted_iou": config.min_predicted_iou,
-        "below_min_predicted_iou": {name: len(left_out[name] & {f.id for f in sweep.frames
-                                                                if (out / "labels" / name / f"{f.id}.png").is_file()})
-                                    for name, (_, _, sweep) in models.items() if name in left_out},
+        "below_min_predicted_iou": {name: len(left_out[name]) for name in models if name in left_out},
         "distortion_ignored": bool(np.any(first.distortion != 0)),
         "per_frame": quality})
     if sheet:

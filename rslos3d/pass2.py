@@ -196,13 +196,12 @@ def relabel_and_encode(job: RelabelJob, view: PassView) -> RelabelledFrame:
                  f"{AMODAL_FOLDER}/{job.sweep}/{frame_id}.png":
                      encode_png(np.where(result.amodal, LABEL_OBJECT, LABEL_BACKGROUND).astype(np.uint8),
                                 PNG_STRATEGY_LABELS)}
-        uncertain = result.uncertain if result.uncertain is not None else np.zeros(result.labels.shape, bool)
         files[f"{UNCERTAIN_FOLDER}/{job.sweep}/{frame_id}.png"] = encode_png(
-            np.where(uncertain, LABEL_IGNORE, result.labels).astype(np.uint8), PNG_STRATEGY_LABELS)
+            np.where(result.uncertain, LABEL_IGNORE, result.labels).astype(np.uint8), PNG_STRATEGY_LABELS)
         if frame_id in job.overlay_ids:
             files[f"overlays/{job.sweep}/{frame_id}.png"] = encode_png(overlay_labels(view.rgb, result.labels))
     outcome = FramePass2("labelled", None, result.object_px, int(result.amodal.sum()), result.depth_agreement,
-                         result.pass1_iou, result.unexplained_px, int(uncertain.sum()), result.no_depth_px,
+                         result.pass1_iou, result.unexplained_px, int(result.uncertain.sum()), result.no_depth_px,
                          result.in_front_px, result.object_depth_m)
     return RelabelledFrame(outcome, result.labels, files, dict(timer.seconds))
 

@@ -262,8 +262,8 @@ def predict_sweep(outcomes: Sequence[FrameOutcome], pass2: Mapping | None, width
             ids.append(outcome.id)
         else:
             frames[outcome.id] = FrameQuality(0.0, (0.0, 0.0), expected_scored(outcome))
-    if rows:
-        X = np.stack(rows)
+    X = np.stack(rows) if rows else None
+    if X is not None:
         p = model.predict(X)
         for frame_id, value, (low, high) in zip(ids, p, model.interval(p)):
             frames[frame_id] = FrameQuality(float(value), (float(low), float(high)), True)
@@ -273,14 +273,13 @@ def predict_sweep(outcomes: Sequence[FrameOutcome], pass2: Mapping | None, width
         return SweepQuality(None, None, ordered)
     mean = float(np.mean(scored))
     low, high = model.interval(mean, sweep=True)
-    reasons = re_record_reasons(outcomes, np.stack(rows) if rows else None, model, config) \
-        if mean < config.re_record_below else ()
+    reasons = re_record_reasons(outcomes, X, model, config) if mean < config.re_record_below else ()
     return SweepQuality(mean, (float(low), float(high)), ordered, reasons)
 
 
 def re_record_reasons(outcomes: Sequence[FrameOutcome], X: np.ndarray | None, model: QualityModel,
                       config: QualityConfig = QualityConfig()) -> tuple[str, ...]:
-    """Why a sweep's figure is low, in words a person records by: frames without an object label first; then what
+    """Why a sweep's figure is low, in words a person records by: its skipped frames first; then what
     the recording did (``QualityConfig``'s limits on the median frame: mostly without depth, in front of the hand,
     too few directions, too small); then the other signals pulling the median frame furthest below the development
     sets' good sweeps (``QualityModel.good_reference``, by at least ``reason_min_logit``)."""

@@ -68,10 +68,10 @@ class Relabelled:
     depth_agreement: float | None
     pass1_iou: float | None
     unexplained_px: int
-    uncertain: np.ndarray | None = None
-    no_depth_px: int = 0
-    in_front_px: int = 0
-    object_depth_m: float | None = None
+    uncertain: np.ndarray
+    no_depth_px: int
+    in_front_px: int
+    object_depth_m: float | None
 
 
 FREE_SPACE_CHUNK_POINTS = 500_000

@@ -88,7 +88,7 @@ def label_sets(work: Path, groups: list[str], again: bool) -> None:
                 if (out / "report.json").exists() and not again:
                     continue
                 dataset = work / "sets" / label
-                if not (dataset / "dataset.json").exists() and not (dataset / "sweeps").is_dir():
+                if not (dataset / "sweeps").is_dir():
                     subprocess.run([sys.executable, "-m", "rslos3d.synth", "--out", str(dataset), *arguments],
                                    check=True)
                 if out.exists():
@@ -102,11 +102,11 @@ def label_sets(work: Path, groups: list[str], again: bool) -> None:
             if (work / "out" / label / "report.json").exists() and not again:
                 continue
             result = bench_real.run_set(work, name, seed, objects, "srn", srns, kind[0] if kind else None)
-            trained = work / "out" / label / "srn" / "srn.pt"
-            if name not in {p.stem for p in (work / "srn").glob("*.pt")} and trained.exists():
-                (work / "srn").mkdir(parents=True, exist_ok=True)
-                shutil.copy(trained, work / "srn" / f"{name}.pt")
-                srns[name] = work / "srn" / f"{name}.pt"
+            trained, kept = work / "out" / label / "srn" / "srn.pt", work / "srn" / f"{name}.pt"
+            if trained.exists() and not kept.exists():  # the recording's SRN, kept for its other sets
+                kept.parent.mkdir(parents=True, exist_ok=True)
+                shutil.copy(trained, kept)
+                srns[name] = kept
             print(f"== {label}: object mIoU {result['object_miou']:.3f}, {result['collect_s']:.0f} s", flush=True)
 
 

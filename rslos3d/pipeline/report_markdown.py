@@ -69,7 +69,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         lines.append(f"| {name} | {entry.kind} | {entry.object or ''} | {entry.frames} | {entry.labelled} | "
                      f"{entry.skipped} |")
     if summary.quality:
-        lines += quality_markdown(summary, config.quality)
+        lines += quality_markdown(summary, config.quality, by_sweep)
     if summary.metrics and "error" in summary.metrics:
         lines += ["", "## Against ground truth (gt/)", "", f"Not scored: {summary.metrics['error']}"]
     elif summary.metrics:
@@ -224,9 +224,10 @@ def model_check_markdown(model_check: dict, config: ModelCheckConfig) -> list[st
     return lines
 
 
-def quality_markdown(summary: CollectSummary, config: QualityConfig) -> list[str]:
+def quality_markdown(summary: CollectSummary, config: QualityConfig,
+                     by_sweep: dict[str, list[FrameOutcome]]) -> list[str]:
     """report.md's section on the predicted IoU: per object sweep its figure and interval, the frames it trusts
-    least, and the sweeps to record again with why."""
+    least, and the sweeps to record again with why (``by_sweep``: the run's outcomes by sweep)."""
     assert summary.quality is not None  # asked for only where predictions were made
     lines = ["", "## Predicted label quality (no ground truth needed)", ""]
     if "error" in summary.quality:
@@ -240,9 +241,6 @@ def quality_markdown(summary: CollectSummary, config: QualityConfig) -> list[str
               "score them; skipped frames count 0, as it scores them.", "",
               "| sweep | predicted IoU | interval | frames predicted below 0.5 | lowest frames |",
               "|---|---|---|---|---|"]
-    by_sweep: dict[str, list[FrameOutcome]] = {}
-    for outcome in summary.outcomes:
-        by_sweep.setdefault(outcome.sweep, []).append(outcome)
     again = []
     for name, entry in summary.quality.items():
         outcomes = [o for o in by_sweep.get(name, []) if o.predicted_iou is not None and expected_scored(o)]
