@@ -2,7 +2,8 @@
 
 Every ``python -m rslos3d.<command>`` parses its arguments, then hands its work to ``run_cli``:
 bad input (``InputError``, a config field out of range) prints one ``error: ...`` line on
-stderr and exits ``EXIT_BAD_INPUT``; Ctrl-C prints how to resume and exits ``EXIT_INTERRUPTED``.
+stderr and exits ``EXIT_BAD_INPUT``; an output it cannot write (full disk, read-only) ``EXIT_CANNOT_WRITE``;
+Ctrl-C prints how to resume and exits ``EXIT_INTERRUPTED``, SIGTERM ``EXIT_TERMINATED`` (``exits``).
 Tracebacks are left for bugs.
 """
 
@@ -16,35 +17,56 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .errors import InputError
+from .errors import InputError, OutputError, cannot_write
+from .exits import (  # noqa: F401
+    EXIT_BAD_INPUT,
+    EXIT_CANNOT_WRITE,
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_LOCKED,
+    EXIT_OK,
+    EXIT_TERMINATED,
+    Terminated,
+    sigterm_as_interrupt,
+)
+from .lock import OutputLocked
 from .srn.augment import AUGMENT_MODES
 from .srn.model import MODEL_KINDS
 from .srn.train import TrainConfig, TrainSummary, train_from_sweeps
 from .sweep import Sweep
-
-EXIT_OK = 0
-#: The command ran and failed: a check found a problem (``calib check``), a tool it needs could not run (the browser).
-EXIT_FAILED = 1
-EXIT_BAD_INPUT = 2
-#: 128 + SIGINT, as shells report a Ctrl-C.
-EXIT_INTERRUPTED = 130
 
 
 def run_cli(body: Callable[[], int | None], *expected: type[Exception]) -> int:
     """Runs a command's ``body`` and returns its exit code.
 
     ``InputError`` (``ConfigError`` among them) and the ``expected`` exception types are the user's to fix:
-    one ``error:`` line on stderr, exit code ``EXIT_BAD_INPUT``. A Ctrl-C exits ``EXIT_INTERRUPTED``
-    (every command writes atomically and resumes, so nothing is lost).
+    one ``error:`` line on stderr, exit code ``EXIT_BAD_INPUT``. An output that cannot be written (a full disk, a
+    read-only folder: ``OutputError``, or such an ``OSError`` from a library's own writes) says which and how much
+    room is left, ``EXIT_CANNOT_WRITE``. A Ctrl-C exits ``EXIT_INTERRUPTED``, SIGTERM ``EXIT_TERMINATED`` (every
+    command writes atomically and resumes, so nothing is lost).
     """
     try:
-        code = body()
+        with sigterm_as_interrupt():
+            code = body()
     except (InputError, *expected) as error:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        print("interrupted: outputs written so far are whole; the same command resumes", file=sys.stderr)
-        return EXIT_INTERRUPTED
+    except OutputError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_CANNOT_WRITE
+    except OutputLocked as error:
+        print(f"error: {error}", file=sys.stderr)
+        return EXIT_LOCKED
+    except OSError as error:
+        if not cannot_write(error):
+            raise
+        print(f"error: {OutputError(error.filename or '(a file)', error)}", file=sys.stderr)
+        return EXIT_CANNOT_WRITE
+    except KeyboardInterrupt as interrupt:
+        terminated = isinstance(interrupt, Terminated)
+        print(f"{'terminated (SIGTERM)' if terminated else 'interrupted'}: outputs written so far are whole; the same "
+              "command resumes", file=sys.stderr)
+        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
     return EXIT_OK if code is None else code
 
 

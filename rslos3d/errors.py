@@ -3,6 +3,7 @@ checks."""
 
 from __future__ import annotations
 
+import errno
 import math
 import numbers
 from collections.abc import Sequence
@@ -80,3 +81,54 @@ def check_number(config: object, name: str, value: object, low: float | None = N
           and (high is None or value <= high))
     if not ok:
         raise ConfigError(config, name, expected, value)
+
+
+#: OSError numbers that mean "this output cannot be written here", not a bug: each with what the user can do.
+CANNOT_WRITE_ERRNOS = {
+    errno.ENOSPC: "free space (or choose another output folder)",
+    errno.EDQUOT: "free space within the quota (or choose another output folder)",
+    errno.EFBIG: "choose an output folder on a file system that takes larger files",
+    errno.EROFS: "choose a writable output folder (the file system is mounted read-only)",
+    errno.EACCES: "choose an output folder this user may write (or change its permissions)",
+    errno.EPERM: "choose an output folder this user may write (or change its permissions)",
+}
+
+
+class OutputError(Exception):
+    """An output file could not be written for a reason outside the program: the disk is full, the quota used up, the
+    file system read-only, the folder not writable. Says the file, the system's reason and the space left::
+
+        cannot write OUT/labels/arm_00/000007.png: No space left on device (0.0 MB free on the file system holding
+        OUT); free space (or choose another output folder), then run the same command again: it resumes
+
+    Not an ``OSError``: the ``except OSError`` of a step worth less than the labels (the view page) must not swallow
+    it. ``exits.EXIT_CANNOT_WRITE``.
+    """
+
+    def __init__(self, path: str | Path, error: OSError):
+        self.path, self.errno = Path(path), error.errno
+        self.free_bytes = free_bytes(self.path)
+        advice = CANNOT_WRITE_ERRNOS.get(error.errno or 0, "fix the output folder")
+        free = "" if self.free_bytes is None else \
+            f" ({self.free_bytes / 1e6:.1f} MB free on the file system holding {self.path.parent})"
+        super().__init__(f"cannot write {self.path}: {error.strerror or error}{free}; {advice}, then run the same "
+                         "command again: it resumes where it stopped")
+
+
+def cannot_write(error: BaseException) -> bool:
+    """Whether ``error`` is an ``OSError`` of ``CANNOT_WRITE_ERRNOS`` (the output's place, not the program)."""
+    return isinstance(error, OSError) and error.errno in CANNOT_WRITE_ERRNOS
+
+
+def free_bytes(path: str | Path) -> int | None:
+    """Bytes free for this user on the file system holding ``path`` (its nearest existing folder); None if unknown."""
+    import os
+
+    folder = Path(path)
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    try:
+        stat = os.statvfs(folder)
+    except OSError:
+        return None
+    return stat.f_bavail * stat.f_frsize

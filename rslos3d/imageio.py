@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, OutputError, cannot_write
 
 if TYPE_CHECKING:  # matplotlib is imported only by the writer that needs it
     from matplotlib.figure import Figure
@@ -86,17 +86,26 @@ def write_bytes_atomic(path: str | Path, data: bytes) -> None:
     The data goes to a temporary beside ``path`` (``TEMP_NAME_PATTERN``), renamed over ``path`` once whole.
     A process killed (SIGKILL, power loss) between the two leaves that temporary behind, never a part of
     ``path``; ``remove_temporaries`` clears such leftovers when the folder is next written.
+    A full disk, a used-up quota or a read-only folder raise ``OutputError`` naming ``path`` and the space left (the
+    temporary removed, an older ``path`` untouched).
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TEMP_PREFIX}{path.name}.", suffix=TEMP_SUFFIX)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{TEMP_PREFIX}{path.name}.", suffix=TEMP_SUFFIX)
+    except OSError as error:
+        if cannot_write(error):
+            raise OutputError(path, error) from None
+        raise
     try:
         with os.fdopen(fd, "wb") as handle:
             handle.write(data)
         os.chmod(tmp, 0o666 & ~_UMASK)  # mkstemp makes 0600; an output file gets the mode any new file would
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as error:
         Path(tmp).unlink(missing_ok=True)
+        if cannot_write(error):
+            raise OutputError(path, error) from None  # type: ignore[arg-type]  # cannot_write: an OSError
         raise
 
 

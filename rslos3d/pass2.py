@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -25,6 +26,7 @@ from typing import Generic, TypeVar
 import numpy as np
 
 from .contract import LABEL_BACKGROUND, LABEL_IGNORE, LABEL_OBJECT, REFERENCE_WIDTH_PX
+from .engines import WorkerLost
 from .errors import InputError
 from .foreground import ForegroundConfig, held_object_region
 from .fusion import View
@@ -183,6 +185,10 @@ class RelabelledFrame:
     seconds: dict[str, float]
 
 
+class Stopped(RuntimeError):
+    """Pass 2 of a sweep left off because the run is stopping (``relabel_sweep``'s ``stop``)."""
+
+
 def relabel_and_encode(job: RelabelJob, view: PassView) -> RelabelledFrame:
     """Pass 2 of one frame (``relabel.relabel_frame``) and its label, amodal and (a sampled frame) overlay PNGs
     encoded: the unit of pass 2 every engine runs. It depends on nothing but its inputs, so every engine and worker
@@ -207,10 +213,10 @@ def relabel_and_encode(job: RelabelJob, view: PassView) -> RelabelledFrame:
 
 
 #: Runs ``relabel_and_encode`` over a sweep's views, results in the views' order (``engines.Engine.map``'s contract).
-RelabelMap = Callable[[RelabelJob, Iterable[PassView]], Iterator[RelabelledFrame]]
+RelabelMap = Callable[[RelabelJob, Iterable[PassView]], Iterator[RelabelledFrame | WorkerLost]]
 
 
-def relabel_here(job: RelabelJob, views: Iterable[PassView]) -> Iterator[RelabelledFrame]:
+def relabel_here(job: RelabelJob, views: Iterable[PassView]) -> Iterator[RelabelledFrame | WorkerLost]:
     """``RelabelMap`` in the calling thread (no engine)."""
     return (relabel_and_encode(job, view) for view in views)
 
@@ -233,7 +239,7 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
                   pass1_labelled: frozenset[str] = frozenset(), handed: Mapping[str, Pass1Frame] | None = None,
                   fuse: Fuse | None = None, halo_px: float = 0.0, scene: SceneColour | None = None,
                   scene_config: StaticSceneConfig = StaticSceneConfig(),
-                  relabel_map: RelabelMap = relabel_here) -> SweepPass2:
+                  relabel_map: RelabelMap = relabel_here, stop: threading.Event | None = None) -> SweepPass2:
     """Pass 2 of ``sweep`` from its pass-1 labels in ``out/pass1``: writes labels/, amodal/, overlays/ (see above).
 
     ``mesh``: the robot's visual meshes (None without any); ``foreground``: pass 1's settings (the held region);
@@ -243,7 +249,9 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
     ``halo_px``: the sweep's sensor halo past outlines (pass 1's median measurement on the robot's outline), px;
     ``scene``: the fixed camera's static scene colour (``static_scene``; each view's ``PassView.change``), or None;
     ``relabel_map``: where the frames are relabelled once the model is carved (``RelabelMap``: an engine's workers,
-    or this thread); their files are written by this thread's writer as they come back, in the frames' order.
+    or this thread); their files are written by this thread's writer as they come back, in the frames' order (a
+    frame whose worker was lost on every try, ``engines.WorkerLost``, is skipped with the reason); ``stop``: set by
+    the run when it stops (Ctrl-C, SIGTERM, an error elsewhere): pass 2 raises ``Stopped`` at its next frame.
     ``timer`` accumulates seconds under ``pass2_read`` (images, FK, robot render), ``pass2_model``, ``pass2_carve``,
     ``pass2_relabel``, ``pass2_write`` and ``pass2_fusion``; a sweep too long to hold in memory counts its re-reads
     in the stages.
@@ -254,6 +262,8 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
 
     def read() -> Iterator[PassView]:
         for frame in sweep.frames:
+            if stop is not None and stop.is_set():
+                raise Stopped(f"pass 2 of {sweep.name} stopped: the run is stopping")
             view = _read_view(sweep, frame, robot, mesh, out, foreground, unreadable, handed.get(frame.id))
             if view is not None:
                 change = None
@@ -287,7 +297,7 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
     writer = FileWriter(WRITES_IN_FLIGHT)
     job = RelabelJob(model, free_space, config, sweep.name, overlay_ids) if model is not None else None
 
-    def relabelled() -> Iterator[tuple[PassView, RelabelledFrame | None]]:
+    def relabelled() -> Iterator[tuple[PassView, RelabelledFrame | WorkerLost | None]]:
         """Every view with its relabelled frame (None without a model), in the views' order."""
         if job is None:
             yield from ((view, None) for view in views())
@@ -303,10 +313,17 @@ def relabel_sweep(sweep: Sweep, robot: RobotModel, mesh: RobotMesh | None, out: 
         """Every frame relabelled (or its pass-1 verdict kept), its files handed to the writer, as fusion takes it."""
         for view, relabelled_frame in relabelled():
             frame_id = view.key.split("/", 1)[1]
+            if stop is not None and stop.is_set():
+                raise Stopped(f"pass 2 of {sweep.name} stopped: the run is stopping")
             if relabelled_frame is None:
                 frames[frame_id] = _keep_pass1(sweep, frame_id, out, overlay_ids, frame_id in pass1_labelled,
                                                f"pass 1's verdict kept: no object model ({reason})", view)
                 labels = view.labels if frame_id in pass1_labelled else None
+            elif isinstance(relabelled_frame, WorkerLost):  # skipped, not written: the next run relabels it
+                frames[frame_id] = FramePass2("skipped", f"failed: {relabelled_frame.reason}")
+                for folder in ("labels", AMODAL_FOLDER, UNCERTAIN_FOLDER, "overlays"):
+                    (out / folder / sweep.name / f"{frame_id}.png").unlink(missing_ok=True)
+                labels = None
             else:
                 for stage, seconds in relabelled_frame.seconds.items():
                     timer.seconds[stage] += seconds

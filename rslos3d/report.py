@@ -178,6 +178,9 @@ class CollectReport:
     wall_s: dict | None = None
     """Where the run's wall time went, s: ``start_up`` (from the package's import to the first frame's work),
     ``labelling`` (to the last final label), ``outputs`` (fusion, scores, COCO, view page, reports) and ``total``."""
+    engine: dict | None = None
+    """Where the frames ran and what befell the workers (``engines.EngineEvents``): the engine, workers lost and
+    started again, frames run again or given up, Ray's nodes used or left out (and why)."""
 
     def labelled_frames(self) -> list[tuple[str, str]]:
         """(sweep, id) of every labelled frame in report order, object sweeps first."""
@@ -203,6 +206,7 @@ class CollectReport:
             "hand": self.hand,
             "cameras": self.cameras,
             "wall_s": self.wall_s,
+            "engine": self.engine,
             "notes": list(self.notes),
             "config": self.config,
         }
@@ -239,7 +243,7 @@ def read_report(path: str | Path) -> CollectReport:
     sweeps = {name: _read_sweep_entry(path, name, entry) for name, entry in raw_sweeps.items()}
     sections = {}
     for key in ("metrics", "clouds", "coco", "cloud_scores", "pass2", "model_check", "calibration", "time_offset",
-                "hand", "cameras", "wall_s"):
+                "hand", "cameras", "wall_s", "engine"):
         value = data.get(key)
         if value is not None and not isinstance(value, dict):
             raise InputError(path, key, "an object or null", type(value).__name__)

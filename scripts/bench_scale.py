@@ -40,7 +40,7 @@ from rslos3d.testing import comparable_outputs  # noqa: E402
 
 def child(out: Path, result_path: Path, argv: list[str]) -> int:
     """Runs collect in this process with ``argv`` (collect's CLI options) and writes what was measured."""
-    from rslos3d.collect import build_parser, config_from_args
+    from rslos3d.collect_cli import build_parser, config_from_args
     from rslos3d.pipeline import collect
     from rslos3d.sweep import find_sweeps
 
@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-throughput", action="store_true")
     parser.add_argument("--no-memory", action="store_true")
     args = parser.parse_args(argv)
-    from rslos3d.collect import ensure_demo_dataset
+    from rslos3d.collect_cli import ensure_demo_dataset
 
     dataset = ensure_demo_dataset()
     args.work.mkdir(parents=True, exist_ok=True)

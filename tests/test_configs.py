@@ -7,7 +7,7 @@ from dataclasses import fields, replace
 
 import pytest
 
-from rslos3d import collect
+from rslos3d import collect, collect_cli
 from rslos3d.bop import BopConfig
 from rslos3d.browatzki import BrowatzkiConfig
 from rslos3d.calib import main as calib_main
@@ -330,16 +330,16 @@ def test_a_bad_segmenter_fails_once_when_the_collect_config_is_built():
 
 def test_collect_cli_stops_before_any_frame(tmp_path, monkeypatch, capsys):
     """A segmenter the parser lets through but the config refuses: exit 2 with the field named, nothing written."""
-    monkeypatch.setattr(collect, "SEGMENTERS", (*SEGMENTERS, "bogus"))
+    monkeypatch.setattr(collect_cli, "SEGMENTERS", (*SEGMENTERS, "bogus"))
     out = tmp_path / "out"
     assert collect.main([str(tmp_path / "no_such_sweep"), "--out", str(out), "--segmenter", "bogus"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ForegroundConfig: field 'segmenter': expected one of") and err.count("\n") == 1
-    assert not out.exists()
+    assert not out.exists()  # the lock collect took made it, and went with it
 
 
 def test_cli_choices_are_the_config_tuples():
-    parser = collect.build_parser()
+    parser = collect_cli.build_parser()
     choices = {a.dest: a.choices for a in parser._actions if a.choices is not None}
     assert choices["segmenter"] is SEGMENTERS and choices["refine"] is REFINE_MODES
     with pytest.raises(SystemExit):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import hashlib
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
 
@@ -43,6 +43,8 @@ class CameraMeasures:
     occluder_margin_m: float | None = None
     srn_overruled: bool = False
     scene_path: Path | None = None
+    scene_colour: SceneColour | None = field(default=None, repr=False, compare=False)
+    """The scene at ``scene_path`` as the run made it: shipped to the workers with the job (none reads OUT)."""
 
     def to_dict(self, out: Path) -> dict:
         """report.json's entry (the scene's path relative to ``out``)."""
@@ -53,8 +55,8 @@ class CameraMeasures:
 
     def scene(self) -> SceneColour | None:
         """The static scene colour, read once per process and file version (None without one)."""
-        if self.scene_path is None:
-            return None
+        if self.scene_colour is not None or self.scene_path is None:
+            return self.scene_colour
         stat = self.scene_path.stat()
         return _read_scene(self.scene_path, (stat.st_mtime_ns, stat.st_size))
 
@@ -98,11 +100,11 @@ def camera_poses(sweep: Sweep, robot: RobotModel) -> list[np.ndarray]:
 
 
 def camera_scene(source: str, arm_sweeps: Sequence[Sweep], robot: RobotModel, out: Path,
-                 config: CollectConfig) -> tuple[Path, np.ndarray] | None:
+                 config: CollectConfig) -> tuple[Path, np.ndarray, SceneColour] | None:
     """The static scene colour of camera ``source`` from its arm sweeps' frames and their labels in ``out/labels``,
-    written to ``out/scene/``: (its path, the camera's pose (4, 4) in the base frame), where the camera is fixed over
-    those frames; None where it moves, the scene is off (``StaticSceneConfig.enabled``) or too few arm frames are
-    labelled. An object sweep uses it where its own frames keep that pose (``keeps_pose``)."""
+    written to ``out/scene/``: (its path, the camera's pose (4, 4) in the base frame, the scene), where the camera
+    is fixed over those frames; None where it moves, the scene is off (``StaticSceneConfig.enabled``) or too few arm
+    frames are labelled. An object sweep uses it where its own frames keep that pose (``keeps_pose``)."""
     if not config.static_scene.enabled:
         return None
     arms = [s for s in arm_sweeps if camera_source(s) == source]
@@ -127,7 +129,7 @@ def camera_scene(source: str, arm_sweeps: Sequence[Sweep], robot: RobotModel, ou
     if scene is None:
         return None
     name = f"{Path(source).stem}_{hashlib.sha1(source.encode()).hexdigest()[:8]}"  # two cameras never share a file
-    return write_scene(out / SCENE_FOLDER, name, scene, source), poses[0]
+    return write_scene(out / SCENE_FOLDER, name, scene, source), poses[0], scene
 
 
 def keeps_pose(sweep: Sweep, robot: RobotModel, T_base_camera: np.ndarray, config: CollectConfig) -> bool:

@@ -59,7 +59,7 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
         summary.stage_ms, summary.resumed, summary.srn, summary.metrics, summary.clouds, summary.coco,
         summary.view_page, summary.cloud_scores, summary.pass2, model_check or None, summary.calibration,
         summary.time_offset, tuple(notes), config.to_dict(), hand=summary.hand, cameras=summary.cameras,
-        wall_s=summary.wall_s)
+        wall_s=summary.wall_s, engine=summary.engine)
     write_report(summary.out, report)
     lines = ["# rslos3d collect report", "", f"{summary.labelled} frames labelled, {summary.skipped} skipped"
              f" ({summary.resumed} taken from an earlier run).", "",
@@ -173,6 +173,13 @@ def write_reports(summary: CollectSummary, sweeps: Sequence[Sweep], config: Coll
     if skipped:
         lines += ["", "## Skipped frames", "", "| sweep | frame | reason |", "|---|---|---|"]
         lines += [f"| {o.sweep} | {o.id} | {o.reason} |" for o in skipped]
+    engine = summary.engine or {}
+    if engine.get("workers_lost") or any(v != "used" for v in engine.get("nodes", {}).values()):
+        lines += ["", "## Workers", "", f"{engine['workers_lost']} worker(s) lost, {engine['workers_started_again']} "
+                  f"started again; {engine['items_retried']} frame run(s) repeated, {engine['items_given_up']} "
+                  "given up (skipped above; the same command labels them)."]
+        lines += [f"- {note}" for note in engine.get("notes", [])]
+        lines += [f"- Ray node {node}: {verdict}" for node, verdict in engine.get("nodes", {}).items()]
     if summary.wall_s:
         wall = summary.wall_s
         lines += ["", "## Wall time", "", f"{wall['total']:.1f} s: start-up {wall['start_up']:.1f} s, labelling "

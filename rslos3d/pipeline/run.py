@@ -7,9 +7,11 @@ from __future__ import annotations
 
 import hashlib
 import json
+import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import replace
 from functools import partial
 from pathlib import Path
@@ -20,15 +22,17 @@ from .. import IMPORTED_AT
 from ..calibration_check import camera_source
 from ..clouds import cloud_names, fuse_outputs, fuse_sweep
 from ..coco import export_coco
-from ..engines import Engine, make_engine
-from ..errors import InputError
+from ..engines import Engine, input_digest, make_engine
+from ..errors import InputError, cannot_write
 from ..evaluation import evaluate
 from ..fusion import View
 from ..imageio import remove_temporaries, write_json_atomic
+from ..lock import OutputLock
 from ..pass2 import PASS1_FOLDER, FramePass2, Pass1Frame, relabel_and_encode, relabel_sweep
 from ..report import REPORT_FORMAT, VIEW_PAGE, FrameOutcome, SrnRecord
 from ..srn.model import Checkpoint, check_compatible, read_checkpoint
 from ..srn.train import TrainSummary, train_from_sweeps
+from ..static_scene import SceneColour
 from ..sweep import Sweep
 from ..timing import StageTimer
 from .config import OUTPUT_ONLY_FIELDS, SRN_FILE, CollectConfig
@@ -41,7 +45,7 @@ from .predicted import stamp_overlays, truth_of, with_predictions, write_retenti
 from .prepare import apply_time_offset, calibrate_cameras
 from .report_markdown import write_reports
 from .summary import CollectSummary
-from .workers import label_sweep, pending_frames, robot_and_volumes, sweep_job, worker_mesh
+from .workers import FileCopy, label_sweep, pending_frames, robot_and_volumes, sweep_job, worker_mesh
 
 
 def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = CollectConfig(),
@@ -51,9 +55,16 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
 
     Arm and background sweeps first, then (for object sweeps, method ``rslos`` with the SRN) the
     SRN is trained into ``out/srn/srn.pt`` unless ``srn_checkpoint`` is given, then object sweeps.
-    ``progress(n)`` counts frames; ``train_progress`` is passed to the SRN training.
+    ``progress(n)`` counts frames; ``train_progress`` is passed to the SRN training. The run holds ``out``'s lock
+    (``lock.OutputLock``: ``OutputLocked`` while another live run holds it; re-entrant, so the CLI's is kept).
     """
-    out = Path(out)
+    with OutputLock(out, "rslos3d.pipeline.collect"):
+        return _collect(sweeps, Path(out), config, progress, force, srn_checkpoint, train_progress)
+
+
+def _collect(sweeps: Sequence[Sweep], out: Path, config: CollectConfig, progress: Callable[[int], None] | None,
+             force: bool, srn_checkpoint: Path | None,
+             train_progress: Callable[[str, int, int], None] | None) -> CollectSummary:
     names = [s.name for s in sweeps]
     if len(set(names)) != len(names):
         duplicate = next(n for n in names if names.count(n) > 1)
@@ -112,7 +123,7 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
     timer = StageTimer()
     outcomes: list[FrameOutcome] = []
     with StreamedScores(out) as streamed:  # the scores of each sweep made as it finishes (outputs)
-        with make_engine(config.engine) as engine:
+        with make_engine(config.engine, engine_inputs(sweeps) if config.engine.engine == "ray" else ()) as engine:
             pass2: dict[str, dict] = {}
             fused: dict[str, dict] = {}
             hands: dict[tuple[str, str], dict] = {}
@@ -131,7 +142,9 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
         with_gt = [s for s in sweeps if has_gt(s)]
         summary = CollectSummary(out, tuple(outcomes), timer.per_frame_ms(processed), resumed, srn_report, None,
                                  clouds, None, pass2=pass2 or None, calibration=calibration,
-                                 time_offset=time_offset, hand=hand_report(hands, out), cameras=cameras or None)
+                                 time_offset=time_offset, hand=hand_report(hands, out), cameras=cameras or None,
+                                 engine={"engine": config.engine.engine, "workers": config.engine.workers,
+                                         **engine.events.to_dict()})
         summary = with_predictions(summary, sweeps, config.quality)  # before the COCO export, which scores by them
         stamp_overlays(out, summary)
         write_reports(summary, sweeps, config)  # first: the COCO export and the viewer read report.json's sweeps
@@ -153,6 +166,20 @@ def collect(sweeps: Sequence[Sweep], out: str | Path, config: CollectConfig = Co
                           wall_s={k: round(v, 3) for k, v in wall.items()})
         write_reports(summary, sweeps, config)
         return summary
+
+
+def engine_inputs(sweeps: Sequence[Sweep]) -> list[tuple[str, str | None]]:
+    """What every Ray node must read as the driver does (``engines.check_inputs``): per sweep its sweep.json, camera
+    file and URDF byte for byte, its first and last frames' images by their presence."""
+    inputs: dict[str, str | None] = {}
+    for sweep in sweeps:
+        for path in (sweep.json_path, sweep.camera.source, sweep.robot.urdf):
+            if path is not None and str(path) not in inputs and Path(path).is_file():
+                inputs.update([input_digest(path)])
+        for frame in (sweep.frames[:1] + sweep.frames[-1:]) if sweep.frames else ():
+            inputs.setdefault(str(sweep.rgb_path(frame.id)), None)
+            inputs.setdefault(str(sweep.depth_path(frame.id)), None)
+    return list(inputs.items())
 
 
 def _submit_scores(pool: ThreadPoolExecutor, out: Path, with_gt: list[Sweep], pass1_too: bool,
@@ -189,6 +216,8 @@ def _coco_entry(out: Path, config: CollectConfig, sweeps: Sequence[Sweep]) -> di
     try:
         export = export_coco(out, config.coco, sweeps)
     except (InputError, OSError) as error:
+        if cannot_write(error):  # a full disk stops the run (it resumes), not just the export
+            raise
         return {"error": str(error)}
     return {"folder": str(export.folder.relative_to(out)), "train_images": export.train_images,
             "val_images": export.val_images, "annotations": export.annotations,
@@ -204,6 +233,8 @@ def _view_page(out: Path) -> str:
     try:
         write_static_html(out, out / VIEW_PAGE)
     except (InputError, OSError, RuntimeError) as error:
+        if cannot_write(error):
+            raise
         return f"not written: {error}"
     return VIEW_PAGE
 
@@ -236,7 +267,8 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
         streamed.sweep_done(context.sweep, False)
     arm_sweeps = [c.sweep for c in first if c.sweep.kind == "arm"]
     measures = camera_measures(arm_sweeps, outcomes, config)  # per camera file: halo, occluder margin
-    scenes: dict[str, tuple[Path, np.ndarray] | None] = {}  # per camera file: its static scene, where it is fixed
+    # per camera file: its static scene (path, camera pose, colour), where the camera is fixed
+    scenes: dict[str, tuple[Path, np.ndarray, SceneColour] | None] = {}
     if later and config.hand.enabled and config.method == "rslos":
         with timer("hand_model"):
             hands.update(learn_hands([c for c in first if c.sweep.kind == "arm"], out, config))
@@ -260,7 +292,8 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
             srn_report = SrnRecord(str(srn_checkpoint), True, checkpoint.val_iou, checkpoint.epoch, checkpoint.kind)
         # the sweep whose pass 2 runs: its future, context, first outcome's index and pass 1's frames (its images)
         running: tuple[Future, SweepContext, int, dict[str, Pass1Frame]] | None = None
-        with ThreadPoolExecutor(1, thread_name_prefix="pass2") as pass2_thread:
+        stop = threading.Event()  # set when the run stops (Ctrl-C, SIGTERM, an error): pass 2's thread leaves off
+        with ThreadPoolExecutor(1, thread_name_prefix="pass2") as pass2_thread, _stopping(stop):
             for context in later:
                 if no_srn:
                     for frame in context.sweep.frames:  # not journaled: a rerun with usable arm sweeps labels them
@@ -269,8 +302,9 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                             progress(1)
                     continue
                 arm = config.arm_mask if config.method == "rslos" else "none"
-                hand_mesh = hands.get(hand_key(context.sweep), {}).get("path")
-                srn = (srn_checkpoint or out / SRN_FILE) if arm == "srn" else None
+                hand_path = hands.get(hand_key(context.sweep), {}).get("path")
+                hand_mesh = FileCopy.of(hand_path) if hand_path else None  # shipped: no worker reads OUT
+                srn = FileCopy.of(srn_checkpoint or out / SRN_FILE) if arm == "srn" else None
                 source = camera_source(context.sweep)
                 camera = measures.get(source, CameraMeasures())
                 if source not in scenes and config.method == "rslos":
@@ -278,7 +312,7 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                         scenes[source] = camera_scene(source, arm_sweeps, context.robot, out, config)
                 scene = scenes.get(source)
                 if scene is not None and keeps_pose(context.sweep, context.robot, scene[1], config):
-                    camera = replace(camera, scene_path=scene[0])
+                    camera = replace(camera, scene_path=scene[0], scene_colour=scene[2])
                 cameras.setdefault(source, camera.to_dict(out))
                 job = sweep_job(context, out, config, arm, srn, hand_mesh, camera)
                 handed: dict[str, Pass1Frame] = {}
@@ -300,11 +334,21 @@ def _label_all(contexts: list[SweepContext], out: Path, config: CollectConfig, e
                         worker_mesh(context.robot, hand_mesh, context.sweep.robot.gripper_link), out, config.relabel,
                         config.foreground, job.overlay_ids, progress, timer, pass1_labelled, handed, fuse,
                         camera.halo_px, camera.scene() if config.static_scene.enabled else None, config.static_scene,
-                        partial(engine.map, relabel_and_encode))
+                        partial(engine.map, relabel_and_encode), stop)
                     running = (future, context, first_of_sweep, handed)
             if running is not None:
                 _fold_pass2(*running, outcomes, pass2, fused, streamed, names)
     return resumed, srn_report
+
+
+@contextmanager
+def _stopping(stop: threading.Event) -> Iterator[None]:
+    """Sets ``stop`` when the block leaves on an exception (before the pass-2 thread is waited for)."""
+    try:
+        yield
+    except BaseException:
+        stop.set()
+        raise
 
 
 def _fold_pass2(future: Future, context: SweepContext, first_of_sweep: int, handed: dict[str, Pass1Frame],

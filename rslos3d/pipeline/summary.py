@@ -43,6 +43,8 @@ class CollectSummary:
     quality: dict | None = None
     """Per object sweep its predicted IoU (``quality.SweepQuality.to_dict``); ``{"error": why}`` where the quality
     model could not be read."""
+    engine: dict | None = None
+    """What befell the engine's workers (``engines.EngineEvents.to_dict``, with the engine's name and size)."""
 
     @property
     def labelled(self) -> int:

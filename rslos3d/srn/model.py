@@ -153,13 +153,14 @@ def save_checkpoint(path: str | Path, checkpoint: Checkpoint, extra: Mapping[str
     write_bytes_atomic(path, buffer.getvalue())
 
 
-def read_checkpoint(path: str | Path) -> tuple[Checkpoint, dict]:
-    """The checkpoint at ``path`` and the rest of its payload (resume state); ``InputError`` if it is not one."""
+def read_checkpoint(path: str | Path, data: bytes | None = None) -> tuple[Checkpoint, dict]:
+    """The checkpoint at ``path`` (or in ``data``, the bytes of that file, as a worker on another node gets them) and
+    the rest of its payload (resume state); ``InputError`` if it is not one."""
     path = Path(path)
-    if not path.is_file():
+    if data is None and not path.is_file():
         raise InputError(path, None, "an SRN checkpoint file (train_srn --out)", "no such file")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        payload = torch.load(path if data is None else io.BytesIO(data), map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001
         raise InputError(path, None, f"an SRN checkpoint ({SRN_FORMAT})",
                          f"unreadable ({type(error).__name__})") from None
