@@ -13,6 +13,7 @@ become ``gt/`` labels (1 = robot).
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import cv2
@@ -44,6 +45,70 @@ def comparable_outputs(out: Path) -> dict[str, bytes]:
     if SRN_RESUME in files:
         files[SRN_RESUME] = _checkpoint_contents(Path(out) / SRN_RESUME)
     return files
+
+
+RUN_DEPENDENT_KEYS = ("timings_ms", "stage_ms_per_frame", "stage_ms_per_view", "resumed_frames", "wall_s", "engine")
+"""Report fields that time the run, say how many frames it took over from an earlier one, or what befell its
+workers: they differ between runs with the same outputs."""
+
+
+def without_run_dependent(value: object) -> object:
+    """``value`` (a report, parsed) without ``RUN_DEPENDENT_KEYS``, recursively."""
+    if isinstance(value, dict):
+        return {k: without_run_dependent(v) for k, v in value.items() if k not in RUN_DEPENDENT_KEYS}
+    if isinstance(value, list):
+        return [without_run_dependent(v) for v in value]
+    return value
+
+
+def cloud_points(path: Path) -> np.ndarray:
+    """A PLY's vertices (n, 3), sorted: Open3D's multithreaded voxel hashing orders them differently each run."""
+    import trimesh
+
+    vertices = np.asarray(trimesh.load(path, process=False).vertices)
+    return vertices[np.lexsort(vertices.T)]
+
+
+def assert_same_outputs(out: Path, reference: Path, temporaries_allowed: bool = False) -> None:
+    """Asserts that collect's output ``out`` holds the files of ``reference`` (an uninterrupted run), byte for byte,
+    except what times the run (journal, reports: compared without ``RUN_DEPENDENT_KEYS``) and the clouds, which are
+    compared as point sets (Open3D orders their points differently on every run). ``temporaries_allowed``: files of
+    ``imageio.TEMP_NAME_PATTERN`` (a killed writer's) may be there besides."""
+    from .imageio import TEMP_NAME_PATTERN
+
+    def files(folder: Path) -> dict[str, bytes]:
+        return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()
+                and not (temporaries_allowed and TEMP_NAME_PATTERN.match(p.name))}
+
+    got, expected = files(out), files(reference)
+    assert sorted(got) == sorted(expected)
+    varying = ("journal/", "report.json", "report.md", "clouds/", "view.html")
+    assert {p: b for p, b in got.items() if not p.startswith(varying)} == {
+        p: b for p, b in expected.items() if not p.startswith(varying)}
+    assert without_run_dependent(json.loads((out / "report.json").read_text())) == without_run_dependent(
+        json.loads((reference / "report.json").read_text()))
+    if (reference / "clouds" / "fusion.json").exists():
+        assert without_run_dependent(json.loads((out / "clouds" / "fusion.json").read_text())) == \
+            without_run_dependent(json.loads((reference / "clouds" / "fusion.json").read_text()))
+    for ply in sorted(p for p in expected if p.endswith(".ply")):
+        np.testing.assert_array_equal(cloud_points(out / ply), cloud_points(reference / ply))
+
+
+def lengthen_sweep(sweep: Path, repeats: int) -> None:
+    """Repeats the sweep's frames ``repeats`` times under new ids (``<r:02d><id>``), images copied (a longer sweep
+    from a short synthetic one, for runs long enough to disturb)."""
+    data = json.loads((sweep / "sweep.json").read_text())
+    frames = []
+    for r in range(repeats):
+        for frame in data["frames"]:
+            frames.append(dict(frame, id=f"{r:02d}{frame['id']}"))
+            for folder in ("rgb", "depth", "gt"):
+                shutil.copyfile(sweep / folder / f"{frame['id']}.png", sweep / folder / f"{frames[-1]['id']}.png")
+    for frame in data["frames"]:
+        for folder in ("rgb", "depth", "gt"):
+            (sweep / folder / f"{frame['id']}.png").unlink()
+    data["frames"] = frames
+    (sweep / "sweep.json").write_text(json.dumps(data))
 
 
 def _checkpoint_contents(path: Path) -> bytes:

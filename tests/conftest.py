@@ -4,6 +4,7 @@ tests' synthetic sweep."""
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -98,3 +99,25 @@ def tiny_dataset(tmp_path_factory):
             made[frames] = out
         return made[frames]
     return make
+
+
+LONG_OPTIONS = ("--arm-mask", "model")
+"""collect's options for the long dataset: object sweeps without an SRN (the arm subtracted as rendered from the URDF's
+meshes), so a run lasts seconds."""
+ARM_REPEATS, OBJECT_REPEATS = 10, 3
+"""The long dataset's arm sweep is 40 frames, its object sweep 12: a run long enough to kill, disturb or fill a disk."""
+
+
+@pytest.fixture(scope="session")
+def long_run(tiny_dataset, tmp_path_factory) -> tuple[Path, Path]:
+    """(the long dataset: ``tiny_dataset(4)`` with its arm and object sweeps lengthened, the output of one
+    uninterrupted ``collect`` over it with ``LONG_OPTIONS``): what the fault tests compare their runs with."""
+    from rslos3d.collect import main as collect_main
+    from rslos3d.testing import lengthen_sweep
+
+    root = tmp_path_factory.mktemp("long")
+    shutil.copytree(tiny_dataset(4), root / "data")
+    lengthen_sweep(root / "data" / "sweeps" / "arm_00", ARM_REPEATS)
+    lengthen_sweep(root / "data" / "sweeps" / "object_mug", OBJECT_REPEATS)
+    assert collect_main([str(root / "data"), "--out", str(root / "reference"), *LONG_OPTIONS]) == 0
+    return root / "data", root / "reference"

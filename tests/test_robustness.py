@@ -20,13 +20,10 @@ import pytest
 
 from rslos3d.collect import main as collect_main
 from rslos3d.imageio import TEMP_NAME_PATTERN, read_label, remove_temporaries, temporaries, write_bytes_atomic
+from rslos3d.testing import assert_same_outputs, without_run_dependent
 
 FAULTY = "000001"
 """The frame each fault case breaks; frames 000000, 000002 and 000003 must come out as in the clean run."""
-
-#: Report fields that time the run (they differ between any two runs) and how many frames a run took over.
-RUN_DEPENDENT_KEYS = ("timings_ms", "stage_ms_per_frame", "stage_ms_per_view", "resumed_frames", "wall_s")
-
 
 # ----------------------------------------------------------------------------------------------- helpers
 @pytest.fixture(scope="module")
@@ -47,19 +44,11 @@ def _edit_sweep_json(sweep: Path, edit) -> None:
     (sweep / "sweep.json").write_text(json.dumps(data))  # NaN / Infinity written as Python's JSON does
 
 
-def _strip(value):
-    """``value`` without the fields that time a run (RUN_DEPENDENT_KEYS), recursively."""
-    if isinstance(value, dict):
-        return {k: _strip(v) for k, v in value.items() if k not in RUN_DEPENDENT_KEYS}
-    if isinstance(value, list):
-        return [_strip(v) for v in value]
-    return value
-
-
 def _outcomes(out: Path) -> dict[tuple[str, str], dict]:
     """report.json's per-frame outcomes by (sweep, frame id), timings left out."""
     report = json.loads((out / "report.json").read_text())
-    return {(o["sweep"], o["id"]): _strip(o) for entry in report["sweeps"].values() for o in entry["outcomes"]}
+    return {(o["sweep"], o["id"]): without_run_dependent(o) for entry in report["sweeps"].values()
+            for o in entry["outcomes"]}
 
 
 def _files(folder: Path) -> dict[str, bytes]:
@@ -217,47 +206,8 @@ def test_a_mimic_joint_not_listed_follows_its_master(dataset, clean_run, tmp_pat
 
 
 # --------------------------------------------------------------------------------- 2. an interrupted run
-ARM_REPEATS, OBJECT_REPEATS = 10, 3
-"""The long dataset's arm sweep is 40 frames, its object sweep 12: a run lasts seconds, long enough to kill."""
-
-
-def _lengthen(sweep: Path, repeats: int) -> None:
-    """Repeats the sweep's frames ``repeats`` times under new ids (``<r:02d><id>``), images copied."""
-    data = json.loads((sweep / "sweep.json").read_text())
-    frames = []
-    for r in range(repeats):
-        for frame in data["frames"]:
-            frames.append(dict(frame, id=f"{r:02d}{frame['id']}"))
-            for folder in ("rgb", "depth", "gt"):
-                shutil.copyfile(sweep / folder / f"{frame['id']}.png", sweep / folder / f"{frames[-1]['id']}.png")
-    for frame in data["frames"]:
-        for folder in ("rgb", "depth", "gt"):
-            (sweep / folder / f"{frame['id']}.png").unlink()
-    data["frames"] = frames
-    (sweep / "sweep.json").write_text(json.dumps(data))
-
-
 #: Object sweeps without an SRN: the arm is subtracted as rendered from the URDF's meshes (no training).
 KILL_OPTIONS = ("--arm-mask", "model")
-
-
-@pytest.fixture(scope="module")
-def long_run(dataset, tmp_path_factory) -> tuple[Path, Path]:
-    """(the long dataset, the output of one uninterrupted collect run over it)."""
-    root = tmp_path_factory.mktemp("long")
-    shutil.copytree(dataset, root / "data")
-    _lengthen(root / "data" / "sweeps" / "arm_00", ARM_REPEATS)
-    _lengthen(root / "data" / "sweeps" / "object_mug", OBJECT_REPEATS)
-    assert collect_main([str(root / "data"), "--out", str(root / "reference"), *KILL_OPTIONS]) == 0
-    return root / "data", root / "reference"
-
-
-def _cloud_points(path: Path) -> np.ndarray:
-    """A PLY's vertices (n, 3), sorted: Open3D's multithreaded voxel hashing orders them differently each run."""
-    import trimesh
-
-    vertices = np.asarray(trimesh.load(path, process=False).vertices)
-    return vertices[np.lexsort(vertices.T)]
 
 
 @pytest.mark.parametrize("sweep_name", ["arm_00", "object_mug"],
@@ -297,20 +247,9 @@ def test_a_killed_run_resumes_to_the_outputs_of_an_uninterrupted_one(long_run, t
     left_by_kill = temporaries(out)
 
     assert collect_main([str(data), "--out", str(out), *KILL_OPTIONS]) == 0
-    resumed, expected = _files(out), _files(reference)
-    assert sorted(p for p in resumed if not TEMP_NAME_PATTERN.match(Path(p).name)) == sorted(expected)
-    # Byte for byte, except what times the run (journal, reports), and the clouds: Open3D orders their points
-    # differently on every run (two uninterrupted runs differ too), so they are compared as point sets.
-    varying = ("journal/", "report.json", "report.md", "clouds/", "view.html")
-    assert {p: b for p, b in resumed.items() if p in expected and not p.startswith(varying)} == {
-        p: b for p, b in expected.items() if not p.startswith(varying)}
+    assert_same_outputs(out, reference, temporaries_allowed=True)
     report = json.loads((out / "report.json").read_text())
     assert report["resumed_frames"] == len(journaled) > 0
-    assert _strip(report) == _strip(json.loads((reference / "report.json").read_text()))
-    assert _strip(json.loads((out / "clouds" / "fusion.json").read_text())) == _strip(
-        json.loads((reference / "clouds" / "fusion.json").read_text()))
-    for ply in sorted(p for p in expected if p.endswith(".ply")):
-        np.testing.assert_array_equal(_cloud_points(out / ply), _cloud_points(reference / ply))
     assert set(temporaries(out)) <= set(left_by_kill)  # the rerun leaves none of its own
 
 

@@ -7,6 +7,7 @@ import json
 from dataclasses import asdict
 from pathlib import Path
 
+from ..errors import OutputError, cannot_write
 from ..report import FrameOutcome
 
 
@@ -15,7 +16,12 @@ class Journal:
 
     def __init__(self, out: Path):
         self.folder = out / "journal"
-        self.folder.mkdir(parents=True, exist_ok=True)
+        try:
+            self.folder.mkdir(parents=True, exist_ok=True)
+        except OSError as error:
+            if cannot_write(error):
+                raise OutputError(self.folder, error) from None
+            raise
 
     def read(self, sweep: str) -> dict[str, dict]:
         path = self.folder / f"{sweep}.jsonl"
@@ -38,9 +44,14 @@ class Journal:
                 handle.seek(-1, 2)
                 if handle.read(1) != b"\n":
                     line = "\n" + line
-        with open(path, "a") as handle:
-            handle.write(line)
-            handle.flush()
+        try:
+            with open(path, "a") as handle:
+                handle.write(line)
+                handle.flush()
+        except OSError as error:  # a full disk may leave a torn line: read ignores it, the next append starts anew
+            if cannot_write(error):
+                raise OutputError(path, error) from None
+            raise
 
 
 def is_finished(record: dict | None, label_path: Path) -> bool:
