@@ -14,9 +14,9 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from .cli import EXIT_OK, add_training_arguments, run_cli, training_config, training_progress
+from .cli import EXIT_FAILED, EXIT_OK, add_training_arguments, run_cli, training_config, training_progress
 from .coco import MASK_FORMATS, CocoConfig
-from .engines import ENGINES, EngineConfig, EngineUnavailable
+from .engines import ENGINES, EngineConfig, EngineFailed, EngineUnavailable
 from .foreground import SEGMENTERS
 from .pipeline import ARM_MASKS, CALIBRATE, METHODS, PASSES, CollectConfig, collect
 from .refine import REFINE_MODES
@@ -113,7 +113,15 @@ def _time_offset(text: str) -> float | str:
 def main(argv: list[str] | None = None) -> int:
     """``collect``'s command line, in this process (``rslos3d.collect.main`` takes OUT's lock first)."""
     args = build_parser().parse_args(argv)
-    return run_cli(lambda: _collect(args), EngineUnavailable)
+    return run_cli(lambda: _collect_or_fail(args), EngineUnavailable)
+
+
+def _collect_or_fail(args: argparse.Namespace) -> int:
+    try:
+        return _collect(args)
+    except EngineFailed as error:  # every worker lost for good: what was written is whole and journaled
+        print(f"error: {error}; the frames labelled so far are kept and the same command resumes", file=sys.stderr)
+        return EXIT_FAILED
 
 
 def _collect(args: argparse.Namespace) -> int:

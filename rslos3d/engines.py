@@ -274,8 +274,12 @@ class RayActors(Engine):
         self._started = not ray.is_initialized()
         if self._started:
             kwargs = {"address": address} if address else {"num_cpus": workers * threads, "include_dashboard": False}
+            in_main = threading.current_thread() is threading.main_thread()
+            on_sigterm = signal.getsignal(signal.SIGTERM) if in_main else None
             ray.init(**kwargs, logging_level="ERROR", log_to_driver=False,
                      runtime_env={"env_vars": {v: str(threads) for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}})
+            if in_main and on_sigterm is not None:  # Ray's core installs its own, which ends the driver at once
+                signal.signal(signal.SIGTERM, on_sigterm)
         self._nodes = self._check_nodes(inputs, node_check_timeout_s)
         self._slots = [self._new_actor(i) for i in range(workers)]
         self._restarts = [0] * workers

@@ -188,3 +188,14 @@ def write_med7_sweep(assets: Path, out: Path, extrinsic: str = "HT_left_dr.npy",
     }
     (sweep / "sweep.json").write_text(json.dumps(data, indent=2))
     return sweep
+
+
+def double_or_die(doomed: frozenset[int], item: int) -> int:
+    """``item * 2``, except that the worker running a ``doomed`` item kills itself (SIGKILL) first: a frame that takes
+    its worker down with it, for the engines' tests (picklable: a module function)."""
+    import os
+    import signal
+
+    if item in doomed:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return item * 2
