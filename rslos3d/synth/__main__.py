@@ -62,6 +62,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "the holes), zed2i (passive, 120 mm baseline)")
     parser.add_argument("--package-path", type=Path, action="append", default=[],
                         help="folder to resolve package:// mesh paths in (repeatable)")
+    parser.add_argument("--plan", type=Path, metavar="PLAN.json",
+                        help="object sweeps record the views of a plan (python -m rslos3d.plan): its joints, camera "
+                             "and robot (the other sweeps as usual)")
     return parser
 
 
@@ -131,14 +134,24 @@ def _composite(args: argparse.Namespace) -> int:
 
 
 def _make(args: argparse.Namespace) -> int:
+    robot, camera, plan = args.robot, args.camera, None
+    if args.plan is not None:  # the plan's robot and camera unless given
+        from ..planning.plan_file import read_plan
+
+        plan = read_plan(args.plan)
+        robot = robot or Path(plan["robot"]["urdf"])
+        camera = camera or (Path(plan["camera"]) if plan.get("camera") else None)
     config = SynthConfig(
-        robot_urdf=args.robot, profile_path=args.profile, camera_path=args.camera, objects=tuple(args.objects),
+        robot_urdf=robot, profile_path=args.profile, camera_path=camera, objects=tuple(args.objects),
+        plan_path=args.plan,
         frames_per_sweep=args.frames, arm_sweeps=args.arm_sweeps, background_frames=args.background_frames,
         positions_per_joint=args.positions_per_joint, size=args.size, seed=args.seed,
         package_paths=tuple(args.package_path), scenes=args.scenes, held_clearance_m=args.held_clearance,
         lighting=lighting_preset(args.lighting), noise=SENSORS[args.sensor](),
     )
-    total = args.frames * (args.arm_sweeps + len(args.objects)) + (args.background_frames or args.frames) + args.scenes
+    per_object = len(plan["views"]) if args.plan is not None else args.frames
+    total = (args.frames * args.arm_sweeps + per_object * len(args.objects) + (args.background_frames or args.frames)
+             + args.scenes)
     with tqdm(total=total, unit="frame", desc="synth", file=sys.stderr) as bar:
         summary = make_dataset(args.out, config, progress=bar.update)
     print(f"wrote {summary.frames} frames in {len(summary.sweeps)} sweeps to {summary.root} "

@@ -9,7 +9,7 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -17,6 +17,7 @@ import numpy as np
 import trimesh
 
 from ..camera import Camera, read_camera, write_camera
+from ..errors import InputError
 from ..geometry import in_image, meters_to_depth_raw, project
 from ..imageio import (
     PNG_STRATEGY_LABELS,
@@ -83,6 +84,9 @@ class SynthConfig:
     package_paths: tuple[Path, ...] = ()
     scenes: int = 0
     """In-context scenes (objects resting on the table among clutter) written to ``scenes/``; 0 = none."""
+    plan_path: Path | None = None
+    """A plan (``python -m rslos3d.plan``'s PLAN.json): object sweeps record its views (joints as planned, fingers
+    closed on the object, the camera the plan's: ``camera_path`` is its camera file, used as it is mounted)."""
     scene: SceneConfig = field(default_factory=SceneConfig)
 
 
@@ -191,6 +195,15 @@ def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
     urdf = Path(config.robot_urdf) if config.robot_urdf is not None else DEMO_ROBOT_URDF
     robot = RobotModel(urdf, config.package_paths)
     profile = profile_for(robot, config.profile_path)
+    planned = None
+    if config.plan_path is not None:
+        from ..planning.plan_file import read_plan
+
+        planned = (config.plan_path, read_plan(config.plan_path))
+        if planned[1]["robot"]["gripper_link"] != profile.gripper_link:
+            raise InputError(config.plan_path, "robot.gripper_link", f"the synth profile's gripper link "
+                             f"{profile.gripper_link}", planned[1]["robot"]["gripper_link"])
+        profile = replace(profile, camera="mount")  # the plan's camera file, mounted as it says
     objects = [load_object(name) for name in config.objects]
     urdf_in_dataset = _place_robot(out, urdf)
     camera, camera_file = _place_camera(out, config, robot, profile)
@@ -206,7 +219,7 @@ def make_dataset(out: str | Path, config: SynthConfig = SynthConfig(),
         if root.exists():
             shutil.rmtree(root)
         with timer("poses"):
-            configs, held, extra = _plan_joints(renderer, profile, plan, out, rng)
+            configs, held, extra = _plan_joints(renderer, profile, plan, out, rng, planned)
         frames = []
         for index, q in enumerate(configs):
             frame_id = f"{index:06d}"
@@ -270,14 +283,28 @@ def _place_camera(out: Path, config: SynthConfig, robot: RobotModel, profile: Sy
 
 
 def _plan_joints(renderer: SceneRenderer, profile: SynthProfile, plan: SweepPlan, out: Path,
-                 rng: np.random.Generator) -> tuple[list[np.ndarray], tuple | None, dict]:
-    """Joint vectors of a sweep's frames, the held object (surface, T_gripper_object) and sweep.json extras."""
+                 rng: np.random.Generator, planned: tuple[Path, dict] | None = None
+                 ) -> tuple[list[np.ndarray], tuple | None, dict]:
+    """Joint vectors of a sweep's frames, the held object (surface, T_gripper_object) and sweep.json extras;
+    ``planned``: (PLAN.json, its document) whose views object sweeps record (fingers closed on the object, no head
+    aiming: the plan's joints as they are)."""
     robot, config = renderer.robot, renderer.config
     head_joints = robot.moving_joints_above(renderer.camera.mount_link)
     if plan.kind == "background":
         count = config.background_frames or config.frames_per_sweep
         return [_background_config(renderer, robot, profile, head_joints, rng, config) for _ in range(count)], None, {}
     home = profile.homes[plan.variant % len(profile.homes)]
+    if plan.kind == "object" and planned is not None:
+        path, document = planned
+        configs = [robot.joint_vector(view["joints"], path, f"views[{i}].joints")
+                   for i, view in enumerate(document["views"])]
+        grasp = grasp_for(profile, plan.surface, config.held_clearance_m)
+        _write_mesh(out / "objects" / f"{plan.object_name}.ply", plan.surface)
+        extra = {"synth": {"object_mesh": f"../../objects/{plan.object_name}.ply",
+                           "T_gripper_object": grasp.T_gripper_object.tolist()},
+                 "plan": {"file": str(Path(path).resolve()), "views": len(configs)}}
+        return ([set_fingers(robot, profile, q, grasp.gap_m) for q in configs], (plan.surface, grasp.T_gripper_object),
+                extra)
     configs = list(grid_configs(robot, profile, config.frames_per_sweep, config.positions_per_joint, home))
     held, extra = None, {}
     gaps = rng.uniform(*config.finger_gap_empty_m, len(configs))

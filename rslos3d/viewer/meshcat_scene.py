@@ -53,7 +53,8 @@ def _meshcat():
 def show(scene: Scene, vis) -> None:
     """Draws ``scene`` into the Meshcat visualizer ``vis`` (replacing what is under its path).
 
-    Paths, under ``vis`` (``/meshcat``): ``clouds/<object>/points`` (+ ``mesh``), ``cloud_labels/<object>``,
+    Paths, under ``vis`` (``/meshcat``): ``clouds/<object>/points`` (+ ``mesh``, ``views``: its viewing directions,
+    green for a planned sweep, ``hand``: the gripper frame's triad), ``cloud_labels/<object>``,
     ``frame/links/<link>`` (triads; the link's URDF visual meshes under ``visual/<i>``), ``frame/skeleton``,
     ``frame/camera/frustum`` (+ ``label``), ``frame/points/robot``, ``frame/points/object`` and ``frame/held/<object>``
     (the held object's fused cloud at the gripper pose) and ``floor`` (a grid on the base plane). The whole scene is
@@ -68,6 +69,10 @@ def show(scene: Scene, vis) -> None:
         node = vis["clouds"][cloud.name]
         node.set_transform(np.asarray(cloud.T_scene_gripper, dtype=np.float64))
         _draw_cloud(node, cloud, config, mg)
+        if cloud.view_rays_gripper is not None:  # where it was seen from, and the hand's frame (its origin)
+            node["views"].set_object(_line_segments(cloud.view_rays_gripper, config.planned_view_ray_rgb
+                                                    if cloud.planned else config.view_ray_rgb, mg))
+            node["hand"].set_object(mg.triad(config.triad_length_m))
         # The label in the scene frame, above the cloud; every other one higher, so neighbours' names never overlap.
         lo, hi = _bounds(apply_T(np.asarray(cloud.T_scene_gripper, dtype=np.float64), cloud.points_gripper))
         lift = config.label_size_m / 4 * (1 + index % 2)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -71,6 +71,11 @@ class ViewConfig:
     """Meshcat's background gradient (light, so the labels' black text reads)."""
     view_margin: float = 1.15
     """The initial camera distance is this times the distance that fits the scene's bounding sphere."""
+    view_ray_m: float = 0.15
+    """Length of the line drawn from a cloud's centre towards each labelled frame's camera (its viewing direction)."""
+    view_ray_rgb: tuple[int, int, int] = (90, 110, 150)
+    planned_view_ray_rgb: tuple[int, int, int] = (20, 150, 60)
+    """Colour of the viewing directions of a sweep that recorded a plan (``synth --plan``, sweep.json's ``plan``)."""
 
     def __post_init__(self) -> None:
         for name in ("cloud_gap_m", "cloud_row_gap_m", "frustum_depth_m", "triad_length_m", "frame_point_size_m",
@@ -106,6 +111,11 @@ class Cloud:
     mesh_faces: np.ndarray | None = None
     mesh_colors_rgb: np.ndarray | None = None
     source: Path | None = None
+    view_rays_gripper: np.ndarray | None = None
+    """(V, 2, 3) float64: from the cloud's centre towards the camera of each labelled frame of its sweep (gripper
+    frame, ``ViewConfig.view_ray_m`` long): where the object was seen from; None where the sweep is not at hand."""
+    planned: bool = False
+    """Its sweep recorded a plan (``python -m rslos3d.plan``, then ``synth --plan`` or a robot)."""
 
     def __post_init__(self) -> None:
         _check_array(self.points_gripper, (None, 3), "points_gripper", self.source)
@@ -259,11 +269,44 @@ def build_scene(out: str | Path, frame: str | None = None, config: ViewConfig = 
         except InputError as error:
             notes.append(f"frame {name}/{frame_id} left out: {error}")
     clouds, cloud_notes = read_clouds(out / "clouds", config)
+    clouds = [with_view_rays(out, report, cloud, config) for cloud in clouds]
     notes += cloud_notes
     if not clouds and not cloud_notes:
         notes.append(f"no fused clouds in {out / 'clouds'} (fusion has not run): only the frame is shown")
     frame_box = frame_view.bounds_base() if frame_view is not None else None
     return Scene(layout_clouds(clouds, frame_box, config), frame_view, tuple(notes), config)
+
+
+def with_view_rays(out: Path, report: CollectReport, cloud: Cloud, config: ViewConfig) -> Cloud:
+    """``cloud`` with the viewing directions of its sweep's labelled frames (``Cloud.view_rays_gripper``: FK of each
+    frame's joints), and whether the sweep recorded a plan; as it is where the sweep or its fusion entry is not at
+    hand."""
+    from ..imageio import read_json
+    from ..robot import RobotModel
+    from ..sweep import read_sweep
+    from ..transforms import inv_T
+
+    try:
+        fusion = read_json(out / "clouds" / "fusion.json")
+        entry = next(e for e in fusion["objects"].values() if str(e.get("cloud", "")).removesuffix(".ply") ==
+                     cloud.name)
+        sweep_report = report.sweeps[entry["sweep"]]
+        sweep = read_sweep(sweep_report.root)
+        robot = RobotModel(sweep.robot.urdf)
+    except (InputError, OSError, KeyError, StopIteration, TypeError, AttributeError):
+        return cloud
+    labelled = {o.id for o in sweep_report.outcomes if o.status == "labelled"}
+    frames = [f for f in sweep.frames if f.id in labelled]
+    if not frames:
+        return cloud
+    T = robot.forward_kinematics(np.array([robot.joint_vector(f.joints) for f in frames]))
+    T_gripper_camera = inv_T(T[sweep.robot.gripper_link]) @ robot.camera_pose(T, sweep.camera)
+    lo, hi = cloud.bounds_gripper()
+    centre = (lo + hi) / 2
+    towards = T_gripper_camera[:, :3, 3] - centre
+    towards /= np.maximum(np.linalg.norm(towards, axis=1, keepdims=True), 1e-9)
+    rays = np.stack([np.repeat(centre[None], len(towards), 0), centre + config.view_ray_m * towards], axis=1)
+    return replace(cloud, view_rays_gripper=_frozen(rays), planned="plan" in sweep.extra)
 
 
 def _choose_frame(report: CollectReport, frame: str | None, report_path: Path) -> tuple[str, str] | None:
@@ -450,8 +493,7 @@ def layout_clouds(clouds: list[Cloud] | tuple[Cloud, ...], frame_box: tuple[np.n
     placed = []
     for cloud, (lo, hi) in zip(clouds, boxes, strict=True):
         t = np.array([x - lo[0], y_centre - (lo[1] + hi[1]) / 2, -lo[2]])
-        placed.append(Cloud(cloud.name, cloud.points_gripper, cloud.colors_rgb, _frozen(make_T(t=t)),
-                            cloud.mesh_vertices_gripper, cloud.mesh_faces, cloud.mesh_colors_rgb, cloud.source))
+        placed.append(replace(cloud, T_scene_gripper=_frozen(make_T(t=t))))
         x += (hi[0] - lo[0]) + config.cloud_gap_m
     return tuple(placed)
 
