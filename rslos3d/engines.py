@@ -280,7 +280,12 @@ class RayActors(Engine):
                      runtime_env={"env_vars": {v: str(threads) for v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}})
             if in_main and on_sigterm is not None:  # Ray's core installs its own, which ends the driver at once
                 signal.signal(signal.SIGTERM, on_sigterm)
-        self._nodes = self._check_nodes(inputs, node_check_timeout_s)
+        try:
+            self._nodes = self._check_nodes(inputs, node_check_timeout_s)
+        except BaseException:
+            if self._started:  # a Ray this engine started goes with it
+                ray.shutdown()
+            raise
         self._slots = [self._new_actor(i) for i in range(workers)]
         self._restarts = [0] * workers
         self._turn = 0

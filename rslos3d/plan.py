@@ -22,7 +22,7 @@ import numpy as np
 from .camera import Camera, read_camera
 from .cli import EXIT_FAILED, EXIT_OK, run_cli
 from .errors import InputError
-from .planning.collision import read_scene_boxes
+from .planning.collision import Box, read_scene_boxes
 from .planning.config import PlanConfig
 from .planning.kinematics import PlanRobot
 from .planning.plan_file import plan_document, write_plan
@@ -81,7 +81,7 @@ def _plan(args: argparse.Namespace) -> int:
     return EXIT_OK if plan.views else EXIT_FAILED
 
 
-def _next_best(args: argparse.Namespace, config: PlanConfig, boxes) -> int:
+def _next_best(args: argparse.Namespace, config: PlanConfig, boxes: tuple[Box, ...]) -> int:
     from .planning.coverage import hull_surface, next_best_views
     from .report import read_report
     from .sweep import read_sweep
@@ -125,7 +125,7 @@ def _robot_of(source: Path, camera_path: Path | None, gripper: str | None) -> tu
         if camera_path is None:
             raise InputError(source, "--camera", "a camera file with a URDF (its intrinsics and mount)", "none given")
         robot = RobotModel(source)
-        return robot, read_camera(camera_path), gripper or _profile_gripper(robot, derive_profile)
+        return robot, read_camera(camera_path), gripper or derive_profile(robot).gripper_link
     sweeps = find_sweeps([source])
     if not sweeps:
         raise InputError(source, None, "a dataset or sweep folder with sweeps, or a URDF file", "no sweep")
@@ -133,10 +133,6 @@ def _robot_of(source: Path, camera_path: Path | None, gripper: str | None) -> tu
     robot = RobotModel(sweep.robot.urdf)
     camera = read_camera(camera_path) if camera_path else sweep.camera
     return robot, camera, gripper or sweep.robot.gripper_link
-
-
-def _profile_gripper(robot: RobotModel, derive) -> str:
-    return derive(robot).gripper_link
 
 
 def _grasp_point(robot: RobotModel, gripper: str) -> np.ndarray:
@@ -166,7 +162,8 @@ def _cloud_of(out: Path, sweep: str) -> np.ndarray:
     if entry is None or not entry.get("cloud"):
         why = entry.get("reason") if entry else "no entry"
         raise InputError(fusion_path, f"objects (sweep {sweep})", "a fused cloud of the sweep", why)
-    points = np.asarray(trimesh.load(out / "clouds" / entry["cloud"], process=False).vertices)
+    cloud = trimesh.load(out / "clouds" / entry["cloud"], process=False)
+    points = np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))))
     if len(points) < 4:
         raise InputError(out / "clouds" / entry["cloud"], None, "a cloud of at least 4 points", len(points))
     return points

@@ -3,19 +3,21 @@
 For each robot (the demo robot with its head camera, the Panda with synth's stand camera, the LBR Med7 with the
 camera of its real frames in ``../shared/assets``) and each object::
 
-    synth (the default wrist sweep of N frames)   ->  collect  ->  default/out
-    plan DATASET --views N  ->  synth --plan      ->  collect  ->  planned/out
+    synth (the default wrist sweep of N frames, every object)  ->  collect  ->  default_out
+    per object: plan default --views N --object-size D  ->  synth --plan (that object)  ->  collect
 
-and, per sweep: the observed share of the object's true surface (the synthetic mesh in the gripper frame, points
+(D: the object's bounding-sphere diameter, as a user recording it gives it) and, per sweep: the observed share of
+the object's true surface (the synthetic mesh in the gripper frame, points
 observed as ``planning.coverage.observed_by`` counts them: facing the camera within 75 deg, first on the camera's
 ray, no link before them), the object mIoU by DESIGN.md's rule (report.json ``metrics.contract``), the mean predicted
 IoU (``quality``), and the share of frames whose object lies in front of the robot's links (its true mesh rendered:
 more than a third of its pixels have a link behind them, the predicted quality's ``in_front_share``). Then the next
 best views: K views planned from the default run's output (``plan --from``: they see the model's hull) against K
-random feasible views of the same candidates (seeded), each scored by what they add to the true surface observed.
+random feasible views (20 draws of K among the sampled configurations that pass every check, seeded), each scored by
+what it adds to the true surface observed.
 
-The objects are ``--objects`` (default: the check objects, never used while the planner was written: bowl, hammer,
-can); ``--dev`` runs the development objects (mug, banana) instead. Writes WORK/bench_plan.md / .json.
+The objects are ``--objects`` (default: the check objects, run once on the final planner: apple, marker, plate,
+brick); ``--dev`` runs the development objects (``DEV_OBJECTS``) instead. Writes WORK/bench_plan.md / .json.
 
     .venv/bin/python scripts/bench_plan.py --work WORK [--robots demo panda med7] [--views 12] [--size 320x240]
 """
@@ -36,7 +38,7 @@ SHARED = REPO.parent / "shared" / "assets"
 
 from rslos3d.imageio import write_json_atomic, write_text_atomic  # noqa: E402
 from rslos3d.planning.config import PlanConfig  # noqa: E402
-from rslos3d.planning.coverage import candidate_views, observed_by, surface_samples  # noqa: E402
+from rslos3d.planning.coverage import observed_by, surface_samples  # noqa: E402
 from rslos3d.planning.kinematics import PlanRobot  # noqa: E402
 from rslos3d.planning.planner import make_planner  # noqa: E402
 from rslos3d.robot import RobotModel  # noqa: E402
@@ -44,8 +46,10 @@ from rslos3d.robot_render import render_robot  # noqa: E402
 from rslos3d.sweep import read_sweep  # noqa: E402
 from rslos3d.transforms import inv_T  # noqa: E402
 
-DEV_OBJECTS = ("mug", "banana")
-CHECK_OBJECTS = ("bowl", "hammer", "can")
+DEV_OBJECTS = ("mug", "banana", "bowl", "hammer", "can")
+"""The objects the planner was developed on (bowl, hammer and can were the first check set: run once, then looked at,
+so development objects since)."""
+CHECK_OBJECTS = ("apple", "marker", "plate", "brick")
 IN_FRONT_SHARE = 1 / 3
 """A frame counts as "the object in front of links" above this share of its object pixels (``QualityConfig``)."""
 
@@ -120,6 +124,16 @@ def in_front_share(planner, views, mesh_gripper) -> float:
     return counted / max(1, len(views.object_camera_m))
 
 
+def object_size(sweep_root: Path) -> float:
+    """The diameter of the bounding sphere (about the box centre) of a synthetic sweep's true object, m."""
+    import trimesh
+
+    data = json.loads((sweep_root / "sweep.json").read_text())["synth"]
+    vertices = np.asarray(trimesh.load(sweep_root / data["object_mesh"], process=False).vertices)
+    centre = (vertices.min(0) + vertices.max(0)) / 2
+    return float(2 * np.linalg.norm(vertices - centre, axis=1).max())
+
+
 def planner_for(sweep_root: Path, config: PlanConfig):
     sweep = read_sweep(sweep_root)
     robot = RobotModel(sweep.robot.urdf)
@@ -168,12 +182,11 @@ def next_best_figures(default_out: Path, sweep_root: Path, config: PlanConfig, v
     planned = observed_by(planner, planner.robot.views(planned_q), points, normals, scene).any(axis=0) \
         if len(planned_q) else np.zeros_like(before)
     rng = np.random.default_rng(config.seed + 7)
-    pool, _, _ = candidate_views(planner, np.random.default_rng(config.seed))
+    feasible, _, _ = planner.feasible(np.random.default_rng(config.seed))  # the sampled configurations that pass
     gains = []
     for _ in range(20):  # 20 draws of K random feasible views
-        pick = rng.choice(len(pool), size=min(views, len(pool)), replace=False)
-        seen = observed_by(planner, planner.robot.views(np.stack([pool[i].joints for i in pick])), points, normals,
-                           scene).any(axis=0)
+        pick = rng.choice(len(feasible), size=min(views, len(feasible)), replace=False)
+        seen = observed_by(planner, planner.robot.views(feasible[pick]), points, normals, scene).any(axis=0)
         gains.append(float((before | seen).mean() - before.mean()))
     return {"before": float(before.mean()), "planned_gain": float((before | planned).mean() - before.mean()),
             "random_gain_mean": float(np.mean(gains)), "random_gain_max": float(np.max(gains)),
@@ -199,28 +212,34 @@ def main() -> int:
         log = work / "log.txt"
         options = robot_setup(name, work, args.size)
         size = args.size if name != "med7" else "480x270"
-        common = ["--objects", *objects, "--frames", args.views, "--arm-sweeps", 1, "--background-frames", 2,
-                  "--size", size]
+        rest = ["--frames", args.views, "--arm-sweeps", 1, "--background-frames", 2, "--size", size]
+        common = ["--objects", *objects, *rest]
         timings = {}
         timings["synth_default"] = run(["-m", "rslos3d.synth", "--out", work / "default", *options, *common], log)
-        timings["plan"] = run(["-m", "rslos3d.plan", work / "default", "--views", args.views, "--out",
-                               work / "plan.json"], log)
+        timings["collect_default"] = run(["-m", "rslos3d.collect", work / "default", "--out", work / "default_out",
+                                          "--arm-mask", "model"], log)
         profile = options[options.index("--profile"):][:2] if "--profile" in options else []
-        timings["synth_planned"] = run(["-m", "rslos3d.synth", "--out", work / "planned", "--plan", work / "plan.json",
-                                        *profile, *common], log)
-        for kind in ("default", "planned"):
-            timings[f"collect_{kind}"] = run(["-m", "rslos3d.collect", work / kind, "--out", work / f"{kind}_out",
-                                              "--arm-mask", "model"], log)
-        plan = json.loads((work / "plan.json").read_text())
-        entry: dict = {"timings_s": {k: round(v, 1) for k, v in timings.items()}, "plan_seconds": plan["seconds"],
-                       "planned_views": len(plan["views"]), "dropped": len(plan["dropped"]), "objects": {}}
-        for obj in objects:
+        entry: dict = {"timings_s": timings, "objects": {}}
+        for obj in objects:  # a plan per object, for its size (what a user recording it would give --object-size)
             sweep = f"object_{obj}"
+            size = object_size(work / "default" / "sweeps" / sweep)
+            plan_path = work / f"plan_{obj}.json"
+            timings[f"plan_{obj}"] = run(["-m", "rslos3d.plan", work / "default", "--views", args.views,
+                                          "--object-size", f"{size:.3f}", "--out", plan_path], log)
+            planned = work / f"planned_{obj}"
+            run(["-m", "rslos3d.synth", "--out", planned, "--plan", plan_path, *profile,
+                 "--objects", obj, *rest], log)
+            timings[f"collect_planned_{obj}"] = run(["-m", "rslos3d.collect", planned, "--out", work /
+                                                     f"planned_{obj}_out", "--arm-mask", "model"], log)
+            plan = json.loads(plan_path.read_text())
             entry["objects"][obj] = {
-                kind: sweep_figures(work / f"{kind}_out", work / kind / "sweeps" / sweep, config)
-                for kind in ("default", "planned")}
-            entry["objects"][obj]["next_best"] = next_best_figures(work / "default_out", work / "default" / "sweeps" /
-                                                                   sweep, config, args.nbv_views, work, log)
+                "object_size_m": round(size, 3), "plan_seconds": plan["seconds"], "planned_views": len(plan["views"]),
+                "dropped": len(plan["dropped"]),
+                "default": sweep_figures(work / "default_out", work / "default" / "sweeps" / sweep, config),
+                "planned": sweep_figures(work / f"planned_{obj}_out", planned / "sweeps" / sweep, config),
+                "next_best": next_best_figures(work / "default_out", work / "default" / "sweeps" / sweep, config,
+                                               args.nbv_views, work, log)}
+        entry["timings_s"] = {k: round(v, 1) for k, v in timings.items()}
         results["robots"][name] = entry
         write_json_atomic(args.work / "bench_plan.json", results)
         print(json.dumps(entry, indent=1), flush=True)
@@ -245,12 +264,12 @@ def markdown(results: dict) -> str:
                          f"{f(p['object_miou'])} | {f(d['predicted_iou'])} -> {f(p['predicted_iou'])} | "
                          f"{d['in_front_share']:.0%} -> {p['in_front_share']:.0%} | {f(n['planned_gain'])} "
                          f"({f(n['random_gain_mean'])} / {f(n['random_gain_max'])}) |")
-    lines += ["", "| robot | plan s | planned views | dropped | synth / collect s (default + planned) |",
-              "|---|---|---|---|---|"]
+    lines += ["", "| robot | object | size m | plan s | planned views | dropped requests |",
+              "|---|---|---|---|---|---|"]
     for robot, entry in results["robots"].items():
-        t = entry["timings_s"]
-        lines.append(f"| {robot} | {entry['plan_seconds']} | {entry['planned_views']} | {entry['dropped']} | "
-                     f"{t['synth_default']} + {t['synth_planned']} / {t['collect_default']} + {t['collect_planned']} |")
+        for obj, o in entry["objects"].items():
+            lines.append(f"| {robot} | {obj} | {o['object_size_m']} | {o['plan_seconds']} | {o['planned_views']} | "
+                         f"{o['dropped']} |")
     return "\n".join(lines) + "\n"
 
 

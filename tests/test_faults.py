@@ -318,6 +318,24 @@ def test_an_engine_whose_every_worker_is_lost_for_good_stops_with_engine_failed(
             list(workers.map(double_or_die, frozenset({1}), range(4)))
 
 
+def test_inputs_a_node_cannot_read_as_the_driver_does_are_found_and_a_ray_run_no_node_can_read_is_refused(tmp_path):
+    from rslos3d.engines import EngineUnavailable, RayActors, check_inputs, input_digest
+
+    sweep_json = tmp_path / "sweep.json"
+    sweep_json.write_text("{}")
+    checked = [input_digest(sweep_json), (str(tmp_path / "rgb.png"), None)]
+    assert check_inputs(checked) == [f"cannot read {tmp_path / 'rgb.png'} (no such file)"]
+    (tmp_path / "rgb.png").write_bytes(b"png")
+    sweep_json.write_text("{ }")  # another copy of the data on that node
+    assert check_inputs(checked) == [f"{sweep_json} differs from the driver's copy"]
+    with pytest.raises(EngineUnavailable, match="no Ray node can read the inputs: .* left out: "
+                                                f"cannot read {tmp_path / 'gone.png'}"):
+        RayActors(1, 1, None, [(str(tmp_path / "gone.png"), None)])
+    import ray
+
+    assert not ray.is_initialized()  # the Ray it started went with it
+
+
 # ------------------------------------------------------------------------------------------------ 2. the disk
 def test_a_full_disk_stops_collect_with_its_exit_code_and_the_rerun_resumes(long_run, tmp_path, mount_tmpfs):
     data, reference = long_run

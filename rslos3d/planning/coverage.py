@@ -5,7 +5,7 @@ A surface point (gripper frame) is observed from a view when it faces the camera
 camera's ray meets (the surface's own ray casting scene) and no link of the robot lies before it (the robot's
 meshes rendered at ``score_width_px``). An output's object is known by its fused model (``OUT/clouds``); what no
 view saw of it is not in the model, so the surface counted is the model's convex hull, which closes over every
-side nobody has seen (the grasped part too).
+side nobody has seen (the grasped part too); the next best views are chosen by how much better they see it.
 """
 
 from __future__ import annotations
@@ -49,17 +49,25 @@ def surface_samples(vertices: np.ndarray, faces: np.ndarray, count: int, seed: i
 def observed_by(planner: Planner, views: Views, points: np.ndarray, normals: np.ndarray,
                 scene: o3d.t.geometry.RaycastingScene) -> np.ndarray:
     """(B, P) bool: which surface points (P, 3) each view of ``views`` observes (the module docstring)."""
+    return incidence_by(planner, views, points, normals, scene) > np.cos(np.radians(planner.config.max_incidence_deg))
+
+
+def incidence_by(planner: Planner, views: Views, points: np.ndarray, normals: np.ndarray,
+                 scene: o3d.t.geometry.RaycastingScene) -> np.ndarray:
+    """(B, P) float: the cosine of the angle between each surface point's normal and the direction to the camera of
+    each view, where the view observes the point (``observed_by``); 0 where it does not."""
     config = planner.config
     camera = planner.robot.camera
     low = camera.resized(config.score_width_px, max(1, round(camera.height * config.score_width_px / camera.width)))
     cos_max = np.cos(np.radians(config.max_incidence_deg))
-    seen = np.zeros((len(views.object_camera_m), len(points)), bool)
+    seen = np.zeros((len(views.object_camera_m), len(points)))
     for b in range(len(seen)):
         T_gripper_camera = inv_T(views.T_base_gripper[b]) @ views.T_base_camera[b]
         eye = T_gripper_camera[:3, 3]
         towards = eye - points
         distance = np.linalg.norm(towards, axis=1)
-        facing = np.sum(normals * towards, axis=1) > cos_max * distance
+        cosine = np.sum(normals * towards, axis=1) / np.maximum(distance, 1e-9)
+        facing = cosine > cos_max
         p = (points - eye) @ T_gripper_camera[:3, :3]  # camera frame
         z = np.maximum(p[:, 2], 1e-6)
         u = low.K[0, 0] * p[:, 0] / z + low.K[0, 2]
@@ -78,41 +86,45 @@ def observed_by(planner: Planner, views: Views, points: np.ndarray, normals: np.
                                   views.T_base_camera[b], low, within=box)
             robot_depth = render.depth_m[vv, uu]
             first &= ~(np.isfinite(robot_depth) & (robot_depth < z[index] - 0.01))
-        seen[b, index[first]] = True
+        seen[b, index[first]] = cosine[index[first]]
     return seen
 
 
 def next_best_views(planner: Planner, recorded: np.ndarray, points: np.ndarray, normals: np.ndarray,
                     scene: o3d.t.geometry.RaycastingScene, count: int) -> Plan:
-    """The ``count`` views that observe the most of the surface (``points``, ``normals``, gripper frame) that the
-    ``recorded`` configurations (F, n) did not: among the feasible samples and the views the IK reaches (as
-    ``plan_sweep`` finds them), chosen greedily by the unobserved points each adds, ordered for a short path.
-    ``Plan.coverage``: the observed share before and after."""
+    """The ``count`` views that add the most to how well the surface (``points``, ``normals``, gripper frame) is
+    observed, after the ``recorded`` configurations (F, n): among the feasible samples and the views the IK reaches
+    for directions facing the unobserved points, chosen greedily, ordered for a short path.
+
+    How well a point is observed: the best cosine of its incidence over the views that observe it (``incidence_by``),
+    so a view adds most where nothing saw the surface and something where it was seen only at a grazing angle (the
+    hull's faces over what nobody saw are seen so from many views). ``Plan.coverage``: the observed share (points
+    observed within ``max_incidence_deg``) before and after; each view's ``new_surface_share``: the points it
+    observes first."""
     import time
 
     start = time.perf_counter()
     config = planner.config
     rng = np.random.default_rng(config.seed)
-    before = observed_by(planner, planner.robot.views(recorded), points, normals, scene).any(axis=0) \
-        if len(recorded) else np.zeros(len(points), bool)
-    pool, dropped, feasible = candidate_views(planner, rng, unseen_directions(normals[~before],
+    cos_max = np.cos(np.radians(config.max_incidence_deg))
+    best = incidence_by(planner, planner.robot.views(recorded), points, normals, scene).max(axis=0) \
+        if len(recorded) else np.zeros(len(points))
+    before = best > cos_max
+    pool, dropped, feasible = candidate_views(planner, rng, unseen_directions(normals[best < 0.5],
                                                                               config.targets_per_view * count))
-    views = [v.joints for v in pool]
-    seen = observed_by(planner, planner.robot.views(np.stack(views)), points, normals, scene) if views else \
-        np.zeros((0, len(points)), bool)
+    incidence = incidence_by(planner, planner.robot.views(np.stack([v.joints for v in pool])), points, normals,
+                             scene) if pool else np.zeros((0, len(points)))
     chosen: list[PlannedView] = []
-    covered = before.copy()
     for _ in range(min(count, len(pool))):
-        gain = (seen & ~covered).sum(axis=1)
-        best = int(gain.argmax())
-        if gain[best] == 0:
-            break
-        chosen.append(replace(pool[best], new_surface_share=float(gain[best] / len(points))))
-        covered |= seen[best]
-        seen[best] = False
+        gain = np.maximum(incidence - best, 0.0).sum(axis=1)
+        pick = int(gain.argmax())
+        new = (incidence[pick] > cos_max) & (best <= cos_max)
+        chosen.append(replace(pool[pick], new_surface_share=float(new.mean())))
+        best = np.maximum(best, incidence[pick])
+        incidence[pick] = 0.0
     ordered = order_for_path(chosen)
     coverage = {"points": len(points), "observed_before": round(float(before.mean()), 4),
-                "observed_after": round(float(covered.mean()), 4)}
+                "observed_after": round(float((best > cos_max).mean()), 4)}
     return Plan(tuple(ordered), tuple(dropped), planner.path(ordered), feasible, time.perf_counter() - start, coverage)
 
 

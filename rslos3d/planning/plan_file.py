@@ -43,10 +43,10 @@ def plan_document(plan: Plan, planner: Planner, source: dict | None = None) -> d
             target = {"direction_gripper": rounded(view.target_direction_gripper),
                       "position_error_mm": round(view.position_error_m * 1000, 4),
                       "direction_error_deg": round(view.direction_error_deg, 4)}
-        entry = {"joints": dict(zip(names, rounded(view.joints, 8))), "T_base_gripper": rounded(view.T_base_gripper),
-                 "T_base_camera": rounded(view.T_base_camera), "object_camera_m": rounded(view.object_camera_m),
-                 "direction_gripper": rounded(view.direction_gripper), "quality": view.quality.to_dict(),
-                 "target": target}
+        entry: dict[str, object] = {
+            "joints": dict(zip(names, rounded(view.joints, 8))), "T_base_gripper": rounded(view.T_base_gripper),
+            "T_base_camera": rounded(view.T_base_camera), "object_camera_m": rounded(view.object_camera_m),
+            "direction_gripper": rounded(view.direction_gripper), "quality": view.quality.to_dict(), "target": target}
         if view.new_surface_share is not None:
             entry["new_surface_share"] = round(view.new_surface_share, 4)
         views.append(entry)

@@ -147,8 +147,10 @@ class Planner:
         targets_camera[:, 2] = np.clip(seed_views.distance_m, *config.distance_m)  # the image centre, its distance
         q, position_error, direction_error = self.robot.solve(seeds, targets_camera, directions, config)
         views, qualities, reasons = self.assess(q)
-        reached, dropped = [], []
+        reached: list[PlannedView] = []
+        dropped: list[Dropped] = []
         for b in range(len(q)):
+            reason: str | None
             if position_error[b] > config.ik_position_tolerance_m or direction_error[b] > \
                     config.ik_direction_tolerance_deg:
                 reason = (f"not reachable: the nearest configuration found leaves the object "

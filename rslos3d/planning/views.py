@@ -6,7 +6,8 @@ within the distance band. The robot's meshes are ray cast into the disc's box at
 whose link lies nearer than the sphere's front hides the object (``occluded_share``); one whose link lies beyond the
 sphere's centre has the object in front of that link (``in_front_share``: labels fail there, the object has no
 static background behind it: the palm right behind it counts, as it does in the labels); disc pixels without a
-link are background (``background_share``; a link between the front and the centre is the hand holding it). The score, in [0, 1]::
+link are background (``background_share``; a link between the front and the centre is the hand holding it). The
+score, in [0, 1]::
 
     score = min(1, object_px / target_object_px) ** 0.5 * (1 - occluded_share) * (1 - in_front_share)
 """
