@@ -74,7 +74,7 @@ def _plan(args: argparse.Namespace) -> int:
     if args.source is None:
         raise InputError(None, "source", "a dataset or sweep folder or a URDF file (or --from OUT --sweep S)")
     robot, camera, gripper = _robot_of(args.source, args.camera, args.gripper_link)
-    grasp = np.array(args.grasp_point) if args.grasp_point else _grasp_point(robot, gripper)
+    grasp = np.array(args.grasp_point) if args.grasp_point else _grasp_point(robot, gripper, config.object_size_m)
     planner = make_planner(PlanRobot.of(robot, camera, gripper, grasp), config, boxes)
     plan = plan_sweep(planner, _say)
     _report(write_plan(args.out, plan_document(plan, planner)), plan, config)
@@ -135,16 +135,20 @@ def _robot_of(source: Path, camera_path: Path | None, gripper: str | None) -> tu
     return robot, camera, gripper or sweep.robot.gripper_link
 
 
-def _grasp_point(robot: RobotModel, gripper: str) -> np.ndarray:
-    """synth's grasp point (the robot's synth profile, shipped or derived) where it is for this gripper, else 8 cm
-    along the gripper's z (collect's held region, ``ForegroundConfig.grasp_offset_m``)."""
+def _grasp_point(robot: RobotModel, gripper: str, size_m: float) -> np.ndarray:
+    """The held object's centre in the gripper frame: synth's grasp point (the robot's synth profile, shipped or
+    derived, where it is for this gripper), moved along the approach axis by how far an object ``size_m`` across
+    reaches past the fingers (half its size less their length: a gripper holds a long object by its end, the rest
+    beyond the fingertips, as synth places it); else 8 cm along the gripper's z (collect's held region,
+    ``ForegroundConfig.grasp_offset_m``)."""
     from .foreground import ForegroundConfig
     from .synth.profile import profile_for
 
     profile = profile_for(robot)
-    if profile.gripper_link == gripper:
-        return np.array(profile.grasp_point_gripper_m)
-    return np.array([0.0, 0.0, ForegroundConfig().grasp_offset_m])
+    if profile.gripper_link != gripper:
+        return np.array([0.0, 0.0, ForegroundConfig().grasp_offset_m])
+    approach = np.array(profile.approach_axis_gripper)
+    return np.array(profile.grasp_point_gripper_m) + approach * max(0.0, size_m / 2 - profile.finger_length_m)
 
 
 def _cloud_of(out: Path, sweep: str) -> np.ndarray:
@@ -188,6 +192,8 @@ def _report(paths: tuple[Path, Path], plan: Plan, config: PlanConfig) -> None:
     collisions = [s for s in plan.path if s.collision]
     print(f"path: {sum(s.joint_distance for s in plan.path):.2f} (rad + m) over {len(plan.path)} motions, "
           + (f"{len(collisions)} with a collision (see PLAN.json's path)" if collisions else "collision-free"))
+    if plan.rejected_samples and plan.feasible_samples < config.candidates // 10:
+        print("samples not feasible: " + "; ".join(f"{n} {kind}" for kind, n in plan.rejected_samples.items()))
     if len(plan.views) < config.views:
         print(f"warning: only {len(plan.views)} usable views found (asked {config.views}): more --candidates, "
               "a wider --distance band or a smaller --object-size may find more", file=sys.stderr)

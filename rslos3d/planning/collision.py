@@ -7,7 +7,8 @@ sampled at ``PlanConfig.surface_points_per_link`` points; two links collide wher
 only where their bounding spheres meet. Pairs never checked: links joined by a fixed joint or by one joint
 (adjacent), the gripper's own links (the fingers close on the object), and pairs in contact in nearly every random
 configuration (``always_colliding_share``, as MoveIt's Setup Assistant disables them). The held object is a sphere
-of ``object_size_m`` at the grasp point; it may touch the gripper's links only. A deep overlap that puts no surface
+of ``object_size_m`` at the grasp point; it may touch the gripper's links, and the links it touches in nearly every
+random configuration (the wrist behind a large object's grip), no others. A deep overlap that puts no surface
 point of either link near the other's surface (a small link wholly inside a large one) is not seen.
 """
 
@@ -95,12 +96,9 @@ class CollisionModel:
         if held is not None:
             centre, radius = held
             for i in range(len(self.links)):
-                if i in self.hand or np.linalg.norm(centres[i] - centre) > self.radii_m[i] + radius:
+                if i in self.hand or not self._held_touches(T, centres, i, centre, radius):
                     continue
-                local = (np.asarray(centre) - T[i][:3, 3]) @ T[i][:3, :3]
-                distance = self.scenes[i].compute_distance(o3d.core.Tensor(local[None].astype(np.float32))).numpy()
-                if distance[0] < radius:
-                    return f"the held object hits {self.links[i]}"
+                return f"the held object hits {self.links[i]}"
         for box in boxes:
             for i, t in enumerate(T):
                 points = self.points_link[i] @ t[:3, :3].T + t[:3, 3]
@@ -109,6 +107,15 @@ class CollisionModel:
             if held is not None and box.distance_m(np.asarray(held[0])[None])[0] < held[1]:
                 return f"the held object hits {box.name}"
         return None
+
+    def _held_touches(self, T: list[np.ndarray], centres: np.ndarray, i: int, centre: np.ndarray,
+                      radius: float) -> bool:
+        """Whether the held object's sphere (``centre`` (3,) base frame, ``radius`` m) reaches link i's surface."""
+        if np.linalg.norm(centres[i] - centre) > self.radii_m[i] + radius:
+            return False
+        local = (np.asarray(centre) - T[i][:3, 3]) @ T[i][:3, :3]
+        distance = self.scenes[i].compute_distance(o3d.core.Tensor(local[None].astype(np.float32))).numpy()
+        return bool(distance[0] < radius)
 
     def _touch(self, T: list[np.ndarray], i: int, j: int) -> bool:
         """Whether a surface point of link i lies within the clearance of link j's surface."""
@@ -122,9 +129,11 @@ class CollisionModel:
 
 
 def collision_model(robot: RobotModel, mesh: RobotMesh, gripper_link: str, config: PlanConfig,
-                    sample: np.ndarray) -> CollisionModel:
+                    sample: np.ndarray, held_gripper_m: np.ndarray | None = None) -> CollisionModel:
     """The links of ``mesh`` ready for checks; ``sample``: random configurations (B, n) that find the pairs always in
-    contact (``config.collision_samples`` of them are used)."""
+    contact (``config.collision_samples`` of them are used), and the links the held object (its centre
+    ``held_gripper_m`` (3,) in the gripper frame, ``object_size_m`` across) touches in nearly all of them (the wrist
+    behind a large object's grip): those it may touch, as the gripper's own links."""
     import trimesh
 
     rng = np.random.default_rng(config.seed)
@@ -169,8 +178,19 @@ def collision_model(robot: RobotModel, mesh: RobotMesh, gripper_link: str, confi
             if model._touch(T, i, j) or model._touch(T, j, i):
                 counts[(i, j)] += 1
     kept = tuple(p for p in candidates if counts[p] < config.always_colliding_share * len(configurations))
+    hand = set(model.hand)
+    if held_gripper_m is not None:
+        touches = np.zeros(len(links))
+        for b in range(len(configurations)):
+            T = [T_all[link][b] for link in links]
+            centres = np.stack([t[:3, :3] @ c + t[:3, 3] for t, c in zip(T, model.centres_link)])
+            G = T_all[gripper_link][b]
+            centre = G[:3, :3] @ held_gripper_m + G[:3, 3]
+            for i in range(len(links)):
+                touches[i] += model._held_touches(T, centres, i, centre, config.object_size_m / 2)
+        hand |= {i for i in range(len(links)) if touches[i] >= config.always_colliding_share * len(configurations)}
     return CollisionModel(model.links, model.points_link, model.scenes, model.centres_link, model.radii_m, kept,
-                          model.hand, model.clearance_m)
+                          frozenset(hand), model.clearance_m)
 
 
 def _rigid_bodies(robot: RobotModel) -> dict[str, int]:

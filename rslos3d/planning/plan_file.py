@@ -62,6 +62,7 @@ def plan_document(plan: Plan, planner: Planner, source: dict | None = None) -> d
         "dropped": [{"direction_gripper": rounded(d.direction_gripper), "reason": d.reason} for d in plan.dropped],
         "path": [asdict(step) for step in plan.path],
         "feasible_samples": plan.feasible_samples,
+        "rejected_samples": plan.rejected_samples,
         "config": asdict(planner.config),
         "seconds": round(plan.seconds, 2),
     }

@@ -64,7 +64,9 @@ class Dropped:
         for words, kind in (("out of reach", "out of reach"), ("not reachable", "not reachable (IK)"),
                             ("links hide", "hidden by links"), ("in front of the robot", "in front of links"),
                             ("self-collision", "self-collision"), ("hits", "collision (object or scene)"),
-                            ("joint limits", "joint limits")):
+                            ("joint limits", "joint limits"), ("behind the camera", "behind the camera"),
+                            ("outside [", "outside the distance band"), ("leaves the image", "outside the image"),
+                            ("px at 640", "too small")):
             if words in self.reason:
                 return kind
         return self.reason.split(":")[0]
@@ -91,6 +93,8 @@ class Plan:
     seconds: float
     coverage: dict | None = None
     """Next best views: the observed share of the model's surface before and after them."""
+    rejected_samples: dict[str, int] | None = None
+    """Why the sampled configurations that are not feasible are not, by kind (``Dropped.kind``), most first."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,11 +135,18 @@ class Planner:
             reasons.append(reason)
         return views, qualities, reasons
 
-    def feasible(self, rng: np.random.Generator) -> tuple[np.ndarray, Views, list[ViewQuality]]:
-        """The feasible samples: configurations (F, n), their views and qualities."""
+    def feasible(self, rng: np.random.Generator, rejected: dict[str, int] | None = None
+                 ) -> tuple[np.ndarray, Views, list[ViewQuality]]:
+        """The feasible samples: configurations (F, n), their views and qualities; ``rejected`` counts why the others
+        are not (by ``Dropped.kind``)."""
         q = self.robot.sample(self.config.candidates, rng)
         views, qualities, reasons = self.assess(q)
         keep = [b for b, reason in enumerate(reasons) if reason is None]
+        if rejected is not None:
+            for reason in reasons:
+                if reason is not None:
+                    kind = Dropped(np.zeros(3), reason).kind
+                    rejected[kind] = rejected.get(kind, 0) + 1
         return q[keep], _take(views, keep), [qualities[b] for b in keep]  # type: ignore[misc]
 
     def reach(self, seeds: np.ndarray, seed_views: Views, directions: np.ndarray
@@ -194,7 +205,8 @@ def plan_sweep(planner: Planner, progress: Callable[[str], None] | None = None) 
     rng = np.random.default_rng(config.seed)
     say = progress or (lambda _: None)
     say(f"sampling {config.candidates} configurations")
-    q, views, qualities = planner.feasible(rng)
+    rejected: dict[str, int] = {}
+    q, views, qualities = planner.feasible(rng, rejected)
     say(f"{len(q)} feasible; solving {config.targets_per_view * config.views} requested views")
     directions = fibonacci_sphere(config.targets_per_view * config.views)
     if len(q):
@@ -206,7 +218,8 @@ def plan_sweep(planner: Planner, progress: Callable[[str], None] | None = None) 
                                   views.direction_gripper[b], qualities[b]) for b in range(len(q))]
     chosen = spread(pool, config.views)
     ordered = order_for_path([pool[i] for i in chosen])
-    return Plan(tuple(ordered), tuple(dropped), planner.path(ordered), len(q), time.perf_counter() - start)
+    return Plan(tuple(ordered), tuple(dropped), planner.path(ordered), len(q), time.perf_counter() - start,
+                rejected_samples=dict(sorted(rejected.items(), key=lambda kv: -kv[1])))
 
 
 def reach_directions(planner: Planner, q: np.ndarray, views: Views, directions: np.ndarray
@@ -291,5 +304,6 @@ def make_planner(robot: PlanRobot, config: PlanConfig, boxes: Sequence[Box] = ()
     collisions = None
     if mesh is not None:
         sample = robot.sample(config.collision_samples, np.random.default_rng(config.seed + 1))
-        collisions = collision_model(robot.robot, mesh, robot.gripper_link, config, sample)
+        collisions = collision_model(robot.robot, mesh, robot.gripper_link, config, sample,
+                                     robot.grasp_point_gripper_m)
     return Planner(robot, mesh, collisions, tuple(boxes), config)
