@@ -67,6 +67,9 @@ class PlanConfig:
     max_incidence_deg: float = 75.0
     """A surface point counts as observed from a camera within this angle of its normal (coverage, next best
     views)."""
+    nbv_incidence_weight: float = 0.25
+    """Next best views: the weight of how much better a view sees the points already observed, against the points it
+    observes first (one each); chosen on bench_plan's development objects."""
     coverage_points: int = 1500
     """Points sampled on an object's surface (its model's convex hull) to count coverage."""
     seed: int = 0
@@ -77,7 +80,7 @@ class PlanConfig:
         near, far = self.distance_m
         if not (0 < near < far):
             raise ConfigError(self, "distance_m", "(near, far) metres with 0 < near < far", self.distance_m)
-        for name in ("image_margin_px", "min_object_px", "collision_clearance_m", "ik_damping"):
+        for name in ("image_margin_px", "min_object_px", "collision_clearance_m", "ik_damping", "nbv_incidence_weight"):
             check_number(self, name, getattr(self, name), 0)
         for name in ("max_occluded_share", "max_in_front_share"):
             check_number(self, name, getattr(self, name), 0, 1)

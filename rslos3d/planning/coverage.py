@@ -96,11 +96,11 @@ def next_best_views(planner: Planner, recorded: np.ndarray, points: np.ndarray, 
     observed, after the ``recorded`` configurations (F, n): among the feasible samples and the views the IK reaches
     for directions facing the unobserved points, chosen greedily, ordered for a short path.
 
-    How well a point is observed: the best cosine of its incidence over the views that observe it (``incidence_by``),
-    so a view adds most where nothing saw the surface and something where it was seen only at a grazing angle (the
-    hull's faces over what nobody saw are seen so from many views). ``Plan.coverage``: the observed share (points
-    observed within ``max_incidence_deg``) before and after; each view's ``new_surface_share``: the points it
-    observes first."""
+    A view's gain: the points it observes that no view did, plus ``nbv_incidence_weight`` times the sum of how much
+    better it sees each point (the gain in its best incidence cosine, ``incidence_by``: the hull's faces over what
+    nobody saw are seen at grazing angles from many views), so the choice never stops short of ``count``.
+    ``Plan.coverage``: the observed share (points observed within ``max_incidence_deg``) before and after; each
+    view's ``new_surface_share``: the points it observes first."""
     import time
 
     start = time.perf_counter()
@@ -116,7 +116,8 @@ def next_best_views(planner: Planner, recorded: np.ndarray, points: np.ndarray, 
                              scene) if pool else np.zeros((0, len(points)))
     chosen: list[PlannedView] = []
     for _ in range(min(count, len(pool))):
-        gain = np.maximum(incidence - best, 0.0).sum(axis=1)
+        newly = ((incidence > cos_max) & (best <= cos_max)).sum(axis=1)
+        gain = newly + config.nbv_incidence_weight * np.maximum(incidence - best, 0.0).sum(axis=1)
         pick = int(gain.argmax())
         new = (incidence[pick] > cos_max) & (best <= cos_max)
         chosen.append(replace(pool[pick], new_surface_share=float(new.mean())))
