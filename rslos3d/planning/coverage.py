@@ -123,7 +123,7 @@ def next_best_views(planner: Planner, recorded: np.ndarray, points: np.ndarray, 
         chosen.append(replace(pool[pick], new_surface_share=float(new.mean())))
         best = np.maximum(best, incidence[pick])
         incidence[pick] = 0.0
-    ordered = order_for_path(chosen)
+    ordered = planner.free_order(order_for_path(chosen))
     coverage = {"points": len(points), "observed_before": round(float(before.mean()), 4),
                 "observed_after": round(float((best > cos_max).mean()), 4)}
     return Plan(tuple(ordered), tuple(dropped), planner.path(ordered), feasible, time.perf_counter() - start, coverage)

@@ -14,14 +14,16 @@
 4. N views are chosen among those reached: first the best scored, then each time the one furthest (in viewing
    direction) from those chosen, weighted by its score (``0.5 + 0.5 score``).
 5. They are ordered for a short path (nearest neighbour in joint space, improved by 2-opt) from the first
-   configuration, and each step between consecutive views is checked for collisions every ``path_step``.
+   configuration, and each motion between consecutive views is checked for collisions every ``path_step``; one that
+   collides is avoided by swapping the view after it with a later one where that frees the motions (``free_order``),
+   else reported in ``Plan.path``.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -182,20 +184,38 @@ class Planner:
 
     def path(self, ordered: Sequence[PlannedView]) -> tuple[PathStep, ...]:
         """Each motion between consecutive views, checked every ``path_step`` (the held object included)."""
-        steps = []
+        return tuple(replace(self.motion(ordered[i], ordered[i + 1]), start=i, end=i + 1)
+                     for i in range(len(ordered) - 1))
+
+    def motion(self, a_view: PlannedView, b_view: PlannedView) -> PathStep:
+        """The straight joint-space motion from one view to another, checked every ``path_step``."""
+        a, b = a_view.joints, b_view.joints
+        count = max(2, int(np.ceil(np.abs(b - a).max() / self.config.path_step)) + 1)
+        q = a[None] + np.linspace(0.0, 1.0, count)[:, None] * (b - a)[None]
+        views = self.robot.views(q)
+        collision = None
+        for s in range(1, count - 1):
+            collision = self.collision(views, s)
+            if collision is not None:
+                collision = f"{collision} at {s / (count - 1):.0%} of the way"
+                break
+        return PathStep(0, 1, count, float(np.abs(b - a).sum()), collision)
+
+    def free_order(self, ordered: list[PlannedView]) -> list[PlannedView]:
+        """``ordered`` with each motion that collides replaced where another order avoids it: the view after it is
+        swapped with a later one whose motions in and out are free (the first found); what no swap frees stays, and
+        ``path`` reports it."""
+        ordered = list(ordered)
         for i in range(len(ordered) - 1):
-            a, b = ordered[i].joints, ordered[i + 1].joints
-            count = max(2, int(np.ceil(np.abs(b - a).max() / self.config.path_step)) + 1)
-            q = a[None] + np.linspace(0.0, 1.0, count)[:, None] * (b - a)[None]
-            views = self.robot.views(q)
-            collision = None
-            for s in range(1, count - 1):
-                collision = self.collision(views, s)
-                if collision is not None:
-                    collision = f"{collision} at {s / (count - 1):.0%} of the way"
+            if self.motion(ordered[i], ordered[i + 1]).collision is None:
+                continue
+            for j in range(i + 2, len(ordered)):
+                trial = ordered[:i + 1] + [ordered[j]] + ordered[i + 2:j] + [ordered[i + 1]] + ordered[j + 1:]
+                touched = {i, i + 1, j - 1, j} & set(range(len(trial) - 1))
+                if all(self.motion(trial[k], trial[k + 1]).collision is None for k in sorted(touched)):
+                    ordered = trial
                     break
-            steps.append(PathStep(i, i + 1, count, float(np.abs(b - a).sum()), collision))
-        return tuple(steps)
+        return ordered
 
 
 def plan_sweep(planner: Planner, progress: Callable[[str], None] | None = None) -> Plan:
@@ -217,7 +237,7 @@ def plan_sweep(planner: Planner, progress: Callable[[str], None] | None = None) 
     pool = reached + [PlannedView(q[b], views.T_base_gripper[b], views.T_base_camera[b], views.object_camera_m[b],
                                   views.direction_gripper[b], qualities[b]) for b in range(len(q))]
     chosen = spread(pool, config.views)
-    ordered = order_for_path([pool[i] for i in chosen])
+    ordered = planner.free_order(order_for_path([pool[i] for i in chosen]))
     return Plan(tuple(ordered), tuple(dropped), planner.path(ordered), len(q), time.perf_counter() - start,
                 rejected_samples=dict(sorted(rejected.items(), key=lambda kv: -kv[1])))
 
