@@ -15,6 +15,7 @@ from pathlib import Path
 
 from .bop import SPLITS, BopConfig, export_bop
 from .cli import EXIT_OK, add_sweeps_argument, run_cli
+from .lock import OutputLock
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,7 +47,9 @@ def main(argv: list[str] | None = None) -> int:
 def _export(args: argparse.Namespace) -> int:
     config = BopConfig(split=args.split, objects=tuple(args.objects) if args.objects else None,
                        min_pose_iou=args.min_pose_iou, min_predicted_iou=args.min_predicted_iou)
-    summary = export_bop(args.out, args.folder, config, args.sweeps)
+    # The folder written is held (OUT itself for the default OUT/bop: not while a collect writes it).
+    with OutputLock(args.folder or args.out, "python -m rslos3d.export_bop"):
+        summary = export_bop(args.out, args.folder, config, args.sweeps)
     fmt = lambda v, p=3: "-" if v is None else f"{v:.{p}f}"  # noqa: E731
     print(f"{len(summary.objects)} objects, {len(summary.scenes)} scenes, {summary.frames} frames -> {summary.folder}")
     print(f"poses: model at the exported pose vs mask_visib mean IoU {fmt(summary.mean_pose_iou)}, median depth "

@@ -18,6 +18,7 @@ from pathlib import Path
 from .cli import EXIT_OK, add_sweeps_argument, run_cli
 from .coco import HOLE_MODES, IMAGE_MODES, SOURCES, SPLITS, CocoConfig, export_coco
 from .coco_eval import score_against_gt
+from .lock import OutputLock
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -70,8 +71,9 @@ def _export(args: argparse.Namespace) -> int:
                         val_fraction=args.val_fraction, seed=args.seed, images=args.images,
                         include_robot=args.include_robot, source=args.source, min_area_px=args.min_area,
                         folder=args.folder, min_predicted_iou=args.min_predicted_iou)
-    summary = export_coco(args.out, config, args.sweeps)
-    scores = score_against_gt(summary, args.out, config, args.sweeps) if args.score_gt else None
+    with OutputLock(args.out, "python -m rslos3d.export_coco"):  # not while a collect (or export) writes OUT
+        summary = export_coco(args.out, config, args.sweeps)
+        scores = score_against_gt(summary, args.out, config, args.sweeps) if args.score_gt else None
     print(f"{summary.train_images} train + {summary.val_images} val images, {summary.annotations} instances of "
           f"{len(summary.categories)} categories ({', '.join(summary.categories)}) -> {summary.folder}")
     if summary.rle_for_holes:

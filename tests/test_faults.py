@@ -87,8 +87,9 @@ FAULTS = {
         "writable output folder (the file system is mounted read-only), then run the same command again: it resumes "
         "where it stopped"),
     "locked": Fault(
-        "a second `collect` on an output folder a live run holds", "refused before torch or Open3D is imported, "
-        "naming the holder (`OUT/rslos3d.lock`: pid, host, command, a lease refreshed every 5 s)", EXIT_LOCKED,
+        "a second `collect` (or `export_coco`, `export_bop`) on an output folder a live run holds",
+        "refused (`collect`: before torch or Open3D is imported), naming the holder (`OUT/rslos3d.lock`: pid, host, "
+        "command, a lease refreshed every 5 s)", EXIT_LOCKED,
         "error: <OUT> is in use by another run: python -m rslos3d.collect ... (pid <PID> on host <HOST>, started ..., "
         "lock refreshed <N> s ago); wait for it to end or use another output folder"),
     "stale lock": Fault(
@@ -432,16 +433,34 @@ def test_a_second_collect_on_a_busy_output_is_refused_and_a_dead_holders_lock_ta
 
 def _lock_file(out: Path, **fields) -> None:
     now = time.time()
-    holder = {"format": "rslos3d.lock/1", "pid": os.getpid(), "host": socket.gethostname(), "command": "collect",
+    holder = {"format": "rslos3d.lock/1", "pid": os.getpid(), "host": socket.gethostname(),
+              "command": "python -m rslos3d.collect DATA --out OUT",
               "started": now, "refreshed": now, "token": "0123456789abcdef", "process_start": None, **fields}
     out.mkdir(parents=True, exist_ok=True)
     (out / LOCK_FILE).write_text(json.dumps(holder))
 
 
+@pytest.mark.parametrize("command", ["export_coco", "export_bop"])
+def test_an_export_into_a_folder_a_live_run_holds_is_refused(long_run, tmp_path, capsys, command):
+    from rslos3d.export_bop import main as export_bop_main
+    from rslos3d.export_coco import main as export_coco_main
+
+    out = tmp_path / "collected"
+    shutil.copytree(long_run[1], out, ignore=shutil.ignore_patterns("coco"))
+    _lock_file(out)  # held by this process's pid on this host: a live run
+    main = {"export_coco": export_coco_main, "export_bop": export_bop_main}[command]
+    assert main([str(out)]) == EXIT_LOCKED
+    assert FAULTS["locked"].says(capsys.readouterr().err)
+    assert not (out / "coco").exists() and not (out / "bop").exists()
+    (out / LOCK_FILE).unlink()
+    assert main([str(out)]) == 0 and not (out / LOCK_FILE).exists()
+
+
 def test_a_lock_of_another_host_holds_while_its_lease_is_fresh_and_is_taken_over_once_it_lapsed(tmp_path, capsys):
     out = tmp_path / "out"
     _lock_file(out, host="other-host", pid=1)
-    with pytest.raises(OutputLocked, match=r"in use by another run: collect \(pid 1 on host other-host"):
+    with pytest.raises(OutputLocked, match=r"in use by another run: python -m rslos3d.collect DATA --out OUT \(pid 1 "
+                                           r"on host other-host"):
         OutputLock(out, "test").acquire()
     _lock_file(out, host="other-host", pid=1, refreshed=time.time() - 61)
     with OutputLock(out, "test") as lock:
