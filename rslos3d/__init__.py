@@ -13,11 +13,12 @@ Architecture (one module per topic, one stage per module):
 - ``robot``      ``RobotModel``: pytorch-kinematics FK, camera pose, posed visual meshes
 - ``foreground``, ``refine``, ``objectmask``, ``robot_render``, ``fusion``, ``coco``, ``calibration``:
   the stages (pure functions over arrays); ``srn/`` the self-recognition network; ``bag/`` the bag import
-- ``engines``    where per-frame work runs (this process, local workers, Ray actors)
+- ``engines``    where per-frame work runs (this process, local workers, Ray actors); lost workers replaced
+- ``lock``, ``exits``  one run per output folder (a lease in OUT); the exit codes, SIGTERM as Ctrl-C
 - ``pipeline/``  ``collect``: config, one frame, journal, workers, the hand, calibration / time offset, the run;
   ``pipeline.report_markdown`` its reports; ``clouds`` its fusion step; ``pass2``, ``relabel``, ``object_model`` pass 2
 - ``collect``, ``train_srn``, ``evaluate``, ``export_coco``, ``export_bop``, ``view``, ``calib``, ``import_bag``,
-  ``synth``: the CLIs (docs/cli/)
+  ``synth``, ``plan``: the CLIs (docs/cli/); ``planning/`` the sweep planner (IK, collisions, views, next best views)
 - ``synth/``     the synthetic RGB-D sweep renderer (the embedded demo)
 
 docs/architecture.md lists every module.
