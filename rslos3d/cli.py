@@ -28,6 +28,7 @@ from .exits import (  # noqa: F401
     EXIT_TERMINATED,
     Terminated,
     sigterm_as_interrupt,
+    stopped,
 )
 from .lock import OutputLocked
 from .srn.augment import AUGMENT_MODES
@@ -63,10 +64,7 @@ def run_cli(body: Callable[[], int | None], *expected: type[Exception]) -> int:
         print(f"error: {OutputError(error.filename or '(a file)', error)}", file=sys.stderr)
         return EXIT_CANNOT_WRITE
     except KeyboardInterrupt as interrupt:
-        terminated = isinstance(interrupt, Terminated)
-        print(f"{'terminated (SIGTERM)' if terminated else 'interrupted'}: outputs written so far are whole; the same "
-              "command resumes", file=sys.stderr)
-        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
+        return stopped(interrupt, ": outputs written so far are whole; the same command resumes")
     return EXIT_OK if code is None else code
 
 

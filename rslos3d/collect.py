@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 
 from .errors import OutputError
-from .exits import EXIT_CANNOT_WRITE, EXIT_INTERRUPTED, EXIT_LOCKED, EXIT_TERMINATED, Terminated, sigterm_as_interrupt
+from .exits import EXIT_CANNOT_WRITE, EXIT_LOCKED, sigterm_as_interrupt, stopped
 from .lock import OutputLock, OutputLocked, output_argument
 
 
@@ -36,9 +36,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {error}", file=sys.stderr)
         return EXIT_CANNOT_WRITE
     except KeyboardInterrupt as interrupt:  # before collect_cli's own handling began (while it imported)
-        terminated = isinstance(interrupt, Terminated)
-        print(f"{'terminated (SIGTERM)' if terminated else 'interrupted'} before any work", file=sys.stderr)
-        return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
+        return stopped(interrupt, " before any work")
 
 
 if __name__ == "__main__":

@@ -286,6 +286,7 @@ class RayActors(Engine):
             if self._started:  # a Ray this engine started goes with it
                 ray.shutdown()
             raise
+        self._actor = ray.remote(num_cpus=threads, max_restarts=0, max_task_retries=0)(_Actor)  # the engine restarts
         self._slots = [self._new_actor(i) for i in range(workers)]
         self._restarts = [0] * workers
         self._turn = 0
@@ -323,8 +324,7 @@ class RayActors(Engine):
         return good
 
     def _new_actor(self, index: int) -> Any:
-        ray = self._ray
-        actor = ray.remote(num_cpus=self.threads, max_restarts=0, max_task_retries=0)(_Actor)
+        ray, actor = self._ray, self._actor
         if len(self._nodes) == len(self.events.nodes):  # every node can: Ray spreads the actors
             return actor.options(scheduling_strategy="SPREAD").remote(self.threads)
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -353,10 +353,8 @@ class RayActors(Engine):
     def _lost(self, handle: tuple[int, Any, Any], error: BaseException) -> str | None:
         """Whether ``error`` means the item's actor (or its node) was lost; if so the actor is replaced (once)."""
         exceptions = self._ray.exceptions
-        lost_types = (exceptions.RayActorError, exceptions.WorkerCrashedError, exceptions.ObjectLostError,
-                      exceptions.NodeDiedError) if hasattr(exceptions, "NodeDiedError") else (
-            exceptions.RayActorError, exceptions.WorkerCrashedError, exceptions.ObjectLostError)
-        if not isinstance(error, lost_types):
+        if not isinstance(error, (exceptions.RayActorError, exceptions.WorkerCrashedError, exceptions.ObjectLostError,
+                                  exceptions.NodeDiedError)):
             return None
         index, actor, _ = handle
         reason = str(error).strip().splitlines()[0][:200] if str(error).strip() else type(error).__name__

@@ -7,6 +7,7 @@ with these codes before it imports torch or Open3D. docs/cli/README.md lists the
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -31,6 +32,14 @@ EXIT_TERMINATED = 143
 class Terminated(KeyboardInterrupt):
     """SIGTERM, raised in the main thread: a ``KeyboardInterrupt``, so every clean-up a Ctrl-C runs (workers
     stopped, writes finished, the journal flushed) runs for it too."""
+
+
+def stopped(interrupt: KeyboardInterrupt, what: str) -> int:
+    """Says on stderr how the run stopped (``interrupted`` or ``terminated (SIGTERM)``, then ``what``) and returns
+    its exit code (``EXIT_INTERRUPTED`` / ``EXIT_TERMINATED``)."""
+    terminated = isinstance(interrupt, Terminated)
+    print(f"{'terminated (SIGTERM)' if terminated else 'interrupted'}{what}", file=sys.stderr)
+    return EXIT_TERMINATED if terminated else EXIT_INTERRUPTED
 
 
 @contextmanager

@@ -94,6 +94,21 @@ def assert_same_outputs(out: Path, reference: Path, temporaries_allowed: bool = 
         np.testing.assert_array_equal(cloud_points(out / ply), cloud_points(reference / ply))
 
 
+def check_generated_section(page: Path, start: str, end: str, lines: list[str], out_of_date: str) -> None:
+    """Asserts that ``page``'s text between the markers ``start`` and ``end`` is ``lines`` (a table a test generates);
+    with ``RSLOS3D_WRITE_DOCS=1`` rewrites it instead. ``out_of_date``: the assertion's message."""
+    import os
+
+    section = "\n".join([start, *lines, end])
+    text = page.read_text()
+    assert start in text and end in text, f"{page} has no markers {start!r} ... {end!r}"
+    current = text[text.index(start): text.index(end) + len(end)]
+    if os.environ.get("RSLOS3D_WRITE_DOCS") == "1":
+        page.write_text(text.replace(current, section))
+        return
+    assert current == section, out_of_date
+
+
 def lengthen_sweep(sweep: Path, repeats: int) -> None:
     """Repeats the sweep's frames ``repeats`` times under new ids (``<r:02d><id>``), images copied (a longer sweep
     from a short synthetic one, for runs long enough to disturb)."""

@@ -41,6 +41,7 @@ from rslos3d.planning.config import PlanConfig  # noqa: E402
 from rslos3d.planning.coverage import observed_by, surface_samples  # noqa: E402
 from rslos3d.planning.kinematics import PlanRobot  # noqa: E402
 from rslos3d.planning.planner import make_planner  # noqa: E402
+from rslos3d.planning.views import scoring_camera  # noqa: E402
 from rslos3d.robot import RobotModel  # noqa: E402
 from rslos3d.robot_render import render_robot  # noqa: E402
 from rslos3d.sweep import read_sweep  # noqa: E402
@@ -84,17 +85,33 @@ def run(command: list, log: Path) -> float:
     return time.perf_counter() - start
 
 
-def true_surface(sweep_root: Path, count: int) -> tuple[np.ndarray, np.ndarray, object, object]:
-    """Points, normals and the ray casting scene of a synthetic sweep's true object mesh in the gripper frame; the
-    mesh itself (vertices, faces) for the in-front test."""
+def true_mesh(sweep_root: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A synthetic sweep's true object mesh: vertices (V, 3) in the object's frame, faces (F, 3), T_gripper_object."""
     import trimesh
 
     data = json.loads((sweep_root / "sweep.json").read_text())["synth"]
     mesh = trimesh.load(sweep_root / data["object_mesh"], process=False)
-    T = np.array(data["T_gripper_object"])
-    vertices = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
-    points, normals, scene = surface_samples(vertices, np.asarray(mesh.faces), count)
-    return points, normals, scene, (vertices, np.asarray(mesh.faces))
+    return np.asarray(mesh.vertices), np.asarray(mesh.faces), np.array(data["T_gripper_object"])
+
+
+def in_gripper(sweep_root: Path) -> tuple[np.ndarray, np.ndarray]:
+    """The true mesh's vertices in the gripper frame and its faces."""
+    vertices, faces, T = true_mesh(sweep_root)
+    return vertices @ T[:3, :3].T + T[:3, 3], faces
+
+
+def sphere_diameter(vertices: np.ndarray) -> float:
+    """The diameter of the bounding sphere about the vertices' box centre, m."""
+    centre = (vertices.min(0) + vertices.max(0)) / 2
+    return float(2 * np.linalg.norm(vertices - centre, axis=1).max())
+
+
+def true_surface(sweep_root: Path, count: int) -> tuple[np.ndarray, np.ndarray, object, object]:
+    """Points, normals and the ray casting scene of a synthetic sweep's true object mesh in the gripper frame; the
+    mesh itself (vertices, faces) for the in-front test."""
+    vertices, faces = in_gripper(sweep_root)
+    points, normals, scene = surface_samples(vertices, faces, count)
+    return points, normals, scene, (vertices, faces)
 
 
 def in_front_share(planner, views, mesh_gripper) -> float:
@@ -104,15 +121,15 @@ def in_front_share(planner, views, mesh_gripper) -> float:
 
     vertices, faces = mesh_gripper
     camera = planner.robot.camera
-    low = camera.resized(160, max(1, round(camera.height * 160 / camera.width)))
+    low = scoring_camera(camera, planner.config)
+    rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(o3d.core.Tensor(low.K), o3d.core.Tensor(np.eye(4)),
+                                                              low.width, low.height)  # the same for every view
     counted = 0
     for b in range(len(views.object_camera_m)):
         T_camera_gripper = inv_T(views.T_base_camera[b]) @ views.T_base_gripper[b]
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(o3d.core.Tensor((vertices @ T_camera_gripper[:3, :3].T + T_camera_gripper[:3, 3])
                                             .astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-        rays = o3d.t.geometry.RaycastingScene.create_rays_pinhole(o3d.core.Tensor(low.K), o3d.core.Tensor(np.eye(4)),
-                                                                  low.width, low.height)
         depth = scene.cast_rays(rays)["t_hit"].numpy()
         on_object = np.isfinite(depth)
         if not on_object.any():
@@ -126,29 +143,18 @@ def in_front_share(planner, views, mesh_gripper) -> float:
 
 def object_size(sweep_root: Path) -> float:
     """The diameter of the bounding sphere (about the box centre) of a synthetic sweep's true object, m."""
-    import trimesh
-
-    data = json.loads((sweep_root / "sweep.json").read_text())["synth"]
-    vertices = np.asarray(trimesh.load(sweep_root / data["object_mesh"], process=False).vertices)
-    centre = (vertices.min(0) + vertices.max(0)) / 2
-    return float(2 * np.linalg.norm(vertices - centre, axis=1).max())
+    return sphere_diameter(true_mesh(sweep_root)[0])
 
 
 def planner_for(sweep_root: Path, config: PlanConfig):
-    sweep = read_sweep(sweep_root)
-    robot = RobotModel(sweep.robot.urdf)
-    data = json.loads((sweep_root / "sweep.json").read_text())["synth"]
-    import trimesh
-
-    mesh = trimesh.load(sweep_root / data["object_mesh"], process=False)
-    T = np.array(data["T_gripper_object"])
-    vertices = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
-    centre = (vertices.min(0) + vertices.max(0)) / 2
-    size = float(2 * np.linalg.norm(vertices - centre, axis=1).max())
     from dataclasses import replace
 
+    sweep = read_sweep(sweep_root)
+    robot = RobotModel(sweep.robot.urdf)
+    vertices, _ = in_gripper(sweep_root)
+    centre = (vertices.min(0) + vertices.max(0)) / 2
     return sweep, robot, make_planner(PlanRobot.of(robot, sweep.camera, sweep.robot.gripper_link, centre),
-                                      replace(config, object_size_m=size))
+                                      replace(config, object_size_m=sphere_diameter(vertices)))
 
 
 def sweep_figures(out: Path, sweep_root: Path, config: PlanConfig) -> dict:

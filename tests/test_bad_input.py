@@ -11,7 +11,6 @@ it is out of date.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -22,6 +21,7 @@ import pytest
 
 from rslos3d.collect import main as collect_main
 from rslos3d.import_bag import main as import_bag_main
+from rslos3d.testing import check_generated_section
 
 DOCS_PAGE = Path(__file__).resolve().parents[1] / "docs" / "robustness.md"
 """The page holding the generated bad-input table."""
@@ -170,13 +170,7 @@ def test_the_docs_table_is_generated_from_these_cases(dataset, tmp_path_factory,
         import_bag_main([str(bag), "--out", str(folder / "sweep")])
         line = capsys.readouterr().err.strip().replace(str(folder) + "/", "")
         rows.append(f"| {name} | `{line.replace('|', '/')}` |")
-    table = "\n".join([TABLE_START, *rows, TABLE_END])
-    text = DOCS_PAGE.read_text()
-    assert TABLE_START in text and TABLE_END in text, f"{DOCS_PAGE} has no bad-input table markers"
-    current = text[text.index(TABLE_START): text.index(TABLE_END) + len(TABLE_END)]
-    if os.environ.get("RSLOS3D_WRITE_DOCS") == "1":
-        DOCS_PAGE.write_text(text.replace(current, table))
-        return
-    assert current == table, "docs/robustness.md's bad-input table is out of date: RSLOS3D_WRITE_DOCS=1 pytest " \
-                             "tests/test_bad_input.py -k table rewrites it"
+    check_generated_section(DOCS_PAGE, TABLE_START, TABLE_END, rows,
+                            "docs/robustness.md's bad-input table is out of date: RSLOS3D_WRITE_DOCS=1 pytest "
+                            "tests/test_bad_input.py -k table rewrites it")
     assert len(CASES) + len(BAG_CASES) >= 25

@@ -183,8 +183,9 @@ class LabelledFrame:
 
 
 def write_frame(out: Path, files: dict[str, bytes]) -> None:
-    """Writes a frame's files (``LabelledFrame.files``, ``RelabelledFrame.files``) under ``out``, each atomically, in
-    the order given (the label first: a frame's label is what the journal vouches for)."""
+    """Writes a frame's files (``LabelledFrame.files``) under ``out``, each atomically, in the order given (the label
+    first: a frame's label is what the journal vouches for). Pass 2 hands each of its files to its writer thread
+    instead (``pass2.relabel_sweep``)."""
     for name, data in files.items():
         write_bytes_atomic(out / name, data)
 

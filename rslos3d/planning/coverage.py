@@ -19,6 +19,7 @@ from ..robot_render import render_robot
 from ..transforms import inv_T
 from .kinematics import Views
 from .planner import Dropped, Plan, PlannedView, Planner, fibonacci_sphere, order_for_path, reach_directions
+from .views import scoring_camera
 
 
 def hull_surface(points_gripper_m: np.ndarray, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray,
@@ -58,7 +59,7 @@ def incidence_by(planner: Planner, views: Views, points: np.ndarray, normals: np
     each view, where the view observes the point (``observed_by``); 0 where it does not."""
     config = planner.config
     camera = planner.robot.camera
-    low = camera.resized(config.score_width_px, max(1, round(camera.height * config.score_width_px / camera.width)))
+    low = scoring_camera(camera, config)
     cos_max = np.cos(np.radians(config.max_incidence_deg))
     seen = np.zeros((len(views.object_camera_m), len(points)))
     for b in range(len(seen)):

@@ -14,6 +14,7 @@ free nor moves a camera that shares joints with the arm (the demo robot's torso 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -81,7 +82,7 @@ class PlanRobot:
         return cls(robot, camera, gripper_link, np.asarray(grasp_point_gripper_m, float), moving, head_only,
                    robot.joint_vector(fixed or {}), lower, upper)
 
-    @property
+    @cached_property
     def index(self) -> np.ndarray:
         """Indices of ``moving`` in ``robot.joint_names``."""
         return np.array([self.robot.joint_names.index(j) for j in self.moving])

@@ -61,17 +61,22 @@ class Dropped:
 
     @property
     def kind(self) -> str:
-        """The reason's class, for counts: out of reach, not reachable (IK), hidden by links, in front of links,
-        self-collision, a collision with the object or the scene, joint limits."""
-        for words, kind in (("out of reach", "out of reach"), ("not reachable", "not reachable (IK)"),
-                            ("links hide", "hidden by links"), ("in front of the robot", "in front of links"),
-                            ("self-collision", "self-collision"), ("hits", "collision (object or scene)"),
-                            ("joint limits", "joint limits"), ("behind the camera", "behind the camera"),
-                            ("outside [", "outside the distance band"), ("leaves the image", "outside the image"),
-                            ("px at 640", "too small")):
-            if words in self.reason:
-                return kind
-        return self.reason.split(":")[0]
+        return reason_kind(self.reason)
+
+
+def reason_kind(reason: str) -> str:
+    """A reason's class, for counts: out of reach, not reachable (IK), hidden by links, in front of links,
+    self-collision, a collision with the object or the scene, joint limits, and the geometry's reasons (behind the
+    camera, outside the distance band or the image, too small)."""
+    for words, kind in (("out of reach", "out of reach"), ("not reachable", "not reachable (IK)"),
+                        ("links hide", "hidden by links"), ("in front of the robot", "in front of links"),
+                        ("self-collision", "self-collision"), ("hits", "collision (object or scene)"),
+                        ("joint limits", "joint limits"), ("behind the camera", "behind the camera"),
+                        ("outside [", "outside the distance band"), ("leaves the image", "outside the image"),
+                        ("px at 640", "too small")):
+        if words in reason:
+            return kind
+    return reason.split(":")[0]
 
 
 @dataclass(frozen=True)
@@ -147,7 +152,7 @@ class Planner:
         if rejected is not None:
             for reason in reasons:
                 if reason is not None:
-                    kind = Dropped(np.zeros(3), reason).kind
+                    kind = reason_kind(reason)
                     rejected[kind] = rejected.get(kind, 0) + 1
         return q[keep], _take(views, keep), [qualities[b] for b in keep]  # type: ignore[misc]
 

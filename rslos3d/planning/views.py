@@ -43,6 +43,12 @@ class ViewQuality:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
 
 
+def scoring_camera(camera: Camera, config: PlanConfig) -> Camera:
+    """``camera`` at ``config.score_width_px`` wide (its aspect kept): where views are rendered and scored."""
+    width = config.score_width_px
+    return camera.resized(width, max(1, round(camera.height * width / camera.width)))
+
+
 def disc(views: Views, camera: Camera, radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(u, v) (B, 2) px of the object's centre, its disc radius (B,) px in ``camera`` and its depth (B,) m."""
     p = views.object_camera_m
@@ -77,7 +83,7 @@ def quick_reasons(views: Views, camera: Camera, config: PlanConfig) -> list[str 
 
 def view_quality(views: Views, b: int, mesh: RobotMesh | None, camera: Camera, config: PlanConfig) -> ViewQuality:
     """The quality of configuration ``b`` of ``views`` (rendered at ``config.score_width_px``)."""
-    low = camera.resized(config.score_width_px, max(1, round(camera.height * config.score_width_px / camera.width)))
+    low = scoring_camera(camera, config)
     radius_m = config.object_size_m / 2
     one = Views(views.object_camera_m[b:b + 1], views.direction_gripper[b:b + 1], views.T_base_gripper[b:b + 1],
                 views.T_base_camera[b:b + 1], {k: v[b:b + 1] for k, v in views.T_base_link.items()})
